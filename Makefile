@@ -1,0 +1,35 @@
+# Two commands do all the set-up on a fresh Debian machine with Python 3.11:
+#   make demo   runs the main job        make test   runs the tests
+PYTHON ?= python3.11
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+OUT    ?= out/demo
+
+.PHONY: demo test lint setup clean bench
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
+	@bash tools/ensure_system_deps.sh
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; install Python 3.11 (apt-get install python3.11 python3.11-venv)"; exit 1; }
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || { echo "error: could not create a venv; install python3.11-venv"; exit 1; }
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	@touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/uvms sim station-keep --out $(OUT)
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
+
+bench: $(STAMP)
+	$(VENV)/bin/uvms bench sim --json
+
+clean:
+	rm -rf $(VENV) out .pytest_cache
