@@ -1,0 +1,1 @@
+"""control: see shared/DESIGN.md; filled by its issue."""

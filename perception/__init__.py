@@ -1,0 +1,1 @@
+"""perception: see shared/DESIGN.md; filled by its issue."""

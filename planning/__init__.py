@@ -1,0 +1,1 @@
+"""planning: see shared/DESIGN.md; filled by its issue."""

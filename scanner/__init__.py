@@ -1,0 +1,1 @@
+"""scanner: see shared/DESIGN.md; filled by its issue."""

@@ -1,0 +1,1 @@
+"""sims: see shared/DESIGN.md; filled by its issue."""

@@ -1,0 +1,312 @@
+"""Hydrodynamic forces on the bodies of a Drake plant: buoyancy, damping, added mass.
+
+For each body B, in its frame at Bo, in Fossen's ordering nu = [u v w p q r] (Fossen 2011,
+eq. 6.3 with an irrotational current):
+
+    M_RB nu_dot + C_RB(nu) nu  +  M_A nu_r_dot + C_A(nu_r) nu_r + D(nu_r) nu_r + g(eta) = tau,
+
+with nu_r = nu - nu_c the velocity relative to the water, D(nu_r) = D_l + D_q |nu_r|
+(diagonal), g(eta) weight and buoyancy (buoyancy rho g V upward at the centre of buoyancy),
+and C(nu) of a symmetric 6x6 M (Fossen 2011, eq. 6.43):
+
+    C(nu) = [[ 0,               -S(M11 v + M12 w)],
+             [-S(M11 v + M12 w), -S(M21 v + M22 w)]].
+
+Drake integrates M_RB and C_RB. Added mass is the known trap: applied as the force
+-M_A nu_dot with last step's acceleration, the loop a_k = (F - M_A a_{k-1}) / M_RB diverges
+once M_A > M_RB. Here it is stable by construction:
+
+1. A folded part M_fold, a point mass m_f at the centre of gravity plus a rotational
+   inertia I_f (principal axes along B's), is welded to B as a massless-geometry body, so Drake integrates
+   it implicitly; its weight is cancelled by an equal upward force, and its rigid-body
+   Coriolis C_fold(nu) nu (which Drake adds) is given back.
+2. Only the remainder M_rem = M_A - M_fold is fed back from the last step's acceleration.
+   m_f is the mid-point of the smallest and largest translational diagonal entries, which
+   minimises the largest |M_rem| / (M_RB + M_fold) over the axes; I_f matches the
+   rotational diagonal of M_A once m_f's own share is removed (isotropic if that is not a
+   physical inertia); :func:`fold_added_mass` reports the spectral radius of
+   (M_RB + M_fold)^-1 M_rem, the gain of the delayed loop, and refuses a fold above 0.8.
+
+So the force applied on B is
+
+    tau_h = -M_rem nu_r_dot + M_fold nu_c_dot - C_A(nu_r) nu_r + C_fold(nu) nu
+            - D(nu_r) nu_r + buoyancy + (cancelled folded weight).
+
+Not for: thrusters (``uvms.thrusters``) or the current's own dynamics (``uvms.current``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce, SpatialVelocity
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.multibody.tree import SpatialInertia, UnitInertia
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from uvms.errors import SimulationError
+from uvms.frames import skew
+from uvms.hull import BodyParameters
+
+GRAVITY = 9.81  # m/s^2
+MAX_FOLD_LOOP_GAIN = 0.8
+
+
+def coriolis(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """Fossen's C(nu) (6x6) of a symmetric 6x6 inertia M at the twist nu = [v; w]."""
+    v, w = nu[:3], nu[3:]
+    a = M[:3, :3] @ v + M[:3, 3:] @ w
+    b = M[3:, :3] @ v + M[3:, 3:] @ w
+    C = np.zeros((6, 6))
+    C[:3, 3:] = -skew(a)
+    C[3:, :3] = -skew(a)
+    C[3:, 3:] = -skew(b)
+    return C
+
+
+def rigid_body_matrix(mass: float, p_BoBcm: np.ndarray, I_Bcm: np.ndarray) -> np.ndarray:
+    """Fossen's 6x6 M_RB at Bo of a body of ``mass`` (kg), centre of mass p_BoBcm_B (m) and
+    rotational inertia I_Bcm (kg m^2, about the centre of mass, axes of B)."""
+    S = skew(p_BoBcm)
+    M = np.zeros((6, 6))
+    M[:3, :3] = mass * np.eye(3)
+    M[:3, 3:] = -mass * S
+    M[3:, :3] = mass * S
+    M[3:, 3:] = I_Bcm - mass * S @ S
+    return M
+
+
+@dataclasses.dataclass
+class FoldedAddedMass:
+    """The part of a body's added mass integrated by Drake (see the module docstring).
+
+    mass: m_f, kg, at the centre of gravity. inertia: I_f, principal moments about the
+    centre of gravity along B's axes, kg m^2.
+    M_fold, M_rem: 6x6 at Bo, Fossen ordering. loop_gain: spectral radius of
+    (M_RB + M_fold)^-1 M_rem, the gain of the one-step-delayed remainder loop.
+    """
+
+    mass: float
+    inertia: np.ndarray
+    M_fold: np.ndarray
+    M_rem: np.ndarray
+    loop_gain: float
+
+
+def shift_spatial_matrix(M_A: np.ndarray, X_AB: RigidTransform) -> np.ndarray:
+    """A 6x6 inertia-like matrix (Fossen ordering) given at Ao in A, expressed at Bo in B.
+
+    With H mapping the twist at Bo in B to the twist at Ao in A,
+    H = [[R_AB, -R_AB S(p_BoAo_B)], [0, R_AB]], the kinetic energy is kept: M_B = H^T M_A H.
+    """
+    R_AB = X_AB.rotation().matrix()
+    p_BoAo_B = -R_AB.T @ X_AB.translation()
+    H = np.zeros((6, 6))
+    H[:3, :3] = R_AB
+    H[:3, 3:] = -R_AB @ skew(p_BoAo_B)
+    H[3:, 3:] = R_AB
+    return H.T @ M_A @ H
+
+
+def _is_valid_principal_inertia(i: np.ndarray) -> bool:
+    """Principal moments of a physical body: non-negative, triangle inequality."""
+    a, b, c = i
+    return bool(min(i) >= 0 and a + b >= c and b + c >= a and a + c >= b)
+
+
+def fold_added_mass(
+    params: BodyParameters, name: str = "body", M_support: np.ndarray | None = None
+) -> FoldedAddedMass:
+    """Split a body's added mass into the folded and the fed-back parts.
+
+    ``M_support`` (6x6 at Bo, in B) is the rigid-body inertia of what is welded to the body
+    (for a part welded to a vehicle, the vehicle's), which the delayed loop also acts on.
+    """
+    M_A = params.added_mass
+    d_t = np.diag(M_A)[:3]
+    d_r = np.diag(M_A)[3:]
+    m_f = max(0.0, 0.5 * (d_t.min() + d_t.max()))
+    S = skew(params.center_of_gravity)
+    i_f = np.maximum(0.0, d_r - np.diag(-m_f * S @ S))
+    if not _is_valid_principal_inertia(i_f):
+        i_f = np.full(3, 0.5 * (i_f.min() + i_f.max()))
+    M_fold = rigid_body_matrix(m_f, params.center_of_gravity, np.diag(i_f))
+    M_rem = M_A - M_fold
+    M_RB = rigid_body_matrix(params.mass, params.center_of_gravity, params.inertia)
+    if M_support is not None:
+        M_RB = M_RB + M_support
+    gain = float(np.max(np.abs(np.linalg.eigvals(np.linalg.solve(M_RB + M_fold, M_rem)))))
+    if gain > MAX_FOLD_LOOP_GAIN:
+        raise SimulationError(
+            f"{name}: added mass {np.diag(M_A).round(2).tolist()} too large for its rigid"
+            f" body; the delayed remainder loop would have gain {gain:.2f} > "
+            f"{MAX_FOLD_LOOP_GAIN}"
+        )
+    return FoldedAddedMass(m_f, i_f, M_fold, M_rem, gain)
+
+
+def folded_spatial_inertia(fold: FoldedAddedMass, params: BodyParameters) -> SpatialInertia:
+    """The Drake SpatialInertia (about Bo, in B) of the folded part of the added mass."""
+    if fold.mass <= 0 and np.all(fold.inertia <= 0):
+        return SpatialInertia.Zero()
+    m = max(fold.mass, 1e-9)
+    G = UnitInertia(*(fold.inertia / m))
+    M_cm = SpatialInertia(m, np.zeros(3), G)
+    return M_cm.Shift(-np.asarray(params.center_of_gravity, float))
+
+
+class HydroBody:
+    """One body's hydrodynamic parameters and the fold of its added mass."""
+
+    def __init__(self, name: str, params: BodyParameters, fold: FoldedAddedMass | None = None):
+        self.name = name
+        self.params = params
+        self.fold = fold if fold is not None else fold_added_mass(params, name)
+
+    def potential_energy(self, X_WB: RigidTransform, rho: float, g: float = GRAVITY) -> float:
+        """Potential of buoyancy, -rho g V z_Cb (J); weight's potential is Drake's."""
+        z_cb = (X_WB @ np.asarray(self.params.center_of_buoyancy, float))[2]
+        return -rho * g * self.params.volume * float(z_cb)
+
+
+def _coriolis_times(M: np.ndarray, nu: np.ndarray) -> np.ndarray:
+    """C(nu) nu for stacks M (n,6,6), nu (n,6): [-a x w; -a x v - b x w] (see coriolis)."""
+    v, w = nu[:, :3], nu[:, 3:]
+    a = np.einsum("nij,nj->ni", M[:, :3, :], nu)
+    b = np.einsum("nij,nj->ni", M[:, 3:, :], nu)
+    return np.concatenate([-np.cross(a, w), -np.cross(a, v) - np.cross(b, w)], axis=1)
+
+
+class HydroModel:
+    """The hydrodynamic wrenches of n bodies at once, in plain numpy (no Drake systems)."""
+
+    def __init__(self, bodies: list[HydroBody], rho: float, g: float = GRAVITY):
+        self.bodies = list(bodies)
+        self.rho, self.g = float(rho), float(g)
+        P = [b.params for b in self.bodies]
+        F = [b.fold for b in self.bodies]
+        self.M_A = np.array([p.added_mass for p in P])
+        self.M_fold = np.array([f.M_fold for f in F])
+        self.M_rem = np.array([f.M_rem for f in F])
+        self.D_l = np.array([p.linear_damping for p in P])
+        self.D_q = np.array([p.quadratic_damping for p in P])
+        self.buoyancy = self.rho * self.g * np.array([p.volume for p in P])  # N
+        self.fold_weight = self.g * np.array([f.mass for f in F])  # N
+        self.p_cb = np.array([p.center_of_buoyancy for p in P])
+        self.p_cg = np.array([p.center_of_gravity for p in P])
+
+    def wrenches(self, R_WB, nu, nu_dot, v_c_W, a_c_W) -> np.ndarray:
+        """The hydrodynamic wrenches tau_h = [force; torque] (n,6) on each B at Bo, in B.
+
+        Args:
+            R_WB: (n,3,3) body orientations in world.
+            nu: (n,6) body twists [v_WBo_B; w_WB_B] (m/s, rad/s).
+            nu_dot: (n,6) body-frame time derivatives of nu, from the last step.
+            v_c_W, a_c_W: current velocity (m/s) and its rate (m/s^2), in W.
+        """
+        R_BW = np.transpose(R_WB, (0, 2, 1))
+        w = nu[:, 3:]
+        v_c_B = R_BW @ np.asarray(v_c_W, float)
+        zeros = np.zeros_like(v_c_B)
+        nu_c = np.concatenate([v_c_B, zeros], axis=1)
+        nu_c_dot = np.concatenate([-np.cross(w, v_c_B) + R_BW @ np.asarray(a_c_W, float), zeros], axis=1)
+        nu_r = nu - nu_c
+        tau = -np.einsum("nij,nj->ni", self.M_rem, nu_dot - nu_c_dot)
+        tau += np.einsum("nij,nj->ni", self.M_fold, nu_c_dot)
+        tau -= _coriolis_times(self.M_A, nu_r)
+        tau += _coriolis_times(self.M_fold, nu)
+        tau -= (self.D_l + self.D_q * np.abs(nu_r)) * nu_r
+        up_B = R_BW[:, :, 2]
+        f_b = self.buoyancy[:, None] * up_B
+        f_fold = self.fold_weight[:, None] * up_B
+        tau[:, :3] += f_b + f_fold
+        tau[:, 3:] += np.cross(self.p_cb, f_b) + np.cross(self.p_cg, f_fold)
+        return tau
+
+
+def twist_in_body(X_WB: RigidTransform, V_WB: SpatialVelocity) -> np.ndarray:
+    """Fossen's nu = [v_WBo_B; w_WB_B] from Drake's pose and spatial velocity in W."""
+    R_BW = X_WB.rotation().matrix().T
+    return np.concatenate([R_BW @ V_WB.translational(), R_BW @ V_WB.rotational()])
+
+
+class HydrodynamicForces(LeafSystem):
+    """Drake system: hydrodynamic spatial forces on a set of plant bodies.
+
+    Input ports: ``body_poses`` and ``body_spatial_velocities`` (connect to the plant's),
+    ``current`` (6: v_c_W in m/s, its rate in m/s^2). Output port: ``spatial_forces``
+    (list of ExternallyAppliedSpatialForce, for the plant's applied_spatial_force input).
+    Discrete state: each body's twist at the last step, to estimate nu_dot, updated with
+    the plant's ``time_step`` (s).
+    """
+
+    def __init__(self, bodies, hydro_bodies: list[HydroBody], rho: float, time_step: float):
+        super().__init__()
+        self._indices = [b.index() for b in bodies]
+        self._hydro = list(hydro_bodies)
+        self._model = HydroModel(self._hydro, rho)
+        self._forces = []
+        for index in self._indices:
+            F = ExternallyAppliedSpatialForce()
+            F.body_index = index
+            F.p_BoBq_B = np.zeros(3)
+            self._forces.append(F)
+        self._dt = float(time_step)
+        n = len(self._hydro)
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self._velocities = self.DeclareAbstractInputPort(
+            "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
+        )
+        self._current = self.DeclareVectorInputPort("current", 6)
+        # State: n twists of the last step, then a flag "have a previous sample".
+        self._state = self.DeclareDiscreteState(6 * n + 1)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "spatial_forces",
+            lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc_forces,
+        )
+
+    @property
+    def hydro_bodies(self) -> list[HydroBody]:
+        return self._hydro
+
+    @property
+    def model(self) -> HydroModel:
+        return self._model
+
+    def _twists(self, context) -> tuple[list, np.ndarray]:
+        X = self._poses.Eval(context)
+        V = self._velocities.Eval(context)
+        poses = [X[i] for i in self._indices]
+        nu = np.array([twist_in_body(X_WB, V[i]) for X_WB, i in zip(poses, self._indices, strict=True)])
+        return poses, nu
+
+    def _update(self, context, discrete_state):
+        _, nu = self._twists(context)
+        if not np.all(np.isfinite(nu)):
+            raise SimulationError(f"non-finite body velocity at t = {context.get_time():.3f} s")
+        discrete_state.get_mutable_vector().SetFromVector(np.concatenate([nu.ravel(), [1.0]]))
+
+    def _calc_forces(self, context, output):
+        poses, nu = self._twists(context)
+        x = context.get_discrete_state_vector().value()
+        nu_prev = x[:-1].reshape(-1, 6) if x[-1] > 0.5 else nu
+        c = self._current.Eval(context)
+        R_WB = np.array([X.rotation().matrix() for X in poses])
+        tau = self._model.wrenches(R_WB, nu, (nu - nu_prev) / self._dt, c[:3], c[3:])
+        f_W = np.einsum("nij,nj->ni", R_WB, tau[:, :3])
+        t_W = np.einsum("nij,nj->ni", R_WB, tau[:, 3:])
+        for F, fw, tw in zip(self._forces, f_W, t_W, strict=True):
+            F.F_Bq_W = SpatialForce(tau=tw, f=fw)
+        output.set_value(self._forces)
+
+
+def zero_current() -> BasicVector:
+    """A still-water value for the ``current`` input (6 zeros)."""
+    return BasicVector(np.zeros(6))

@@ -1,0 +1,224 @@
+"""Builds the Drake MultibodyPlants of the robots and scenes, with hydrodynamics attached.
+
+``add_uvms`` (Girona 500 + ECA ARM 5E), ``add_gantry_arm`` (the fixed-base system of the
+paper's sec. 3.2) and ``add_scene_object`` load the SDF models of ``uvms/models``; each body
+named in a model's ``hydrodynamics.yaml`` gets its folded added mass welded to it before the
+plant is finalised, and ``finish_hydrodynamics`` then wires a ``HydrodynamicForces`` system
+(and the thrusters, for a vehicle) into the builder.
+
+Not for: controllers or scenarios (``control``, ``sims``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import (
+    AddMultibodyPlantSceneGraph,
+    DiscreteContactApproximation,
+    ExternallyAppliedSpatialForceMultiplexer,
+    MultibodyPlant,
+)
+from pydrake.multibody.tree import PdControllerGains
+
+from uvms.current import OceanCurrent
+from uvms.errors import ModelNotFoundError
+from uvms.hull import BodyParameters
+from uvms.hydrodynamics import (
+    HydroBody,
+    HydrodynamicForces,
+    fold_added_mass,
+    folded_spatial_inertia,
+    rigid_body_matrix,
+    shift_spatial_matrix,
+)
+from uvms.thrusters import Thrusters, ThrusterSpec, thrusters_from_plant
+
+MODELS = Path(__file__).parent / "models"
+G500_THRUSTERS = ("SurgePort", "SurgeStarboard", "HeaveBow", "HeaveStern", "Sway")
+ECA_JOINTS = ("j1", "j2", "j3", "j4", "jaw")
+
+
+def model_path(relative: str) -> Path:
+    """The path of a model file under uvms/models, or ModelNotFoundError."""
+    path = MODELS / relative
+    if not path.is_file():
+        raise ModelNotFoundError(f"model file {relative!r} not found under {MODELS}")
+    return path
+
+
+def load_hydro_parameters(relative: str) -> tuple[dict[str, BodyParameters], float]:
+    """Body parameters and the water density (kg/m^3) they were derived for."""
+    data = yaml.safe_load(model_path(relative).read_text())
+    bodies = {k: BodyParameters.from_dict(v) for k, v in data["bodies"].items()}
+    return bodies, float(data["water_density"])
+
+
+def _weld_pose(plant, parent, child) -> RigidTransform | None:
+    """X_PC if ``child`` is welded directly to ``parent``, else None (before Finalize)."""
+    for index in plant.GetJointIndices(child.model_instance()) + plant.GetJointIndices(parent.model_instance()):
+        joint = plant.get_joint(index)
+        if (
+            joint.type_name() == "weld"
+            and joint.parent_body().index() == parent.index()
+            and joint.child_body().index() == child.index()
+        ):
+            X_PF = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+            X_CM = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            return X_PF @ joint.X_FM() @ X_CM.inverse()
+    return None
+
+
+@dataclasses.dataclass
+class HydroRegistry:
+    """Bodies registered for hydrodynamics before Finalize, wired after it."""
+
+    entries: list = dataclasses.field(default_factory=list)  # (body, HydroBody)
+
+    def register(self, plant: MultibodyPlant, body, params: BodyParameters) -> HydroBody:
+        """Weld the folded added mass to ``body`` and remember its hydrodynamic model.
+
+        A body welded to an already registered one (a scanner or foam on the vehicle) has
+        the carrier's rigid-body inertia counted in its loop-gain check."""
+        support = None
+        for carrier, hc in self.entries:
+            X_CB = _weld_pose(plant, carrier, body)
+            if X_CB is not None:
+                p = hc.params
+                M_C = rigid_body_matrix(p.mass, p.center_of_gravity, p.inertia)
+                support = shift_spatial_matrix(M_C, X_CB)
+        h = HydroBody(body.name(), params, fold_added_mass(params, body.name(), support))
+        M = folded_spatial_inertia(h.fold, params)
+        if M.get_mass() > 0:
+            ghost = plant.AddRigidBody(f"{body.name()}_added_mass", body.model_instance(), M)
+            plant.WeldFrames(body.body_frame(), ghost.body_frame(), RigidTransform())
+        self.entries.append((body, h))
+        return h
+
+    def register_model(self, plant, instance, hydro_yaml: str) -> None:
+        params, _ = load_hydro_parameters(hydro_yaml)
+        for name, p in params.items():
+            if plant.HasBodyNamed(name, instance):
+                self.register(plant, plant.GetBodyByName(name, instance), p)
+
+
+@dataclasses.dataclass
+class UvmsHandles:
+    """What ``add_uvms`` made: instances, systems and the thruster layout."""
+
+    plant: MultibodyPlant
+    scene_graph: object
+    vehicle: object
+    arm: object | None
+    hydro: HydrodynamicForces | None = None
+    thrusters: Thrusters | None = None
+    thruster_specs: list[ThrusterSpec] | None = None
+    current: OceanCurrent | None = None
+    registry: HydroRegistry = dataclasses.field(default_factory=HydroRegistry)
+
+    @property
+    def base_body(self):
+        return self.plant.GetBodyByName("base_link", self.vehicle)
+
+
+def make_plant(builder, time_step: float):
+    """A discrete (SAP) MultibodyPlant and SceneGraph; gravity -9.81 m/s^2 along world z."""
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
+    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
+    return plant, scene_graph
+
+
+def add_uvms(builder, plant, scene_graph, with_arm: bool = True, arm_gains=(400.0, 80.0)) -> UvmsHandles:
+    """Add the Girona 500 (floating) and, if ``with_arm``, the ECA ARM 5E with the trim foam
+    that goes with it. Arm joints get PD-controlled actuators (``arm_gains``: N m/rad,
+    N m s/rad), commanded through the plant's desired-state input of the arm instance."""
+    parser = Parser(plant)
+    vehicle = parser.AddModels(str(model_path("girona500/girona500.sdf")))[0]
+    h = UvmsHandles(plant, scene_graph, vehicle, None)
+    h.registry.register_model(plant, vehicle, "girona500/hydrodynamics.yaml")
+    base = plant.GetBodyByName("base_link", vehicle)
+    if with_arm:
+        foam = parser.AddModels(str(model_path("girona500/trim_foam.sdf")))[0]
+        plant.WeldFrames(base.body_frame(), plant.GetBodyByName("trim_foam", foam).body_frame())
+        h.registry.register_model(plant, foam, "girona500/hydrodynamics.yaml")
+        arm = parser.AddModels(str(model_path("eca5e/eca5e.sdf")))[0]
+        mount = plant.GetFrameByName("arm_mount", vehicle)
+        plant.WeldFrames(mount, plant.GetFrameByName("base_link", arm))
+        h.registry.register_model(plant, arm, "eca5e/hydrodynamics.yaml")
+        # The SDF parser made an actuator for every joint with an effort limit.
+        for index in plant.GetJointActuatorIndices(arm):
+            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=arm_gains[0], d=arm_gains[1]))
+        h.arm = arm
+    return h
+
+
+def filter_vehicle_arm_collisions(plant, scene_graph, h: UvmsHandles) -> None:
+    """The arm's base and first link touch the vehicle's payload area by design: no contact
+    between them (call after Finalize)."""
+    from pydrake.geometry import CollisionFilterDeclaration
+
+    if h.arm is None:
+        return
+    vehicle = plant.CollectRegisteredGeometries(plant.GetBodiesWeldedTo(h.base_body))
+    arm_near = plant.CollectRegisteredGeometries(
+        [plant.GetBodyByName(n, h.arm) for n in ("base_link", "link1", "link2")]
+    )
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeBetween(vehicle, arm_near)
+    )
+
+
+FIXED_SCENE_MODELS = ("tank", "gantry_tank", "seabed")
+
+
+def add_scene_object(plant, name: str, X_WO: RigidTransform | None = None, registry: HydroRegistry | None = None):
+    """Add scenes/<name>.sdf at X_WO (identity if None): tanks and the seabed are welded to
+    the world; other objects are free bodies with X_WO as their default pose and, with a
+    ``registry``, hydrodynamics."""
+    instance = Parser(plant).AddModels(str(model_path(f"scenes/{name}.sdf")))[0]
+    body = plant.get_body(plant.GetBodyIndices(instance)[0])
+    X_WO = X_WO if X_WO is not None else RigidTransform()
+    if name in FIXED_SCENE_MODELS:
+        plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WO)
+    else:
+        plant.SetDefaultFreeBodyPose(body, X_WO)
+        if registry is not None:
+            registry.register_model(plant, instance, "scenes/hydrodynamics.yaml")
+    return instance
+
+
+def finish_hydrodynamics(builder, h: UvmsHandles | None, registry: HydroRegistry, plant, rho: float,
+                         current: OceanCurrent) -> HydrodynamicForces:
+    """After Finalize: add the hydrodynamics (and a vehicle's thrusters) and connect them
+    with ``current`` to the plant's applied-spatial-force input."""
+    dt = plant.time_step()
+    hydro = builder.AddSystem(
+        HydrodynamicForces([b for b, _ in registry.entries], [hb for _, hb in registry.entries], rho, dt)
+    )
+    hydro.set_name("hydrodynamics")
+    builder.Connect(plant.get_body_poses_output_port(), hydro.get_input_port(0))
+    builder.Connect(plant.get_body_spatial_velocities_output_port(), hydro.get_input_port(1))
+    builder.Connect(current.get_output_port(), hydro.get_input_port(2))
+    sources = [hydro.get_output_port()]
+    if h is not None:
+        specs = thrusters_from_plant(plant, h.base_body, G500_THRUSTERS)
+        thr = builder.AddSystem(Thrusters(h.base_body, specs, dt))
+        thr.set_name("thrusters")
+        builder.Connect(plant.get_body_poses_output_port(), thr.GetInputPort("body_poses"))
+        sources.append(thr.GetOutputPort("spatial_forces"))
+        h.hydro, h.thrusters, h.thruster_specs, h.current = hydro, thr, specs, current
+    mux = builder.AddSystem(ExternallyAppliedSpatialForceMultiplexer(len(sources)))
+    for i, s in enumerate(sources):
+        builder.Connect(s, mux.get_input_port(i))
+    builder.Connect(mux.get_output_port(), plant.get_applied_spatial_force_input_port())
+    return hydro
+
+
+def pose(xyz=(0, 0, 0), rpy=(0, 0, 0)) -> RigidTransform:
+    """X from a position (m) and roll-pitch-yaw (rad)."""
+    return RigidTransform(RollPitchYaw(np.asarray(rpy, float)), np.asarray(xyz, float))

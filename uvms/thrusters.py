@@ -1,0 +1,166 @@
+"""Thrusters and thruster allocation.
+
+A thruster T is a frame of the vehicle body whose +x axis is the direction of positive
+thrust. Its propeller speed n (rad/s) follows the commanded speed with first-order dynamics
+(time constant ``time_constant``, s), the command saturated at ``max_speed``; its thrust is
+quadratic in speed, f = k n |n| with k = max_thrust / max_speed^2 (Fossen 2011, sec. 12.3;
+Yoerger et al. 1990 for the first-order motor lag).
+
+The allocation matrix B (6 x n, Fossen ordering [X Y Z K M N]) is derived from the thruster
+frames of the model: column j is [d_j; p_j x d_j] with p_j and d_j the position and +x axis
+of thruster j in the body frame, so tau = B f.
+
+Not for: the vehicle controller (``control``) or hydrodynamic loads (``uvms.hydrodynamics``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.systems.framework import LeafSystem
+
+from uvms.errors import AllocationError
+
+
+@dataclasses.dataclass
+class ThrusterSpec:
+    """One thruster: ``name``, position p_BT (m) and unit thrust direction d_B in the body
+    frame, ``max_thrust`` (N, both ways), ``max_speed`` (rad/s), ``time_constant`` (s)."""
+
+    name: str
+    p_BT: np.ndarray
+    d_B: np.ndarray
+    max_thrust: float = 140.0
+    max_speed: float = 157.0
+    time_constant: float = 0.2
+
+    @property
+    def gain(self) -> float:
+        """k in f = k n |n|, N/(rad/s)^2."""
+        return self.max_thrust / self.max_speed**2
+
+
+def thrusters_from_plant(plant, body, names, **kwargs) -> list[ThrusterSpec]:
+    """Read thruster frames named ``thruster_<name>`` of ``body`` from a finalised plant."""
+    specs = []
+    for name in names:
+        frame = plant.GetFrameByName(f"thruster_{name}", body.model_instance())
+        X_BT = frame.GetFixedPoseInBodyFrame()
+        if frame.body().index() != body.index():
+            raise AllocationError(f"thruster_{name} is not attached to {body.name()}")
+        specs.append(
+            ThrusterSpec(
+                name=name,
+                p_BT=X_BT.translation().copy(),
+                d_B=X_BT.rotation().matrix()[:, 0].copy(),
+                **kwargs,
+            )
+        )
+    return specs
+
+
+def allocation_matrix(specs: list[ThrusterSpec]) -> np.ndarray:
+    """B (6 x n) with tau = B f; columns [d; p x d] (N per N, N m per N)."""
+    return np.column_stack([np.concatenate([s.d_B, np.cross(s.p_BT, s.d_B)]) for s in specs])
+
+
+class ThrusterAllocator:
+    """Maps a wanted wrench on the controlled DoF to thruster forces within saturation.
+
+    ``controlled`` lists the rows of [X Y Z K M N] to achieve (for the Girona 500:
+    X, Y, Z, N and M = 0, so the heave pair shares the load without pitching). The
+    least-squares solution f = B_c^+ tau_c is scaled down uniformly when a thruster would
+    saturate, which keeps the direction of the wrench.
+    """
+
+    def __init__(self, specs: list[ThrusterSpec], controlled=(0, 1, 2, 4, 5)):
+        self.specs = specs
+        self.B = allocation_matrix(specs)
+        self.controlled = list(controlled)
+        Bc = self.B[self.controlled]
+        if np.linalg.matrix_rank(Bc) < len(self.controlled):
+            raise AllocationError(
+                f"thrusters cannot produce the DoF {self.controlled}: rank "
+                f"{np.linalg.matrix_rank(Bc)} < {len(self.controlled)}"
+            )
+        self._pinv = np.linalg.pinv(Bc)
+        self.f_max = np.array([s.max_thrust for s in specs])
+
+    def allocate(self, tau6: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Forces (N) for the wrench ``tau6`` (Fossen ordering, only controlled rows used);
+        the flag says whether it was scaled down by saturation."""
+        f = self._pinv @ np.asarray(tau6, float)[self.controlled]
+        ratio = np.max(np.abs(f) / self.f_max)
+        if ratio > 1.0:
+            return f / ratio, True
+        return f, False
+
+
+class Thrusters(LeafSystem):
+    """Drake system: thruster dynamics and their forces on the vehicle body.
+
+    Input ``thrust_command`` (n, N). Outputs ``thrust`` (n, N, the thrust produced now) and
+    ``spatial_forces`` (ExternallyAppliedSpatialForce list on the body). State: propeller
+    speeds (rad/s), updated every ``time_step`` (s) with the exact discretisation of the
+    first-order lag.
+    """
+
+    def __init__(self, body, specs: list[ThrusterSpec], time_step: float):
+        super().__init__()
+        self._body_index = body.index()
+        self._specs = specs
+        n = len(specs)
+        self._k = np.array([s.gain for s in specs])
+        self._n_max = np.array([s.max_speed for s in specs])
+        self._decay = np.exp(-time_step / np.array([s.time_constant for s in specs]))
+        self._p = np.array([s.p_BT for s in specs])
+        self._d = np.array([s.d_B for s in specs])
+        self._cmd = self.DeclareVectorInputPort("thrust_command", n)
+        self._body_pose_port = self.DeclareAbstractInputPort(
+            "body_poses", AbstractValue.Make([RigidTransform()])
+        )
+        self._speed = self.DeclareDiscreteState(n)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareVectorOutputPort("thrust", n, self._calc_thrust, {self.discrete_state_ticket(self._speed)})
+        self.DeclareAbstractOutputPort(
+            "spatial_forces",
+            lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc_forces,
+            {self.discrete_state_ticket(self._speed), self.input_port_ticket(self._body_pose_port.get_index())},
+        )
+
+    def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
+        """Propeller speed (rad/s) giving thrust f (N), saturated at max_speed."""
+        f = np.asarray(f, float)
+        n = np.sign(f) * np.sqrt(np.abs(f) / self._k)
+        return np.clip(n, -self._n_max, self._n_max)
+
+    def thrust_of_speed(self, n: np.ndarray) -> np.ndarray:
+        return self._k * n * np.abs(n)
+
+    def _update(self, context, discrete_state):
+        n = context.get_discrete_state(self._speed).value()
+        n_cmd = self.speed_for_thrust(self._cmd.Eval(context))
+        discrete_state.get_mutable_vector(self._speed).SetFromVector(
+            n_cmd + (n - n_cmd) * self._decay
+        )
+
+    def _calc_thrust(self, context, output):
+        output.SetFromVector(self.thrust_of_speed(context.get_discrete_state(self._speed).value()))
+
+    def _calc_forces(self, context, output):
+        f = self.thrust_of_speed(context.get_discrete_state(self._speed).value())
+        X_WB = self._body_pose_port.Eval(context)[self._body_index]
+        R_WB = X_WB.rotation().matrix()
+        f_B = (self._d * f[:, None]).sum(axis=0)
+        t_B = np.cross(self._p, self._d * f[:, None]).sum(axis=0)
+        F = ExternallyAppliedSpatialForce()
+        F.body_index = self._body_index
+        F.p_BoBq_B = np.zeros(3)
+        F.F_Bq_W = SpatialForce(tau=R_WB @ t_B, f=R_WB @ f_B)
+        output.set_value([F])
