@@ -93,6 +93,9 @@ def _check(value, tp, path: str, where: str) -> None:
 def load_yaml(path: str | Path, schema: type[T]) -> T:
     """Load ``path`` into the dataclass ``schema``.
 
+    The schema's module must not use ``from __future__ import annotations``: Drake's loader
+    reads the field types at run time.
+
     Raises:
         ModelNotFoundError: the file does not exist.
         ConfigError: the YAML is malformed, has an unknown key or a value of the wrong type;
@@ -116,7 +119,7 @@ def loads_yaml(text: str, schema: type[T], where: str = "<string>") -> T:
     _check(raw, schema, "", where)
     try:
         return yaml_load_typed(schema=schema, data=text)
-    except (RuntimeError, ValueError) as e:
+    except (RuntimeError, ValueError, TypeError, AssertionError) as e:
         raise ConfigError(f"{where}: {e}") from e
 
 

@@ -1,0 +1,110 @@
+"""A simple cascaded station-keeping controller for the Girona 500's four controlled DoF.
+
+Outer loop: the pose error, in the vehicle's yaw frame, becomes a body-velocity reference
+(proportional, saturated). Inner loop: PI on the body-velocity error plus a feed-forward of
+the net buoyancy along body z, giving a wanted wrench [X Y Z . M=0 N] that the thruster
+allocator turns into thrusts. Roll and pitch are left to the passive restoring moment.
+
+This is the foundation's first closed loop; the task-priority QP and the MPC of the control
+issue replace it. Not for: arm control.
+"""
+
+
+import dataclasses
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import LeafSystem
+
+from uvms.thrusters import ThrusterAllocator
+
+
+@dataclasses.dataclass
+class StationKeepingGains:
+    """Gains. position: 1/s (m/s per m); yaw: 1/s (rad/s per rad); max_speed: m/s;
+    max_yaw_rate: rad/s; velocity_p: N/(m/s) per axis x, y, z; velocity_i: N/m;
+    yaw_p: N m/(rad/s); yaw_i: N m/rad; integral_limit: N (and N m)."""
+
+    position: float = 0.6
+    yaw: float = 0.8
+    max_speed: float = 0.4
+    max_yaw_rate: float = 0.3
+    velocity_p: list[float] = dataclasses.field(default_factory=lambda: [400.0, 600.0, 600.0])
+    velocity_i: list[float] = dataclasses.field(default_factory=lambda: [300.0, 400.0, 400.0])
+    yaw_p: float = 150.0
+    yaw_i: float = 60.0
+    integral_limit: float = 200.0
+
+
+def wrap_angle(a: float) -> float:
+    """An angle (rad) in [-pi, pi)."""
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class StationKeepingCore:
+    """The controller's arithmetic, callable without a diagram."""
+
+    def __init__(self, gains: StationKeepingGains, allocator: ThrusterAllocator, net_buoyancy_N: float, period: float):
+        self.g = gains
+        self.alloc = allocator
+        self.net_buoyancy = float(net_buoyancy_N)
+        self.dt = float(period)
+
+    def step(self, X_WB: RigidTransform, nu: np.ndarray, X_WT: RigidTransform, integ: np.ndarray):
+        """One control period. Returns (thrusts N, new integrator state (4), wrench (6)).
+
+        X_WB: vehicle pose; nu: body twist [v; w] (m/s, rad/s); X_WT: target pose."""
+        g = self.g
+        yaw = RollPitchYaw(X_WB.rotation()).yaw_angle()
+        yaw_t = RollPitchYaw(X_WT.rotation()).yaw_angle()
+        c, s = np.cos(yaw), np.sin(yaw)
+        R_YW = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])  # world -> yaw frame
+        e = R_YW @ (X_WT.translation() - X_WB.translation())
+        v_ref = g.position * e
+        n = np.linalg.norm(v_ref)
+        if n > g.max_speed:
+            v_ref *= g.max_speed / n
+        r_ref = np.clip(g.yaw * wrap_angle(yaw_t - yaw), -g.max_yaw_rate, g.max_yaw_rate)
+        # Body velocity expressed in the yaw frame (roll and pitch are small).
+        R_WB = X_WB.rotation().matrix()
+        v_Y = R_YW @ R_WB @ nu[:3]
+        r = (R_WB @ nu[3:])[2]
+        err = np.concatenate([v_ref - v_Y, [r_ref - r]])
+        integ = np.clip(integ + err * self.dt, -g.integral_limit, g.integral_limit)
+        kp = np.array([*g.velocity_p, g.yaw_p])
+        ki = np.array([*g.velocity_i, g.yaw_i])
+        f_Y = kp[:3] * err[:3] + ki[:3] * integ[:3]
+        f_Y[2] -= self.net_buoyancy
+        f_B = (R_YW @ R_WB).T @ f_Y
+        n_z = kp[3] * err[3] + ki[3] * integ[3]
+        wrench = np.array([f_B[0], f_B[1], f_B[2], 0.0, 0.0, n_z])
+        thrust, _ = self.alloc.allocate(wrench)
+        return thrust, integ, wrench
+
+
+class StationKeepingController(LeafSystem):
+    """Drake system. Input ``vehicle_state`` (13: quaternion wxyz, position m, angular
+    velocity rad/s, linear velocity m/s, world frame; the plant's state of the vehicle).
+    Output ``thrust_command`` (n, N), held between control periods (``period``, s)."""
+
+    def __init__(self, core: StationKeepingCore, X_WT: RigidTransform, n_thrusters: int):
+        super().__init__()
+        self._core = core
+        self._X_WT = X_WT
+        self._in = self.DeclareVectorInputPort("vehicle_state", 13)
+        self._integ = self.DeclareDiscreteState(4)
+        self._cmd = self.DeclareDiscreteState(n_thrusters)
+        self.DeclarePeriodicDiscreteUpdateEvent(core.dt, 0.0, self._update)
+        self.DeclareStateOutputPort("thrust_command", self._cmd)
+
+    def _update(self, context, state):
+        x = self._in.Eval(context)
+        q = x[:4] / np.linalg.norm(x[:4])
+        from pydrake.common.eigen_geometry import Quaternion
+
+        X_WB = RigidTransform(Quaternion(q), x[4:7])
+        R_BW = X_WB.rotation().matrix().T
+        nu = np.concatenate([R_BW @ x[10:13], R_BW @ x[7:10]])
+        thrust, integ, _ = self._core.step(X_WB, nu, self._X_WT, context.get_discrete_state(self._integ).value())
+        state.get_mutable_vector(self._integ).SetFromVector(integ)
+        state.get_mutable_vector(self._cmd).SetFromVector(thrust)

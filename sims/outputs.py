@@ -1,0 +1,35 @@
+"""A run's output folder: checked writable before the simulation starts.
+
+Every ``uvms sim NAME`` writes ``run.mcap``, ``replay.html`` and ``summary.json`` here.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from uvms.errors import OutputError
+
+
+def prepare_output_dir(out: str | Path) -> Path:
+    """Create ``out`` if needed and prove it writable, or raise OutputError (exit code 2)."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write_test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise OutputError(f"cannot write to output folder {out}: {e.strerror or e}") from e
+    if not os.access(out, os.W_OK):
+        raise OutputError(f"cannot write to output folder {out}")
+    return out
+
+
+def write_summary(out: Path, summary: dict) -> Path:
+    path = out / "summary.json"
+    path.write_text(json.dumps(summary, indent=2, default=lambda x: np.asarray(x).tolist()) + "\n")
+    return path

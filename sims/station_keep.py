@@ -1,0 +1,238 @@
+"""``uvms sim station-keep``: the Girona 500 holds a pose against a current.
+
+The foundation's closed loop: plant with hydrodynamics and thrusters, an ocean current
+(constant plus Gauss-Markov), the cascaded station-keeping controller and thruster
+allocation. Writes ``run.mcap``, ``replay.html`` and ``summary.json`` with
+``position_error_m_rms`` and ``yaw_error_deg_rms`` after the first ``settle_time`` seconds.
+"""
+
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RollPitchYaw
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+from control.station_keeping import StationKeepingController, StationKeepingCore, StationKeepingGains, wrap_angle
+from sims.outputs import prepare_output_dir, write_summary
+from uvms.config import load_yaml
+from uvms.current import OceanCurrent
+from uvms.errors import SimulationError
+from uvms.hydrodynamics import GRAVITY
+from uvms.log import McapLog, raise_on_sigterm
+from uvms.plant import add_scene_object, add_uvms, filter_vehicle_arm_collisions, finish_hydrodynamics, make_plant, pose
+from uvms.thrusters import ThrusterAllocator
+
+DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
+
+
+@dataclasses.dataclass
+class CurrentConfig:
+    """velocity_W: mean current in world (m/s); sigma: Gauss-Markov standard deviation
+    (m/s); mu: its inverse correlation time (1/s)."""
+
+    velocity_W: list[float] = dataclasses.field(default_factory=lambda: [0.2, 0.0, 0.0])
+    sigma: float = 0.0
+    mu: float = 0.05
+
+
+@dataclasses.dataclass
+class StationKeepScenario:
+    """duration, time_step (plant), control_period, log_period, settle_time: s.
+    start_xyz, target_xyz: m, world (z up, surface at 0); start_rpy: rad; target_yaw: rad.
+    water_density: kg/m^3. with_arm: mount the ECA ARM 5E (held at zero by its PD)."""
+
+    duration: float = 60.0
+    time_step: float = 0.01
+    control_period: float = 0.05
+    log_period: float = 0.1
+    settle_time: float = 10.0
+    with_arm: bool = False
+    water_density: float = 1025.0
+    start_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, -2.0])
+    start_rpy: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    target_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, -2.0])
+    target_yaw: float = 0.0
+    current: CurrentConfig = dataclasses.field(default_factory=CurrentConfig)
+    gains: StationKeepingGains = dataclasses.field(default_factory=StationKeepingGains)
+
+    def validate(self, where: str) -> None:
+        from uvms.errors import ConfigError
+
+        for name in ("duration", "time_step", "control_period", "log_period"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{where}: field '{name}' must be positive")
+        for name in ("start_xyz", "start_rpy", "target_xyz"):
+            if len(getattr(self, name)) != 3:
+                raise ConfigError(f"{where}: field '{name}' needs 3 numbers")
+        if len(self.current.velocity_W) != 3:
+            raise ConfigError(f"{where}: field 'current.velocity_W' needs 3 numbers")
+
+
+def load_scenario(path: str | Path | None) -> StationKeepScenario:
+    path = Path(path) if path else DEFAULT_SCENARIO
+    sc = load_yaml(path, StationKeepScenario)
+    sc.validate(str(path))
+    return sc
+
+
+class RunRecorder(LeafSystem):
+    """Publishes the vehicle pose, thrusts and current to the log every ``period`` (s) and
+    keeps the error history for the summary."""
+
+    def __init__(self, plant, h, log: McapLog | None, X_WT, period: float):
+        super().__init__()
+        self._plant, self._h, self._log, self._X_WT = plant, h, log, X_WT
+        self._state = self.DeclareVectorInputPort("vehicle_state", 13)
+        self._thrust = self.DeclareVectorInputPort("thrust", 5)
+        self._command = self.DeclareVectorInputPort("thrust_command", 5)
+        self._current = self.DeclareVectorInputPort("current", 6)
+        self._poses = self.DeclareAbstractInputPort("body_poses", plant.get_body_poses_output_port().Allocate())
+        self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
+        self.t, self.pos_err, self.yaw_err, self.rp = [], [], [], []
+
+    def _publish(self, context):
+        t = context.get_time()
+        x = self._state.Eval(context)
+        if not np.all(np.isfinite(x)):
+            raise SimulationError(f"vehicle state is not finite at t = {t:.2f} s")
+        X_WB = self._poses.Eval(context)[self._h.base_body.index()]
+        rpy = RollPitchYaw(X_WB.rotation())
+        self.t.append(t)
+        self.pos_err.append(np.linalg.norm(X_WB.translation() - self._X_WT.translation()))
+        self.yaw_err.append(wrap_angle(rpy.yaw_angle() - RollPitchYaw(self._X_WT.rotation()).yaw_angle()))
+        self.rp.append(max(abs(rpy.roll_angle()), abs(rpy.pitch_angle())))
+        if self._log is None:
+            return
+        poses = self._poses.Eval(context)
+        frames = {}
+        for inst in [self._h.vehicle] + ([self._h.arm] if self._h.arm is not None else []):
+            for bi in self._plant.GetBodyIndices(inst):
+                b = self._plant.get_body(bi)
+                if not b.name().endswith("_added_mass"):
+                    frames[f"{self._plant.GetModelInstanceName(inst)}/{b.name()}"] = poses[bi]
+        self._log.write_frames(t, frames)
+        self._log.write_pose("/vehicle/pose", t, X_WB)
+        self._log.write_pose("/vehicle/target", t, self._X_WT)
+        self._log.write_json("/thrusters", {
+            "names": [s.name for s in self._h.thruster_specs],
+            "command_N": self._command.Eval(context), "thrust_N": self._thrust.Eval(context)}, t)
+        c = self._current.Eval(context)
+        self._log.write_json("/current", {"velocity_W_mps": c[:3]}, t)
+
+
+def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None):
+    """The station-keeping diagram. Returns (diagram, plant, handles, recorder, visualizer)."""
+    builder = DiagramBuilder()
+    plant, scene_graph = make_plant(builder, sc.time_step)
+    h = add_uvms(builder, plant, scene_graph, with_arm=sc.with_arm)
+    add_scene_object(plant, "tank", pose((0, 0, 0)))
+    plant.Finalize()
+    filter_vehicle_arm_collisions(plant, scene_graph, h)
+    current = builder.AddSystem(OceanCurrent(sc.current.velocity_W, sc.current.sigma, sc.current.mu, seed=seed))
+    finish_hydrodynamics(builder, h, h.registry, plant, sc.water_density, current)
+    # Net buoyancy (N, up) of everything on the vehicle: the controller's feed-forward.
+    mass = sum(plant.get_body(b).default_mass() for inst in [h.vehicle] + ([h.arm] if h.arm else [])
+               for b in plant.GetBodyIndices(inst) if not plant.get_body(b).name().endswith("_added_mass"))
+    volume = sum(hb.params.volume for _, hb in h.registry.entries)
+    net_buoyancy = (sc.water_density * volume - mass) * GRAVITY
+    X_WT = pose(sc.target_xyz, (0, 0, sc.target_yaw))
+    core = StationKeepingCore(sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period)
+    ctrl = builder.AddSystem(StationKeepingController(core, X_WT, len(h.thruster_specs)))
+    ctrl.set_name("station_keeping")
+    vehicle_state = plant.get_state_output_port(h.vehicle)
+    builder.Connect(vehicle_state, ctrl.get_input_port())
+    builder.Connect(ctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
+    rec = builder.AddSystem(RunRecorder(plant, h, log, X_WT, sc.log_period))
+    builder.Connect(vehicle_state, rec.GetInputPort("vehicle_state"))
+    builder.Connect(h.thrusters.GetOutputPort("thrust"), rec.GetInputPort("thrust"))
+    builder.Connect(ctrl.get_output_port(), rec.GetInputPort("thrust_command"))
+    builder.Connect(current.get_output_port(), rec.GetInputPort("current"))
+    builder.Connect(plant.get_body_poses_output_port(), rec.GetInputPort("body_poses"))
+    vis = None
+    if meshcat is not None:
+        from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+
+        vis = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(publish_period=0.1))
+    if h.arm is not None:
+        arm_desired = builder.AddSystem(__import__("pydrake.systems.primitives", fromlist=["ConstantVectorSource"]).ConstantVectorSource(np.zeros(2 * plant.num_actuated_dofs(h.arm))))
+        builder.Connect(arm_desired.get_output_port(), plant.get_desired_state_input_port(h.arm))
+    diagram = builder.Build()
+    return diagram, plant, h, rec, vis
+
+
+def run(sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = True, progress=None) -> dict:
+    """Run the scenario; with ``out``, write run.mcap, replay.html and summary.json there."""
+    if out is not None:
+        out = prepare_output_dir(out)
+    log = McapLog(out / "run.mcap") if out is not None else None
+    meshcat = None
+    if replay and out is not None:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    raise_on_sigterm()
+    status = "completed"
+    wall = 0.0
+    try:
+        if log:
+            log.write_json("/scenario", {"name": "station-keep", "seed": seed, **dataclasses.asdict(sc)}, 0.0)
+        diagram, plant, h, rec, vis = build(sc, seed, log, meshcat)
+        sim = Simulator(diagram)
+        ctx = sim.get_mutable_context()
+        plant.SetFreeBodyPose(plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz, sc.start_rpy))
+        sim.Initialize()
+        if vis is not None:
+            vis.StartRecording()
+        t_wall = time.perf_counter()
+        step = max(1.0, sc.duration / 20)
+        t = 0.0
+        try:
+            while t < sc.duration - 1e-9:
+                t = min(sc.duration, t + step)
+                sim.AdvanceTo(t)
+                if progress:
+                    progress(t, sc.duration)
+        except KeyboardInterrupt:
+            status = "interrupted"
+        except RuntimeError as e:
+            raise SimulationError(f"simulation failed at t = {ctx.get_time():.2f} s: {e}") from e
+        wall = time.perf_counter() - t_wall
+        summary = summarize(sc, rec, ctx.get_time(), wall, status, seed)
+        if log:
+            log.write_json("/summary", summary, ctx.get_time())
+    finally:
+        if log:
+            log.finish()
+    if out is not None:
+        if vis is not None:
+            vis.StopRecording()
+            vis.PublishRecording()
+            (out / "replay.html").write_text(meshcat.StaticHtml())
+        write_summary(out, summary)
+    return summary
+
+
+def summarize(sc: StationKeepScenario, rec: RunRecorder, t_end: float, wall: float, status: str, seed: int) -> dict:
+    t = np.array(rec.t)
+    keep = t >= sc.settle_time
+    pe, ye = np.array(rec.pos_err), np.array(rec.yaw_err)
+    rms = lambda a: float(np.sqrt(np.mean(a**2))) if a.size else None  # noqa: E731
+    return {
+        "scenario": "station-keep",
+        "status": status,
+        "seed": seed,
+        "sim_time_s": t_end,
+        "wall_time_s": wall,
+        "real_time_factor": t_end / wall if wall > 0 else None,
+        "position_error_m_rms": rms(pe[keep]),
+        "position_error_m_max": float(pe[keep].max()) if keep.any() else None,
+        "yaw_error_deg_rms": None if not keep.any() else float(np.degrees(rms(ye[keep]))),
+        "max_roll_pitch_deg": float(np.degrees(max(rec.rp))) if rec.rp else None,
+        "current_mps": sc.current.velocity_W,
+        "with_arm": sc.with_arm,
+        "goals": {"position_error_m_rms": 0.05, "yaw_error_deg_rms": 2.0},
+    }

@@ -1,0 +1,165 @@
+"""Run logs: MCAP files with Foxglove protobuf schemas (and JSON for plain records).
+
+``McapLog`` writes a run's messages; it is finished on any exit (exception, Ctrl-C,
+SIGTERM), so a run that is interrupted still leaves a valid file with its summary.
+``summarize`` reads a log back for ``uvms log summary``.
+
+Topics used by the simulations: ``/tf`` (foxglove.FrameTransforms), ``/vehicle/pose``
+(foxglove.PoseInFrame, world frame), ``/thrusters`` (JSON: commanded and produced thrust,
+N), ``/current`` (JSON, m/s), ``/scenario`` and ``/summary`` (JSON records).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from mcap.reader import make_reader
+from mcap.writer import CompressionType
+from mcap.writer import Writer as McapWriter
+from mcap_protobuf.decoder import DecoderFactory
+from mcap_protobuf.schema import register_schema
+
+from uvms.errors import OutputError, UserError
+
+
+def ns(t: float) -> int:
+    """Seconds of simulated time to integer nanoseconds."""
+    return int(round(t * 1e9))
+
+
+def _set_pose(msg_pose, X) -> None:
+    p = X.translation()
+    q = X.rotation().ToQuaternion()
+    msg_pose.position.x, msg_pose.position.y, msg_pose.position.z = (float(v) for v in p)
+    msg_pose.orientation.w, msg_pose.orientation.x = q.w(), q.x()
+    msg_pose.orientation.y, msg_pose.orientation.z = q.y(), q.z()
+
+
+class McapLog:
+    """An MCAP log being written. Use as a context manager, or call ``finish``."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        try:
+            self._file = open(self.path, "wb")  # noqa: SIM115 (closed in finish)
+        except OSError as e:
+            raise OutputError(f"cannot write log {self.path}: {e.strerror}") from e
+        # Small chunks: an interrupted run loses at most one chunk of messages.
+        self._w = McapWriter(self._file, chunk_size=256 * 1024, compression=CompressionType.ZSTD)
+        self._w.start(profile="", library="uvms")
+        self._channels: dict[str, int] = {}
+        self._finished = False
+
+    def _channel(self, topic: str, message=None) -> int:
+        if topic not in self._channels:
+            if message is None:
+                schema = self._w.register_schema(name=topic.strip("/"), encoding="jsonschema", data=b"{}")
+                enc = "json"
+            else:
+                schema = register_schema(self._w, type(message))
+                enc = "protobuf"
+            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding=enc, schema_id=schema)
+        return self._channels[topic]
+
+    def write_proto(self, topic: str, message, t: float) -> None:
+        cid = self._channel(topic, message)
+        self._w.add_message(cid, log_time=ns(t), data=message.SerializeToString(), publish_time=ns(t))
+
+    def write_json(self, topic: str, record: dict, t: float) -> None:
+        cid = self._channel(topic)
+        data = json.dumps(record, default=_jsonable).encode()
+        self._w.add_message(cid, log_time=ns(t), data=data, publish_time=ns(t))
+
+    def write_frames(self, t: float, frames: dict[str, object], parent: str = "world") -> None:
+        """``frames``: child frame name -> X_parent_child (RigidTransform)."""
+        msg = FrameTransforms()
+        for child, X in frames.items():
+            tf = msg.transforms.add()
+            tf.timestamp.FromNanoseconds(ns(t))
+            tf.parent_frame_id, tf.child_frame_id = parent, child
+            p, q = X.translation(), X.rotation().ToQuaternion()
+            tf.translation.x, tf.translation.y, tf.translation.z = (float(v) for v in p)
+            tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = q.w(), q.x(), q.y(), q.z()
+        self.write_proto("/tf", msg, t)
+
+    def write_pose(self, topic: str, t: float, X, frame: str = "world") -> None:
+        msg = PoseInFrame()
+        msg.timestamp.FromNanoseconds(ns(t))
+        msg.frame_id = frame
+        _set_pose(msg.pose, X)
+        self.write_proto(topic, msg, t)
+
+    def finish(self) -> None:
+        if not self._finished:
+            self._finished = True
+            self._w.finish()
+            self._file.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.finish()
+        return False
+
+
+def _jsonable(x):
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+class _Terminated(KeyboardInterrupt):
+    pass
+
+
+def raise_on_sigterm() -> None:
+    """Turn SIGTERM into KeyboardInterrupt so that logs are finished on the way out."""
+
+    def handler(signum, frame):
+        raise _Terminated()
+
+    signal.signal(signal.SIGTERM, handler)
+
+
+def summarize(path: str | Path) -> dict:
+    """Topics, message counts, time span and the run's summary record of an MCAP log."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such log")
+    counts: Counter = Counter()
+    t0, t1 = None, None
+    summary, scenario = None, None
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for schema, channel, message in reader.iter_messages():
+                counts[channel.topic] += 1
+                t = message.log_time * 1e-9
+                t0 = t if t0 is None else min(t0, t)
+                t1 = t if t1 is None else max(t1, t)
+                if channel.topic == "/summary":
+                    summary = json.loads(message.data)
+                elif channel.topic == "/scenario":
+                    scenario = json.loads(message.data)
+    except Exception as e:  # mcap raises several kinds on a bad file
+        raise UserError(f"{path}: not a readable MCAP log ({e})") from e
+    return {
+        "path": str(path),
+        "topics": dict(sorted(counts.items())),
+        "messages": sum(counts.values()),
+        "start_s": t0,
+        "end_s": t1,
+        "duration_s": None if t0 is None else t1 - t0,
+        "scenario": scenario,
+        "summary": summary,
+    }
