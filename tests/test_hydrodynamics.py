@@ -1,0 +1,221 @@
+"""The hydrodynamic model against independent routes: Fossen's equations integrated by
+scipy, terminal rise speed, passive righting, energy, and the algebra of its pieces."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from tests.conftest import Rig
+from tests.fossen_reference import integrate
+from uvms.current import OceanCurrent
+from uvms.hull import Cylinder, derive
+from uvms.hydrodynamics import (
+    HydroBody,
+    HydroModel,
+    coriolis,
+    fold_added_mass,
+    rigid_body_matrix,
+    shift_spatial_matrix,
+)
+from uvms.plant import HydroRegistry, finish_hydrodynamics, make_plant
+
+
+def test_coriolis_does_no_work_on_random_twists():
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        A = rng.normal(size=(6, 6))
+        M = A @ A.T
+        nu = rng.normal(size=6)
+        C = coriolis(M, nu)
+        assert abs(nu @ C @ nu) < 1e-9 * (1 + np.abs(C).max())
+        assert np.allclose(C, -C.T)
+
+
+def test_shift_keeps_kinetic_energy():
+    rng = np.random.default_rng(2)
+    A = rng.normal(size=(6, 6))
+    M_A = A @ A.T
+    X_AB = RigidTransform(RollPitchYaw(rng.normal(size=3)), rng.normal(size=3))
+    M_B = shift_spatial_matrix(M_A, X_AB)
+    # The same rigid motion seen at Bo in B and at Ao in A.
+    nu_B = rng.normal(size=6)
+    R_AB, p_AB = X_AB.rotation().matrix(), X_AB.translation()
+    w_A = R_AB @ nu_B[3:]
+    v_Ao_A = R_AB @ nu_B[:3] + np.cross(w_A, -p_AB)
+    nu_A = np.concatenate([v_Ao_A, w_A])
+    assert nu_B @ M_B @ nu_B == pytest.approx(nu_A @ M_A @ nu_A, rel=1e-10)
+
+
+def test_fold_splits_added_mass_exactly_and_reduces_loop_gain():
+    params = derive([Cylinder(0.1, 1.4, (0, 0, 0), (1, 0, 0), 30.0)])
+    fold = fold_added_mass(params)
+    assert np.allclose(fold.M_fold + fold.M_rem, params.added_mass)
+    M_RB = rigid_body_matrix(params.mass, params.center_of_gravity, params.inertia)
+    naive = max(abs(np.linalg.eigvals(np.linalg.solve(M_RB, params.added_mass))))
+    assert naive > 1.0  # the trap: feeding all of M_A back would diverge
+    assert fold.loop_gain < 0.5
+
+
+def test_wrench_in_still_water_at_rest_is_buoyancy_only():
+    params = derive([Cylinder(0.1, 1.0, (0.0, 0, 0.02), (1, 0, 0), 30.0)])
+    model = HydroModel([HydroBody("c", params)], rho=1025.0)
+    R = np.eye(3)[None]
+    tau = model.wrenches(R, np.zeros((1, 6)), np.zeros((1, 6)), np.zeros(3), np.zeros(3))[0]
+    fold = model.bodies[0].fold
+    expected_f = (1025.0 * 9.81 * params.volume + fold.mass * 9.81) * np.array([0, 0, 1.0])
+    assert np.allclose(tau[:3], expected_f)
+    assert np.allclose(tau[3:], np.cross(params.center_of_buoyancy, [0, 0, 1025.0 * 9.81 * params.volume])
+                       + np.cross(params.center_of_gravity, [0, 0, fold.mass * 9.81]))
+
+
+FOSSEN_DT = 0.0025
+
+
+def test_vehicle_matches_independent_fossen_integration():
+    """Surge, heave and yaw thrust over 20 s: Drake + hydrodynamics vs scipy RK45."""
+    rig = Rig(with_arm=False, time_step=FOSSEN_DT)
+    plant, h = rig.plant, rig.h
+    specs = h.thruster_specs
+
+    def command(t):  # SurgePort, SurgeStarboard, HeaveBow, HeaveStern, Sway (N)
+        if t < 10.0:
+            return np.array([80.0, 40.0, -30.0, -30.0, 0.0])
+        return np.array([20.0, 60.0, 20.0, 20.0, 10.0])
+
+    # The reference sees the parts of the vehicle through the plant's default poses.
+    base = h.base_body
+    parts = []
+    for body, hb in h.registry.entries:
+        X_BP = plant.CalcRelativeTransform(plant.CreateDefaultContext(), base.body_frame(), body.body_frame())
+        parts.append((hb.params, X_BP.rotation().matrix(), X_BP.translation()))
+    thr = [(s.p_BT, s.d_B, s.gain, s.time_constant, s.max_speed) for s in specs]
+    sol = integrate(parts, thr, command, 20.0)
+
+    sim, ctx = rig.sim, rig.context
+    positions = []
+    for k in range(1, 2001):
+        t = 0.01 * k
+        rig.diagram.get_input_port(0).FixValue(ctx, command(t - 0.01))
+        sim.AdvanceTo(t)
+        positions.append(plant.EvalBodyPoseInWorld(rig.plant_context, base).translation())
+    p_drake = np.array(positions)
+    t = 0.01 * np.arange(1, 2001)
+    p_ref = sol.sol(t)[:3].T
+    travelled = np.sum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))
+    err = np.linalg.norm(p_drake - p_ref, axis=1).max()
+    assert travelled > 3.0  # the profile really moves the vehicle
+    assert err < 0.01 * travelled, f"max deviation {err:.4f} m over {travelled:.2f} m travelled"
+    R_ref = sol.sol(20.0)[3:12].reshape(3, 3)
+    R_drake = plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation().matrix()
+    yaw_ref = np.arctan2(R_ref[1, 0], R_ref[0, 0])
+    assert abs(yaw_ref) > 0.5  # it yawed
+    assert abs(np.arctan2(R_drake[1, 0], R_drake[0, 0]) - yaw_ref) < 0.01 * abs(yaw_ref) + 1e-3
+
+
+def _single_body_sim(parts, time_step=0.01):
+    params = derive(parts)
+    b = DiagramBuilder()
+    plant, _ = make_plant(b, time_step)
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    I = params.inertia / params.mass
+    G = UnitInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
+    body = plant.AddRigidBody("body", SpatialInertia(params.mass, params.center_of_gravity, G.ShiftFromCenterOfMass(-params.center_of_gravity)))
+    reg = HydroRegistry()
+    reg.register(plant, body, params)
+    plant.Finalize()
+    cur = b.AddSystem(OceanCurrent([0, 0, 0]))
+    finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
+    d = b.Build()
+    sim = Simulator(d)
+    return sim, plant, body, params
+
+
+def test_buoyant_body_rises_at_terminal_speed():
+    # A vertical foam cylinder: its axial added mass differs from its cross-flow one.
+    sim, plant, body, p = _single_body_sim([Cylinder(0.1, 0.6, (0, 0, 0), (0, 0, 1), 9.0, 0.8)])
+    ctx = sim.get_mutable_context()
+    pc = plant.GetMyContextFromRoot(ctx)
+    plant.SetFreeBodyPose(pc, body, RigidTransform([0, 0, -10.0]))
+    sim.AdvanceTo(30.0)
+    w = plant.EvalBodySpatialVelocityInWorld(pc, body).translational()[2]
+    net = (1025.0 * p.volume - p.mass) * 9.81
+    a, b_, c = p.quadratic_damping[2], p.linear_damping[2], -net
+    w_terminal = (-b_ + np.sqrt(b_**2 - 4 * a * c)) / (2 * a)
+    assert w_terminal > 0.1
+    assert w == pytest.approx(w_terminal, rel=0.01)
+
+
+def test_vehicle_rights_itself_from_10_degrees_of_roll():
+    rig = Rig(with_arm=False)
+    plant, base = rig.plant, rig.h.base_body
+    plant.SetFreeBodyPose(rig.plant_context, base, RigidTransform(RollPitchYaw(np.radians(10), 0, 0), [0, 0, -3]))
+    rolls = []
+    for k in range(1, 301):
+        rig.sim.AdvanceTo(0.1 * k)
+        rolls.append(RollPitchYaw(plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation()).roll_angle())
+    rolls = np.degrees(rolls)
+    assert np.min(rolls) < 5.0  # it rolled back towards upright
+    assert np.abs(rolls[-50:]).max() < 1.0  # and settled
+
+
+def _true_energy(rig):
+    """Mechanical energy with added mass and buoyancy, without the folded stand-ins (J)."""
+    plant, pc = rig.plant, rig.plant_context
+    E = plant.CalcKineticEnergy(pc) + plant.CalcPotentialEnergy(pc)
+    for body, hb in rig.h.registry.entries:
+        X = plant.EvalBodyPoseInWorld(pc, body)
+        V = plant.EvalBodySpatialVelocityInWorld(pc, body)
+        R_BW = X.rotation().matrix().T
+        nu = np.concatenate([R_BW @ V.translational(), R_BW @ V.rotational()])
+        E += 0.5 * nu @ (hb.params.added_mass - hb.fold.M_fold) @ nu
+        z_cg = (X @ hb.params.center_of_gravity)[2]
+        E -= hb.fold.mass * 9.81 * z_cg  # the folded stand-in's weight is cancelled
+        E += hb.potential_energy(X, 1025.0)
+    return E
+
+
+def test_energy_never_increases_with_every_input_off():
+    rig = Rig(with_arm=True, arm_gains=None)
+    plant, pc = rig.plant, rig.plant_context
+    plant.SetFreeBodyPose(pc, rig.h.base_body, RigidTransform(RollPitchYaw(0.1, -0.05, 0.3), [0, 0, -3]))
+    v = plant.GetVelocities(pc)
+    v[:6] = [0.1, -0.2, 0.05, 0.3, 0.2, 0.4]
+    v[6:10] = [0.5, -0.5, 0.5, 1.0]
+    plant.SetVelocities(pc, v)
+    energies = [_true_energy(rig)]
+    for k in range(1, 601):
+        rig.sim.AdvanceTo(0.01 * k)
+        energies.append(_true_energy(rig))
+    dE = np.diff(energies)
+    scale = energies[0] - min(energies)
+    assert scale > 1.0  # damping really took energy out
+    assert dE.max() <= 1e-3 * scale, f"energy rose by {dE.max():.3g} J in one step"
+
+
+def test_arm_swinging_at_full_speed_for_60_s_stays_finite():
+    rig = Rig(with_arm=True)
+    plant, pc = rig.plant, rig.plant_context
+    plant.SetFreeBodyPose(pc, rig.h.base_body, RigidTransform([0, 0, -3]))
+    lo = np.array([-0.43, -0.10, -1.22, -3.0, 0.0])
+    hi = np.array([1.54, 1.45, 0.645, 3.0, 0.6])
+    speed = 0.6  # rad/s, the model's joint velocity limit
+    for k in range(1, 601):
+        t = 0.1 * k
+        amp = (hi - lo) / 2
+        w = speed / amp
+        q = (lo + hi) / 2 + amp * np.sin(w * t)
+        qd = amp * w * np.cos(w * t)
+        rig.diagram.get_input_port(1).FixValue(rig.context, np.concatenate([q, qd]))
+        rig.sim.AdvanceTo(t)
+        x = plant.GetPositionsAndVelocities(pc)
+        assert np.all(np.isfinite(x)), f"NaN at t = {t:.1f} s"
+        assert np.abs(plant.GetVelocities(pc)[:6]).max() < 5.0, f"blow-up at t = {t:.1f} s"
+    assert np.abs(plant.GetPositions(pc)[4:7]).max() < 20.0
+
+
+def test_unused_multibody_plant_import():
+    assert MultibodyPlant is not None
