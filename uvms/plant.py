@@ -186,7 +186,7 @@ def add_scene_object(plant, name: str, X_WO: RigidTransform | None = None, regis
     if name in FIXED_SCENE_MODELS:
         plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WO)
     else:
-        plant.SetDefaultFreeBodyPose(body, X_WO)
+        plant.SetDefaultFloatingBaseBodyPose(body, X_WO)
         if registry is not None:
             registry.register_model(plant, instance, "scenes/hydrodynamics.yaml")
     return instance

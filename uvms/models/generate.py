@@ -29,7 +29,7 @@ RHO = SEA_WATER_DENSITY
 
 
 def _f(x) -> str:
-    return " ".join(f"{v:.6g}" for v in np.atleast_1d(x))
+    return " ".join(f"{v:.9g}" for v in np.atleast_1d(x))
 
 
 def _rpy_z_to(axis) -> np.ndarray:
@@ -322,8 +322,8 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         x, p = _link(name, parts, (0.9, 0.6, 0.1, 1))
         xml.append(x)
         params[name] = p
-    xml.append(_joint("pan", "revolute", "head", "pan", (0, 0, 1), _pose((-0.15, 0, GANTRY_HEAD_Z - 0.3)), -math.pi, math.pi, 20, 1.0))
-    xml.append(_joint("tilt", "revolute", "pan", "scanner", (0, 1, 0), _pose((0, 0, -0.12)), -1.6, 1.6, 20, 1.0))
+    xml.append(_joint("pan_joint", "revolute", "head", "pan", (0, 0, 1), _pose((-0.15, 0, GANTRY_HEAD_Z - 0.3)), -math.pi, math.pi, 20, 1.0))
+    xml.append(_joint("tilt_joint", "revolute", "pan", "scanner", (0, 1, 0), _pose((0, 0, -0.12)), -1.6, 1.6, 20, 1.0))
     xml.append(scanner_frame("scanner"))
     (folder / "gantry_arm.sdf").write_text(_sdf("gantry_arm", "\n  ".join(xml)))
     return params

@@ -1,0 +1,71 @@
+"""The uvms command: bad input exits 2 naming the file and field; a short run writes its
+three outputs; an interrupted run still leaves a valid log."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from uvms.cli import main
+from uvms.log import summarize
+
+UVMS = [sys.executable, "-m", "uvms.cli"]
+
+
+def test_unknown_key_wrong_type_missing_file_exit_2(tmp_path, capsys):
+    bad = tmp_path / "s.yaml"
+    bad.write_text("duration: 5\ncurrent: {speed: 1}\n")
+    assert main(["sim", "station-keep", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "s.yaml" in err and "current.speed" in err
+    bad.write_text("duration: fast\n")
+    assert main(["sim", "station-keep", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
+    assert "'duration'" in capsys.readouterr().err
+    assert main(["sim", "station-keep", "--scenario", str(tmp_path / "none.yaml"), "--out", str(tmp_path)]) == 2
+    assert "no such file" in capsys.readouterr().err
+
+
+def test_unwritable_output_fails_before_simulating(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    assert main(["sim", "station-keep", "--out", str(blocker / "sub")]) == 2
+    assert "cannot write" in capsys.readouterr().err
+    assert not (blocker.parent / "sub").exists()
+
+
+def test_short_station_keep_run_writes_outputs(tmp_path):
+    out = tmp_path / "run"
+    assert main(["sim", "station-keep", "--out", str(out), "--duration", "12", "--seed", "3"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "completed"
+    assert s["position_error_m_rms"] < 0.05
+    assert (out / "replay.html").stat().st_size > 100_000
+    log = summarize(out / "run.mcap")
+    assert log["topics"]["/vehicle/pose"] >= 100
+    assert log["summary"]["position_error_m_rms"] == s["position_error_m_rms"]
+
+
+def test_interrupted_run_leaves_a_valid_log(tmp_path):
+    out = tmp_path / "int"
+    env = dict(os.environ)
+    p = subprocess.Popen([*UVMS, "sim", "station-keep", "--out", str(out), "--duration", "600", "--no-replay"],
+                         stderr=subprocess.PIPE, env=env)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "run.mcap").exists():
+        time.sleep(0.2)
+    time.sleep(4.0)
+    p.send_signal(signal.SIGINT)
+    p.wait(timeout=60)
+    s = summarize(out / "run.mcap")
+    assert s["summary"]["status"] == "interrupted"
+    assert s["topics"]["/vehicle/pose"] > 10
+
+
+def test_help_mentions_units(capsys):
+    try:
+        main(["sim", "station-keep", "--help"])
+    except SystemExit:
+        pass
+    assert "m/s" in capsys.readouterr().out

@@ -1,0 +1,99 @@
+"""Every model and scene loads and steps for 1 s without warnings; the committed model
+files are exactly what the generator writes; the thruster layout is the public one."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+
+from tests.conftest import Rig
+from uvms.current import OceanCurrent
+from uvms.frames import p_flu_from_frd
+from uvms.models import generate
+from uvms.plant import HydroRegistry, add_scene_object, finish_hydrodynamics, make_plant, model_path, pose
+from uvms.thrusters import allocation_matrix
+
+
+def test_committed_models_match_the_generator(tmp_path, monkeypatch):
+    for sub in ("girona500", "eca5e", "gantry_arm", "scenes"):
+        (tmp_path / sub).mkdir()
+    monkeypatch.setattr(generate, "HERE", tmp_path)
+    generate.main()
+    for f in tmp_path.rglob("*"):
+        if f.is_file():
+            committed = model_path(str(f.relative_to(tmp_path))).read_text()
+            assert f.read_text() == committed, f"{f.name} differs: run python -m uvms.models.generate"
+
+
+@pytest.mark.parametrize("with_arm", [False, True])
+def test_uvms_steps_one_second_without_warnings(with_arm, capfd):
+    rig = Rig(with_arm=with_arm)
+    rig.plant.SetFreeBodyPose(rig.plant_context, rig.h.base_body, pose((0, 0, -3)))
+    rig.sim.AdvanceTo(1.0)
+    assert np.all(np.isfinite(rig.plant.GetPositionsAndVelocities(rig.plant_context)))
+    assert "warn" not in capfd.readouterr().err.lower()
+
+
+@pytest.mark.parametrize("scene", ["tank", "gantry_tank", "seabed", "amphora", "box", "cup", "sphere", "prism", "chessboard"])
+def test_scene_steps_one_second_without_warnings(scene, capfd):
+    b = DiagramBuilder()
+    plant, _ = make_plant(b, 0.01)
+    reg = HydroRegistry()
+    add_scene_object(plant, scene, pose((0, 0, -2)), registry=reg)
+    plant.Finalize()
+    cur = b.AddSystem(OceanCurrent([0.1, 0, 0]))
+    if reg.entries:
+        finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
+    sim = Simulator(b.Build())
+    sim.AdvanceTo(1.0)
+    assert "warn" not in capfd.readouterr().err.lower()
+
+
+def test_gantry_arm_steps_one_second_without_warnings(capfd):
+    b = DiagramBuilder()
+    plant, _ = make_plant(b, 0.01)
+    from pydrake.multibody.parsing import Parser
+
+    inst = Parser(plant).AddModels(str(model_path("gantry_arm/gantry_arm.sdf")))[0]
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("gantry_base", inst))
+    reg = HydroRegistry()
+    reg.register_model(plant, inst, "gantry_arm/hydrodynamics.yaml")
+    plant.Finalize()
+    assert plant.num_positions() == 10  # X, Y, 6 arm joints, pan, tilt
+    cur = b.AddSystem(OceanCurrent([0, 0, 0]))
+    finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
+    d = b.Build()
+    sim = Simulator(d)
+    plant.get_actuation_input_port().FixValue(plant.GetMyContextFromRoot(sim.get_mutable_context()), np.zeros(plant.num_actuators()))
+    sim.AdvanceTo(1.0)
+    assert "warn" not in capfd.readouterr().err.lower()
+
+
+def test_allocation_matrix_comes_from_the_model_frames():
+    rig = Rig()
+    specs = {s.name: s for s in rig.h.thruster_specs}
+    for name, (p_frd, d_frd) in generate.G500_THRUSTERS_FRD.items():
+        assert np.allclose(specs[name].p_BT, p_flu_from_frd(p_frd), atol=1e-6)
+        assert np.allclose(specs[name].d_B, p_flu_from_frd(d_frd), atol=1e-6)
+    B = allocation_matrix(rig.h.thruster_specs)
+    # Four controlled DoF: surge, sway, heave, yaw (plus pitch from the heave pair).
+    assert np.linalg.matrix_rank(B[[0, 1, 2, 5]]) == 4
+
+
+def test_arm_reach_and_masses_match_the_paper():
+    links, dims = generate.eca5e_geometry()
+    reach = dims["l1"] + dims["l2"] + np.linalg.norm(dims["l3"]) + dims["grip"]
+    assert reach == pytest.approx(1.0, abs=1e-9)
+    mass = sum(p.mass for parts in links.values() for p in parts)
+    volume = sum(p.volume for parts in links.values() for p in parts)
+    assert mass == pytest.approx(29.0)
+    assert mass - 1025.0 * volume == pytest.approx(12.0)
+
+
+def test_generator_runs_as_a_module():
+    out = subprocess.run([sys.executable, "-c", "import uvms.models.generate as g; print(g.ECA_SCALE)"],
+                         capture_output=True, text=True, check=True)
+    assert float(out.stdout) > 1.0
