@@ -9,7 +9,6 @@ This is the foundation's first closed loop; the task-priority QP and the MPC of 
 issue replace it. Not for: arm control.
 """
 
-
 import dataclasses
 
 import numpy as np
@@ -44,7 +43,13 @@ def wrap_angle(a: float) -> float:
 class StationKeepingCore:
     """The controller's arithmetic, callable without a diagram."""
 
-    def __init__(self, gains: StationKeepingGains, allocator: ThrusterAllocator, net_buoyancy_N: float, period: float):
+    def __init__(
+        self,
+        gains: StationKeepingGains,
+        allocator: ThrusterAllocator,
+        net_buoyancy_N: float,
+        period: float,
+    ):
         self.g = gains
         self.alloc = allocator
         self.net_buoyancy = float(net_buoyancy_N)
@@ -105,6 +110,8 @@ class StationKeepingController(LeafSystem):
         X_WB = RigidTransform(Quaternion(q), x[4:7])
         R_BW = X_WB.rotation().matrix().T
         nu = np.concatenate([R_BW @ x[10:13], R_BW @ x[7:10]])
-        thrust, integ, _ = self._core.step(X_WB, nu, self._X_WT, context.get_discrete_state(self._integ).value())
+        thrust, integ, _ = self._core.step(
+            X_WB, nu, self._X_WT, context.get_discrete_state(self._integ).value()
+        )
         state.get_mutable_vector(self._integ).SetFromVector(integ)
         state.get_mutable_vector(self._cmd).SetFromVector(thrust)

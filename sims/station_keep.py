@@ -6,7 +6,6 @@ allocation. Writes ``run.mcap``, ``replay.html`` and ``summary.json`` with
 ``position_error_m_rms`` and ``yaw_error_deg_rms`` after the first ``settle_time`` seconds.
 """
 
-
 import dataclasses
 import time
 from pathlib import Path
@@ -16,14 +15,26 @@ from pydrake.math import RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
-from control.station_keeping import StationKeepingController, StationKeepingCore, StationKeepingGains, wrap_angle
+from control.station_keeping import (
+    StationKeepingController,
+    StationKeepingCore,
+    StationKeepingGains,
+    wrap_angle,
+)
 from sims.outputs import prepare_output_dir, write_summary
 from uvms.config import load_yaml
 from uvms.current import OceanCurrent
 from uvms.errors import SimulationError
 from uvms.hydrodynamics import GRAVITY
 from uvms.log import McapLog, raise_on_sigterm
-from uvms.plant import add_scene_object, add_uvms, filter_vehicle_arm_collisions, finish_hydrodynamics, make_plant, pose
+from uvms.plant import (
+    add_scene_object,
+    add_uvms,
+    filter_vehicle_arm_collisions,
+    finish_hydrodynamics,
+    make_plant,
+    pose,
+)
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
@@ -90,7 +101,9 @@ class RunRecorder(LeafSystem):
         self._thrust = self.DeclareVectorInputPort("thrust", 5)
         self._command = self.DeclareVectorInputPort("thrust_command", 5)
         self._current = self.DeclareVectorInputPort("current", 6)
-        self._poses = self.DeclareAbstractInputPort("body_poses", plant.get_body_poses_output_port().Allocate())
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
         self.t, self.pos_err, self.yaw_err, self.rp = [], [], [], []
 
@@ -103,7 +116,9 @@ class RunRecorder(LeafSystem):
         rpy = RollPitchYaw(X_WB.rotation())
         self.t.append(t)
         self.pos_err.append(np.linalg.norm(X_WB.translation() - self._X_WT.translation()))
-        self.yaw_err.append(wrap_angle(rpy.yaw_angle() - RollPitchYaw(self._X_WT.rotation()).yaw_angle()))
+        self.yaw_err.append(
+            wrap_angle(rpy.yaw_angle() - RollPitchYaw(self._X_WT.rotation()).yaw_angle())
+        )
         self.rp.append(max(abs(rpy.roll_angle()), abs(rpy.pitch_angle())))
         if self._log is None:
             return
@@ -117,9 +132,15 @@ class RunRecorder(LeafSystem):
         self._log.write_frames(t, frames)
         self._log.write_pose("/vehicle/pose", t, X_WB)
         self._log.write_pose("/vehicle/target", t, self._X_WT)
-        self._log.write_json("/thrusters", {
-            "names": [s.name for s in self._h.thruster_specs],
-            "command_N": self._command.Eval(context), "thrust_N": self._thrust.Eval(context)}, t)
+        self._log.write_json(
+            "/thrusters",
+            {
+                "names": [s.name for s in self._h.thruster_specs],
+                "command_N": self._command.Eval(context),
+                "thrust_N": self._thrust.Eval(context),
+            },
+            t,
+        )
         c = self._current.Eval(context)
         self._log.write_json("/current", {"velocity_W_mps": c[:3]}, t)
 
@@ -132,15 +153,23 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     add_scene_object(plant, "tank", pose((0, 0, 0)))
     plant.Finalize()
     filter_vehicle_arm_collisions(plant, scene_graph, h)
-    current = builder.AddSystem(OceanCurrent(sc.current.velocity_W, sc.current.sigma, sc.current.mu, seed=seed))
+    current = builder.AddSystem(
+        OceanCurrent(sc.current.velocity_W, sc.current.sigma, sc.current.mu, seed=seed)
+    )
     finish_hydrodynamics(builder, h, h.registry, plant, sc.water_density, current)
     # Net buoyancy (N, up) of everything on the vehicle: the controller's feed-forward.
-    mass = sum(plant.get_body(b).default_mass() for inst in [h.vehicle] + ([h.arm] if h.arm else [])
-               for b in plant.GetBodyIndices(inst) if not plant.get_body(b).name().endswith("_added_mass"))
+    mass = sum(
+        plant.get_body(b).default_mass()
+        for inst in [h.vehicle] + ([h.arm] if h.arm else [])
+        for b in plant.GetBodyIndices(inst)
+        if not plant.get_body(b).name().endswith("_added_mass")
+    )
     volume = sum(hb.params.volume for _, hb in h.registry.entries)
     net_buoyancy = (sc.water_density * volume - mass) * GRAVITY
     X_WT = pose(sc.target_xyz, (0, 0, sc.target_yaw))
-    core = StationKeepingCore(sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period)
+    core = StationKeepingCore(
+        sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period
+    )
     ctrl = builder.AddSystem(StationKeepingController(core, X_WT, len(h.thruster_specs)))
     ctrl.set_name("station_keeping")
     vehicle_state = plant.get_state_output_port(h.vehicle)
@@ -156,15 +185,23 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     if meshcat is not None:
         from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
-        vis = MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, MeshcatVisualizerParams(publish_period=0.1))
+        vis = MeshcatVisualizer.AddToBuilder(
+            builder, scene_graph, meshcat, MeshcatVisualizerParams(publish_period=0.1)
+        )
     if h.arm is not None:
-        arm_desired = builder.AddSystem(__import__("pydrake.systems.primitives", fromlist=["ConstantVectorSource"]).ConstantVectorSource(np.zeros(2 * plant.num_actuated_dofs(h.arm))))
+        arm_desired = builder.AddSystem(
+            __import__(
+                "pydrake.systems.primitives", fromlist=["ConstantVectorSource"]
+            ).ConstantVectorSource(np.zeros(2 * plant.num_actuated_dofs(h.arm)))
+        )
         builder.Connect(arm_desired.get_output_port(), plant.get_desired_state_input_port(h.arm))
     diagram = builder.Build()
     return diagram, plant, h, rec, vis
 
 
-def run(sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = True, progress=None) -> dict:
+def run(
+    sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = True, progress=None
+) -> dict:
     """Run the scenario; with ``out``, write run.mcap, replay.html and summary.json there."""
     if out is not None:
         out = prepare_output_dir(out)
@@ -179,11 +216,15 @@ def run(sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = Tru
     wall = 0.0
     try:
         if log:
-            log.write_json("/scenario", {"name": "station-keep", "seed": seed, **dataclasses.asdict(sc)}, 0.0)
+            log.write_json(
+                "/scenario", {"name": "station-keep", "seed": seed, **dataclasses.asdict(sc)}, 0.0
+            )
         diagram, plant, h, rec, vis = build(sc, seed, log, meshcat)
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
-        plant.SetFreeBodyPose(plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz, sc.start_rpy))
+        plant.SetFreeBodyPose(
+            plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz, sc.start_rpy)
+        )
         sim.Initialize()
         if vis is not None:
             vis.StartRecording()
@@ -216,7 +257,9 @@ def run(sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = Tru
     return summary
 
 
-def summarize(sc: StationKeepScenario, rec: RunRecorder, t_end: float, wall: float, status: str, seed: int) -> dict:
+def summarize(
+    sc: StationKeepScenario, rec: RunRecorder, t_end: float, wall: float, status: str, seed: int
+) -> dict:
     t = np.array(rec.t)
     keep = t >= sc.settle_time
     pe, ye = np.array(rec.pos_err), np.array(rec.yaw_err)

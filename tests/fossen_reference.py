@@ -68,14 +68,16 @@ def integrate(parts, thrusters, command, t_end, rho=1025.0, g=9.81, x0=None):
         n_cmd = np.clip(np.sign(fc) * np.sqrt(np.abs(fc) / k), -n_max, n_max)
         tau = B @ (k * n * np.abs(n))
         tau -= (C_of(MRB, nu) + C_of(M, nu)) @ nu
-        for (p, R_BP, p_BP), H in zip(parts, Hs, strict=True):
+        for (p, R_BP, _p_BP), H in zip(parts, Hs, strict=True):
             nu_p = H @ nu
             tau -= H.T @ ((p.linear_damping + p.quadratic_damping * np.abs(nu_p)) * nu_p)
             up_P = R_BP.T @ R.T @ np.array([0, 0, 1.0])
             w = np.concatenate([(rho * p.volume - p.mass) * g * up_P * 0, np.zeros(3)])
             fb = rho * g * p.volume * up_P
             fg = -p.mass * g * up_P
-            w = np.concatenate([fb + fg, np.cross(p.center_of_buoyancy, fb) + np.cross(p.center_of_gravity, fg)])
+            w = np.concatenate(
+                [fb + fg, np.cross(p.center_of_buoyancy, fb) + np.cross(p.center_of_gravity, fg)]
+            )
             tau += H.T @ w
         nu_dot = Minv @ tau
         p_dot = R @ nu[:3]

@@ -1,6 +1,7 @@
 """The uvms command: bad input exits 2 naming the file and field; a short run writes its
 three outputs; an interrupted run still leaves a valid log."""
 
+import contextlib
 import json
 import os
 import signal
@@ -23,7 +24,19 @@ def test_unknown_key_wrong_type_missing_file_exit_2(tmp_path, capsys):
     bad.write_text("duration: fast\n")
     assert main(["sim", "station-keep", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "'duration'" in capsys.readouterr().err
-    assert main(["sim", "station-keep", "--scenario", str(tmp_path / "none.yaml"), "--out", str(tmp_path)]) == 2
+    assert (
+        main(
+            [
+                "sim",
+                "station-keep",
+                "--scenario",
+                str(tmp_path / "none.yaml"),
+                "--out",
+                str(tmp_path),
+            ]
+        )
+        == 2
+    )
     assert "no such file" in capsys.readouterr().err
 
 
@@ -50,8 +63,11 @@ def test_short_station_keep_run_writes_outputs(tmp_path):
 def test_interrupted_run_leaves_a_valid_log(tmp_path):
     out = tmp_path / "int"
     env = dict(os.environ)
-    p = subprocess.Popen([*UVMS, "sim", "station-keep", "--out", str(out), "--duration", "600", "--no-replay"],
-                         stderr=subprocess.PIPE, env=env)
+    p = subprocess.Popen(
+        [*UVMS, "sim", "station-keep", "--out", str(out), "--duration", "600", "--no-replay"],
+        stderr=subprocess.PIPE,
+        env=env,
+    )
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "run.mcap").exists():
         time.sleep(0.2)
@@ -64,8 +80,6 @@ def test_interrupted_run_leaves_a_valid_log(tmp_path):
 
 
 def test_help_mentions_units(capsys):
-    try:
+    with contextlib.suppress(SystemExit):
         main(["sim", "station-keep", "--help"])
-    except SystemExit:
-        pass
     assert "m/s" in capsys.readouterr().out

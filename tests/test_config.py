@@ -8,16 +8,21 @@ from uvms.errors import ConfigError
 
 
 def test_loads_nested_fields():
-    sc = loads_yaml("duration: 5\ncurrent: {velocity_W: [0.1, 0, 0]}\n", StationKeepScenario, "x.yaml")
+    sc = loads_yaml(
+        "duration: 5\ncurrent: {velocity_W: [0.1, 0, 0]}\n", StationKeepScenario, "x.yaml"
+    )
     assert sc.duration == 5.0 and sc.current.velocity_W == [0.1, 0.0, 0.0]
 
 
-@pytest.mark.parametrize("text, field", [
-    ("durration: 5", "durration"),
-    ("gains: {position: fast}", "gains.position"),
-    ("with_arm: 3", "with_arm"),
-    ("start_xyz: [0, a, 0]", "start_xyz[1]"),
-])
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("durration: 5", "durration"),
+        ("gains: {position: fast}", "gains.position"),
+        ("with_arm: 3", "with_arm"),
+        ("start_xyz: [0, a, 0]", "start_xyz[1]"),
+    ],
+)
 def test_bad_fields_are_named(text, field):
     with pytest.raises(ConfigError, match="x.yaml") as e:
         loads_yaml(text, StationKeepScenario, "x.yaml")

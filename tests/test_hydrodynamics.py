@@ -66,8 +66,11 @@ def test_wrench_in_still_water_at_rest_is_buoyancy_only():
     fold = model.bodies[0].fold
     expected_f = (1025.0 * 9.81 * params.volume + fold.mass * 9.81) * np.array([0, 0, 1.0])
     assert np.allclose(tau[:3], expected_f)
-    assert np.allclose(tau[3:], np.cross(params.center_of_buoyancy, [0, 0, 1025.0 * 9.81 * params.volume])
-                       + np.cross(params.center_of_gravity, [0, 0, fold.mass * 9.81]))
+    assert np.allclose(
+        tau[3:],
+        np.cross(params.center_of_buoyancy, [0, 0, 1025.0 * 9.81 * params.volume])
+        + np.cross(params.center_of_gravity, [0, 0, fold.mass * 9.81]),
+    )
 
 
 FOSSEN_DT = 0.005
@@ -94,7 +97,9 @@ def test_vehicle_matches_independent_fossen_integration():
     base = h.base_body
     parts = []
     for body, hb in h.registry.entries:
-        X_BP = plant.CalcRelativeTransform(plant.CreateDefaultContext(), base.body_frame(), body.body_frame())
+        X_BP = plant.CalcRelativeTransform(
+            plant.CreateDefaultContext(), base.body_frame(), body.body_frame()
+        )
         parts.append((hb.params, X_BP.rotation().matrix(), X_BP.translation()))
     thr = [(s.p_BT, s.d_B, s.gain, s.time_constant, s.max_speed) for s in specs]
     sol = integrate(parts, thr, command, 20.0)
@@ -128,7 +133,14 @@ def _single_body_sim(parts, time_step=0.01):
 
     I = params.inertia / params.mass
     G = UnitInertia(I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2])
-    body = plant.AddRigidBody("body", SpatialInertia(params.mass, params.center_of_gravity, G.ShiftFromCenterOfMass(-params.center_of_gravity)))
+    body = plant.AddRigidBody(
+        "body",
+        SpatialInertia(
+            params.mass,
+            params.center_of_gravity,
+            G.ShiftFromCenterOfMass(-params.center_of_gravity),
+        ),
+    )
     reg = HydroRegistry()
     reg.register(plant, body, params)
     plant.Finalize()
@@ -157,11 +169,15 @@ def test_buoyant_body_rises_at_terminal_speed():
 def test_vehicle_rights_itself_from_10_degrees_of_roll():
     rig = Rig(with_arm=False)
     plant, base = rig.plant, rig.h.base_body
-    plant.SetFreeBodyPose(rig.plant_context, base, RigidTransform(RollPitchYaw(np.radians(10), 0, 0), [0, 0, -3]))
+    plant.SetFreeBodyPose(
+        rig.plant_context, base, RigidTransform(RollPitchYaw(np.radians(10), 0, 0), [0, 0, -3])
+    )
     rolls = []
     for k in range(1, 301):
         rig.sim.AdvanceTo(0.1 * k)
-        rolls.append(RollPitchYaw(plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation()).roll_angle())
+        rolls.append(
+            RollPitchYaw(plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation()).roll_angle()
+        )
     rolls = np.degrees(rolls)
     assert np.min(rolls) < 5.0  # it rolled back towards upright
     assert np.abs(rolls[-50:]).max() < 1.0  # and settled
@@ -186,7 +202,9 @@ def _true_energy(rig):
 def test_energy_never_increases_with_every_input_off():
     rig = Rig(with_arm=True, arm_gains=None)
     plant, pc = rig.plant, rig.plant_context
-    plant.SetFreeBodyPose(pc, rig.h.base_body, RigidTransform(RollPitchYaw(0.1, -0.05, 0.3), [0, 0, -3]))
+    plant.SetFreeBodyPose(
+        pc, rig.h.base_body, RigidTransform(RollPitchYaw(0.1, -0.05, 0.3), [0, 0, -3])
+    )
     v = plant.GetVelocities(pc)
     v[:6] = [0.1, -0.2, 0.05, 0.3, 0.2, 0.4]
     v[6:10] = [0.5, -0.5, 0.5, 1.0]

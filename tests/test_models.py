@@ -13,7 +13,14 @@ from tests.conftest import Rig
 from uvms.current import OceanCurrent
 from uvms.frames import p_flu_from_frd
 from uvms.models import generate
-from uvms.plant import HydroRegistry, add_scene_object, finish_hydrodynamics, make_plant, model_path, pose
+from uvms.plant import (
+    HydroRegistry,
+    add_scene_object,
+    finish_hydrodynamics,
+    make_plant,
+    model_path,
+    pose,
+)
 from uvms.thrusters import allocation_matrix
 
 
@@ -25,7 +32,9 @@ def test_committed_models_match_the_generator(tmp_path, monkeypatch):
     for f in tmp_path.rglob("*"):
         if f.is_file():
             committed = model_path(str(f.relative_to(tmp_path))).read_text()
-            assert f.read_text() == committed, f"{f.name} differs: run python -m uvms.models.generate"
+            assert f.read_text() == committed, (
+                f"{f.name} differs: run python -m uvms.models.generate"
+            )
 
 
 @pytest.mark.parametrize("with_arm", [False, True])
@@ -37,7 +46,10 @@ def test_uvms_steps_one_second_without_warnings(with_arm, capfd):
     assert "warn" not in capfd.readouterr().err.lower()
 
 
-@pytest.mark.parametrize("scene", ["tank", "gantry_tank", "seabed", "amphora", "box", "cup", "sphere", "prism", "chessboard"])
+@pytest.mark.parametrize(
+    "scene",
+    ["tank", "gantry_tank", "seabed", "amphora", "box", "cup", "sphere", "prism", "chessboard"],
+)
 def test_scene_steps_one_second_without_warnings(scene, capfd):
     b = DiagramBuilder()
     plant, _ = make_plant(b, 0.01)
@@ -67,7 +79,9 @@ def test_gantry_arm_steps_one_second_without_warnings(capfd):
     finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
     d = b.Build()
     sim = Simulator(d)
-    plant.get_actuation_input_port().FixValue(plant.GetMyContextFromRoot(sim.get_mutable_context()), np.zeros(plant.num_actuators()))
+    plant.get_actuation_input_port().FixValue(
+        plant.GetMyContextFromRoot(sim.get_mutable_context()), np.zeros(plant.num_actuators())
+    )
     sim.AdvanceTo(1.0)
     assert "warn" not in capfd.readouterr().err.lower()
 
@@ -94,6 +108,10 @@ def test_arm_reach_and_masses_match_the_paper():
 
 
 def test_generator_runs_as_a_module():
-    out = subprocess.run([sys.executable, "-c", "import uvms.models.generate as g; print(g.ECA_SCALE)"],
-                         capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", "import uvms.models.generate as g; print(g.ECA_SCALE)"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert float(out.stdout) > 1.0

@@ -191,7 +191,9 @@ def derive(parts, rho: float = SEA_WATER_DENSITY, n_strips: int = 24) -> BodyPar
                 J = _point_jacobian(c + s * a)
                 M_A += w * m_prime * J.T @ P @ J
                 PJ = P @ J
-                D_q += w * 0.5 * rho * CROSS_FLOW_DRAG * 2 * p.radius * np.linalg.norm(PJ, axis=0) ** 3
+                D_q += (
+                    w * 0.5 * rho * CROSS_FLOW_DRAG * 2 * p.radius * np.linalg.norm(PJ, axis=0) ** 3
+                )
             Jc = _point_jacobian(c)
             X_a = lamb_k1(p.length, 2 * p.radius) * rho * p.volume
             aJ = a @ Jc

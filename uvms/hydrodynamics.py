@@ -212,7 +212,9 @@ class HydroModel:
         v_c_B = R_BW @ np.asarray(v_c_W, float)
         zeros = np.zeros_like(v_c_B)
         nu_c = np.concatenate([v_c_B, zeros], axis=1)
-        nu_c_dot = np.concatenate([-np.cross(w, v_c_B) + R_BW @ np.asarray(a_c_W, float), zeros], axis=1)
+        nu_c_dot = np.concatenate(
+            [-np.cross(w, v_c_B) + R_BW @ np.asarray(a_c_W, float), zeros], axis=1
+        )
         nu_r = nu - nu_c
         tau = -np.einsum("nij,nj->ni", self.M_rem, nu_dot - nu_c_dot)
         tau += np.einsum("nij,nj->ni", self.M_fold, nu_c_dot)
@@ -284,7 +286,9 @@ class HydrodynamicForces(LeafSystem):
         X = self._poses.Eval(context)
         V = self._velocities.Eval(context)
         poses = [X[i] for i in self._indices]
-        nu = np.array([twist_in_body(X_WB, V[i]) for X_WB, i in zip(poses, self._indices, strict=True)])
+        nu = np.array(
+            [twist_in_body(X_WB, V[i]) for X_WB, i in zip(poses, self._indices, strict=True)]
+        )
         return poses, nu
 
     def _update(self, context, discrete_state):

@@ -17,7 +17,6 @@ from collections import Counter
 from pathlib import Path
 
 import numpy as np
-from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from mcap.reader import make_reader
@@ -60,17 +59,23 @@ class McapLog:
     def _channel(self, topic: str, message=None) -> int:
         if topic not in self._channels:
             if message is None:
-                schema = self._w.register_schema(name=topic.strip("/"), encoding="jsonschema", data=b"{}")
+                schema = self._w.register_schema(
+                    name=topic.strip("/"), encoding="jsonschema", data=b"{}"
+                )
                 enc = "json"
             else:
                 schema = register_schema(self._w, type(message))
                 enc = "protobuf"
-            self._channels[topic] = self._w.register_channel(topic=topic, message_encoding=enc, schema_id=schema)
+            self._channels[topic] = self._w.register_channel(
+                topic=topic, message_encoding=enc, schema_id=schema
+            )
         return self._channels[topic]
 
     def write_proto(self, topic: str, message, t: float) -> None:
         cid = self._channel(topic, message)
-        self._w.add_message(cid, log_time=ns(t), data=message.SerializeToString(), publish_time=ns(t))
+        self._w.add_message(
+            cid, log_time=ns(t), data=message.SerializeToString(), publish_time=ns(t)
+        )
 
     def write_json(self, topic: str, record: dict, t: float) -> None:
         cid = self._channel(topic)
@@ -142,7 +147,7 @@ def summarize(path: str | Path) -> dict:
     try:
         with open(path, "rb") as f:
             reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for schema, channel, message in reader.iter_messages():
+            for _schema, channel, message in reader.iter_messages():
                 counts[channel.topic] += 1
                 t = message.log_time * 1e-9
                 t0 = t if t0 is None else min(t0, t)

@@ -61,7 +61,9 @@ def load_hydro_parameters(relative: str) -> tuple[dict[str, BodyParameters], flo
 
 def _weld_pose(plant, parent, child) -> RigidTransform | None:
     """X_PC if ``child`` is welded directly to ``parent``, else None (before Finalize)."""
-    for index in plant.GetJointIndices(child.model_instance()) + plant.GetJointIndices(parent.model_instance()):
+    for index in plant.GetJointIndices(child.model_instance()) + plant.GetJointIndices(
+        parent.model_instance()
+    ):
         joint = plant.get_joint(index)
         if (
             joint.type_name() == "weld"
@@ -133,7 +135,9 @@ def make_plant(builder, time_step: float):
     return plant, scene_graph
 
 
-def add_uvms(builder, plant, scene_graph, with_arm: bool = True, arm_gains=(400.0, 80.0)) -> UvmsHandles:
+def add_uvms(
+    builder, plant, scene_graph, with_arm: bool = True, arm_gains=(400.0, 80.0)
+) -> UvmsHandles:
     """Add the Girona 500 (floating) and, if ``with_arm``, the ECA ARM 5E with the trim foam
     that goes with it. Arm joints get PD-controlled actuators (``arm_gains``: N m/rad,
     N m s/rad), commanded through the plant's desired-state input of the arm instance."""
@@ -152,7 +156,9 @@ def add_uvms(builder, plant, scene_graph, with_arm: bool = True, arm_gains=(400.
         h.registry.register_model(plant, arm, "eca5e/hydrodynamics.yaml")
         # The SDF parser made an actuator for every joint with an effort limit.
         for index in plant.GetJointActuatorIndices(arm):
-            plant.get_joint_actuator(index).set_controller_gains(PdControllerGains(p=arm_gains[0], d=arm_gains[1]))
+            plant.get_joint_actuator(index).set_controller_gains(
+                PdControllerGains(p=arm_gains[0], d=arm_gains[1])
+            )
         h.arm = arm
     return h
 
@@ -176,7 +182,9 @@ def filter_vehicle_arm_collisions(plant, scene_graph, h: UvmsHandles) -> None:
 FIXED_SCENE_MODELS = ("tank", "gantry_tank", "seabed")
 
 
-def add_scene_object(plant, name: str, X_WO: RigidTransform | None = None, registry: HydroRegistry | None = None):
+def add_scene_object(
+    plant, name: str, X_WO: RigidTransform | None = None, registry: HydroRegistry | None = None
+):
     """Add scenes/<name>.sdf at X_WO (identity if None): tanks and the seabed are welded to
     the world; other objects are free bodies with X_WO as their default pose and, with a
     ``registry``, hydrodynamics."""
@@ -192,13 +200,21 @@ def add_scene_object(plant, name: str, X_WO: RigidTransform | None = None, regis
     return instance
 
 
-def finish_hydrodynamics(builder, h: UvmsHandles | None, registry: HydroRegistry, plant, rho: float,
-                         current: OceanCurrent) -> HydrodynamicForces:
+def finish_hydrodynamics(
+    builder,
+    h: UvmsHandles | None,
+    registry: HydroRegistry,
+    plant,
+    rho: float,
+    current: OceanCurrent,
+) -> HydrodynamicForces:
     """After Finalize: add the hydrodynamics (and a vehicle's thrusters) and connect them
     with ``current`` to the plant's applied-spatial-force input."""
     dt = plant.time_step()
     hydro = builder.AddSystem(
-        HydrodynamicForces([b for b, _ in registry.entries], [hb for _, hb in registry.entries], rho, dt)
+        HydrodynamicForces(
+            [b for b, _ in registry.entries], [hb for _, hb in registry.entries], rho, dt
+        )
     )
     hydro.set_name("hydrodynamics")
     builder.Connect(plant.get_body_poses_output_port(), hydro.get_input_port(0))

@@ -126,12 +126,17 @@ class Thrusters(LeafSystem):
         )
         self._speed = self.DeclareDiscreteState(n)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
-        self.DeclareVectorOutputPort("thrust", n, self._calc_thrust, {self.discrete_state_ticket(self._speed)})
+        self.DeclareVectorOutputPort(
+            "thrust", n, self._calc_thrust, {self.discrete_state_ticket(self._speed)}
+        )
         self.DeclareAbstractOutputPort(
             "spatial_forces",
             lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
             self._calc_forces,
-            {self.discrete_state_ticket(self._speed), self.input_port_ticket(self._body_pose_port.get_index())},
+            {
+                self.discrete_state_ticket(self._speed),
+                self.input_port_ticket(self._body_pose_port.get_index()),
+            },
         )
 
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:

@@ -70,7 +70,9 @@ def _geometry(name, parts, color, collide=True) -> str:
             f"<material><diffuse>{_f(color)}</diffuse></material></visual>"
         )
         if collide:
-            out.append(f'<collision name="{name}_c{i}">{pose}<geometry>{geom}</geometry></collision>')
+            out.append(
+                f'<collision name="{name}_c{i}">{pose}<geometry>{geom}</geometry></collision>'
+            )
     return "\n      ".join(out)
 
 
@@ -84,7 +86,9 @@ def _inertial(params: BodyParameters) -> str:
     )
 
 
-def _link(name, parts, color, pose="", extra="", collide=True, params=None) -> tuple[str, BodyParameters]:
+def _link(
+    name, parts, color, pose="", extra="", collide=True, params=None
+) -> tuple[str, BodyParameters]:
     params = params or derive(parts, rho=RHO)
     xml = (
         f'<link name="{name}">{pose}\n      {_inertial(params)}\n      '
@@ -93,7 +97,9 @@ def _link(name, parts, color, pose="", extra="", collide=True, params=None) -> t
     return xml, params
 
 
-def _joint(name, kind, parent, child, axis, pose="", lower=None, upper=None, effort=100.0, velocity=1.0):
+def _joint(
+    name, kind, parent, child, axis, pose="", lower=None, upper=None, effort=100.0, velocity=1.0
+):
     limit = ""
     if lower is not None:
         limit = f"<lower>{lower:.6g}</lower><upper>{upper:.6g}</upper>"
@@ -143,16 +149,26 @@ def girona500_parts() -> list:
     """The hulls, frame struts and thruster housings; the vehicle with its scanner is
     trimmed to 1 % positive buoyancy by the lower hull's ballast."""
     upper = [
-        Cylinder(G500_UPPER_R, G500_HULL_LENGTH, (0.0, s * G500_UPPER_Y, G500_UPPER_Z), (1, 0, 0), 20.0, 0.3)
+        Cylinder(
+            G500_UPPER_R,
+            G500_HULL_LENGTH,
+            (0.0, s * G500_UPPER_Y, G500_UPPER_Z),
+            (1, 0, 0),
+            20.0,
+            0.3,
+        )
         for s in (1, -1)
     ]
     struts = [
         Cylinder(0.03, 0.62, (x, s * 0.2, 0.0), (0, 0, 1), 6.0, 1.0)
-        for x in (0.45, -0.45) for s in (1, -1)
+        for x in (0.45, -0.45)
+        for s in (1, -1)
     ]
     thrusters = []
     for p_frd, d_frd in G500_THRUSTERS_FRD.values():
-        thrusters.append(Cylinder(0.05, 0.2, tuple(p_flu_from_frd(p_frd)), tuple(np.abs(d_frd)), 3.0, 1.0))
+        thrusters.append(
+            Cylinder(0.05, 0.2, tuple(p_flu_from_frd(p_frd)), tuple(np.abs(d_frd)), 3.0, 1.0)
+        )
     others = upper + struts + thrusters
     v_lower = math.pi * G500_LOWER_R**2 * G500_LOWER_LENGTH
     volume = sum(p.volume for p in others) + v_lower
@@ -160,7 +176,9 @@ def girona500_parts() -> list:
     scanner = scanner_parts()
     volume += sum(p.volume for p in scanner)
     m_lower = RHO * volume / (1 + G500_NET_BUOYANCY) - sum(p.mass for p in others + scanner)
-    lower = Cylinder(G500_LOWER_R, G500_LOWER_LENGTH, (0.0, 0.0, G500_LOWER_Z), (1, 0, 0), m_lower, 0.3)
+    lower = Cylinder(
+        G500_LOWER_R, G500_LOWER_LENGTH, (0.0, 0.0, G500_LOWER_Z), (1, 0, 0), m_lower, 0.3
+    )
     return [lower, *upper, *struts, *thrusters]
 
 
@@ -172,7 +190,9 @@ def girona500_thruster_frames() -> str:
         # Frame x axis along d: yaw/pitch of x onto d.
         yaw = math.atan2(d[1], d[0])
         pitch = -math.asin(max(-1.0, min(1.0, d[2])))
-        frames.append(f'<frame name="thruster_{name}" attached_to="base_link">{_pose(p, (0, pitch, yaw))}</frame>')
+        frames.append(
+            f'<frame name="thruster_{name}" attached_to="base_link">{_pose(p, (0, pitch, yaw))}</frame>'
+        )
     return "\n  ".join(frames)
 
 
@@ -199,7 +219,12 @@ MICRO = {"l1": 0.1065, "l2": 0.23332, "l3": (0.103, 0.0, 0.201), "grip": 0.12}
 MICRO_REACH = MICRO["l1"] + MICRO["l2"] + math.hypot(MICRO["l3"][0], MICRO["l3"][2]) + MICRO["grip"]
 ECA_SCALE = 1.0 / MICRO_REACH
 ECA_MASS_AIR, ECA_MASS_WET = 29.0, 12.0
-ECA_LIMITS = {"j1": (-0.43, 1.54), "j2": (-0.10, 1.45), "j3": (-1.22, 0.645), "j4": (-math.pi, math.pi)}
+ECA_LIMITS = {
+    "j1": (-0.43, 1.54),
+    "j2": (-0.10, 1.45),
+    "j3": (-1.22, 0.645),
+    "j4": (-math.pi, math.pi),
+}
 ECA_VELOCITY = 0.6  # rad/s, assumed (no public figure; a typical electric-arm joint speed)
 ECA_EFFORT = {"j1": 150.0, "j2": 150.0, "j3": 100.0, "j4": 30.0, "jaw": 20.0}  # N m
 
@@ -215,14 +240,20 @@ def eca5e_geometry():
         "link1": [(0.07, l1, (l1 / 2, 0, 0), (1, 0, 0))],
         "link2": [(0.06, l2, (l2 / 2, 0, 0), (1, 0, 0))],
         "link3": [(0.055, l3_len, tuple(l3 / 2), tuple(l3 / l3_len))],
-        "link4": [(0.05, grip * 0.5, (0, 0, grip * 0.25), (0, 0, 1)), (0.015, grip * 0.5, (-0.03, 0, grip * 0.75), (0, 0, 1))],
+        "link4": [
+            (0.05, grip * 0.5, (0, 0, grip * 0.25), (0, 0, 1)),
+            (0.015, grip * 0.5, (-0.03, 0, grip * 0.75), (0, 0, 1)),
+        ],
         "jaw_link": [(0.015, grip * 0.5, (0, 0, grip * 0.25), (0, 0, 1))],
     }
     raw_volume = sum(math.pi * r**2 * L for parts in shapes.values() for r, L, _, _ in parts)
     k = math.sqrt((ECA_MASS_AIR - ECA_MASS_WET) / RHO / raw_volume)
     density = ECA_MASS_AIR / (raw_volume * k**2)
     links = {
-        name: [Cylinder(r * k, L, c, a, density * math.pi * (r * k) ** 2 * L, 0.8) for r, L, c, a in parts]
+        name: [
+            Cylinder(r * k, L, c, a, density * math.pi * (r * k) ** 2 * L, 0.8)
+            for r, L, c, a in parts
+        ]
         for name, parts in shapes.items()
     }
     return links, {"l1": l1, "l2": l2, "l3": l3, "grip": grip}
@@ -245,15 +276,70 @@ def write_eca5e(folder: Path) -> dict[str, BodyParameters]:
         params[name] = p
     l3 = dims["l3"]
     xml += [
-        _joint("j1", "revolute", "base_link", "link1", (0, 0, 1), _pose((0, 0, 0.12)), *ECA_LIMITS["j1"], ECA_EFFORT["j1"], ECA_VELOCITY),
-        _joint("j2", "revolute", "link1", "link2", (0, 1, 0), _pose((dims["l1"], 0, 0)), *ECA_LIMITS["j2"], ECA_EFFORT["j2"], ECA_VELOCITY),
-        _joint("j3", "revolute", "link2", "link3", (0, 1, 0), _pose((dims["l2"], 0, 0)), *ECA_LIMITS["j3"], ECA_EFFORT["j3"], ECA_VELOCITY),
-        _joint("j4", "revolute", "link3", "link4", (0, 0, 1), _pose(l3), *ECA_LIMITS["j4"], ECA_EFFORT["j4"], ECA_VELOCITY),
-        _joint("jaw", "revolute", "link4", "jaw_link", (0, 1, 0), _pose((0.03, 0, dims["grip"] * 0.5)), 0.0, 0.6, ECA_EFFORT["jaw"], ECA_VELOCITY),
+        _joint(
+            "j1",
+            "revolute",
+            "base_link",
+            "link1",
+            (0, 0, 1),
+            _pose((0, 0, 0.12)),
+            *ECA_LIMITS["j1"],
+            ECA_EFFORT["j1"],
+            ECA_VELOCITY,
+        ),
+        _joint(
+            "j2",
+            "revolute",
+            "link1",
+            "link2",
+            (0, 1, 0),
+            _pose((dims["l1"], 0, 0)),
+            *ECA_LIMITS["j2"],
+            ECA_EFFORT["j2"],
+            ECA_VELOCITY,
+        ),
+        _joint(
+            "j3",
+            "revolute",
+            "link2",
+            "link3",
+            (0, 1, 0),
+            _pose((dims["l2"], 0, 0)),
+            *ECA_LIMITS["j3"],
+            ECA_EFFORT["j3"],
+            ECA_VELOCITY,
+        ),
+        _joint(
+            "j4",
+            "revolute",
+            "link3",
+            "link4",
+            (0, 0, 1),
+            _pose(l3),
+            *ECA_LIMITS["j4"],
+            ECA_EFFORT["j4"],
+            ECA_VELOCITY,
+        ),
+        _joint(
+            "jaw",
+            "revolute",
+            "link4",
+            "jaw_link",
+            (0, 1, 0),
+            _pose((0.03, 0, dims["grip"] * 0.5)),
+            0.0,
+            0.6,
+            ECA_EFFORT["jaw"],
+            ECA_VELOCITY,
+        ),
     ]
     # link4's frames: the end-effector (grasp point between the jaws) and the marker.
-    xml.append(f'<frame name="end_effector" attached_to="link4">{_pose((0, 0, dims["grip"]))}</frame>')
-    xml.append(f'<frame name="marker" attached_to="link4">{_pose((0.06, 0, dims["grip"] * 0.2), (0, math.pi / 2, 0))}</frame>')
+    xml.append(
+        f'<frame name="end_effector" attached_to="link4">{_pose((0, 0, dims["grip"]))}</frame>'
+    )
+    xml.append(
+        f'<frame name="marker" attached_to="link4">{_pose((0.06, 0, dims["grip"] * 0.2), (0, math.pi / 2, 0))}</frame>'
+    )
     (folder / "eca5e.sdf").write_text(_sdf("eca5e", "\n  ".join(xml)))
     return params
 
@@ -271,8 +357,16 @@ ADROIT_LINKS = [  # name, joint axis (in parent), joint offset from parent (m), 
     ("forearm", (0, 1, 0), (0, 0, -0.40), [(0.04, 0.35, (0, 0, -0.175), (0, 0, 1))]),
     ("wrist1", (0, 0, 1), (0, 0, -0.35), [(0.035, 0.06, (0, 0, -0.03), (0, 0, 1))]),
     ("wrist2", (0, 1, 0), (0, 0, -0.06), [(0.035, 0.06, (0, 0, -0.03), (0, 0, 1))]),
-    ("hand", (0, 0, 1), (0, 0, -0.06), [(0.045, 0.05, (0, 0, -0.025), (0, 0, 1))]
-     + [(0.012, 0.09, (0.03 * math.cos(a), 0.03 * math.sin(a), -0.095), (0, 0, 1)) for a in (0, 2.09, 4.19)]),
+    (
+        "hand",
+        (0, 0, 1),
+        (0, 0, -0.06),
+        [(0.045, 0.05, (0, 0, -0.025), (0, 0, 1))]
+        + [
+            (0.012, 0.09, (0.03 * math.cos(a), 0.03 * math.sin(a), -0.095), (0, 0, 1))
+            for a in (0, 2.09, 4.19)
+        ],
+    ),
 ]
 ADROIT_LIMIT, ADROIT_VELOCITY, ADROIT_EFFORT = 2.9, 1.0, 60.0
 
@@ -288,11 +382,34 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         f"<inertial><mass>{m}</mass><inertia><ixx>{s}</ixx><iyy>{s}</iyy><izz>{s}</izz>"
         "<ixy>0</ixy><ixz>0</ixz><iyz>0</iyz></inertia></inertial>"
     )
-    xml.append(f'<link name="gantry_base">{inert(100, 50)}{box("rail", (GANTRY_X + 0.4, 0.1, 0.1), (GANTRY_X / 2, 0, 0.5), steel)}</link>')
-    xml.append(f'<link name="x_carriage">{inert(40, 10)}{box("bridge", (0.15, GANTRY_Y + 0.4, 0.12), (0, GANTRY_Y / 2, 0.5), steel)}</link>')
-    xml.append(f'<link name="head">{inert(20, 2)}{box("column", (0.12, 0.12, 0.8), (0, 0, 0.1), steel)}</link>')
-    xml.append(_joint("gantry_x", "prismatic", "gantry_base", "x_carriage", (1, 0, 0), "", 0.0, GANTRY_X, 2000, 0.5))
-    xml.append(_joint("gantry_y", "prismatic", "x_carriage", "head", (0, 1, 0), "", 0.0, GANTRY_Y, 2000, 0.5))
+    xml.append(
+        f'<link name="gantry_base">{inert(100, 50)}{box("rail", (GANTRY_X + 0.4, 0.1, 0.1), (GANTRY_X / 2, 0, 0.5), steel)}</link>'
+    )
+    xml.append(
+        f'<link name="x_carriage">{inert(40, 10)}{box("bridge", (0.15, GANTRY_Y + 0.4, 0.12), (0, GANTRY_Y / 2, 0.5), steel)}</link>'
+    )
+    xml.append(
+        f'<link name="head">{inert(20, 2)}{box("column", (0.12, 0.12, 0.8), (0, 0, 0.1), steel)}</link>'
+    )
+    xml.append(
+        _joint(
+            "gantry_x",
+            "prismatic",
+            "gantry_base",
+            "x_carriage",
+            (1, 0, 0),
+            "",
+            0.0,
+            GANTRY_X,
+            2000,
+            0.5,
+        )
+    )
+    xml.append(
+        _joint(
+            "gantry_y", "prismatic", "x_carriage", "head", (0, 1, 0), "", 0.0, GANTRY_Y, 2000, 0.5
+        )
+    )
     # Adroit-like arm hanging from the head, masses so that the arm totals 10 kg in air.
     raw = sum(math.pi * r**2 * L for _, _, _, shapes in ADROIT_LINKS for r, L, _, _ in shapes)
     density = ADROIT_MASS / raw
@@ -311,10 +428,25 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         xml.append(x)
         params[name] = p
         pose = _pose((0.15, 0, offset_z)) if i == 0 else _pose(offset)
-        xml.append(_joint(f"arm_j{i + 1}", "revolute", parent, name, axis, pose, -ADROIT_LIMIT, ADROIT_LIMIT, ADROIT_EFFORT, ADROIT_VELOCITY))
+        xml.append(
+            _joint(
+                f"arm_j{i + 1}",
+                "revolute",
+                parent,
+                name,
+                axis,
+                pose,
+                -ADROIT_LIMIT,
+                ADROIT_LIMIT,
+                ADROIT_EFFORT,
+                ADROIT_VELOCITY,
+            )
+        )
         parent = name
     xml.append(f'<frame name="end_effector" attached_to="hand">{_pose((0, 0, -0.14))}</frame>')
-    xml.append(f'<frame name="marker" attached_to="hand">{_pose((0.05, 0, -0.03), (0, math.pi / 2, 0))}</frame>')
+    xml.append(
+        f'<frame name="marker" attached_to="hand">{_pose((0.05, 0, -0.03), (0, math.pi / 2, 0))}</frame>'
+    )
     # Pan-tilt with the scanner, on the head beside the arm.
     pan = [Cylinder(0.04, 0.08, (0, 0, -0.04), (0, 0, 1), 1.0, 0.8)]
     scanner = scanner_parts()
@@ -322,8 +454,34 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         x, p = _link(name, parts, (0.9, 0.6, 0.1, 1))
         xml.append(x)
         params[name] = p
-    xml.append(_joint("pan_joint", "revolute", "head", "pan", (0, 0, 1), _pose((-0.15, 0, GANTRY_HEAD_Z - 0.3)), -math.pi, math.pi, 20, 1.0))
-    xml.append(_joint("tilt_joint", "revolute", "pan", "scanner", (0, 1, 0), _pose((0, 0, -0.12)), -1.6, 1.6, 20, 1.0))
+    xml.append(
+        _joint(
+            "pan_joint",
+            "revolute",
+            "head",
+            "pan",
+            (0, 0, 1),
+            _pose((-0.15, 0, GANTRY_HEAD_Z - 0.3)),
+            -math.pi,
+            math.pi,
+            20,
+            1.0,
+        )
+    )
+    xml.append(
+        _joint(
+            "tilt_joint",
+            "revolute",
+            "pan",
+            "scanner",
+            (0, 1, 0),
+            _pose((0, 0, -0.12)),
+            -1.6,
+            1.6,
+            20,
+            1.0,
+        )
+    )
     xml.append(scanner_frame("scanner"))
     (folder / "gantry_arm.sdf").write_text(_sdf("gantry_arm", "\n  ".join(xml)))
     return params
@@ -393,8 +551,15 @@ def lathe_obj(profile, n=48, name="solid") -> str:
 
 
 AMPHORA_PROFILE = [  # (radius, height) in m: a Dressel-like amphora 0.6 m tall
-    (0.03, 0.0), (0.06, 0.05), (0.13, 0.16), (0.15, 0.26), (0.14, 0.36), (0.10, 0.44),
-    (0.05, 0.50), (0.045, 0.56), (0.055, 0.6),
+    (0.03, 0.0),
+    (0.06, 0.05),
+    (0.13, 0.16),
+    (0.15, 0.26),
+    (0.14, 0.36),
+    (0.10, 0.44),
+    (0.05, 0.50),
+    (0.045, 0.56),
+    (0.055, 0.6),
 ]
 CUP_PROFILE = [(0.05, 0.0), (0.055, 0.02), (0.07, 0.15), (0.075, 0.16)]
 
@@ -424,7 +589,10 @@ def seabed_obj(size=(14.0, 6.0), cells=(56, 24), amplitude=0.04, seed=7) -> str:
         kx, ky, ph = rng.uniform(0.3, 1.5), rng.uniform(0.3, 1.5), rng.uniform(0, 2 * math.pi)
         Z += amplitude / 3 * np.sin(kx * X + ky * Y + ph)
     lines = ["# seabed, generated by uvms/models/generate.py", "o seabed"]
-    lines += [f"v {x:.4f} {y:.4f} {z:.4f}" for x, y, z in zip(X.ravel(), Y.ravel(), Z.ravel(), strict=True)]
+    lines += [
+        f"v {x:.4f} {y:.4f} {z:.4f}"
+        for x, y, z in zip(X.ravel(), Y.ravel(), Z.ravel(), strict=True)
+    ]
     for i in range(nx):
         for j in range(ny):
             a = i * (ny + 1) + j
@@ -437,12 +605,20 @@ def _tank_sdf(name, size) -> str:
     L, W, H = size
     t = 0.2
     walls = [("floor", (L, W, t), (0, 0, -H - t / 2))]
-    walls += [("wall_n", (t, W, H), (L / 2 + t / 2, 0, -H / 2)), ("wall_s", (t, W, H), (-L / 2 - t / 2, 0, -H / 2))]
-    walls += [("wall_w", (L, t, H), (0, W / 2 + t / 2, -H / 2)), ("wall_e", (L, t, H), (0, -W / 2 - t / 2, -H / 2))]
+    walls += [
+        ("wall_n", (t, W, H), (L / 2 + t / 2, 0, -H / 2)),
+        ("wall_s", (t, W, H), (-L / 2 - t / 2, 0, -H / 2)),
+    ]
+    walls += [
+        ("wall_w", (L, t, H), (0, W / 2 + t / 2, -H / 2)),
+        ("wall_e", (L, t, H), (0, -W / 2 - t / 2, -H / 2)),
+    ]
     geo = []
     for n, s, p in walls:
         g = f"<geometry><box><size>{_f(s)}</size></box></geometry>"
-        geo.append(f'<visual name="{n}">{_pose(p)}{g}<material><diffuse>0.55 0.7 0.8 0.35</diffuse></material></visual>')
+        geo.append(
+            f'<visual name="{n}">{_pose(p)}{g}<material><diffuse>0.55 0.7 0.8 0.35</diffuse></material></visual>'
+        )
         geo.append(f'<collision name="{n}">{_pose(p)}{g}</collision>')
     sep = "\n    "
     return _sdf(name, f'<link name="tank">{sep}{sep.join(geo)}\n  </link>')
@@ -465,26 +641,41 @@ def write_scenes(folder: Path) -> dict[str, BodyParameters]:
     (folder / "tank.sdf").write_text(_tank_sdf("tank", CIRS_TANK))
     (folder / "gantry_tank.sdf").write_text(_tank_sdf("gantry_tank", GANTRY_TANK))
     (folder / "seabed.obj").write_text(seabed_obj())
-    (folder / "seabed.sdf").write_text(_mesh_model("seabed", "seabed.obj", None, (0.6, 0.55, 0.4, 1), fixed=True))
-    (folder / "amphora.obj").write_text(lathe_obj(AMPHORA_PROFILE, name="amphora") + _handle_obj(len(AMPHORA_PROFILE) * 48 + 2))
+    (folder / "seabed.sdf").write_text(
+        _mesh_model("seabed", "seabed.obj", None, (0.6, 0.55, 0.4, 1), fixed=True)
+    )
+    (folder / "amphora.obj").write_text(
+        lathe_obj(AMPHORA_PROFILE, name="amphora") + _handle_obj(len(AMPHORA_PROFILE) * 48 + 2)
+    )
     # Terracotta amphora, 2000 kg/m^3 ceramic walls about 12 mm thick: about 11 kg, 5.5 L of clay.
-    amphora = [Cylinder(0.14, 0.3, (0, 0, 0.22), (0, 0, 1), 8.0, 0.8), Cylinder(0.05, 0.22, (0, 0, 0.48), (0, 0, 1), 3.0, 0.8)]
+    amphora = [
+        Cylinder(0.14, 0.3, (0, 0, 0.22), (0, 0, 1), 8.0, 0.8),
+        Cylinder(0.05, 0.22, (0, 0, 0.48), (0, 0, 1), 3.0, 0.8),
+    ]
     params["amphora"] = derive(amphora, rho=RHO)
     # Grasp frame on the handle: z points into the handle (approach direction), sec. 5.3.
     grasp = f'<frame name="grasp" attached_to="amphora">{_pose((0.13, 0, 0.47), (0, -math.pi / 2, 0))}</frame>'
-    (folder / "amphora.sdf").write_text(_mesh_model("amphora", "amphora.obj", params["amphora"], (0.75, 0.4, 0.25, 1), frames=grasp))
+    (folder / "amphora.sdf").write_text(
+        _mesh_model("amphora", "amphora.obj", params["amphora"], (0.75, 0.4, 0.25, 1), frames=grasp)
+    )
     (folder / "cup.obj").write_text(lathe_obj(CUP_PROFILE, name="cup"))
     params["cup"] = derive([Cylinder(0.07, 0.16, (0, 0, 0.08), (0, 0, 1), 0.6, 0.8)], rho=RHO)
-    (folder / "cup.sdf").write_text(_mesh_model("cup", "cup.obj", params["cup"], (0.9, 0.9, 0.95, 1)))
+    (folder / "cup.sdf").write_text(
+        _mesh_model("cup", "cup.obj", params["cup"], (0.9, 0.9, 0.95, 1))
+    )
     (folder / "prism.obj").write_text(prism_obj())
     params["prism"] = derive([Cylinder(0.08, 0.2, (0, 0, 0.08), (0, 1, 0), 4.0, 0.8)], rho=RHO)
-    (folder / "prism.sdf").write_text(_mesh_model("prism", "prism.obj", params["prism"], (0.8, 0.8, 0.8, 1)))
+    (folder / "prism.sdf").write_text(
+        _mesh_model("prism", "prism.obj", params["prism"], (0.8, 0.8, 0.8, 1))
+    )
     for name, size, mass, color in (("box", (0.5, 0.4, 0.4), 30.0, (0.3, 0.5, 0.3, 1)),):
         g = f"<geometry><box><size>{_f(size)}</size></box></geometry>"
         p = derive([Sphere(0.2, (0, 0, 0), mass)], rho=RHO)
         params[name] = p
-        body = (f'<link name="{name}">{_inertial(p)}<visual name="v">{g}<material><diffuse>{_f(color)}</diffuse>'
-                f'</material></visual><collision name="c">{g}</collision></link>')
+        body = (
+            f'<link name="{name}">{_inertial(p)}<visual name="v">{g}<material><diffuse>{_f(color)}</diffuse>'
+            f'</material></visual><collision name="c">{g}</collision></link>'
+        )
         (folder / f"{name}.sdf").write_text(_sdf(name, body))
     sph = [Sphere(0.15, (0, 0, 0), 16.0)]
     params["sphere"] = derive(sph, rho=RHO)
@@ -494,9 +685,11 @@ def write_scenes(folder: Path) -> dict[str, BodyParameters]:
     g = "<geometry><box><size>0.44 0.32 0.01</size></box></geometry>"
     plate = derive([Cylinder(0.17, 0.01, (0, 0, 0), (0, 0, 1), 3.0, 1.0)], rho=RHO)
     params["chessboard"] = plate
-    body = (f'<link name="chessboard">{_inertial(plate)}<visual name="v">{g}<material><diffuse>1 1 1 1</diffuse>'
-            f'</material></visual><collision name="c">{g}</collision></link>'
-            '<frame name="pattern" attached_to="chessboard"><pose>-0.2 -0.14 0.005 0 0 0</pose></frame>')
+    body = (
+        f'<link name="chessboard">{_inertial(plate)}<visual name="v">{g}<material><diffuse>1 1 1 1</diffuse>'
+        f'</material></visual><collision name="c">{g}</collision></link>'
+        '<frame name="pattern" attached_to="chessboard"><pose>-0.2 -0.14 0.005 0 0 0</pose></frame>'
+    )
     (folder / "chessboard.sdf").write_text(_sdf("chessboard", body))
     return params
 
@@ -523,20 +716,31 @@ def _handle_obj(offset: int) -> str:
 
 def main() -> None:
     g500 = write_girona500(HERE / "girona500")
-    _write_yaml(HERE / "girona500" / "hydrodynamics.yaml",
-                "Girona 500 hydrodynamic and mass parameters, body frame FLU at base_link, Fossen\n"
-                "ordering [u v w p q r]; generated by uvms/models/generate.py from the hull geometry.",
-                g500)
+    _write_yaml(
+        HERE / "girona500" / "hydrodynamics.yaml",
+        "Girona 500 hydrodynamic and mass parameters, body frame FLU at base_link, Fossen\n"
+        "ordering [u v w p q r]; generated by uvms/models/generate.py from the hull geometry.",
+        g500,
+    )
     eca = write_eca5e(HERE / "eca5e")
-    _write_yaml(HERE / "eca5e" / "hydrodynamics.yaml",
-                "ECA ARM 5E links: hydrodynamic and mass parameters per link frame; generated.", eca)
+    _write_yaml(
+        HERE / "eca5e" / "hydrodynamics.yaml",
+        "ECA ARM 5E links: hydrodynamic and mass parameters per link frame; generated.",
+        eca,
+    )
     gantry = write_gantry_arm(HERE / "gantry_arm")
-    _write_yaml(HERE / "gantry_arm" / "hydrodynamics.yaml",
-                "Gantry arm links in water: hydrodynamic parameters per link frame; generated.\n"
-                "The gantry carriages run above the water and get none.", gantry)
+    _write_yaml(
+        HERE / "gantry_arm" / "hydrodynamics.yaml",
+        "Gantry arm links in water: hydrodynamic parameters per link frame; generated.\n"
+        "The gantry carriages run above the water and get none.",
+        gantry,
+    )
     scenes = write_scenes(HERE / "scenes")
-    _write_yaml(HERE / "scenes" / "hydrodynamics.yaml",
-                "Free objects of the scenes: hydrodynamic parameters per body; generated.", scenes)
+    _write_yaml(
+        HERE / "scenes" / "hydrodynamics.yaml",
+        "Free objects of the scenes: hydrodynamic parameters per body; generated.",
+        scenes,
+    )
 
 
 if __name__ == "__main__":
