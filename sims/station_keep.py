@@ -14,6 +14,7 @@ import numpy as np
 from pydrake.math import RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
+from pydrake.systems.primitives import ConstantVectorSource
 
 from control.station_keeping import (
     StationKeepingController,
@@ -190,9 +191,7 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
         )
     if h.arm is not None:
         arm_desired = builder.AddSystem(
-            __import__(
-                "pydrake.systems.primitives", fromlist=["ConstantVectorSource"]
-            ).ConstantVectorSource(np.zeros(2 * plant.num_actuated_dofs(h.arm)))
+            ConstantVectorSource(np.zeros(2 * plant.num_actuated_dofs(h.arm)))
         )
         builder.Connect(arm_desired.get_output_port(), plant.get_desired_state_input_port(h.arm))
     diagram = builder.Build()

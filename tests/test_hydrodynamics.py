@@ -205,10 +205,9 @@ def test_energy_never_increases_with_every_input_off():
     plant.SetFreeBodyPose(
         pc, rig.h.base_body, RigidTransform(RollPitchYaw(0.1, -0.05, 0.3), [0, 0, -3])
     )
-    v = plant.GetVelocities(pc)
-    v[:6] = [0.1, -0.2, 0.05, 0.3, 0.2, 0.4]
-    v[6:10] = [0.5, -0.5, 0.5, 1.0]
-    plant.SetVelocities(pc, v)
+    vehicle, arm = rig.h.vehicle, rig.h.arm
+    plant.SetVelocities(pc, vehicle, np.array([0.3, 0.2, 0.4, 0.1, -0.2, 0.05]))  # w, v
+    plant.SetVelocities(pc, arm, np.array([0.5, -0.5, 0.5, 1.0, 0.0]))
     energies = [_true_energy(rig)]
     for k in range(1, 601):
         rig.sim.AdvanceTo(0.01 * k)
@@ -226,6 +225,7 @@ def test_arm_swinging_at_full_speed_for_60_s_stays_finite():
     lo = np.array([-0.43, -0.10, -1.22, -3.0, 0.0])
     hi = np.array([1.54, 1.45, 0.645, 3.0, 0.6])
     speed = 0.6  # rad/s, the model's joint velocity limit
+    tracked = []
     for k in range(1, 601):
         t = 0.1 * k
         amp = (hi - lo) / 2
@@ -236,5 +236,8 @@ def test_arm_swinging_at_full_speed_for_60_s_stays_finite():
         rig.sim.AdvanceTo(t)
         x = plant.GetPositionsAndVelocities(pc)
         assert np.all(np.isfinite(x)), f"NaN at t = {t:.1f} s"
-        assert np.abs(plant.GetVelocities(pc)[:6]).max() < 5.0, f"blow-up at t = {t:.1f} s"
-    assert np.abs(plant.GetPositions(pc)[4:7]).max() < 20.0
+        assert np.abs(plant.GetVelocities(pc, rig.h.vehicle)).max() < 5.0, f"blow-up at t = {t:.1f} s"
+        tracked.append(np.abs(plant.GetPositions(pc, rig.h.arm) - q).max())
+    # The arm really swung: its PD actuators followed the sweep (not left limp).
+    assert np.median(tracked) < 0.2, f"median joint tracking error {np.median(tracked):.2f} rad"
+    assert np.abs(plant.GetPositions(pc, rig.h.vehicle)[4:7]).max() < 20.0

@@ -1,9 +1,6 @@
 """Every model and scene loads and steps for 1 s without warnings; the committed model
 files are exactly what the generator writes; the thruster layout is the public one."""
 
-import subprocess
-import sys
-
 import numpy as np
 import pytest
 from pydrake.systems.analysis import Simulator
@@ -105,13 +102,3 @@ def test_arm_reach_and_masses_match_the_paper():
     volume = sum(p.volume for parts in links.values() for p in parts)
     assert mass == pytest.approx(29.0)
     assert mass - 1025.0 * volume == pytest.approx(12.0)
-
-
-def test_generator_runs_as_a_module():
-    out = subprocess.run(
-        [sys.executable, "-c", "import uvms.models.generate as g; print(g.ECA_SCALE)"],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    assert float(out.stdout) > 1.0

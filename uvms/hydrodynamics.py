@@ -45,7 +45,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce, SpatialVelocity
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from uvms.errors import SimulationError
 from uvms.frames import skew
@@ -309,8 +309,3 @@ class HydrodynamicForces(LeafSystem):
         for F, fw, tw in zip(self._forces, f_W, t_W, strict=True):
             F.F_Bq_W = SpatialForce(tau=tw, f=fw)
         output.set_value(self._forces)
-
-
-def zero_current() -> BasicVector:
-    """A still-water value for the ``current`` input (6 zeros)."""
-    return BasicVector(np.zeros(6))

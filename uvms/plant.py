@@ -24,7 +24,7 @@ from pydrake.multibody.plant import (
     ExternallyAppliedSpatialForceMultiplexer,
     MultibodyPlant,
 )
-from pydrake.multibody.tree import PdControllerGains
+from pydrake.multibody.tree import JointActuatorIndex, PdControllerGains
 
 from uvms.current import OceanCurrent
 from uvms.errors import ModelNotFoundError
@@ -140,7 +140,8 @@ def add_uvms(
 ) -> UvmsHandles:
     """Add the Girona 500 (floating) and, if ``with_arm``, the ECA ARM 5E with the trim foam
     that goes with it. Arm joints get PD-controlled actuators (``arm_gains``: N m/rad,
-    N m s/rad), commanded through the plant's desired-state input of the arm instance."""
+    N m s/rad), commanded through the plant's desired-state input of the arm instance;
+    ``arm_gains=None`` leaves them torque-driven through the actuation input."""
     parser = Parser(plant)
     vehicle = parser.AddModels(str(model_path("girona500/girona500.sdf")))[0]
     h = UvmsHandles(plant, scene_graph, vehicle, None)
@@ -155,27 +156,31 @@ def add_uvms(
         plant.WeldFrames(mount, plant.GetFrameByName("base_link", arm))
         h.registry.register_model(plant, arm, "eca5e/hydrodynamics.yaml")
         # The SDF parser made an actuator for every joint with an effort limit.
-        for index in plant.GetJointActuatorIndices(arm):
-            plant.get_joint_actuator(index).set_controller_gains(
-                PdControllerGains(p=arm_gains[0], d=arm_gains[1])
-            )
+        # (GetJointActuatorIndices(instance) is empty before Finalize: filter by instance.)
+        if arm_gains is not None:
+            for index in range(plant.num_actuators()):
+                actuator = plant.get_joint_actuator(JointActuatorIndex(index))
+                if actuator.joint().model_instance() == arm:
+                    actuator.set_controller_gains(PdControllerGains(p=arm_gains[0], d=arm_gains[1]))
         h.arm = arm
     return h
 
 
 def filter_vehicle_arm_collisions(plant, scene_graph, h: UvmsHandles) -> None:
-    """The arm's base and first link touch the vehicle's payload area by design: no contact
-    between them (call after Finalize)."""
+    """No contact within the UVMS: the arm's base touches the payload area by design, and
+    the crude cylinders of neighbouring arm links overlap at their joints, where contact
+    would lock the joints (the joint limits keep the real arm off itself). Call after
+    Finalize."""
     from pydrake.geometry import CollisionFilterDeclaration
 
     if h.arm is None:
         return
     vehicle = plant.CollectRegisteredGeometries(plant.GetBodiesWeldedTo(h.base_body))
-    arm_near = plant.CollectRegisteredGeometries(
-        [plant.GetBodyByName(n, h.arm) for n in ("base_link", "link1", "link2")]
+    arm = plant.CollectRegisteredGeometries(
+        [plant.get_body(b) for b in plant.GetBodyIndices(h.arm)]
     )
     scene_graph.collision_filter_manager().Apply(
-        CollisionFilterDeclaration().ExcludeBetween(vehicle, arm_near)
+        CollisionFilterDeclaration().ExcludeBetween(vehicle, arm).ExcludeWithin(arm)
     )
 
 
