@@ -58,7 +58,9 @@ def integrate(parts, thrusters, command, t_end, rho=1025.0, g=9.81, x0=None):
     k = np.array([t[2] for t in thrusters])
     tau_m = np.array([t[3] for t in thrusters])
     n_max = np.array([t[4] for t in thrusters])
-    B = np.column_stack([np.concatenate([d, np.cross(p, d)]) for p, d, *_ in thrusters])
+    B = np.zeros((6, len(thrusters)))
+    for i, (p, d, *_) in enumerate(thrusters):
+        B[:, i] = np.concatenate([d, np.cross(p, d)])
 
     def f(t, x):
         R = x[3:12].reshape(3, 3)
@@ -72,7 +74,6 @@ def integrate(parts, thrusters, command, t_end, rho=1025.0, g=9.81, x0=None):
             nu_p = H @ nu
             tau -= H.T @ ((p.linear_damping + p.quadratic_damping * np.abs(nu_p)) * nu_p)
             up_P = R_BP.T @ R.T @ np.array([0, 0, 1.0])
-            w = np.concatenate([(rho * p.volume - p.mass) * g * up_P * 0, np.zeros(3)])
             fb = rho * g * p.volume * up_P
             fg = -p.mass * g * up_P
             w = np.concatenate(

@@ -76,53 +76,61 @@ def test_wrench_in_still_water_at_rest_is_buoyancy_only():
 FOSSEN_DT = 0.005
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (issue 2): Drake run deviates 0.30 m over 12.9 m (2.3 %) from the scipy "
-    "reference, independent of the time step; surge runs slower and heave faster in Drake, "
-    "as if the fed-back added-mass remainder were weaker than modelled. Not yet found.",
-)
+def _reference_parts(rig):
+    """The vehicle's parts as the reference integrator sees them, via the default poses."""
+    plant, base = rig.plant, rig.h.base_body
+    context = plant.CreateDefaultContext()
+    parts = []
+    for body, hb in rig.h.registry.entries:
+        X_BP = plant.CalcRelativeTransform(context, base.body_frame(), body.body_frame())
+        parts.append((hb.params, X_BP.rotation().matrix(), X_BP.translation()))
+    return parts
+
+
 def test_vehicle_matches_independent_fossen_integration():
     """Surge, heave and yaw thrust over 20 s: Drake + hydrodynamics vs scipy RK45."""
     rig = Rig(with_arm=False, time_step=FOSSEN_DT)
-    plant, h = rig.plant, rig.h
-    specs = h.thruster_specs
+    plant, base = rig.plant, rig.h.base_body
 
     def command(t):  # SurgePort, SurgeStarboard, HeaveBow, HeaveStern, Sway (N)
         if t < 10.0:
             return np.array([80.0, 40.0, -30.0, -30.0, 0.0])
         return np.array([20.0, 60.0, 20.0, 20.0, 10.0])
 
-    # The reference sees the parts of the vehicle through the plant's default poses.
-    base = h.base_body
-    parts = []
-    for body, hb in h.registry.entries:
-        X_BP = plant.CalcRelativeTransform(
-            plant.CreateDefaultContext(), base.body_frame(), body.body_frame()
-        )
-        parts.append((hb.params, X_BP.rotation().matrix(), X_BP.translation()))
-    thr = [(s.p_BT, s.d_B, s.gain, s.time_constant, s.max_speed) for s in specs]
-    sol = integrate(parts, thr, command, 20.0)
+    thr = [(s.p_BT, s.d_B, s.gain, s.time_constant, s.max_speed) for s in rig.h.thruster_specs]
+    sol = integrate(_reference_parts(rig), thr, command, 20.0)
 
-    sim, ctx = rig.sim, rig.context
-    positions = []
-    for k in range(1, 2001):
-        t = 0.01 * k
-        rig.diagram.get_input_port(0).FixValue(ctx, command(t - 0.01))
-        sim.AdvanceTo(t)
-        positions.append(plant.EvalBodyPoseInWorld(rig.plant_context, base).translation())
+    t = 0.01 * np.arange(1, 2001)  # samples (s); the plant steps at FOSSEN_DT
+    positions, yaws = [], []
+    for tk in t:
+        rig.diagram.get_input_port(0).FixValue(rig.context, command(tk - 0.01))
+        rig.sim.AdvanceTo(tk)
+        X_WB = plant.EvalBodyPoseInWorld(rig.plant_context, base)
+        positions.append(X_WB.translation())
+        yaws.append(RollPitchYaw(X_WB.rotation()).yaw_angle())
     p_drake = np.array(positions)
-    t = 0.01 * np.arange(1, 2001)
     p_ref = sol.sol(t)[:3].T
     travelled = np.sum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))
     err = np.linalg.norm(p_drake - p_ref, axis=1).max()
     assert travelled > 3.0  # the profile really moves the vehicle
     assert err < 0.01 * travelled, f"max deviation {err:.4f} m over {travelled:.2f} m travelled"
-    R_ref = sol.sol(20.0)[3:12].reshape(3, 3)
-    R_drake = plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation().matrix()
-    yaw_ref = np.arctan2(R_ref[1, 0], R_ref[0, 0])
-    assert abs(yaw_ref) > 0.5  # it yawed
-    assert abs(np.arctan2(R_drake[1, 0], R_drake[0, 0]) - yaw_ref) < 0.01 * abs(yaw_ref) + 1e-3
+    R_ref = sol.sol(t)[3:12].T.reshape(-1, 3, 3)
+    yaw_ref = np.unwrap(np.arctan2(R_ref[:, 1, 0], R_ref[:, 0, 0]))
+    turned = np.sum(np.abs(np.diff(yaw_ref)))
+    assert turned > 3.0  # it yawed (rad)
+    assert np.abs(np.unwrap(yaws) - yaw_ref).max() < 0.01 * turned
+
+
+def test_zero_thrust_heave_matches_reference_early():
+    """The first seconds of a free rise are ruled by the heave added mass: with it halved or
+    dropped (the remainder feedback lost), the rise would be ~25 % faster."""
+    rig = Rig(with_arm=False)
+    sol = integrate(_reference_parts(rig), [], lambda t: np.zeros(0), 3.0)
+    rig.sim.AdvanceTo(3.0)
+    z = rig.plant.EvalBodyPoseInWorld(rig.plant_context, rig.h.base_body).translation()[2]
+    z_ref = sol.sol(3.0)[2]
+    assert z_ref > 0.05
+    assert z == pytest.approx(z_ref, rel=0.01)
 
 
 def _single_body_sim(parts, time_step=0.01):
@@ -166,21 +174,33 @@ def test_buoyant_body_rises_at_terminal_speed():
     assert w == pytest.approx(w_terminal, rel=0.01)
 
 
+def _roll(rig):
+    X = rig.plant.EvalBodyPoseInWorld(rig.plant_context, rig.h.base_body)
+    return RollPitchYaw(X.rotation()).roll_angle()
+
+
 def test_vehicle_rights_itself_from_10_degrees_of_roll():
+    """Released at 10 deg of roll: it swings back, the swing decays (metacentric restoring
+    moment, damped), and the trace follows the reference integration."""
     rig = Rig(with_arm=False)
     plant, base = rig.plant, rig.h.base_body
-    plant.SetFreeBodyPose(
-        rig.plant_context, base, RigidTransform(RollPitchYaw(np.radians(10), 0, 0), [0, 0, -3])
-    )
+    R0 = RollPitchYaw(np.radians(10), 0, 0).ToRotationMatrix()
+    plant.SetFreeBodyPose(rig.plant_context, base, RigidTransform(R0, [0, 0, -3]))
+    x0 = np.concatenate([[0, 0, -3.0], R0.matrix().ravel(), np.zeros(6)])
+    sol = integrate(_reference_parts(rig), [], lambda t: np.zeros(0), 30.0, x0=x0)
+    t = 0.1 * np.arange(1, 301)
     rolls = []
-    for k in range(1, 301):
-        rig.sim.AdvanceTo(0.1 * k)
-        rolls.append(
-            RollPitchYaw(plant.EvalBodyPoseInWorld(rig.plant_context, base).rotation()).roll_angle()
-        )
+    for tk in t:
+        rig.sim.AdvanceTo(tk)
+        rolls.append(_roll(rig))
     rolls = np.degrees(rolls)
-    assert np.min(rolls) < 5.0  # it rolled back towards upright
-    assert np.abs(rolls[-50:]).max() < 1.0  # and settled
+    R_ref = sol.sol(t)[3:12].T.reshape(-1, 3, 3)
+    rolls_ref = np.degrees(np.arctan2(R_ref[:, 2, 1], R_ref[:, 2, 2]))
+    assert np.min(rolls) < 0.0  # it swung back through upright
+    envelope = [np.abs(rolls[i : i + 50]).max() for i in range(0, 300, 50)]
+    assert all(b < a for a, b in zip(envelope, envelope[1:], strict=False))  # decaying
+    assert envelope[-1] < 0.2 * 10.0
+    assert np.abs(rolls - rolls_ref).max() < 0.5  # deg, of a 10 deg swing
 
 
 def _true_energy(rig):
@@ -236,7 +256,9 @@ def test_arm_swinging_at_full_speed_for_60_s_stays_finite():
         rig.sim.AdvanceTo(t)
         x = plant.GetPositionsAndVelocities(pc)
         assert np.all(np.isfinite(x)), f"NaN at t = {t:.1f} s"
-        assert np.abs(plant.GetVelocities(pc, rig.h.vehicle)).max() < 5.0, f"blow-up at t = {t:.1f} s"
+        assert np.abs(plant.GetVelocities(pc, rig.h.vehicle)).max() < 5.0, (
+            f"blow-up at t = {t:.1f} s"
+        )
         tracked.append(np.abs(plant.GetPositions(pc, rig.h.arm) - q).max())
     # The arm really swung: its PD actuators followed the sweep (not left limp).
     assert np.median(tracked) < 0.2, f"median joint tracking error {np.median(tracked):.2f} rad"

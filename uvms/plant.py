@@ -129,8 +129,13 @@ class UvmsHandles:
 
 
 def make_plant(builder, time_step: float):
-    """A discrete (SAP) MultibodyPlant and SceneGraph; gravity -9.81 m/s^2 along world z."""
+    """A discrete (SAP) MultibodyPlant and SceneGraph; gravity -9.81 m/s^2 along world z.
+
+    The output ports are live, not sampled: the hydrodynamics differentiate the body
+    velocities between steps, and sampled ports would hand them this step's velocity twice
+    (the remainder of the added mass would silently vanish)."""
     plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
+    plant.SetUseSampledOutputPorts(False)
     plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
     return plant, scene_graph
 
