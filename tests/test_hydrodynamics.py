@@ -15,6 +15,7 @@ from uvms.hydrodynamics import (
     HydroBody,
     HydroModel,
     coriolis,
+    cross_rows,
     fold_added_mass,
     rigid_body_matrix,
     shift_spatial_matrix,
@@ -263,3 +264,9 @@ def test_arm_swinging_at_full_speed_for_60_s_stays_finite():
     # The arm really swung: its PD actuators followed the sweep (not left limp).
     assert np.median(tracked) < 0.2, f"median joint tracking error {np.median(tracked):.2f} rad"
     assert np.abs(plant.GetPositions(pc, rig.h.vehicle)[4:7]).max() < 20.0
+
+
+def test_cross_rows_matches_numpy():
+    rng = np.random.default_rng(7)
+    a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
+    assert np.allclose(cross_rows(a, b), np.cross(a, b))

@@ -118,8 +118,10 @@ class Thrusters(LeafSystem):
         self._k = np.array([s.gain for s in specs])
         self._n_max = np.array([s.max_speed for s in specs])
         self._decay = np.exp(-time_step / np.array([s.time_constant for s in specs]))
-        self._p = np.array([s.p_BT for s in specs])
-        self._d = np.array([s.d_B for s in specs])
+        self._B = allocation_matrix(specs)  # 6 x n: body wrench [f; tau] per N of thrust
+        self._force = ExternallyAppliedSpatialForce()
+        self._force.body_index = self._body_index
+        self._force.p_BoBq_B = np.zeros(3)
         self._cmd = self.DeclareVectorInputPort("thrust_command", n)
         self._body_pose_port = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -162,10 +164,6 @@ class Thrusters(LeafSystem):
         f = self.thrust_of_speed(context.get_discrete_state(self._speed).value())
         X_WB = self._body_pose_port.Eval(context)[self._body_index]
         R_WB = X_WB.rotation().matrix()
-        f_B = (self._d * f[:, None]).sum(axis=0)
-        t_B = np.cross(self._p, self._d * f[:, None]).sum(axis=0)
-        F = ExternallyAppliedSpatialForce()
-        F.body_index = self._body_index
-        F.p_BoBq_B = np.zeros(3)
-        F.F_Bq_W = SpatialForce(tau=R_WB @ t_B, f=R_WB @ f_B)
-        output.set_value([F])
+        w_B = self._B @ f
+        self._force.F_Bq_W = SpatialForce(tau=R_WB @ w_B[3:], f=R_WB @ w_B[:3])
+        output.set_value([self._force])
