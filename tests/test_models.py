@@ -12,7 +12,9 @@ from uvms.frames import p_flu_from_frd
 from uvms.models import generate
 from uvms.plant import (
     HydroRegistry,
+    add_gantry_arm,
     add_scene_object,
+    filter_self_collisions,
     finish_hydrodynamics,
     make_plant,
     model_path,
@@ -61,25 +63,29 @@ def test_scene_steps_one_second_without_warnings(scene, capfd):
     assert "warn" not in capfd.readouterr().err.lower()
 
 
-def test_gantry_arm_steps_one_second_without_warnings(capfd):
+def test_gantry_arm_steps_and_tracks_a_joint_target(capfd):
+    """The 10-DoF gantry system loads, steps without warnings, and its PD actuators take
+    every joint to a target (a lock by self-contact or missing gains would fail here)."""
     b = DiagramBuilder()
-    plant, _ = make_plant(b, 0.01)
-    from pydrake.multibody.parsing import Parser
-
-    inst = Parser(plant).AddModels(str(model_path("gantry_arm/gantry_arm.sdf")))[0]
-    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("gantry_base", inst))
-    reg = HydroRegistry()
-    reg.register_model(plant, inst, "gantry_arm/hydrodynamics.yaml")
+    plant, scene_graph = make_plant(b, 0.01)
+    g = add_gantry_arm(plant)
     plant.Finalize()
+    filter_self_collisions(plant, scene_graph, g.instance)
     assert plant.num_positions() == 10  # X, Y, 6 arm joints, pan, tilt
+    assert plant.num_actuators() == 10
     cur = b.AddSystem(OceanCurrent([0, 0, 0]))
-    finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
-    d = b.Build()
-    sim = Simulator(d)
-    plant.get_actuation_input_port().FixValue(
-        plant.GetMyContextFromRoot(sim.get_mutable_context()), np.zeros(plant.num_actuators())
+    finish_hydrodynamics(b, None, g.registry, plant, 1025.0, cur)
+    sim = Simulator(b.Build())
+    pc = plant.GetMyContextFromRoot(sim.get_mutable_context())
+    q0 = np.array([1.0, 1.0, 0.0, 0.3, 0.6, 0.0, 0.4, 0.0, 0.0, 0.2])
+    plant.SetPositions(pc, g.instance, q0)
+    target = q0 + np.array([0.3, -0.2, 0.5, 0.4, -0.5, 0.6, -0.4, 0.7, 0.5, -0.3])
+    plant.get_desired_state_input_port(g.instance).FixValue(
+        pc, np.concatenate([target, np.zeros(10)])
     )
-    sim.AdvanceTo(1.0)
+    sim.AdvanceTo(6.0)
+    q = plant.GetPositions(pc, g.instance)
+    assert np.abs(q - target).max() < 0.05, (q - target).round(3)
     assert "warn" not in capfd.readouterr().err.lower()
 
 

@@ -161,12 +161,8 @@ def add_uvms(
         plant.WeldFrames(mount, plant.GetFrameByName("base_link", arm))
         h.registry.register_model(plant, arm, "eca5e/hydrodynamics.yaml")
         # The SDF parser made an actuator for every joint with an effort limit.
-        # (GetJointActuatorIndices(instance) is empty before Finalize: filter by instance.)
         if arm_gains is not None:
-            for index in range(plant.num_actuators()):
-                actuator = plant.get_joint_actuator(JointActuatorIndex(index))
-                if actuator.joint().model_instance() == arm:
-                    actuator.set_controller_gains(PdControllerGains(p=arm_gains[0], d=arm_gains[1]))
+            _set_pd_gains(plant, arm, {"revolute": arm_gains, "prismatic": arm_gains})
         h.arm = arm
     return h
 
@@ -186,6 +182,69 @@ def filter_vehicle_arm_collisions(plant, scene_graph, h: UvmsHandles) -> None:
     )
     scene_graph.collision_filter_manager().Apply(
         CollisionFilterDeclaration().ExcludeBetween(vehicle, arm).ExcludeWithin(arm)
+    )
+
+
+GANTRY_JOINTS = (
+    "gantry_x",
+    "gantry_y",
+    *(f"arm_j{i}" for i in range(1, 7)),
+    "pan_joint",
+    "tilt_joint",
+)
+
+
+@dataclasses.dataclass
+class GantryHandles:
+    """What ``add_gantry_arm`` made: the model instance and its hydrodynamic bodies."""
+
+    instance: object
+    registry: HydroRegistry
+    joints: tuple = GANTRY_JOINTS
+
+
+def _set_pd_gains(plant, instance, gains_by_type: dict) -> None:
+    """PD gains on every actuator of ``instance``, chosen by its joint's type name.
+    (GetJointActuatorIndices(instance) is empty before Finalize: filter by instance.)"""
+    for index in range(plant.num_actuators()):
+        actuator = plant.get_joint_actuator(JointActuatorIndex(index))
+        if actuator.joint().model_instance() == instance:
+            p, d = gains_by_type[actuator.joint().type_name()]
+            actuator.set_controller_gains(PdControllerGains(p=p, d=d))
+
+
+def add_gantry_arm(
+    plant,
+    X_WG: RigidTransform | None = None,
+    registry: HydroRegistry | None = None,
+    revolute_gains=(400.0, 60.0),
+    prismatic_gains=(4000.0, 1200.0),
+) -> GantryHandles:
+    """Add the fixed-base system of the paper's sec. 3.2 (gantry X, Y; 6R arm; pan-tilt
+    with the scanner), its base welded at X_WG. Every joint gets a PD-controlled actuator
+    (gains: N m/rad and N m s/rad for revolute, N/m and N s/m for prismatic joints),
+    commanded through the plant's desired-state input of the instance (10 positions, then
+    10 velocities, in ``GANTRY_JOINTS`` order). Call ``filter_self_collisions`` after
+    Finalize."""
+    instance = Parser(plant).AddModels(str(model_path("gantry_arm/gantry_arm.sdf")))[0]
+    X_WG = X_WG if X_WG is not None else RigidTransform()
+    plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("gantry_base", instance), X_WG)
+    registry = registry if registry is not None else HydroRegistry()
+    registry.register_model(plant, instance, "gantry_arm/hydrodynamics.yaml")
+    _set_pd_gains(plant, instance, {"revolute": revolute_gains, "prismatic": prismatic_gains})
+    return GantryHandles(instance, registry)
+
+
+def filter_self_collisions(plant, scene_graph, instance) -> None:
+    """No contact between the bodies of one model instance: the crude link shapes overlap
+    at their joints, where contact would lock them. Call after Finalize."""
+    from pydrake.geometry import CollisionFilterDeclaration
+
+    geometries = plant.CollectRegisteredGeometries(
+        [plant.get_body(b) for b in plant.GetBodyIndices(instance)]
+    )
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeWithin(geometries)
     )
 
 
