@@ -1,0 +1,208 @@
+"""Simulated scans: the sensor model swept over a mesh scene, ray-traced with Open3D.
+
+For every mirror step of a sweep, at that line's time t_k = t_0 + k / fps and the sensor
+pose X_WC(t_k) it is given:
+
+1. the refracted laser rays r(alpha, 3) of the step (``fan_samples`` fan angles) are cast
+   into the scene (Open3D ``RaycastingScene``); the first hits are the lit points;
+2. each lit point is projected exactly to its pixel through the camera viewport, and kept
+   only if the camera sees it: the refracted camera ray towards it must not hit the scene
+   first (occlusion);
+3. as a line detector would, the line is resampled at every image row it crosses: between
+   neighbouring fan samples on the same surface, the fan angle is interpolated to the row
+   and its ray cast again, so the detection lies exactly on the scene;
+4. Gaussian pixel noise (``pixel_noise_px``, 1 sigma, along the image rows, the direction
+   the detector measures) is added to the detections.
+
+Each detection keeps its step, its line's time and its true point in C and in W, so a
+moving sensor produces the motion distortion that ``perception`` corrects. Everything is
+in metres and seconds; the scene's meshes are given in the world frame W.
+
+Not for: the camera image of the line (``scanner.render``) or triangulation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import numpy as np
+import open3d as o3d
+from pydrake.math import RigidTransform
+
+from uvms.errors import ConfigError
+
+OCCLUSION_TOLERANCE = 1e-3  # m: a camera ray may hit the scene this much before the point
+SURFACE_JUMP = 0.01  # m: neighbouring fan samples further apart are on different surfaces
+
+
+@dataclasses.dataclass
+class Scan:
+    """Detections of one sweep, flattened over its lines.
+
+    uv (N,2): detected pixels (noisy). steps (N,): mirror step. times (N,): line time, s.
+    line (N,): index of the detection's line. p_C_true, p_W_true (N,3): the lit points, m.
+    uv_true (N,2): their exact pixels. line_steps, line_times (L,): per line. X_WC: the
+    sensor pose of each line (list of L RigidTransform).
+    """
+
+    uv: np.ndarray
+    steps: np.ndarray
+    times: np.ndarray
+    line: np.ndarray
+    p_C_true: np.ndarray
+    p_W_true: np.ndarray
+    uv_true: np.ndarray
+    line_steps: np.ndarray
+    line_times: np.ndarray
+    X_WC: list
+
+    def __len__(self):
+        return len(self.uv)
+
+
+def mesh_scene(meshes: list) -> o3d.t.geometry.RaycastingScene:
+    """A ray-casting scene of legacy Open3D triangle meshes (already in W)."""
+    scene = o3d.t.geometry.RaycastingScene()
+    for m in meshes:
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+    return scene
+
+
+def load_mesh(path: str, X_WO: RigidTransform | None = None) -> o3d.geometry.TriangleMesh:
+    """A mesh file (OBJ, PLY, STL) placed at X_WO (m)."""
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    if len(mesh.triangles) == 0:
+        raise ConfigError(f"{path}: no triangles")
+    if X_WO is not None:
+        mesh.transform(X_WO.GetAsMatrix4())
+    return mesh
+
+
+def _cast(scene, o_W: np.ndarray, d_W: np.ndarray) -> np.ndarray:
+    rays = np.concatenate([o_W, d_W], axis=1).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
+    return np.where(np.isfinite(t), t, np.nan)
+
+
+class ScanSimulator:
+    """Sweeps a :class:`scanner.sensor.LaserScanner` over a mesh scene.
+
+    Args:
+        scanner: the sensor model (the "true" sensor).
+        meshes: legacy Open3D triangle meshes in W.
+        pixel_noise_px: 1-sigma detection noise, pixels.
+        fan_samples: laser rays cast per line before the per-row resampling.
+        seed: for the noise.
+    """
+
+    def __init__(self, scanner, meshes: list, pixel_noise_px: float = 0.2, fan_samples: int = 1500, seed: int = 0):
+        if pixel_noise_px < 0:
+            raise ConfigError(f"pixel noise must be >= 0 px, got {pixel_noise_px}")
+        self.scanner = scanner
+        self.scene = mesh_scene(meshes)
+        self.pixel_noise_px = float(pixel_noise_px)
+        self.fan_samples = int(fan_samples)
+        self.rng = np.random.default_rng(seed)
+
+    def _lit(self, step: int, alpha: np.ndarray, X_WC: RigidTransform):
+        """Lit points of the fan angles alpha at ``step``: p_C, p_W (n,3; NaN if none)."""
+        s = self.scanner
+        o, d, ok = s.laser_rays(step, alpha)
+        R, p = X_WC.rotation().matrix(), X_WC.translation()
+        o_W, d_W = o @ R.T + p, d @ R.T
+        t = np.full(len(alpha), np.nan)
+        if ok.any():
+            t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
+        p_W = o_W + t[:, None] * d_W
+        p_C = o + t[:, None] * d
+        return p_C, p_W
+
+    def _seen(self, p_C: np.ndarray, X_WC: RigidTransform):
+        """Pixels of points p_C (n,3) and the mask of those the camera sees unoccluded."""
+        s = self.scanner
+        good = np.isfinite(p_C[:, 0])
+        uv = np.full((len(p_C), 2), np.nan)
+        seen = np.zeros(len(p_C), dtype=bool)
+        if not good.any():
+            return uv, seen
+        uv_g, ok = s.project(p_C[good])
+        o, d, ok_r = s.camera_rays(np.where(ok[:, None], uv_g, 0.0))
+        ok &= ok_r
+        R, p = X_WC.rotation().matrix(), X_WC.translation()
+        t_hit = np.full(len(uv_g), np.nan)
+        if ok.any():
+            t_hit[ok] = _cast(self.scene, o[ok] @ R.T + p, d[ok] @ R.T)
+        t_point = np.linalg.norm(p_C[good] - o, axis=1)
+        with np.errstate(invalid="ignore"):
+            visible = ok & (t_hit >= t_point - OCCLUSION_TOLERANCE)
+        uv[good] = uv_g
+        seen[np.flatnonzero(good)[visible]] = True
+        return uv, seen
+
+    def line(self, step: int, X_WC: RigidTransform):
+        """One line: (uv_true (n,2), p_C (n,3), p_W (n,3)) at every image row it crosses."""
+        s = self.scanner
+        alpha = np.linspace(-s.fan_half_angle, s.fan_half_angle, self.fan_samples)
+        p_C, _ = self._lit(step, alpha, X_WC)
+        uv, seen = self._seen(p_C, X_WC)
+        # Pairs of neighbouring samples, both seen, on the same surface.
+        a0, a1 = alpha[:-1], alpha[1:]
+        jump = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
+        pair = seen[:-1] & seen[1:] & (jump < SURFACE_JUMP)
+        idx = np.flatnonzero(pair)
+        v0, v1 = uv[idx, 1], uv[idx + 1, 1]
+        first = np.ceil(np.minimum(v0, v1))
+        count = (np.floor(np.maximum(v0, v1)) - first + 1).astype(int)
+        count[v0 == v1] = 0
+        count = np.maximum(count, 0)
+        if count.sum() == 0:
+            empty = np.zeros((0, 3))
+            return np.zeros((0, 2)), empty, empty
+        which = np.repeat(np.arange(len(idx)), count)
+        offset = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
+        rows = first[which] + offset
+        f = (rows - v0[which]) / (v1[which] - v0[which])
+        i = idx[which]
+        alpha_r = a0[i] + f * (a1[i] - a0[i])
+        p_C, p_W = self._lit(step, alpha_r, X_WC)
+        uv, seen = self._seen(p_C, X_WC)
+        return uv[seen], p_C[seen], p_W[seen]
+
+    def scan(
+        self,
+        pose_at: Callable[[float], RigidTransform] | RigidTransform,
+        steps=None,
+        t0: float = 0.0,
+    ) -> Scan:
+        """Sweep ``steps`` (default: all operating steps, in order); line k is imaged at
+        t0 + k / fps with the sensor at ``pose_at(t)`` (or a fixed X_WC)."""
+        s = self.scanner
+        steps = s.steps if steps is None else np.asarray(steps, dtype=int)
+        fixed = pose_at if isinstance(pose_at, RigidTransform) else None
+        parts = []
+        poses, times = [], []
+        for k, step in enumerate(steps):
+            t = t0 + k / s.camera_fps
+            X_WC = fixed if fixed is not None else pose_at(t)
+            uv, p_C, p_W = self.line(int(step), X_WC)
+            poses.append(X_WC)
+            times.append(t)
+            parts.append((k, int(step), t, uv, p_C, p_W))
+        n = sum(len(p[3]) for p in parts)
+        uv_true = np.concatenate([p[3] for p in parts]) if n else np.zeros((0, 2))
+        noise = self.rng.normal(0.0, self.pixel_noise_px, n)
+        uv_noisy = uv_true.copy()
+        uv_noisy[:, 0] += noise
+        return Scan(
+            uv=uv_noisy,
+            steps=np.concatenate([np.full(len(p[3]), p[1]) for p in parts]) if n else np.zeros(0),
+            times=np.concatenate([np.full(len(p[3]), p[2]) for p in parts]) if n else np.zeros(0),
+            line=np.concatenate([np.full(len(p[3]), p[0]) for p in parts]) if n else np.zeros(0, int),
+            p_C_true=np.concatenate([p[4] for p in parts]) if n else np.zeros((0, 3)),
+            p_W_true=np.concatenate([p[5] for p in parts]) if n else np.zeros((0, 3)),
+            uv_true=uv_true,
+            line_steps=np.asarray(steps),
+            line_times=np.asarray(times),
+            X_WC=poses,
+        )
