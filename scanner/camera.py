@@ -130,7 +130,7 @@ class PinholeCamera:
             dx = (j22 * f[:, 0] - j12 * f[:, 1]) / det
             dy = (-j21 * f[:, 0] + j11 * f[:, 1]) / det
             xy = xy - np.stack([dx, dy], axis=1)
-            if np.nanmax(np.abs(f), initial=0.0) < 1e-15:
+            if np.nanmax(np.abs(f), initial=0.0) < 1e-14:
                 break
         return xy
 

@@ -60,6 +60,7 @@ class ConeTable:
     rms_cone: np.ndarray
     rms_plane: np.ndarray
     sensor: str = ""
+    sensor_digest: str = ""
 
     def __post_init__(self):
         n = len(self.a)
@@ -107,7 +108,7 @@ class ConeTable:
                 print(f"\r  cone table: step {s} ({k + 1}/{n})", end="", file=sys.stderr)
         if progress:
             print(file=sys.stderr)
-        return cls(int(steps[0]), a, b, R, p, pn, pc, rc, rp, scanner.name)
+        return cls(int(steps[0]), a, b, R, p, pn, pc, rc, rp, scanner.name, scanner.digest())
 
     def save(self, path: str | Path) -> None:
         np.savez_compressed(
@@ -122,10 +123,12 @@ class ConeTable:
             rms_cone=self.rms_cone,
             rms_plane=self.rms_plane,
             sensor=np.array(self.sensor),
+            sensor_digest=np.array(self.sensor_digest),
         )
 
     @classmethod
-    def load(cls, path: str | Path) -> ConeTable:
+    def load(cls, path: str | Path, scanner=None) -> ConeTable:
+        """Read a table; with ``scanner``, refuse one fitted for another sensor model."""
         path = Path(path)
         if not path.is_file():
             raise ModelNotFoundError(f"{path}: no such cone table")
@@ -137,7 +140,7 @@ class ConeTable:
             for key, shape in shapes.items():
                 if data[key].shape != shape:
                     raise ConfigError(f"{path}: field '{key}' has shape {data[key].shape}")
-            return cls(
+            table = cls(
                 int(data["step_min"]),
                 data["a"],
                 data["b"],
@@ -148,9 +151,16 @@ class ConeTable:
                 data["rms_cone"],
                 data["rms_plane"],
                 str(data["sensor"]),
+                str(data.get("sensor_digest", "")),
             )
         except (KeyError, ValueError, OSError) as e:
             raise ConfigError(f"{path}: not a cone table ({e})") from e
+        if scanner is not None and table.sensor_digest != scanner.digest():
+            raise ConfigError(
+                f"{path}: fitted for sensor {table.sensor!r} ({table.sensor_digest}), not for "
+                f"{scanner.name!r} ({scanner.digest()}); rebuild it"
+            )
+        return table
 
 
 @dataclasses.dataclass

@@ -121,20 +121,26 @@ class FlatViewport:
         d2[~ok] = np.nan
         return p1, d2, ok
 
-    def radial_offset(self, sin_air: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    def radial_offset(self, sin_air: np.ndarray, depth: np.ndarray, derivative: bool = False):
         """Radial distance (m) from the axis (the line through the origin along normal) at
         which a ray leaving the origin with sin(angle to normal) = sin_air in air reaches
-        the axial depth ``depth`` (m, >= distance + thickness) in water."""
-        s_g = sin_air * self.n_air / self.n_glass
-        s_w = sin_air * self.n_air / self.n_water
-        t_a = sin_air / np.sqrt(1.0 - sin_air**2)
-        t_g = s_g / np.sqrt(1.0 - s_g**2)
-        t_w = s_w / np.sqrt(1.0 - s_w**2)
-        return (
-            self.distance * t_a
-            + self.thickness * t_g
-            + (depth - self.distance - self.thickness) * t_w
+        the axial depth ``depth`` (m, >= distance + thickness) in water; with
+        ``derivative``, also its derivative with respect to sin_air (m)."""
+        k_g = self.n_air / self.n_glass
+        k_w = self.n_air / self.n_water
+        c_a = 1.0 - sin_air**2
+        c_g = 1.0 - (k_g * sin_air) ** 2
+        c_w = 1.0 - (k_w * sin_air) ** 2
+        water = depth - self.distance - self.thickness
+        r = (
+            self.distance * sin_air / np.sqrt(c_a)
+            + self.thickness * k_g * sin_air / np.sqrt(c_g)
+            + water * k_w * sin_air / np.sqrt(c_w)
         )
+        if not derivative:
+            return r
+        dr = self.distance / c_a**1.5 + self.thickness * k_g / c_g**1.5 + water * k_w / c_w**1.5
+        return r, dr
 
     def from_water(self, p_water: np.ndarray, iterations: int = 60):
         """The exact inverse of ``to_water`` for points: the unit direction (n,3), from the
@@ -161,18 +167,15 @@ class FlatViewport:
         s = np.clip(r / np.sqrt(r**2 + z**2), 0.0, s_max)  # straight-line guess
         zz = np.where(ok, z, self.distance + self.thickness + 1.0)
         for _ in range(iterations):
-            f = self.radial_offset(s, zz) - r
+            f, df = self.radial_offset(s, zz, derivative=True)
+            f = f - r
+            if np.max(np.abs(np.where(ok, f, 0.0)), initial=0.0) < 1e-13:  # m
+                break
             lo = np.where(f < 0, s, lo)
             hi = np.where(f >= 0, s, hi)
-            h = 1e-7
-            df = (self.radial_offset(s + h, zz) - self.radial_offset(s - h, zz)) / (2 * h)
             step = s - f / df
-            bad = ~np.isfinite(step) | (step <= lo) | (step >= hi)
-            s_new = np.where(bad, 0.5 * (lo + hi), step)
-            if np.all(np.abs(s_new - s) < 1e-15):
-                s = s_new
-                break
-            s = s_new
+            bad = ~np.isfinite(step) | (step < lo) | (step > hi)
+            s = np.where(bad, 0.5 * (lo + hi), step)
         c = np.sqrt(1.0 - s**2)
         d = c[:, None] * self.normal + s[:, None] * e_r
         d[~ok] = np.nan

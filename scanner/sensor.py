@@ -22,6 +22,7 @@ Not for: triangulation (``scanner.triangulation``) or scenes (``scanner.simulate
 """
 
 import dataclasses
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -344,10 +345,15 @@ class LaserScanner:
             ),
         )
 
+    def to_yaml(self) -> str:
+        return yaml.safe_dump(dataclasses.asdict(self.to_sensor_file()), sort_keys=False)
+
     def save(self, path: str | Path) -> None:
-        Path(path).write_text(
-            yaml.safe_dump(dataclasses.asdict(self.to_sensor_file()), sort_keys=False)
-        )
+        Path(path).write_text(self.to_yaml())
+
+    def digest(self) -> str:
+        """A short hash of the model's parameters (to tie a cone table to its sensor)."""
+        return hashlib.sha256(self.to_yaml().encode()).hexdigest()[:16]
 
 
 def default_scanner(n_water: float = N_SEA_WATER) -> LaserScanner:

@@ -96,7 +96,14 @@ class ScanSimulator:
         seed: for the noise.
     """
 
-    def __init__(self, scanner, meshes: list, pixel_noise_px: float = 0.2, fan_samples: int = 1500, seed: int = 0):
+    def __init__(
+        self,
+        scanner,
+        meshes: list,
+        pixel_noise_px: float = 0.2,
+        fan_samples: int = 1500,
+        seed: int = 0,
+    ):
         if pixel_noise_px < 0:
             raise ConfigError(f"pixel noise must be >= 0 px, got {pixel_noise_px}")
         self.scanner = scanner
@@ -198,7 +205,9 @@ class ScanSimulator:
             uv=uv_noisy,
             steps=np.concatenate([np.full(len(p[3]), p[1]) for p in parts]) if n else np.zeros(0),
             times=np.concatenate([np.full(len(p[3]), p[2]) for p in parts]) if n else np.zeros(0),
-            line=np.concatenate([np.full(len(p[3]), p[0]) for p in parts]) if n else np.zeros(0, int),
+            line=np.concatenate([np.full(len(p[3]), p[0]) for p in parts])
+            if n
+            else np.zeros(0, int),
             p_C_true=np.concatenate([p[4] for p in parts]) if n else np.zeros((0, 3)),
             p_W_true=np.concatenate([p[5] for p in parts]) if n else np.zeros((0, 3)),
             uv_true=uv_true,

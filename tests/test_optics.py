@@ -85,9 +85,8 @@ def test_viewport_traced_out_and_back_meets_the_point():
     """from_water (solve for the refraction points) and to_water (trace) are inverses."""
     rng = np.random.default_rng(5)
     vp = _viewport()
-    p = np.column_stack(
-        [rng.uniform(-2, 2, 400), rng.uniform(-2, 2, 400), rng.uniform(0.3, 5, 400)]
-    )
+    n = 5000  # many: a Newton safeguard that misfires on a few paths must show
+    p = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(0.3, 6, n)])
     d_air, ok = vp.from_water(p)
     assert ok.all()
     o, d, ok2 = vp.to_water(np.zeros_like(p), d_air)

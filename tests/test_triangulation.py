@@ -51,6 +51,17 @@ def test_projection_inverts_back_projection():
     assert np.abs(uv2 - uv).max() < 1e-8
 
 
+def test_projected_laser_points_lie_on_their_pixel_rays():
+    """Laser-lit points over the whole fan and sweep: their exact pixels' rays meet them."""
+    for seed in range(40):  # small batches: the solver's stopping is decided per batch
+        uv, st, p = _detections(SCANNER.steps, 30, seed=100 + seed)
+        o, d, ok = SCANNER.camera_rays(uv)
+        assert ok.all()
+        v = p - o
+        miss = np.linalg.norm(v - np.einsum("ij,ij->i", v, d)[:, None] * d, axis=1)
+        assert miss.max() < 1e-9
+
+
 def test_points_sampled_on_a_fitted_cone_lie_on_it():
     pts, o, d = sample_laser_sheet(SCANNER, -900, 0.4, 5.2)
     cone = fit_cone(pts, o, d)
@@ -153,3 +164,19 @@ def test_frame_rate_model_reproduces_figure_2_ends():
     assert np.degrees(SCANNER.line_resolution_rad(1)) == pytest.approx(0.008)
     assert SCANNER.scan_rate_hz(68) == pytest.approx(6.0, rel=0.02)
     assert SCANNER.scan_rate_hz(500) == 6.0  # capped by the galvanometer
+
+
+def test_committed_default_sensor_and_cone_table_are_current():
+    """uvms/models/scanner holds what ``python -m scanner.files`` writes."""
+    from scanner.files import SENSOR_FILE, default_cone_table, default_sensor
+
+    assert SENSOR_FILE.read_text() == default_scanner().to_yaml(), "run python -m scanner.files"
+    sensor = default_sensor()
+    table = default_cone_table(sensor)  # raises if fitted for another model
+    assert len(table.a) == sensor.step_max - sensor.step_min + 1
+    steps = np.array([sensor.step_min, 0, sensor.step_max])
+    uv, st, truth = _detections(steps, 300, seed=8)
+    tri = Triangulator(sensor, table, CameraRayTable.build(sensor))
+    cone = tri.cone(uv, st)
+    assert cone.ok.mean() > 0.99
+    assert np.nanmax(np.linalg.norm(cone.points - truth, axis=1)) < 4e-4

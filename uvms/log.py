@@ -5,7 +5,7 @@ SIGTERM), so a run that is interrupted still leaves a valid file with its summar
 ``summarize`` reads a log back for ``uvms log summary``.
 
 Topics used by the simulations: ``/tf`` (foxglove.FrameTransforms), ``/vehicle/pose``
-(foxglove.PoseInFrame, world frame), ``/thrusters`` (JSON: commanded and produced thrust,
+(foxglove.PoseInFrame, world frame), clouds (foxglove.PointCloud), ``/thrusters`` (JSON: commanded and produced thrust,
 N), ``/current`` (JSON, m/s), ``/scenario`` and ``/summary`` (JSON records).
 """
 
@@ -99,6 +99,32 @@ class McapLog:
         msg.timestamp.FromNanoseconds(ns(t))
         msg.frame_id = frame
         _set_pose(msg.pose, X)
+        self.write_proto(topic, msg, t)
+
+    def write_cloud(
+        self, topic: str, t: float, points: np.ndarray, frame: str = "world", fields=None
+    ) -> None:
+        """A foxglove.PointCloud of points (n,3, m, in ``frame``), with optional extra
+        float32 fields: a dict name -> (n,) values (e.g. a distance for colouring)."""
+        from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+        from foxglove_schemas_protobuf.PointCloud_pb2 import PointCloud
+
+        pts = np.asarray(points, np.float32).reshape(-1, 3)
+        columns = [pts]
+        names = ["x", "y", "z"]
+        for name, values in (fields or {}).items():
+            columns.append(np.asarray(values, np.float32).reshape(-1, 1))
+            names.append(name)
+        data = np.ascontiguousarray(np.concatenate(columns, axis=1))
+        msg = PointCloud()
+        msg.timestamp.FromNanoseconds(ns(t))
+        msg.frame_id = frame
+        msg.pose.orientation.w = 1.0
+        msg.point_stride = 4 * len(names)
+        for i, name in enumerate(names):
+            f = msg.fields.add()
+            f.name, f.offset, f.type = name, 4 * i, PackedElementField.FLOAT32
+        msg.data = data.tobytes()
         self.write_proto(topic, msg, t)
 
     def finish(self) -> None:

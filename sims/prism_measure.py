@@ -1,0 +1,122 @@
+"""Measuring the scanned prism of sec. 5.1: the angle between its two faces and its edge.
+
+The paper picks points by hand: an area on each face for the angle between their normals,
+two points for the edge. Here it is automatic, from the cloud alone once a region around
+the prism is given (as a person would crop it):
+
+1. RANSAC (Open3D ``segment_plane``) finds the planes of the cropped cloud; the pair whose
+   normals are closest to the prism's dihedral (180 - 64 = 116 degrees apart) with the most
+   points is the two faces;
+2. each face's plane is refitted by least squares on its inliers;
+3. angle: the interior angle between the faces, 180 degrees minus the angle between their
+   normals (both oriented towards the sensor);
+4. edge: the ridge is the planes' intersection line; the points of a strip along it on
+   both faces are spread uniformly along it, so its length is the inter-quantile range
+   (q_p .. q_1-p) divided by 1 - 2p, which no stray point at either end can stretch.
+
+Not for: running the experiment (``sims.prism``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import open3d as o3d
+
+DIHEDRAL_DEG = 64.0
+EDGE_QUANTILE = 0.01
+RIDGE_STRIP = 0.02  # m: points this close to the ridge measure its length
+
+
+@dataclasses.dataclass
+class PrismMeasurement:
+    """angle_deg: measured interior angle between the faces; edge_mm: measured ridge
+    length; face_points: inliers per face; ok: both faces found (else reason)."""
+
+    angle_deg: float = float("nan")
+    edge_mm: float = float("nan")
+    face_points: tuple = (0, 0)
+    ok: bool = False
+    reason: str = ""
+
+
+def _planes(points: np.ndarray, threshold: float, seed: int, max_planes: int = 4):
+    """Up to ``max_planes`` RANSAC planes (unit normal, offset, inlier indices)."""
+    o3d.utility.random.seed(seed)
+    remaining = np.arange(len(points))
+    out = []
+    for _ in range(max_planes):
+        if len(remaining) < 200:
+            break
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[remaining]))
+        model, inl = pc.segment_plane(threshold, 3, 3000)
+        inl = np.asarray(inl)
+        if len(inl) < 100:
+            break
+        n = np.asarray(model[:3], float)
+        scale = np.linalg.norm(n)
+        out.append((n / scale, -model[3] / scale, remaining[inl]))
+        remaining = np.delete(remaining, inl)
+    return out
+
+
+def _refit(points: np.ndarray):
+    c = points.mean(axis=0)
+    n = np.linalg.svd(points - c, full_matrices=False)[2][2]
+    return n, float(n @ c)
+
+
+def measure_prism(
+    points_C: np.ndarray,
+    center_C: np.ndarray,
+    radius: float,
+    threshold: float = 0.003,
+    seed: int = 0,
+) -> PrismMeasurement:
+    """Measure the prism in a cloud (n,3, m, in the sensor frame C, the sensor at the
+    origin), cropped to the ball of ``radius`` (m) about ``center_C``."""
+    pts = points_C[np.isfinite(points_C[:, 0])]
+    pts = pts[np.linalg.norm(pts - center_C, axis=1) < radius]
+    if len(pts) < 500:
+        return PrismMeasurement(reason=f"only {len(pts)} points in the region")
+    planes = _planes(pts, threshold, seed)
+    best, best_score = None, -1
+    for i in range(len(planes)):
+        for j in range(i + 1, len(planes)):
+            ang = np.degrees(np.arccos(np.clip(abs(planes[i][0] @ planes[j][0]), -1, 1)))
+            between = 180.0 - ang  # normals' angle, folded into [90, 180]
+            if abs(between - (180.0 - DIHEDRAL_DEG)) < 15.0:
+                score = min(len(planes[i][2]), len(planes[j][2]))
+                if score > best_score:
+                    best, best_score = (i, j), score
+    if best is None:
+        return PrismMeasurement(reason="no pair of planes at the prism's dihedral angle")
+    faces = []
+    for k in best:
+        n, _, inl = planes[k]
+        p = pts[inl]
+        n, c = _refit(p)
+        r = p @ n - c  # drop gross outliers, refit once
+        keep = np.abs(r) < 3 * max(np.std(r), 1e-6)
+        n, c = _refit(p[keep])
+        if n @ p[keep].mean(axis=0) > 0:  # orient towards the sensor at the origin
+            n, c = -n, -c
+        faces.append((n, c, p[keep]))
+    (n1, c1, p1), (n2, c2, p2) = faces
+    angle = 180.0 - np.degrees(np.arccos(np.clip(n1 @ n2, -1.0, 1.0)))
+    # Ridge: the line where both planes meet.
+    e = np.cross(n1, n2)
+    e /= np.linalg.norm(e)
+    A = np.array([n1, n2, e])
+    x0 = np.linalg.solve(A, np.array([c1, c2, 0.0]))
+    both = np.concatenate([p1, p2])
+    rel = both - x0
+    along = rel @ e
+    off = np.linalg.norm(rel - along[:, None] * e, axis=1)
+    strip = along[off < RIDGE_STRIP]
+    if len(strip) < 50:
+        return PrismMeasurement(angle, reason="too few points along the ridge")
+    q_lo, q_hi = np.quantile(strip, [EDGE_QUANTILE, 1 - EDGE_QUANTILE])
+    edge = (q_hi - q_lo) / (1 - 2 * EDGE_QUANTILE)
+    return PrismMeasurement(float(angle), float(edge * 1e3), (len(p1), len(p2)), True)
