@@ -9,7 +9,8 @@ pose X_WC(t_k) it is given:
    only if the camera sees it: the refracted camera ray towards it must not hit the scene
    first (occlusion);
 3. as a line detector would, the line is resampled at every image row it crosses: between
-   neighbouring fan samples on the same surface, the fan angle is interpolated to the row
+   neighbouring fan samples on the same surface (no depth jump: a gap much wider than the
+   gaps beside it), the fan angle is interpolated to the row
    and its ray cast again, so the detection lies exactly on the scene;
 4. Gaussian pixel noise (``pixel_noise_px``, 1 sigma, along the image rows, the direction
    the detector measures) is added to the detections.
@@ -33,7 +34,8 @@ from pydrake.math import RigidTransform
 from uvms.errors import ConfigError
 
 OCCLUSION_TOLERANCE = 1e-3  # m: a camera ray may hit the scene this much before the point
-SURFACE_JUMP = 0.01  # m: neighbouring fan samples further apart are on different surfaces
+SURFACE_JUMP = 0.005  # m: a gap this wide between fan samples may be a depth jump ...
+JUMP_RATIO = 4.0  # ... if it is also this many times wider than the gaps beside it
 
 
 @dataclasses.dataclass
@@ -155,8 +157,12 @@ class ScanSimulator:
         uv, seen = self._seen(p_C, X_WC)
         # Pairs of neighbouring samples, both seen, on the same surface.
         a0, a1 = alpha[:-1], alpha[1:]
-        jump = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
-        pair = seen[:-1] & seen[1:] & (jump < SURFACE_JUMP)
+        gap = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
+        gap_f = np.where(np.isfinite(gap), gap, np.inf)
+        before = np.concatenate([[np.inf], gap_f[:-1]])
+        after = np.concatenate([gap_f[1:], [np.inf]])
+        jump = (gap_f > SURFACE_JUMP) & (gap_f > JUMP_RATIO * np.minimum(before, after))
+        pair = seen[:-1] & seen[1:] & np.isfinite(gap) & ~jump
         idx = np.flatnonzero(pair)
         v0, v1 = uv[idx, 1], uv[idx + 1, 1]
         first = np.ceil(np.minimum(v0, v1))

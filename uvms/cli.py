@@ -87,6 +87,42 @@ def _bench_sim(args) -> int:
     return 0
 
 
+def _sim_prism(args) -> int:
+    from sims.prism import load_scenario, progress_printer, run
+
+    sc = load_scenario(args.scenario)
+    if args.poses is not None:
+        sc.poses = args.poses
+        sc.validate("--poses")
+    summary = run(sc, args.seed, args.out, replay=not args.no_replay, progress=progress_printer)
+    brief = {
+        m: {k: v for k, v in summary["methods"][m].items() if k.endswith(("_mean", "_std"))}
+        for m in summary["methods"]
+    }
+    print(json.dumps({"methods": brief, "goals_met": summary["goals_met"]}, indent=2))
+    print(
+        f"wrote {args.out}/summary.json, run.mcap, prism.png"
+        + ("" if args.no_replay else ", replay.html")
+    )
+    return 0
+
+
+def _bench_triangulation(args) -> int:
+    from scanner.bench import run
+
+    result = run(seed=args.seed, stride=args.stride)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"cone {result['cone_points_per_s'] / 1e6:.1f} M points/s, plane "
+            f"{result['plane_points_per_s'] / 1e6:.1f} M/s, exact "
+            f"{result['exact_points_per_s']:.0f} /s; cone vs exact "
+            f"{result['cone_rms_dev_mm']:.4f} mm RMS"
+        )
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uvms",
@@ -117,6 +153,20 @@ def parser() -> argparse.ArgumentParser:
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
+    sp = sims.add_parser(
+        "prism",
+        help="sensor accuracy on the prism of sec. 5.1",
+        description="Scan the 58/58/64 deg prism (200 mm ridge) at seeded poses 0.8-2 m "
+        "away in water, triangulate with the cone table, the exact method and the plane "
+        "model, and measure the edge (mm) and the angle between the faces (deg). "
+        "summary.json: methods.{cone,exact,plane}.{edge_error_mm,angle_error_deg}_{mean,std}.",
+    )
+    sp.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/prism.yaml)")
+    sp.add_argument("--out", required=True, help="output folder")
+    sp.add_argument("--seed", type=int, default=0, help="seed of the poses and the noise")
+    sp.add_argument("--poses", type=int, help="number of prism poses (overrides the scenario)")
+    sp.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
+    sp.set_defaults(func=_sim_prism)
 
     log = sub.add_parser(
         "log", help="read recorded runs", description="Offline analysis of run logs."
@@ -149,6 +199,19 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--scenario", help="scenario YAML")
     bs.add_argument("--seed", type=int, default=0)
     bs.set_defaults(func=_bench_sim)
+    bt = benches.add_parser(
+        "triangulation",
+        help="points/s and agreement of cone-table, plane and exact triangulation",
+        description="Simulates one full sweep of the default sensor over a floor and a "
+        "wall (0.5-5 m) and triangulates the same detections with every method: "
+        "cone_points_per_s, plane_points_per_s, exact_points_per_s (one core), "
+        "cone_over_exact, cone_rms_dev_mm and cone_max_dev_mm (mm, against exact), "
+        "sensor_peak_points_per_s.",
+    )
+    bt.add_argument("--json", action="store_true", help="print JSON")
+    bt.add_argument("--seed", type=int, default=0)
+    bt.add_argument("--stride", type=int, default=1, help="image every n-th mirror step")
+    bt.set_defaults(func=_bench_triangulation)
     return p
 
 

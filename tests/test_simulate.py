@@ -1,0 +1,104 @@
+"""Simulated scans: detections lie on the scene, shadows and occlusions are respected, the
+per-row resampling and the noise are what they claim, and a moving sensor stamps its
+lines with their own times and poses."""
+
+import numpy as np
+import open3d as o3d
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from scanner.sensor import default_scanner
+from scanner.simulate import ScanSimulator
+from scanner.triangulation import Triangulator
+
+SCANNER = default_scanner()
+STEPS = np.arange(-1250, 1251, 125)
+
+
+def _wall_and_box():
+    wall = o3d.geometry.TriangleMesh.create_box(4.0, 4.0, 0.01)
+    wall.translate([-2.0, -2.0, 2.0])
+    box = o3d.geometry.TriangleMesh.create_box(0.2, 0.2, 0.2)
+    box.translate([-0.1, -0.1, 1.0])
+    return wall, box
+
+
+@pytest.fixture(scope="module")
+def scan():
+    wall, box = _wall_and_box()
+    sim = ScanSimulator(SCANNER, [wall, box], pixel_noise_px=0.2, fan_samples=800, seed=1)
+    return sim.scan(RigidTransform(), STEPS), wall, box
+
+
+def test_detections_lie_on_the_scene_at_whole_rows(scan):
+    s, wall, box = scan
+    assert len(s) > 5000
+    scene = o3d.t.geometry.RaycastingScene()
+    for m in (wall, box):
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+    d = scene.compute_distance(o3d.core.Tensor(s.p_W_true.astype(np.float32))).numpy()
+    assert d.max() < 1e-4
+    assert np.abs(s.uv_true[:, 1] - np.round(s.uv_true[:, 1])).max() < 0.01
+    # Both the box and the wall are seen.
+    on_box = s.p_C_true[:, 2] < 1.5
+    assert on_box.sum() > 200 and (~on_box).sum() > 2000
+
+
+def _behind_box(wall_pts):
+    """Wall points hidden from the camera by the box, and those in the laser's shadow."""
+    # Seen from the camera (at the origin): the box's front face spans |x|, |y| < 0.1 at z = 1.
+    ray = wall_pts[:, :2] / wall_pts[:, 2:3]
+    hidden = np.all(np.abs(ray) < 0.1 / 1.0 - 0.01, axis=1)
+    # Seen from the mirror (the laser's origin, about x = 0.2 m): the box's shadow.
+    p_M = SCANNER.X_CM.translation()
+    rel = (wall_pts - p_M) / (wall_pts[:, 2:3] - p_M[2])
+    at_box = p_M[:2] + rel[:, :2] * (1.0 - p_M[2])
+    shadow = np.all(np.abs(at_box) < 0.1 - 0.01, axis=1)
+    return hidden, shadow
+
+
+def test_box_shadows_and_occludes_the_wall(scan):
+    """No wall point behind the box as seen from the camera, none in the laser's shadow;
+    without the box, both regions are scanned."""
+    s, wall, _ = scan
+    hidden, shadow = _behind_box(s.p_C_true[s.p_C_true[:, 2] > 1.9])
+    assert not hidden.any() and not shadow.any()
+    bare = ScanSimulator(SCANNER, [wall], 0.2, 800, seed=1).scan(RigidTransform(), STEPS)
+    hidden, shadow = _behind_box(bare.p_C_true)
+    assert hidden.sum() > 50 and shadow.sum() > 50
+
+
+def test_pixel_noise_is_as_specified(scan):
+    s, _, _ = scan
+    du = s.uv[:, 0] - s.uv_true[:, 0]
+    assert np.std(du) == pytest.approx(0.2, rel=0.05)
+    assert abs(np.mean(du)) < 0.02
+    assert np.array_equal(s.uv[:, 1], s.uv_true[:, 1])
+
+
+def test_noise_free_detections_triangulate_to_the_truth():
+    wall, box = _wall_and_box()
+    sim = ScanSimulator(SCANNER, [wall, box], pixel_noise_px=0.0, fan_samples=600, seed=2)
+    s = sim.scan(RigidTransform(), STEPS[::3])
+    out = Triangulator(SCANNER).exact(s.uv, s.steps)
+    assert out.ok.mean() > 0.99
+    assert np.nanmax(np.linalg.norm(out.points - s.p_C_true, axis=1)) < 1e-6
+
+
+def test_moving_sensor_stamps_each_line():
+    wall, _ = _wall_and_box()
+    sim = ScanSimulator(SCANNER, [wall], pixel_noise_px=0.0, fan_samples=400, seed=3)
+
+    def pose_at(t):  # 0.2 m/s sway and 5 deg/s yaw
+        return RigidTransform(RollPitchYaw(0, np.radians(5) * t, 0), [0.2 * t, 0, 0])
+
+    s = sim.scan(pose_at, STEPS, t0=1.0)
+    assert np.allclose(np.diff(s.line_times), 1 / SCANNER.camera_fps)
+    assert s.line_times[0] == 1.0
+    for k in (0, len(STEPS) - 1):
+        rows = s.line == k
+        assert np.all(s.times[rows] == s.line_times[k])
+        X = s.X_WC[k]
+        p_W = s.p_C_true[rows] @ X.rotation().matrix().T + X.translation()
+        assert np.allclose(p_W, s.p_W_true[rows], atol=1e-9)
+        assert np.allclose(X.translation(), pose_at(s.line_times[k]).translation())
