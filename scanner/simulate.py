@@ -109,10 +109,14 @@ class ScanSimulator:
         if pixel_noise_px < 0:
             raise ConfigError(f"pixel noise must be >= 0 px, got {pixel_noise_px}")
         self.scanner = scanner
-        self.scene = mesh_scene(meshes)
+        self.set_meshes(meshes)
         self.pixel_noise_px = float(pixel_noise_px)
         self.fan_samples = int(fan_samples)
         self.rng = np.random.default_rng(seed)
+
+    def set_meshes(self, meshes: list) -> None:
+        """Replace the scene (legacy Open3D meshes in W), e.g. when objects have moved."""
+        self.scene = mesh_scene(meshes)
 
     def _lit(self, step: int, alpha: np.ndarray, X_WC: RigidTransform):
         """Lit points of the fan angles alpha at ``step``: p_C, p_W (n,3; NaN if none)."""

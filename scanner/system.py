@@ -1,0 +1,121 @@
+"""The scanner as a Drake system: a point cloud at the scan rate, line by line in time.
+
+``ScannerSystem`` images one laser line every camera frame (1 / fps s), with the sensor
+at the pose on its input port at that instant, so a moving sensor produces the motion
+distortion of the real one. When a sweep completes, its detections are triangulated
+(cone table by default) and published:
+
+- input ``X_WC`` (AbstractValue of RigidTransform): the camera frame in W;
+- output ``point_cloud`` (pydrake.perception.PointCloud, in the camera frame C, m): the
+  last complete sweep's valid points;
+- output ``scan`` (AbstractValue of ``scanner.simulate.Scan``): its raw detections with
+  their steps, line times and poses (what deskewing needs).
+
+The scene comes from ``scene_meshes(context)`` (legacy Open3D meshes in W), called at the
+start of every sweep, so objects that move between sweeps are seen where they are.
+
+:class:`ScannerCore` is the same without Drake, for scripts and tests.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.perception import PointCloud
+from pydrake.systems.framework import LeafSystem
+
+from scanner.simulate import Scan, ScanSimulator
+from scanner.triangulation import Triangulator
+
+
+def _concat_scans(lines: list[Scan]) -> Scan:
+    def cat(name, empty):
+        parts = [getattr(s, name) for s in lines]
+        return np.concatenate(parts) if parts else empty
+
+    offset, line_idx = 0, []
+    for s in lines:
+        line_idx.append(s.line + offset)
+        offset += len(s.line_steps)
+    return Scan(
+        uv=cat("uv", np.zeros((0, 2))),
+        steps=cat("steps", np.zeros(0)),
+        times=cat("times", np.zeros(0)),
+        line=np.concatenate(line_idx) if line_idx else np.zeros(0, int),
+        p_C_true=cat("p_C_true", np.zeros((0, 3))),
+        p_W_true=cat("p_W_true", np.zeros((0, 3))),
+        uv_true=cat("uv_true", np.zeros((0, 2))),
+        line_steps=cat("line_steps", np.zeros(0)),
+        line_times=cat("line_times", np.zeros(0)),
+        X_WC=[X for s in lines for X in s.X_WC],
+    )
+
+
+class ScannerCore:
+    """Sweeps line by line: call ``image_line(t, X_WC)`` once per camera frame; it returns
+    the finished (Scan, points_C (n,3), ok) after the sweep's last line, else None."""
+
+    def __init__(self, simulator: ScanSimulator, triangulator: Triangulator, steps, method="cone"):
+        self.sim = simulator
+        self.tri = triangulator
+        self.steps = np.asarray(steps, dtype=int)
+        self.method = method
+        self._k = 0
+        self._lines: list[Scan] = []
+
+    @property
+    def sweep_period(self) -> float:
+        return len(self.steps) / self.sim.scanner.camera_fps
+
+    def image_line(self, t: float, X_WC: RigidTransform):
+        step = int(self.steps[self._k])
+        line = self.sim.scan(X_WC, [step], t0=t)
+        self._lines.append(line)
+        self._k += 1
+        if self._k < len(self.steps):
+            return None
+        scan = _concat_scans(self._lines)
+        self._k, self._lines = 0, []
+        out = self.tri.triangulate(self.method, scan.uv, scan.steps)
+        return scan, out.points, out.ok
+
+
+class ScannerSystem(LeafSystem):
+    """See the module docstring. ``scene_meshes(context)`` gives the meshes in W."""
+
+    def __init__(
+        self,
+        simulator: ScanSimulator,
+        triangulator: Triangulator,
+        steps,
+        scene_meshes: Callable | None = None,
+        method: str = "cone",
+    ):
+        super().__init__()
+        self.core = ScannerCore(simulator, triangulator, steps, method)
+        self._scene_meshes = scene_meshes
+        fps = simulator.scanner.camera_fps
+        self._pose = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        self._cloud = self.DeclareAbstractState(AbstractValue.Make(PointCloud(0)))
+        self._scan = self.DeclareAbstractState(AbstractValue.Make(_concat_scans([])))
+        self.DeclareStateOutputPort("point_cloud", self._cloud)
+        self.DeclareStateOutputPort("scan", self._scan)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / fps, 0.0, self._line)
+        self.sweeps = 0
+
+    def _line(self, context, state):
+        if self.core._k == 0 and self._scene_meshes is not None:
+            self.core.sim.set_meshes(self._scene_meshes(context))
+        X_WC = RigidTransform(self._pose.Eval(context))  # a copy: the cache is reused
+        done = self.core.image_line(context.get_time(), X_WC)
+        if done is None:
+            return
+        scan, points, ok = done
+        cloud = PointCloud(int(ok.sum()))
+        cloud.mutable_xyzs()[:] = points[ok].T
+        state.get_mutable_abstract_state(int(self._cloud)).set_value(cloud)
+        state.get_mutable_abstract_state(int(self._scan)).set_value(scan)
+        self.sweeps += 1

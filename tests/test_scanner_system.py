@@ -1,0 +1,66 @@
+"""The scanner as a Drake system: one line per camera frame, a cloud per sweep, and a
+moving sensor's sweep distorted exactly as its per-line poses say."""
+
+import numpy as np
+import open3d as o3d
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+from scanner.sensor import default_scanner
+from scanner.simulate import ScanSimulator
+from scanner.system import ScannerSystem
+from scanner.triangulation import Triangulator
+
+SCANNER = default_scanner()
+STEPS = np.arange(-1250, 1251, 250)  # 11 lines a sweep
+
+
+class MovingPose(LeafSystem):
+    """X_WC(t): the sensor slides along x at ``speed`` m/s."""
+
+    def __init__(self, speed):
+        super().__init__()
+        self.speed = speed
+        self.DeclareAbstractOutputPort(
+            "X_WC", lambda: AbstractValue.Make(RigidTransform()), self._calc
+        )
+
+    def _calc(self, context, out):
+        out.set_value(RigidTransform([self.speed * context.get_time(), 0, 0]))
+
+
+def _wall():
+    wall = o3d.geometry.TriangleMesh.create_box(6, 6, 0.01)
+    wall.translate([-3, -3, 1.5])
+    return wall
+
+
+def test_scanner_system_publishes_one_cloud_per_sweep():
+    b = DiagramBuilder()
+    pose = b.AddSystem(MovingPose(0.3))
+    sim = ScanSimulator(SCANNER, [_wall()], pixel_noise_px=0.0, fan_samples=400)
+    scanner = b.AddSystem(ScannerSystem(sim, Triangulator(SCANNER), STEPS, method="exact"))
+    b.Connect(pose.get_output_port(), scanner.GetInputPort("X_WC"))
+    d = b.Build()
+    s = Simulator(d)
+    period = len(STEPS) / SCANNER.camera_fps
+    s.AdvanceTo(2 * period + 0.5 / SCANNER.camera_fps)
+    assert scanner.sweeps == 2
+    ctx = scanner.GetMyContextFromRoot(s.get_context())
+    cloud = scanner.GetOutputPort("point_cloud").Eval(ctx)
+    scan = scanner.GetOutputPort("scan").Eval(ctx)
+    assert cloud.size() > 0.9 * len(scan.uv)
+    # The second sweep's lines were imaged at their own times and poses.
+    assert np.allclose(np.diff(scan.line_times), 1 / SCANNER.camera_fps)
+    assert np.isclose(scan.line_times[0], period)
+    xs = np.array([X.translation()[0] for X in scan.X_WC])
+    assert np.allclose(xs, 0.3 * scan.line_times)
+    # In C the wall looks slanted by the motion; moved by each line's pose it is flat.
+    p_C = cloud.xyzs().T
+    assert np.allclose(p_C[:, 2], 1.5, atol=1e-4)  # sliding along the wall keeps depth
+    p_W = np.concatenate(
+        [scan.p_C_true[scan.line == k] + scan.X_WC[k].translation() for k in range(len(STEPS))]
+    )
+    assert np.allclose(p_W, scan.p_W_true, atol=1e-9)
