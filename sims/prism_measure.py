@@ -7,12 +7,15 @@ the prism is given (as a person would crop it):
 1. RANSAC (Open3D ``segment_plane``) finds the planes of the cropped cloud; the pair whose
    normals are closest to the prism's dihedral (180 - 64 = 116 degrees apart) with the most
    points is the two faces;
-2. each face's plane is refitted by least squares on its inliers;
+2. each face's plane is refitted by least squares on its inliers, without the band along
+   the ridge where the faces' inliers mix, and robustly (points beyond three MAD-sigmas of
+   the refit plane dropped, three times);
 3. angle: the interior angle between the faces, 180 degrees minus the angle between their
    normals (both oriented towards the sensor);
-4. edge: the ridge is the planes' intersection line; the points of a strip along it on
-   both faces are spread uniformly along it, so its length is the inter-quantile range
-   (q_p .. q_1-p) divided by 1 - 2p, which no stray point at either end can stretch.
+4. edge: the ridge is the planes' intersection line; the faces' points are spread nearly
+   uniformly along it (the prism is an extrusion), so its length is the inter-quantile
+   range of their positions along it (q_p .. q_1-p) divided by 1 - 2p, which no stray
+   point at either end can stretch.
 
 Not for: running the experiment (``sims.prism``).
 """
@@ -25,8 +28,7 @@ import numpy as np
 import open3d as o3d
 
 DIHEDRAL_DEG = 64.0
-EDGE_QUANTILE = 0.01
-RIDGE_STRIP = 0.02  # m: points this close to the ridge measure its length
+EDGE_QUANTILE = 0.002
 
 
 @dataclasses.dataclass
@@ -92,17 +94,22 @@ def measure_prism(
                     best, best_score = (i, j), score
     if best is None:
         return PrismMeasurement(reason="no pair of planes at the prism's dihedral angle")
+    # Points near both planes (the band along the ridge) are ambiguous: drop them.
+    (na, ca, ia), (nb, cb, ib) = planes[best[0]], planes[best[1]]
     faces = []
-    for k in best:
-        n, _, inl = planes[k]
+    for inl, (n_other, c_other) in ((ia, (nb, cb)), (ib, (na, ca))):
         p = pts[inl]
+        p = p[np.abs(p @ n_other - c_other) > 2 * threshold]
         n, c = _refit(p)
-        r = p @ n - c  # drop gross outliers, refit once
-        keep = np.abs(r) < 3 * max(np.std(r), 1e-6)
-        n, c = _refit(p[keep])
-        if n @ p[keep].mean(axis=0) > 0:  # orient towards the sensor at the origin
+        for _ in range(3):  # robust refit: residuals beyond 3 MAD-sigmas are not the face
+            r = p @ n - c
+            sigma = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-9
+            keep = np.abs(r) < 3 * sigma
+            n, c = _refit(p[keep])
+        p = p[keep]
+        if n @ p.mean(axis=0) > 0:  # orient towards the sensor at the origin
             n, c = -n, -c
-        faces.append((n, c, p[keep]))
+        faces.append((n, c, p))
     (n1, c1, p1), (n2, c2, p2) = faces
     angle = 180.0 - np.degrees(np.arccos(np.clip(n1 @ n2, -1.0, 1.0)))
     # Ridge: the line where both planes meet.
@@ -110,13 +117,9 @@ def measure_prism(
     e /= np.linalg.norm(e)
     A = np.array([n1, n2, e])
     x0 = np.linalg.solve(A, np.array([c1, c2, 0.0]))
-    both = np.concatenate([p1, p2])
-    rel = both - x0
-    along = rel @ e
-    off = np.linalg.norm(rel - along[:, None] * e, axis=1)
-    strip = along[off < RIDGE_STRIP]
-    if len(strip) < 50:
-        return PrismMeasurement(angle, reason="too few points along the ridge")
-    q_lo, q_hi = np.quantile(strip, [EDGE_QUANTILE, 1 - EDGE_QUANTILE])
+    along = (np.concatenate([p1, p2]) - x0) @ e
+    if len(along) < 1000:
+        return PrismMeasurement(angle, reason="too few points on the faces")
+    q_lo, q_hi = np.quantile(along, [EDGE_QUANTILE, 1 - EDGE_QUANTILE])
     edge = (q_hi - q_lo) / (1 - 2 * EDGE_QUANTILE)
     return PrismMeasurement(float(angle), float(edge * 1e3), (len(p1), len(p2)), True)
