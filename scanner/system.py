@@ -79,7 +79,7 @@ class ScannerCore:
             return None
         scan = _concat_scans(self._lines)
         self._k, self._lines = 0, []
-        out = self.tri.triangulate(self.method, scan.uv, scan.steps)
+        out = self.tri.triangulate(self.method, scan.uv, scan.steps, scan.times)
         return scan, out.points, out.ok
 
 

@@ -212,8 +212,13 @@ class Triangulator:
         )
         return Triangulation(out, np.isfinite(out[:, 0]), steps)
 
-    def triangulate(self, method: str, uv, steps) -> Triangulation:
+    def triangulate(self, method: str, uv, steps, times=None) -> Triangulation:
+        """Points by ``method`` ("cone", "plane" or "exact"); ``times`` (n,) s, the line
+        time of each detection, is carried into the result."""
         methods = {"cone": self.cone, "plane": self.plane, "exact": self.exact}
         if method not in methods:
             raise ValueError(f"unknown triangulation method {method!r}: {sorted(methods)}")
-        return methods[method](uv, steps)
+        out = methods[method](uv, steps)
+        if times is not None:
+            out.times = np.broadcast_to(np.asarray(times, float), out.ok.shape).copy()
+        return out

@@ -80,8 +80,9 @@ def test_noise_free_detections_triangulate_to_the_truth():
     wall, box = _wall_and_box()
     sim = ScanSimulator(SCANNER, [wall, box], pixel_noise_px=0.0, fan_samples=600, seed=2)
     s = sim.scan(RigidTransform(), STEPS[::3])
-    out = Triangulator(SCANNER).exact(s.uv, s.steps)
+    out = Triangulator(SCANNER).triangulate("exact", s.uv, s.steps, s.times)
     assert out.ok.mean() > 0.99
+    assert np.array_equal(out.times, s.times) and np.array_equal(out.steps, s.steps)
     assert np.nanmax(np.linalg.norm(out.points - s.p_C_true, axis=1)) < 1e-6
 
 
