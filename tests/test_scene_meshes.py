@@ -1,0 +1,45 @@
+"""Drake scene geometry as meshes for the ray tracer: rays meet them where Drake puts them."""
+
+import numpy as np
+import open3d as o3d
+from pydrake.geometry import Box, Sphere
+from pydrake.math import RigidTransform
+from pydrake.multibody.tree import SpatialInertia
+from pydrake.systems.framework import DiagramBuilder
+
+from uvms.plant import add_scene_object, make_plant, pose
+from uvms.scene_meshes import SceneMeshes
+
+
+def _cast(meshes, origin, direction):
+    scene = o3d.t.geometry.RaycastingScene()
+    for m in meshes:
+        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+    rays = np.array([[*origin, *direction]], np.float32)
+    return float(scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()[0])
+
+
+def test_meshes_follow_the_bodies():
+    b = DiagramBuilder()
+    plant, sg = make_plant(b, 0.01)
+    body = plant.AddRigidBody("ball", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.RegisterVisualGeometry(body, RigidTransform(), Sphere(0.1), "ball", [1, 0, 0, 1])
+    plant.RegisterVisualGeometry(
+        plant.world_body(), RigidTransform([0, 0, -1.0]), Box(4, 4, 0.2), "floor", [1, 1, 1, 1]
+    )
+    add_scene_object(plant, "amphora", pose((2.0, 0, 0)))
+    plant.Finalize()
+    d = b.Build()
+    ctx = d.CreateDefaultContext()
+    pc = plant.GetMyContextFromRoot(ctx)
+    sgc = sg.GetMyContextFromRoot(ctx)
+    meshes = SceneMeshes(sg, sgc)
+    assert len(meshes) >= 3
+    plant.SetFreeBodyPose(pc, body, RigidTransform([0.5, 0.3, 0.0]))
+    m = meshes(sgc)
+    # A ray down the z axis meets the floor's top at z = -0.9.
+    assert abs(_cast(m, (0, 0, 5), (0, 0, -1)) - 5.9) < 1e-5
+    # A ray along x at the ball's height meets its surface at x = 0.4.
+    assert abs(_cast(m, (-1, 0.3, 0.0), (1, 0, 0)) - 1.4) < 2e-3
+    # The amphora (an OBJ mesh) is there too.
+    assert np.isfinite(_cast(m, (2.0, 0, 3.0), (0, 0, -1)))
