@@ -43,7 +43,7 @@ laser:
     - -1.5707963267948966
     - -0.0
     - 1.5707963267948966
-  fan_half_angle_rad: 0.4188790204786391
+  fan_half_angle_rad: 0.2792526803190927
 mirror:
   X_CM:
     xyz_m:
