@@ -248,6 +248,28 @@ class LaserScanner:
         uv[~ok] = np.nan
         return uv, ok
 
+    def in_air(self) -> "LaserScanner":
+        """The same sensor with its viewports taken off (every index that of air): the
+        state of the in-air calibration steps (sec. 4.1.1 and 4.1.2)."""
+        n = self.camera_viewport.n_air
+
+        def bare(v: FlatViewport) -> FlatViewport:
+            return FlatViewport(v.normal.copy(), v.distance, v.thickness, n, n, n)
+
+        return dataclasses.replace(
+            self,
+            camera_viewport=bare(self.camera_viewport),
+            laser_viewport=bare(self.laser_viewport),
+        )
+
+    def in_water(self, n_water: float) -> "LaserScanner":
+        """The same sensor in water of refractive index ``n_water``."""
+        return dataclasses.replace(
+            self,
+            camera_viewport=dataclasses.replace(self.camera_viewport, n_water=n_water),
+            laser_viewport=dataclasses.replace(self.laser_viewport, n_water=n_water),
+        )
+
     # --- timing -----------------------------------------------------------------------
     def scan_rate_hz(self, step_stride: int = 1) -> float:
         """Full scans per second when every ``step_stride``-th step is imaged: one camera

@@ -186,6 +186,14 @@ class ScanSimulator:
         uv, seen = self._seen(p_C, X_WC)
         return uv[seen], p_C[seen], p_W[seen]
 
+    def line_ends(self, step: int, X_WC: RigidTransform):
+        """The exact pixels (n,2) and points p_C (n,3) of the fan's two extreme rays
+        (alpha = -/+ half-angle) where they light the scene and are seen; n <= 2."""
+        h = self.scanner.fan_half_angle
+        p_C, _ = self._lit(step, np.array([-h, h]), X_WC)
+        uv, seen = self._seen(p_C, X_WC)
+        return uv[seen], p_C[seen], np.flatnonzero(seen)
+
     def scan(
         self,
         pose_at: Callable[[float], RigidTransform] | RigidTransform,

@@ -123,6 +123,31 @@ def _bench_triangulation(args) -> int:
     return 0
 
 
+def _calibrate_make_dataset(args) -> int:
+    if args.kind != "scanner":
+        raise UserError(
+            "make-dataset --kind arm is not built yet (the scanner-to-arm calibration of "
+            "sec. 4.2 is the next part of the calibration issue)"
+        )
+    from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
+    from scanner.files import default_sensor
+
+    spec = DatasetSpec(camera_views=args.views, plane_views=args.planes, laser_steps=args.steps)
+    out = make_scanner_dataset(args.out, args.seed, default_sensor(), spec)
+    print(f"wrote scanner calibration dataset {out} (manifest.json; truth in ground_truth/)")
+    return 0
+
+
+def _calibrate_scanner(args) -> int:
+    from scanner.calibration.pipeline import calibrate_scanner
+
+    report = calibrate_scanner(args.dataset, args.out)
+    if "errors" in report:
+        print(json.dumps({"errors": report["errors"], "goals_met": report["goals_met"]}, indent=2))
+    print(f"wrote {args.out}/calibration.yaml, cones.npz, report.json, residuals.png")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uvms",
@@ -167,6 +192,38 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--poses", type=int, help="number of prism poses (overrides the scenario)")
     sp.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sp.set_defaults(func=_sim_prism)
+
+    cal = sub.add_parser(
+        "calibrate",
+        help="calibration datasets and the scanner's calibration",
+        description="Make calibration datasets and calibrate the scanner (paper sec. 4.1).",
+    )
+    cals = cal.add_subparsers(dest="name", required=True)
+    md = cals.add_parser(
+        "make-dataset",
+        help="render a calibration dataset from a true sensor",
+        description="Render chessboard images in air and under water and laser detections "
+        "(0.2 px noise) on projection planes at several mirror steps, from a true sensor "
+        "(the design within tolerances). Ground truth goes to ground_truth/, which the "
+        "calibration never reads.",
+    )
+    md.add_argument("--kind", choices=["scanner", "arm"], default="scanner")
+    md.add_argument("--out", required=True, help="dataset folder")
+    md.add_argument("--seed", type=int, default=0)
+    md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
+    md.add_argument("--planes", type=int, default=12, help="projection-plane poses per medium")
+    md.add_argument("--steps", type=int, default=21, help="mirror steps imaged per plane")
+    md.set_defaults(func=_calibrate_make_dataset)
+    cs = cals.add_parser(
+        "scanner",
+        help="the five-step scanner calibration of sec. 4.1",
+        description="In-air camera, in-air laser and mirror, camera viewport, laser "
+        "viewport, cone table. Writes calibration.yaml, cones.npz, report.json (residuals; "
+        "errors against the truth when the dataset has it) and residuals.png to --out.",
+    )
+    cs.add_argument("dataset", help="dataset folder (with manifest.json)")
+    cs.add_argument("--out", required=True, help="output folder")
+    cs.set_defaults(func=_calibrate_scanner)
 
     log = sub.add_parser(
         "log", help="read recorded runs", description="Offline analysis of run logs."

@@ -1,0 +1,294 @@
+"""Step 2 of the calibration (paper sec. 4.1.2): the galvanometer mirror and the laser, in air.
+
+1. Each projection plane's pose comes from its chessboard (``solvePnP`` with the in-air
+   camera); each laser detection's ray meets that plane in a 3D point.
+2. The points of one mirror step over every plane pose are fitted with a plane (the
+   in-air laser sheet of that step; planes that the points cannot determine are refused).
+3. The galvanometer axis is the mean direction of the lines where consecutive sheets meet;
+   rho is the mean angle between consecutive sheets over twice their step difference (the
+   beam turns twice as fast as the mirror); the axis passes through the mean of those lines.
+4. With this mirror, each sheet reflected back gives an estimate of the laser plane; their
+   mean is the laser plane.
+5. The fan's two end rays of each step are fitted as lines through the end points over
+   the plane poses, reflected back on the mirror; the laser's focal point is the point of
+   the laser plane nearest all of them, its axis the mean of their bisectors.
+6. A nonlinear least-squares refinement of the whole model (laser pose, fan half-angle,
+   mirror axis and offset delta, rho): every point's distance to its step's modelled sheet
+   and every end point's distance to its modelled end ray.
+
+Gauge: the mirror's angle at step 0 and the laser's rotation about the mirror axis are one
+combination the data cannot separate (rotating the mirror's zero by e and the laser by 2e
+about the axis predicts the same light, up to the small offset delta). The mirror's zero is
+taken from the design (the nominal sensor file) and kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import cv2
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from scanner.calibration.camera_air import CalibrationError, find_corners
+from scanner.optics import normalize
+
+MIN_PLANE_VIEWS = 4
+MIN_STEPS = 4
+
+
+def _reflect_point(p, n, c):
+    return p - 2 * (p @ n - c) * n
+
+
+def _reflect_plane(pn, pc, n, c):
+    """The plane pn.x = pc reflected across the mirror n.x = c."""
+    q = pc * pn  # a point of the plane
+    rn = pn - 2 * (pn @ n) * n
+    return rn, float(rn @ _reflect_point(q, n, c))
+
+
+def _fit_plane(points):
+    centroid = points.mean(axis=0)
+    _, sv, vt = np.linalg.svd(points - centroid, full_matrices=False)
+    return vt[2], float(vt[2] @ centroid), sv
+
+
+def _fit_line(points):
+    centroid = points.mean(axis=0)
+    d = np.linalg.svd(points - centroid, full_matrices=False)[2][0]
+    return centroid, d
+
+
+def _nearest_point_to_lines(points, dirs, plane_n=None, plane_c=None):
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for p, d in zip(points, dirs, strict=True):
+        P = np.eye(3) - np.outer(d, d)
+        A += P
+        b += P @ p
+    if plane_n is not None:  # on the laser plane: a heavy penalty keeps it there
+        w = 1e3 * len(points)
+        A += w * np.outer(plane_n, plane_n)
+        b += w * plane_c * plane_n
+    return np.linalg.solve(A, b)
+
+
+@dataclasses.dataclass
+class LaserAirResult:
+    X_CL: RigidTransform
+    fan_half_angle: float
+    X_CM: RigidTransform
+    rho: float
+    delta: float
+    rms_sheet_m: float
+    rms_end_m: float
+    sheet_rms_before_m: float
+    plane_rms_px: list
+    used: list
+    rejected: list
+
+
+def plane_points(views, board, camera):
+    """Per plane view: (X_CO, points (n,3), steps (n,), end (n,)) in the in-air camera."""
+    found, rejected = find_corners(views, board, "in-air laser planes")
+    obj = board.corners_O()
+    K, D = camera.camera_matrix, camera.distortion_coefficients
+    out, rms = [], []
+    for v, c in found:
+        ok, r, t = cv2.solvePnP(obj, c, K, D, flags=cv2.SOLVEPNP_ITERATIVE)
+        proj, _ = cv2.projectPoints(obj, r, t, K, D)
+        rms.append(float(np.sqrt(np.mean(np.sum((proj[:, 0] - c) ** 2, axis=1)))))
+        R = cv2.Rodrigues(r)[0]
+        n, t = R[:, 2], t.ravel()
+        uv = v.laser["uv"]
+        d = camera.rays(uv)
+        s = (n @ t) / (d @ n)
+        out.append(
+            (RigidTransform(RotationMatrix(R), t), s[:, None] * d, v.laser["step"], v.laser["end"])
+        )
+    return out, rms, [v.path.name for v, _ in found], rejected
+
+
+def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
+    planes, plane_rms, used, rejected = plane_points(views, board, camera)
+    if len(planes) < MIN_PLANE_VIEWS:
+        raise CalibrationError(f"in-air laser: {len(planes)} plane views, need {MIN_PLANE_VIEWS}")
+    normals = np.array([X.rotation().matrix()[:, 2] for X, *_ in planes])
+    pts = np.concatenate([p for _, p, _, e in planes])
+    steps = np.concatenate([s for *_, s, e in planes]).astype(int)
+    ends = np.concatenate([e for *_, e in planes])
+    view_of = np.concatenate([np.full(len(p), k) for k, (_, p, _, _) in enumerate(planes)])
+    body = ends == 0
+    uniq = np.unique(steps[body])
+    if len(uniq) < MIN_STEPS:
+        raise CalibrationError(f"in-air laser: {len(uniq)} mirror steps imaged, need {MIN_STEPS}")
+    # 2. A plane per step.
+    sheet = {}
+    for s in uniq:
+        m = body & (steps == s)
+        n, c, sv = _fit_plane(pts[m])
+        if len(np.unique(view_of[m])) < 2 or sv[1] < 0.05 * sv[0]:
+            raise CalibrationError(
+                f"in-air laser: the points of step {s} do not determine its plane (they lie "
+                "along one line: the projection planes are too alike or parallel to the mirror axis)"
+            )
+        if n @ np.array([1.0, 0, 0]) < 0:
+            n, c = -n, -c
+        sheet[int(s)] = (n, c)
+    spread = np.degrees(
+        np.arccos(np.clip(normals @ normals.mean(0) / np.linalg.norm(normals.mean(0)), -1, 1))
+    ).max()
+    if spread < 5.0:
+        raise CalibrationError(
+            f"in-air laser: the projection planes differ by only {spread:.1f} deg"
+        )
+    # 3. Axis, rho, axis point.
+    dirs, angles, line_pts = [], [], []
+    for s0, s1 in zip(uniq[:-1], uniq[1:], strict=True):
+        (n0, c0), (n1, c1) = sheet[int(s0)], sheet[int(s1)]
+        a = np.cross(n0, n1)
+        sa = np.linalg.norm(a)
+        a /= sa
+        if dirs and a @ dirs[0] < 0:
+            a = -a
+        dirs.append(a)
+        angles.append(np.arctan2(sa, n0 @ n1) / (s1 - s0))
+        # The point of the line nearest the camera origin.
+        A = np.array([n0, n1, a])
+        line_pts.append(np.linalg.solve(A, np.array([c0, c1, 0.0])))
+    axis = normalize(np.mean(dirs, axis=0)[None])[0]
+    rho = float(np.mean(angles) / 2)
+    # Orientation: the sheets turn about +axis as the step grows, by +2 rho per step.
+    (n0, _), (n1, _) = sheet[int(uniq[0])], sheet[int(uniq[-1])]
+    if np.cross(n0, n1) @ axis < 0:
+        axis = -axis
+    p_axis = np.mean(line_pts, axis=0)
+    # The design fixes the gauge: the mirror normal at step 0, made perpendicular to the axis.
+    z0 = nominal.X_CM.rotation().matrix()[:, 2]
+    z0 = normalize((z0 - (z0 @ axis) * axis)[None])[0]
+    R_CM = RotationMatrix(np.column_stack([axis, np.cross(z0, axis), z0]))
+    X_CM = RigidTransform(R_CM, p_axis)
+    model = dataclasses.replace(nominal.in_air(), X_CM=X_CM, rho=rho, delta=0.0)
+    # 4. Laser plane: the sheets reflected back on the mirror.
+    back = []
+    for s, (n, c) in sheet.items():
+        mn, mc = model.mirror_plane(s)
+        rn, rc = _reflect_plane(n, c, mn, mc)
+        if back and rn @ back[0][0] < 0:
+            rn, rc = -rn, -rc
+        back.append((rn, rc))
+    ln = normalize(np.mean([b[0] for b in back], axis=0)[None])[0]
+    lc = float(np.mean([b[1] for b in back]))
+    # 5. End rays, reflected back, meet at the focal point.
+    origins, directions, centrals, halves = [], [], [], []
+    for s in uniq:
+        mn, mc = model.mirror_plane(int(s))
+        pair = []
+        for e in (1, 2):
+            m = (steps == s) & (ends == e)
+            if len(np.unique(view_of[m])) < 2:
+                continue
+            p, d = _fit_line(pts[m])
+            if d @ np.array([0, 0, 1.0]) < 0:
+                d = -d
+            pr = _reflect_point(p, mn, mc)
+            dr = d - 2 * (d @ mn) * mn
+            origins.append(pr)
+            directions.append(dr)
+            pair.append(dr)
+        if len(pair) == 2:
+            centrals.append(normalize((pair[0] + pair[1])[None])[0])
+            halves.append(0.5 * np.arccos(np.clip(pair[0] @ pair[1], -1, 1)))
+    if len(origins) < 4 or not centrals:
+        raise CalibrationError("in-air laser: too few line ends seen on two or more planes")
+    focal = _nearest_point_to_lines(origins, directions, ln, lc)
+    # A direction reflected back on the mirror is the incoming one: from the laser.
+    z_L = normalize(np.mean(centrals, axis=0)[None])[0]
+    z_L = normalize((z_L - (z_L @ ln) * ln)[None])[0]
+    y_L = ln if ln @ nominal.X_CL.rotation().matrix()[:, 1] >= 0 else -ln
+    x_L = np.cross(y_L, z_L)
+    half = float(np.mean(halves))
+    X_CL = RigidTransform(RotationMatrix(np.column_stack([x_L, y_L, z_L])), focal)
+    model = dataclasses.replace(model, X_CL=X_CL, fan_half_angle=half)
+    before = _sheet_residuals(model, pts[body], steps[body])
+    # 6. Refinement.
+    model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends)
+    return LaserAirResult(
+        model.X_CL,
+        model.fan_half_angle,
+        model.X_CM,
+        model.rho,
+        model.delta,
+        rms_sheet,
+        rms_end,
+        float(np.sqrt(np.mean(before**2))),
+        plane_rms,
+        used,
+        rejected,
+    )
+
+
+def _sheet_residuals(model, pts, steps):
+    """Distances (m) of points to their steps' modelled in-air sheets."""
+    R = model.X_CL.rotation().matrix()
+    ln, lo = R[:, 1], model.X_CL.translation()
+    mn, mc = model.mirror_plane(steps.astype(float))
+    # The laser plane (through lo, normal ln) reflected across each point's mirror plane.
+    rn = ln[None] - 2 * (mn @ ln)[:, None] * mn
+    q = lo[None] - 2 * (np.sum(mn * lo[None], axis=1) - mc)[:, None] * mn
+    return np.sum((pts - q) * rn, axis=1)
+
+
+def _end_residuals(model, pts, steps, ends):
+    """Offsets (n,3) of end points from their steps' modelled end rays (after the mirror)."""
+    alpha = np.where(ends == 1, -model.fan_half_angle, model.fan_half_angle)
+    d0 = model.laser_directions(alpha)
+    o0 = model.X_CL.translation()[None]
+    mn, mc = model.mirror_plane(steps.astype(float))
+    s = (mc - np.sum(o0 * mn, axis=1)) / np.sum(d0 * mn, axis=1)
+    p1 = o0 + s[:, None] * d0
+    d1 = d0 - 2 * np.sum(d0 * mn, axis=1)[:, None] * mn
+    v = pts - p1
+    return v - np.sum(v * d1, axis=1)[:, None] * d1
+
+
+def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3):
+    body = ends == 0
+    R0, p0 = model.X_CL.rotation().matrix(), model.X_CL.translation()
+    M0 = model.X_CM.rotation().matrix()
+    pm0 = model.X_CM.translation()
+
+    def unpack(x):
+        R_L = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        p_L = p0 + x[3:6]
+        # Mirror: the axis tilts by x[7:9] (about the frame's y and z: it keeps the gauge),
+        # the axis point moves in the frame's y-z plane.
+        R_M = M0 @ Rotation.from_rotvec([0.0, x[7], x[8]]).as_matrix()
+        p_M = pm0 + M0[:, 1] * x[9] + M0[:, 2] * x[10]
+        return dataclasses.replace(
+            model,
+            X_CL=RigidTransform(RotationMatrix(R_L), p_L),
+            fan_half_angle=model.fan_half_angle + x[6],
+            X_CM=RigidTransform(RotationMatrix(R_M), p_M),
+            rho=model.rho * (1 + x[11]),
+            delta=x[12],
+        )
+
+    def residual(x):
+        m = unpack(x)
+        r1 = _sheet_residuals(m, pts[body], steps[body])
+        r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * end_weight
+        return np.concatenate([r1, r2])
+
+    x0 = np.zeros(13)
+    x0[12] = model.delta
+    sol = least_squares(
+        residual, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000
+    )
+    m = unpack(sol.x)
+    r1 = _sheet_residuals(m, pts[body], steps[body])
+    r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
+    return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))

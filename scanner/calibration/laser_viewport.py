@@ -1,0 +1,150 @@
+"""Step 4 of the calibration (paper sec. 4.1.4): the laser viewport, from under-water
+projections on planes whose poses come from their chessboards.
+
+With the camera, its viewport and the in-air laser model fixed:
+
+- each plane's pose: refraction-aware PnP of its chessboard (``refractive_pnp``);
+- each laser detection's "star" (Figure 8): its refracted camera ray met with the plane;
+- its "pentagon": the camera ray's point nearest the laser ray r(alpha, 3) that it sees,
+  alpha found where the two rays meet (Newton's method on their signed distance, started
+  from the last solution, so each evaluation is cheap);
+- the laser viewport's normal and distance minimise the sum of squared star-to-pentagon
+  offsets over all detections (scipy least squares, bounded).
+
+The laser glass thickness is kept at its design value: a millimetre more glass moves the
+refracted sheet by only 0.01 to 0.05 mm at 1 m (mostly a uniform offset that the laser's
+position absorbs), so 0.2 px detections cannot measure it, and for the same reason an
+error in it costs the triangulation next to nothing.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from scanner.calibration.camera_air import CalibrationError, find_corners
+from scanner.calibration.camera_viewport import (
+    VIEWPORT_LOWER,
+    VIEWPORT_UPPER,
+    refractive_pnp,
+    tilt_normal,
+)
+from scanner.triangulation import _nearest_on_camera_ray
+
+MAX_POINTS = 20000  # detections used in the fit (a seeded subset)
+
+
+@dataclasses.dataclass
+class LaserViewportResult:
+    viewport: object
+    rms_m: float
+    rms_before_m: float
+    plane_rms_m: list
+    used: list
+    rejected: list
+    points: int
+
+
+def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
+    """Fan angles (n,) where the laser rays of ``steps`` meet the camera rays (oc, dc)."""
+    h = 1e-7
+    for _ in range(iterations):
+        _, _, g, _ = _gap(model, steps, alpha, oc, dc)
+        _, _, g1, _ = _gap(model, steps, alpha + h, oc, dc)
+        dg = (g1 - g) / h
+        step = np.where(np.abs(dg) > 1e-12, g / dg, 0.0)
+        alpha = np.clip(alpha - step, -model.fan_half_angle * 1.2, model.fan_half_angle * 1.2)
+    return alpha
+
+
+def _gap(model, steps, alpha, oc, dc):
+    ol, dl, ok = model.laser_rays(steps, alpha)
+    t, g = _nearest_on_camera_ray(oc, dc, ol, dl)
+    return ok, t, np.nan_to_num(g, nan=1.0), None
+
+
+def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> LaserViewportResult:
+    """``model``: the sensor with its camera, camera viewport and in-air laser calibrated
+    (its laser viewport is the starting guess, replaced by ``nominal_viewport``)."""
+    found, rejected = find_corners(views, board, "laser viewport planes")
+    obj = board.corners_O()
+    stars, steps, ocs, dcs, plane_rms = [], [], [], [], []
+    for v, c in found:
+        X_CO, rms = refractive_pnp(c, obj, model.camera, model.camera_viewport)
+        plane_rms.append(rms)
+        body = v.laser["end"] == 0
+        uv, st = v.laser["uv"][body], v.laser["step"][body]
+        oc, dc, ok = model.camera_rays(uv)
+        n = X_CO.rotation().matrix()[:, 2]
+        c0 = n @ X_CO.translation()
+        s = (c0 - oc @ n) / (dc @ n)
+        stars.append((oc + s[:, None] * dc)[ok])
+        steps.append(st[ok])
+        ocs.append(oc[ok])
+        dcs.append(dc[ok])
+    if len(found) < 3:
+        raise CalibrationError(
+            f"laser viewport: {len(found)} plane views with a chessboard, need 3"
+        )
+    star = np.concatenate(stars)
+    step = np.concatenate(steps).astype(float)
+    oc, dc = np.concatenate(ocs), np.concatenate(dcs)
+    if len(star) > MAX_POINTS:
+        pick = np.random.default_rng(seed).choice(len(star), MAX_POINTS, replace=False)
+        star, step, oc, dc = star[pick], step[pick], oc[pick], dc[pick]
+    if len(np.unique(step)) < 3:
+        raise CalibrationError("laser viewport: laser lines at fewer than 3 mirror steps")
+
+    def with_viewport(x):
+        vp = dataclasses.replace(
+            nominal_viewport, normal=tilt_normal(nominal_viewport.normal, x[:2]), distance=x[2]
+        )
+        return dataclasses.replace(model, laser_viewport=vp)
+
+    m0 = with_viewport(np.array([0.0, 0.0, nominal_viewport.distance]))
+    # Start alpha from a coarse search with the design viewport.
+    grid = np.linspace(-m0.fan_half_angle, m0.fan_half_angle, 33)
+    best = np.full(len(star), np.inf)
+    alpha = np.zeros(len(star))
+    for a in grid:
+        _, _, g, _ = _gap(m0, step, np.full(len(star), a), oc, dc)
+        better = np.abs(g) < best
+        best = np.where(better, np.abs(g), best)
+        alpha = np.where(better, a, alpha)
+    state = {"alpha": solve_alpha(m0, step, oc, dc, alpha, iterations=10)}
+
+    def residual(x):
+        m = with_viewport(x)
+        a = solve_alpha(m, step, oc, dc, state["alpha"], iterations=3)
+        state["alpha"] = a
+        ok, t, g, _ = _gap(m, step, a, oc, dc)
+        pent = oc + t[:, None] * dc
+        r = np.where(ok[:, None], pent - star, 0.01)
+        return r.ravel()
+
+    x0 = np.array([0.0, 0.0, nominal_viewport.distance])
+    r0 = residual(x0)
+    sol = least_squares(
+        residual,
+        x0,
+        bounds=(VIEWPORT_LOWER[:3], VIEWPORT_UPPER[:3]),
+        diff_step=1e-6,
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=100,
+    )
+    m = with_viewport(sol.x)
+    state["alpha"] = solve_alpha(m, step, oc, dc, state["alpha"], iterations=8)
+    r = residual(sol.x).reshape(-1, 3)
+    return LaserViewportResult(
+        m.laser_viewport,
+        float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
+        float(np.sqrt(np.mean(np.sum(r0.reshape(-1, 3) ** 2, axis=1)))),
+        plane_rms,
+        [v.path.name for v, _ in found],
+        rejected,
+        len(star),
+    )
