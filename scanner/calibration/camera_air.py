@@ -80,7 +80,7 @@ def calibrate_camera_in_air(views, board: Chessboard) -> CameraResult:
     )
     check_view_spread(rvecs, "in-air camera")
     per_view = []
-    for (v, c), r, t in zip(found, rvecs, tvecs, strict=True):
+    for (_, c), r, t in zip(found, rvecs, tvecs, strict=True):
         proj, _ = cv2.projectPoints(obj, r, t, K, D)
         per_view.append(float(np.sqrt(np.mean(np.sum((proj[:, 0] - c) ** 2, axis=1)))))
     k1, k2, p1, p2, k3 = D.ravel()[:5]
