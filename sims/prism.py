@@ -34,7 +34,10 @@ GOALS = {"edge_error_mm_mean": 0.53, "angle_error_deg_mean": 0.072}  # the paper
 
 @dataclasses.dataclass
 class PrismScenario:
-    """sensor, cone_table: files (empty: the default sensor of uvms/models/scanner).
+    """sensor: the true sensor that renders the scans (empty: the default sensor of
+    uvms/models/scanner). calibration: the calibrated sensor that reconstructs them (empty:
+    the true one); cone_table: its cone table (empty: cones.npz beside the calibration, or
+    the default table).
     poses: prism placements. range_min, range_max: m from the sensor. pixel_noise_px:
     1-sigma detection noise, px. step_stride: image every n-th mirror step (1: the full
     0.008 deg resolution). fan_samples: laser rays cast per line. background_gap: m from
@@ -42,6 +45,7 @@ class PrismScenario:
     from the sensor, degrees."""
 
     sensor: str = ""
+    calibration: str = ""
     cone_table: str = ""
     poses: int = 10
     range_min: float = 0.8
@@ -126,9 +130,14 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
 
     out = prepare_output_dir(out)
     sensor_path = Path(sc.sensor) if sc.sensor else SENSOR_FILE
-    table_path = Path(sc.cone_table) if sc.cone_table else CONE_TABLE_FILE
     truth = LaserScanner.from_file(sensor_path)
-    model = truth  # no calibration yet: the reconstruction uses the true model
+    if sc.calibration:
+        model = LaserScanner.from_file(sc.calibration)
+        default_table = Path(sc.calibration).parent / "cones.npz"
+    else:
+        model = truth
+        default_table = CONE_TABLE_FILE
+    table_path = Path(sc.cone_table) if sc.cone_table else default_table
     table = ConeTable.load(table_path, model)
     rays = CameraRayTable.build(model)
     tri = Triangulator(model, table, rays)
@@ -162,6 +171,7 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
             if progress:
                 progress(i + 1, len(poses), len(scan))
         summary = _summary(sc, seed, results, poses, model, truth, time.perf_counter() - started)
+        summary["reconstruction_sensor_file"] = str(sc.calibration or sensor_path)
         log.write_json("/summary", summary, float(len(poses)))
     if figure_data is not None:
         _figure(out / "prism.png", *figure_data)
@@ -205,9 +215,7 @@ def _summary(sc, seed, results, poses, model, truth, wall_s) -> dict:
             "direction": "along image rows (the line detector's measured coordinate)",
             "model": "Gaussian, independent per detection",
         },
-        "reconstruction_sensor": "true model (calibration, issue 4, not yet available)"
-        if model is truth
-        else "calibrated model",
+        "reconstruction_sensor": "true model" if model is truth else "calibrated model",
         "sensor": truth.name,
         "ranges_m": [float(np.linalg.norm(X.translation())) for X in poses],
         "step_stride": sc.step_stride,

@@ -34,7 +34,7 @@ def test_prism_run_writes_its_outputs(summary):
         ):
             assert k in on_disk["methods"][m]
     assert on_disk["noise"]["pixel_noise_px_sigma"] == 0.2
-    assert "true model" in on_disk["reconstruction_sensor"]
+    assert on_disk["reconstruction_sensor"] == "true model"
 
 
 def test_cone_is_as_good_as_exact_and_plane_is_worse(summary):

@@ -94,6 +94,10 @@ def _sim_prism(args) -> int:
     if args.poses is not None:
         sc.poses = args.poses
         sc.validate("--poses")
+    if args.sensor:
+        sc.sensor = args.sensor
+    if args.calibration:
+        sc.calibration = args.calibration
     summary = run(sc, args.seed, args.out, replay=not args.no_replay, progress=progress_printer)
     brief = {
         m: {k: v for k, v in summary["methods"][m].items() if k.endswith(("_mean", "_std"))}
@@ -190,6 +194,12 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--out", required=True, help="output folder")
     sp.add_argument("--seed", type=int, default=0, help="seed of the poses and the noise")
     sp.add_argument("--poses", type=int, help="number of prism poses (overrides the scenario)")
+    sp.add_argument("--sensor", help="the true sensor file that renders the scans")
+    sp.add_argument(
+        "--calibration",
+        help="a calibrated sensor (uvms calibrate scanner's calibration.yaml, with cones.npz "
+        "beside it) that reconstructs them; default: the true sensor",
+    )
     sp.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sp.set_defaults(func=_sim_prism)
 

@@ -122,19 +122,26 @@ def _plane_mesh(X_CO: RigidTransform, size=1.6):
     import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_box(size, size, 0.001)
-    m.translate([-size / 2 + 0.16, -size / 2 + 0.1, -0.001])
+    # The board plane is z = 0 of O, z pointing away from the camera: the slab lies
+    # behind it, so the laser lights the printed face itself.
+    m.translate([-size / 2 + 0.16, -size / 2 + 0.1, 0.0])
     return m.transform(X_CO.GetAsMatrix4())
 
 
 @dataclasses.dataclass
 class DatasetSpec:
     """camera_views: chessboard views per medium. plane_views: projection-plane poses per
-    medium. laser_steps: mirror steps imaged on each plane (spread over the range)."""
+    medium. laser_steps: mirror steps imaged on each plane (spread over the range).
+    laser_noise_px, end_noise_px: 1-sigma detection noise; image_noise: shot and read
+    noise in the images (off: only 8-bit quantisation, for noise-free checks)."""
 
     camera_views: int = 16
     plane_views: int = 12
     laser_steps: int = 21
     water_index: float = 1.3401
+    laser_noise_px: float = LASER_NOISE_PX
+    end_noise_px: float = END_NOISE_PX
+    image_noise: bool = True
 
 
 def make_scanner_dataset(
@@ -155,6 +162,7 @@ def make_scanner_dataset(
     nominal.in_water(spec.water_index).save(out / "nominal.yaml")
     truth.save(out / "ground_truth" / "truth.yaml")
     board = Chessboard()
+    noise = {} if spec.image_noise else {"read_noise_dn": 0.0, "electrons_per_dn": 1e6}
     views, poses = [], []
     t = 0.0
     steps = np.round(np.linspace(truth.step_min, truth.step_max, spec.laser_steps)).astype(int)
@@ -165,7 +173,7 @@ def make_scanner_dataset(
         for k in range(spec.camera_views):
             # The field of view is narrower in water: keep the whole board in the image.
             X = _board_pose(rng, (0.5, 1.1), 35, spread=0.17 if medium == "air" else 0.08)
-            img = render_board(sensor, board, X, rng, rays=rays)
+            img = render_board(sensor, board, X, rng, rays=rays, **noise)
             name = f"{medium}/board_{k:03d}.png"
             cv2.imwrite(str(out / name), img)
             views.append(
@@ -182,13 +190,13 @@ def make_scanner_dataset(
             t += 5.0
         for k in range(spec.plane_views):
             X = _board_pose(rng, (0.7, 1.3), 25)
-            img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0)
+            img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
             name = f"{medium}/plane_{k:03d}.png"
             cv2.imwrite(str(out / name), img)
             sim = ScanSimulator(
                 sensor,
                 [_plane_mesh(X)],
-                pixel_noise_px=LASER_NOISE_PX,
+                pixel_noise_px=spec.laser_noise_px,
                 fan_samples=900,
                 seed=seed * 1000 + k,
             )
@@ -196,7 +204,7 @@ def make_scanner_dataset(
             uv, st, tt, end = [scan.uv], [scan.steps], [scan.times], [np.zeros(len(scan.uv), int)]
             for j, s in enumerate(steps):
                 e_uv, _, which = sim.line_ends(int(s), RigidTransform())
-                e_uv = e_uv + rng.normal(0, END_NOISE_PX, e_uv.shape)
+                e_uv = e_uv + rng.normal(0, spec.end_noise_px, e_uv.shape)
                 uv.append(e_uv)
                 st.append(np.full(len(e_uv), s))
                 tt.append(np.full(len(e_uv), t + 1.0 + j / sensor.camera_fps))

@@ -14,7 +14,15 @@
    the laser plane nearest all of them, its axis the mean of their bisectors.
 6. A nonlinear least-squares refinement of the whole model (laser pose, fan half-angle,
    mirror axis and offset delta, rho): every point's distance to its step's modelled sheet
-   and every end point's distance to its modelled end ray.
+   and every end point's distance to its modelled end ray; then the same jointly with
+   every projection plane's pose, its chessboard corners' reprojection errors added (a
+   bundle adjustment: the corners alone place a plane to about 0.1 px, the laser lines
+   across it place it better).
+
+Near-degeneracy: over a sweep of +-10 deg the mirror offset delta and the axis' offset
+along the mirror normal change the light almost alike (only the ~1.5 % curvature of cos
+theta separates them), so delta carries a prior at its design value (``DELTA_PRIOR_M``,
+1 sigma); the data then place the axis.
 
 Gauge: the mirror's angle at step 0 and the laser's rotation about the mirror axis are one
 combination the data cannot separate (rotating the mirror's zero by e and the laser by 2e
@@ -36,6 +44,7 @@ from scanner.calibration.camera_air import CalibrationError, find_corners
 from scanner.optics import normalize
 
 MIN_PLANE_VIEWS = 4
+DELTA_PRIOR_M = 0.5e-3  # 1 sigma of the mirror offset about its design value, m
 MIN_STEPS = 4
 
 
@@ -96,7 +105,7 @@ def plane_points(views, board, camera):
     found, rejected = find_corners(views, board, "in-air laser planes")
     obj = board.corners_O()
     K, D = camera.camera_matrix, camera.distortion_coefficients
-    out, rms = [], []
+    out, rms, extras = [], [], []
     for v, c in found:
         ok, r, t = cv2.solvePnP(obj, c, K, D, flags=cv2.SOLVEPNP_ITERATIVE)
         proj, _ = cv2.projectPoints(obj, r, t, K, D)
@@ -109,11 +118,12 @@ def plane_points(views, board, camera):
         out.append(
             (RigidTransform(RotationMatrix(R), t), s[:, None] * d, v.laser["step"], v.laser["end"])
         )
-    return out, rms, [v.path.name for v, _ in found], rejected
+        extras.append((c, d))
+    return out, rms, [v.path.name for v, _ in found], rejected, extras
 
 
 def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
-    planes, plane_rms, used, rejected = plane_points(views, board, camera)
+    planes, plane_rms, used, rejected, extras = plane_points(views, board, camera)
     if len(planes) < MIN_PLANE_VIEWS:
         raise CalibrationError(f"in-air laser: {len(planes)} plane views, need {MIN_PLANE_VIEWS}")
     normals = np.array([X.rotation().matrix()[:, 2] for X, *_ in planes])
@@ -215,7 +225,10 @@ def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
     model = dataclasses.replace(model, X_CL=X_CL, fan_half_angle=half)
     before = _sheet_residuals(model, pts[body], steps[body])
     # 6. Refinement.
-    model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends)
+    model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends, delta_prior=nominal.delta)
+    model, rms_sheet, rms_end = refine_jointly(
+        model, [X for X, *_ in planes], extras, board, camera, steps, ends, view_of, nominal.delta
+    )
     return LaserAirResult(
         model.X_CL,
         model.fan_half_angle,
@@ -255,7 +268,7 @@ def _end_residuals(model, pts, steps, ends):
     return v - np.sum(v * d1, axis=1)[:, None] * d1
 
 
-def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3):
+def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3, delta_prior: float = 0.0):
     body = ends == 0
     R0, p0 = model.X_CL.rotation().matrix(), model.X_CL.translation()
     M0 = model.X_CM.rotation().matrix()
@@ -277,18 +290,119 @@ def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3):
             delta=x[12],
         )
 
+    # The prior in the data's units: (delta - design) / its sigma, times the sheet noise.
+    sigma = 1e-4  # m, about the sheet residuals at 0.2 px
+
     def residual(x):
         m = unpack(x)
         r1 = _sheet_residuals(m, pts[body], steps[body])
         r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * end_weight
-        return np.concatenate([r1, r2])
+        prior = (x[12] - delta_prior) / DELTA_PRIOR_M * sigma
+        return np.concatenate([r1, r2, [prior]])
 
     x0 = np.zeros(13)
-    x0[12] = model.delta
+    x0[12] = delta_prior
     sol = least_squares(
         residual, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000
     )
     m = unpack(sol.x)
+    r1 = _sheet_residuals(m, pts[body], steps[body])
+    r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
+    return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
+
+
+CORNER_SIGMA_PX = 0.07  # corner detection (rendering and detector floor), 1 sigma
+SHEET_SIGMA_M = 1e-4  # a laser point's distance to its sheet at 0.2 px, 1 sigma
+MAX_JOINT_POINTS = 40000
+
+
+def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, delta_prior, seed=0):
+    """Laser, mirror and plane poses together (see the module docstring, item 6)."""
+    from scipy.sparse import lil_matrix
+
+    obj = board.corners_O()
+    K, D = camera.camera_matrix, camera.distortion_coefficients
+    V = len(poses)
+    rays = np.concatenate([d for _, d in extras])
+    keep = np.ones(len(rays), dtype=bool)
+    body = ends == 0
+    if body.sum() > MAX_JOINT_POINTS:
+        rng = np.random.default_rng(seed)
+        drop = rng.choice(np.flatnonzero(body), body.sum() - MAX_JOINT_POINTS, replace=False)
+        keep[drop] = False
+    rays, steps, ends, view_of = rays[keep], steps[keep], ends[keep], view_of[keep]
+    body = ends == 0
+    R0, p0 = model.X_CL.rotation().matrix(), model.X_CL.translation()
+    M0, pm0 = model.X_CM.rotation().matrix(), model.X_CM.translation()
+    x_views = []
+    for X in poses:
+        x_views.append(
+            np.concatenate(
+                [Rotation.from_matrix(X.rotation().matrix()).as_rotvec(), X.translation()]
+            )
+        )
+
+    def unpack(x):
+        R_L = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
+        R_M = M0 @ Rotation.from_rotvec([0.0, x[7], x[8]]).as_matrix()
+        return dataclasses.replace(
+            model,
+            X_CL=RigidTransform(RotationMatrix(R_L), p0 + x[3:6]),
+            fan_half_angle=model.fan_half_angle + x[6],
+            X_CM=RigidTransform(RotationMatrix(R_M), pm0 + M0[:, 1] * x[9] + M0[:, 2] * x[10]),
+            rho=model.rho * (1 + x[11]),
+            delta=x[12],
+        )
+
+    def points(x):
+        out = np.empty((len(rays), 3))
+        for k in range(V):
+            v = x[13 + 6 * k : 19 + 6 * k]
+            n = Rotation.from_rotvec(v[:3]).as_matrix()[:, 2]
+            m = view_of == k
+            out[m] = ((n @ v[3:]) / (rays[m] @ n))[:, None] * rays[m]
+        return out
+
+    def residual(x):
+        m = unpack(x)
+        pts = points(x)
+        r1 = _sheet_residuals(m, pts[body], steps[body]) / SHEET_SIGMA_M
+        r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * 0.3 / SHEET_SIGMA_M
+        rc = []
+        for k, (c, _) in enumerate(extras):
+            v = x[13 + 6 * k : 19 + 6 * k]
+            proj, _ = cv2.projectPoints(obj, v[:3], v[3:], K, D)
+            rc.append(((proj[:, 0] - c) / CORNER_SIGMA_PX).ravel())
+        prior = [(x[12] - delta_prior) / DELTA_PRIOR_M]
+        return np.concatenate([r1, r2, *rc, prior])
+
+    n1, n2 = int(body.sum()), int((~body).sum()) * 3
+    nc = len(obj) * 2
+    S = lil_matrix((n1 + n2 + V * nc + 1, 13 + 6 * V), dtype=int)
+    S[:, :13] = 1
+    b_idx = np.flatnonzero(body)
+    e_idx = np.flatnonzero(~body)
+    for k in range(V):
+        cols = slice(13 + 6 * k, 19 + 6 * k)
+        rows1 = np.flatnonzero(view_of[b_idx] == k)
+        rows2 = n1 + (3 * np.flatnonzero(view_of[e_idx] == k)[:, None] + np.arange(3)).ravel()
+        for r in (rows1, rows2):
+            if len(r):
+                S[r, cols] = 1
+        S[n1 + n2 + k * nc : n1 + n2 + (k + 1) * nc, cols] = 1
+    x0 = np.concatenate([np.zeros(12), [model.delta], *x_views])
+    sol = least_squares(
+        residual,
+        x0,
+        jac_sparsity=S,
+        x_scale="jac",
+        xtol=1e-12,
+        ftol=1e-12,
+        gtol=1e-12,
+        max_nfev=100,
+    )
+    m = unpack(sol.x)
+    pts = points(sol.x)
     r1 = _sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
     return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))

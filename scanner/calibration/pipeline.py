@@ -38,6 +38,7 @@ from scanner.calibration.dataset import load_scanner_dataset
 from scanner.calibration.laser_air import calibrate_laser_in_air
 from scanner.calibration.laser_viewport import calibrate_laser_viewport
 from scanner.cone_table import ConeTable
+from scanner.sensor import LaserScanner
 from uvms.errors import OutputError
 
 
@@ -123,7 +124,9 @@ GOALS = {
 }
 
 
-def calibrate_scanner(dataset, out, progress: bool = True) -> dict:
+def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> dict:
+    """Run the five steps on ``dataset`` and write the results to ``out``. ``cone_steps``:
+    the steps of the cone table (default: every operating step)."""
     out = Path(out)
     started = time.perf_counter()
     ds = load_scanner_dataset(dataset)
@@ -162,8 +165,17 @@ def calibrate_scanner(dataset, out, progress: bool = True) -> dict:
     )
     _say(progress, f"    star-to-pentagon RMS {lvp.rms_m * 1e3:.3f} mm")
     model = dataclasses.replace(model, laser_viewport=lvp.viewport)
-    _say(progress, f"5/5 cone table ({model.step_max - model.step_min + 1} steps)")
-    table = ConeTable.build(model, progress=progress)
+    # The cone table is fitted for the model as its file will hold it (exactly what a user
+    # loads back): write it, read it.
+    scratch = Path(tempfile.mkdtemp(prefix="uvms-calibration-"))
+    try:
+        model.save(scratch / "calibration.yaml")
+        model = LaserScanner.from_file(scratch / "calibration.yaml")
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    steps = model.steps if cone_steps is None else np.asarray(cone_steps)
+    _say(progress, f"5/5 cone table ({len(steps)} steps)")
+    table = ConeTable.build(model, steps, progress=progress)
     report = {
         "dataset": str(ds.root),
         "steps": {

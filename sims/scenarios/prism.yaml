@@ -1,7 +1,8 @@
 # The sensor-accuracy experiment of sec. 5.1 (schema: sims.prism.PrismScenario).
 # Lengths in m, noise in px (1 sigma), angles in degrees where the name says so.
 sensor: ""          # empty: uvms/models/scanner/palomer2018.yaml
-cone_table: ""      # empty: its committed cone table
+calibration: ""     # empty: reconstruct with the true sensor
+cone_table: ""      # empty: cones.npz beside the calibration, or the committed table
 poses: 10
 range_min: 0.8
 range_max: 2.0

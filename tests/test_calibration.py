@@ -1,0 +1,238 @@
+"""The scanner calibration (sec. 4.1) on small rendered datasets: each step recovers its
+parameters from noise-free data almost exactly and stays close at 0.2 px; the chain runs
+from dataset to cone table; degenerate and broken data are refused with clear errors, and
+a failed calibration writes no result."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from scanner.calibration.camera_air import CalibrationError, calibrate_camera_in_air
+from scanner.calibration.dataset import DatasetSpec, load_scanner_dataset, make_scanner_dataset
+from scanner.calibration.pipeline import calibrate_scanner
+from scanner.files import default_sensor
+from uvms.errors import ConfigError, ModelNotFoundError
+
+SMALL = dict(camera_views=8, plane_views=6, laser_steps=9)
+CONE_STEPS = np.arange(-20, 21)
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    root = tmp_path_factory.mktemp("clean")
+    spec = DatasetSpec(
+        camera_views=12,
+        plane_views=6,
+        laser_steps=9,
+        laser_noise_px=0.0,
+        end_noise_px=0.0,
+        image_noise=False,
+    )
+    make_scanner_dataset(root / "ds", 11, default_sensor(), spec, progress=False)
+    return root, load_scanner_dataset(root / "ds")
+
+
+@pytest.fixture(scope="module")
+def noisy(tmp_path_factory):
+    root = tmp_path_factory.mktemp("noisy")
+    make_scanner_dataset(root / "ds", 12, default_sensor(), DatasetSpec(**SMALL), progress=False)
+    report = calibrate_scanner(root / "ds", root / "out", progress=False, cone_steps=CONE_STEPS)
+    return root, report
+
+
+# Each step alone, given the true upstream parameters, on noise-free detections (the
+# images are still 8-bit, and the chessboard corners carry the detector's floor, about
+# 0.05 px in air and up to 0.1 px under water, where refraction bends the squares' edges).
+
+
+def test_step1_camera_noise_free(clean):
+    _, ds = clean
+    truth = ds.truth()
+    cam = calibrate_camera_in_air(ds.select("air", "camera") + ds.select("air", "plane"), ds.board)
+    assert abs(cam.camera.fx / truth.camera.fx - 1) < 5e-4
+    assert abs(cam.camera.fy / truth.camera.fy - 1) < 5e-4
+    assert cam.rms_px < 0.12
+
+
+def test_step2_laser_in_air_noise_free(clean):
+    import dataclasses
+
+    from scanner.calibration.laser_air import calibrate_laser_in_air
+    from scanner.calibration.pipeline import parameter_errors
+
+    _, ds = clean
+    truth = ds.truth()
+    la = calibrate_laser_in_air(ds.select("air", "plane"), ds.board, truth.camera, ds.nominal)
+    assert la.rms_sheet_m < 5e-5
+    m = dataclasses.replace(
+        truth,
+        X_CL=la.X_CL,
+        X_CM=la.X_CM,
+        rho=la.rho,
+        delta=la.delta,
+        fan_half_angle=la.fan_half_angle,
+    )
+    e = parameter_errors(m, truth)
+    assert abs(e["rho_rel"]) < 2e-4
+    assert e["laser_position_mm"] < 0.5
+    assert e["laser_rotation_deg"] < 0.03
+    assert e["mirror_axis_deg"] < 0.02
+
+
+@pytest.fixture(scope="module")
+def clean_viewport(clean):
+    from scanner.calibration.camera_viewport import calibrate_camera_viewport
+
+    _, ds = clean
+    views = ds.select("water", "camera") + ds.select("water", "plane")
+    return calibrate_camera_viewport(views, ds.board, ds.truth().camera, ds.nominal.camera_viewport)
+
+
+def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport):
+    _, ds = clean
+    tv = ds.truth().camera_viewport
+    vp = clean_viewport.viewport
+    assert np.degrees(np.arccos(min(1.0, vp.normal @ tv.normal))) < 0.15
+    assert abs(vp.thickness - tv.thickness) < 0.2e-3
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="open: the camera viewport's distance is ill-conditioned against the corner "
+    "detector's bias under water (about 0.1 px): 24.0 mm found for 30.7 mm on this small "
+    "noise-free set, even started from the truth. Better corners (model-based refinement) "
+    "or more, wider views are the next step.",
+)
+def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
+    _, ds = clean
+    tv = ds.truth().camera_viewport
+    assert abs(clean_viewport.viewport.distance - tv.distance) < 0.2e-3
+
+
+def test_step4_laser_viewport_noise_free(clean):
+    import dataclasses
+
+    from scanner.calibration.laser_viewport import calibrate_laser_viewport
+
+    _, ds = clean
+    truth = ds.truth()
+    model = dataclasses.replace(truth, laser_viewport=ds.nominal.laser_viewport)
+    lvp = calibrate_laser_viewport(
+        ds.select("water", "plane"), ds.board, model, ds.nominal.laser_viewport
+    )
+    tl = truth.laser_viewport
+    assert np.degrees(np.arccos(min(1.0, lvp.viewport.normal @ tl.normal))) < 0.03
+    assert abs(lvp.viewport.distance - tl.distance) < 0.1e-3
+
+
+def test_noisy_data_stays_close(noisy):
+    """0.2 px detections on a small dataset (8 boards, 6 planes, 9 steps): within twice
+    the goals (the full-size dataset is measured by uvms calibrate scanner)."""
+    _, report = noisy
+    e, goals = report["errors"], report["goals"]
+    for k, g in goals.items():
+        assert abs(e[k]) < 2 * g, f"{k}: {e[k]:.4g} (goal {g})"
+
+
+def test_chain_writes_its_outputs_and_the_cones_triangulate(noisy):
+    root, report = noisy
+    out = root / "out"
+    for f in ("calibration.yaml", "cones.npz", "report.json", "residuals.png"):
+        assert (out / f).stat().st_size > 0
+    saved = json.loads((out / "report.json").read_text())
+    assert set(saved["steps"]) == {
+        "camera_air",
+        "laser_air",
+        "camera_viewport",
+        "laser_viewport",
+        "cones",
+    }
+    from scanner.cone_table import CameraRayTable, ConeTable
+    from scanner.sensor import LaserScanner
+    from scanner.triangulation import Triangulator
+
+    model = LaserScanner.from_file(out / "calibration.yaml")
+    truth = load_scanner_dataset(root / "ds").truth()
+    table = ConeTable.load(out / "cones.npz", model)
+    # Points on the true sheets, seen by the true camera, triangulated by the calibration.
+    rng = np.random.default_rng(0)
+    st = rng.choice(CONE_STEPS, 2000)
+    o, d, _ = truth.laser_rays(st, rng.uniform(-0.15, 0.15, 2000))
+    p = o + rng.uniform(0.7, 1.5, 2000)[:, None] * d
+    uv, seen = truth.project(p)
+    tri = Triangulator(model, table, CameraRayTable.build(model))
+    out_pts = tri.cone(uv[seen], st[seen])
+    err = np.linalg.norm(out_pts.points - p[seen], axis=1)
+    assert out_pts.ok.mean() > 0.99
+    assert np.sqrt(np.nanmean(err**2)) < 1.5e-3  # m, at 0.7-1.5 m
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_broken_datasets_are_refused_and_write_nothing(noisy, tmp_path):
+    root, _ = noisy
+    ds = _copy(root / "ds", tmp_path / "missing")
+    (ds / "air" / "board_003.png").unlink()
+    with pytest.raises(ModelNotFoundError, match="board_003.png"):
+        calibrate_scanner(ds, tmp_path / "o1", progress=False)
+    ds = _copy(root / "ds", tmp_path / "garbage")
+    (ds / "water" / "board_001.png").write_bytes(b"not an image")
+    with pytest.raises(ConfigError, match="board_001.png"):
+        calibrate_scanner(ds, tmp_path / "o2", progress=False)
+    ds = _copy(root / "ds", tmp_path / "steps")
+    m = json.loads((ds / "manifest.json").read_text())
+    for v in m["views"]:
+        if v["laser"]:
+            v["steps"] = v["steps"][:3]
+    (ds / "manifest.json").write_text(json.dumps(m))
+    with pytest.raises(ConfigError, match="not listed in the manifest"):
+        calibrate_scanner(ds, tmp_path / "o3", progress=False)
+    ds = _copy(root / "ds", tmp_path / "blank")
+    for f in sorted((ds / "air").glob("board_*.png"))[:6]:
+        shutil.copy(ds / "air" / "plane_000_laser.npz", f)  # unreadable as an image
+    with pytest.raises(ConfigError):
+        calibrate_scanner(ds, tmp_path / "o4", progress=False)
+    for k in range(1, 5):
+        assert not (tmp_path / f"o{k}").exists()
+
+
+def test_degenerate_views_are_refused(noisy):
+    root, _ = noisy
+    ds = load_scanner_dataset(root / "ds")
+    views = ds.select("air", "camera")
+    with pytest.raises(CalibrationError, match="need 6"):
+        calibrate_camera_in_air(views[:3], ds.board)
+    with pytest.raises(CalibrationError, match="all views alike"):
+        calibrate_camera_in_air([views[0]] * 8, ds.board)
+    blank = [
+        type(v)(np.full_like(v.image, 128), v.path, v.medium, v.use, v.laser, v.time_s)
+        for v in views
+    ]
+    with pytest.raises(CalibrationError, match="board_00"):
+        calibrate_camera_in_air(blank[:5] + views[:3], ds.board)
+
+
+def test_dataset_laser_points_lie_on_the_true_sheets_and_boards(clean):
+    """The rendered data are consistent: with the true sensor and the true plane poses, the
+    noise-free laser points lie on the boards' planes and on the model's sheets."""
+    from pydrake.math import RigidTransform
+
+    from scanner.calibration.laser_air import _sheet_residuals
+
+    root, ds = clean
+    truth = ds.truth().in_air()
+    poses = json.loads((root / "ds" / "ground_truth" / "poses.json").read_text())
+    X_of = {p["image"]: RigidTransform(np.array(p["X_CO"])) for p in poses}
+    for v in ds.select("air", "plane"):
+        X = X_of[f"air/{v.path.name}"]
+        n = X.rotation().matrix()[:, 2]
+        d = truth.camera.rays(v.laser["uv"])
+        p = ((n @ X.translation()) / (d @ n))[:, None] * d
+        body = v.laser["end"] == 0
+        r = _sheet_residuals(truth, p[body], v.laser["step"][body])
+        assert np.abs(r).max() < 1e-6
