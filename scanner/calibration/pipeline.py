@@ -170,6 +170,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     scratch = Path(tempfile.mkdtemp(prefix="uvms-calibration-"))
     try:
         model.save(scratch / "calibration.yaml")
+        calibration_text = (scratch / "calibration.yaml").read_text()
         model = LaserScanner.from_file(scratch / "calibration.yaml")
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -227,7 +228,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     except OSError as e:
         raise OutputError(f"cannot write to {out.parent}: {e}") from e
     try:
-        model.save(tmp / "calibration.yaml")
+        (tmp / "calibration.yaml").write_text(calibration_text)  # the text the table fits
         table.save(tmp / "cones.npz")
         (tmp / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
         _plot(tmp / "residuals.png", cam, la, cvp, lvp)
