@@ -44,7 +44,7 @@ from scanner.calibration.camera_air import CalibrationError, find_corners
 from scanner.optics import normalize
 
 MIN_PLANE_VIEWS = 4
-DELTA_PRIOR_M = 0.5e-3  # 1 sigma of the mirror offset about its design value, m
+DELTA_PRIOR_M = 0.3e-3  # 1 sigma of the mirror offset about its design value, m (its tolerance)
 MIN_STEPS = 4
 
 
