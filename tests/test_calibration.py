@@ -102,8 +102,8 @@ def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport
 @pytest.mark.xfail(
     strict=True,
     reason="open: the camera viewport's distance is ill-conditioned against the corner "
-    "detector's bias under water (about 0.1 px): 24.0 mm found for 30.7 mm on this small "
-    "noise-free set, even started from the truth. Better corners (model-based refinement) "
+    "detector's bias under water (about 0.06 px): several mm off on this small noise-free "
+    "set, even started from the truth. Better corners (model-based refinement) "
     "or more, wider views are the next step.",
 )
 def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
