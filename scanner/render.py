@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+from scipy.special import erf
 
 from uvms.errors import ConfigError
 
@@ -97,8 +98,6 @@ def render_line(
         cc = centre[:, None] + offs[None, :]
         inside = (cc >= 0) & (cc < W)
         # Pixel-integrated Gaussian: the profile averaged over each pixel's width.
-        from scipy.special import erf
-
         s = model.line_sigma_px * np.sqrt(2)
         lo = (cc - 0.5 - uv[:, :1]) / s
         hi = (cc + 0.5 - uv[:, :1]) / s

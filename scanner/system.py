@@ -67,6 +67,10 @@ class ScannerCore:
         self._lines: list[Scan] = []
 
     @property
+    def at_sweep_start(self) -> bool:
+        return self._k == 0
+
+    @property
     def sweep_period(self) -> float:
         return len(self.steps) / self.sim.scanner.camera_fps
 
@@ -107,7 +111,7 @@ class ScannerSystem(LeafSystem):
         self.sweeps = 0
 
     def _line(self, context, state):
-        if self.core._k == 0 and self._scene_meshes is not None:
+        if self.core.at_sweep_start and self._scene_meshes is not None:
             self.core.sim.set_meshes(self._scene_meshes(context))
         X_WC = RigidTransform(self._pose.Eval(context))  # a copy: the cache is reused
         done = self.core.image_line(context.get_time(), X_WC)

@@ -52,7 +52,7 @@ def _as_detections(uv, steps):
     return uv, steps
 
 
-def _nearest_on_camera_ray(oc, dc, ol, dl):
+def nearest_on_camera_ray(oc, dc, ol, dl):
     """Parameter t (n,) of the camera ray's point nearest the laser ray, and the rays'
     signed distance (n,), m. Directions are unit."""
     w = oc - ol
@@ -81,7 +81,7 @@ class Triangulator:
     # --- exact ----------------------------------------------------------------------
     def _signed_distance(self, steps, alpha, oc, dc):
         ol, dl, ok = self.scanner.laser_rays(steps, alpha)
-        t, g = _nearest_on_camera_ray(oc, dc, ol, dl)
+        t, g = nearest_on_camera_ray(oc, dc, ol, dl)
         return np.where(ok, g, np.nan), t
 
     def exact(self, uv, steps, grid: int = 24, iterations: int = 60) -> Triangulation:
@@ -135,7 +135,7 @@ class Triangulator:
                 break
         a_root = np.where(np.abs(f_hi) < np.abs(f_lo), a_hi, a_lo)
         ol, dl, okl = self.scanner.laser_rays(s_f, a_root)
-        t, g = _nearest_on_camera_ray(oc_f, dc_f, ol, dl)
+        t, g = nearest_on_camera_ray(oc_f, dc_f, ol, dl)
         p = oc_f + t[:, None] * dc_f
         good = okl & (t > 0) & (np.abs(g) < 1e-6)
         r = np.linalg.norm(p, axis=1)
@@ -166,7 +166,7 @@ class Triangulator:
                 dist2, bounds=(-fan, fan), method="bounded", options={"xatol": 1e-12}
             )
             ol, dl, okl = self.scanner.laser_rays(s_i, np.array([res.x]))
-            t, g = _nearest_on_camera_ray(o_i, d_i, ol, dl)
+            t, g = nearest_on_camera_ray(o_i, d_i, ol, dl)
             p = o_i[0] + t[0] * d_i[0]
             r = np.linalg.norm(p)
             if okl[0] and t[0] > 0 and abs(g[0]) < 1e-5 and self.r_min <= r <= self.r_max:

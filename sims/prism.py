@@ -112,7 +112,7 @@ def _background(X_CP: RigidTransform, gap: float):
     return wall, n, float(n @ (c + gap * n))
 
 
-def _steps_near(table, scanner, center, radius, stride):
+def _steps_near(table, center, radius, stride):
     """Operating steps (every ``stride``-th) whose laser plane passes within ``radius``."""
     steps = table.steps[::stride]
     k = steps - table.step_min
@@ -152,7 +152,7 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
             wall, n_bg, c_bg = _background(X_CP, sc.background_gap)
             sim = ScanSimulator(truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed + i)
             center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
-            steps = _steps_near(table, truth, center, 0.2, sc.step_stride)
+            steps = _steps_near(table, center, 0.2, sc.step_stride)
             scan = sim.scan(RigidTransform(), steps)
             t = float(i)
             clouds = {"truth": scan.p_C_true}

@@ -114,6 +114,7 @@ def test_vehicle_matches_independent_fossen_integration():
     travelled = np.sum(np.linalg.norm(np.diff(p_ref, axis=0), axis=1))
     err = np.linalg.norm(p_drake - p_ref, axis=1).max()
     assert travelled > 3.0  # the profile really moves the vehicle
+    print(f"Fossen comparison: {err:.4f} m off over {travelled:.2f} m travelled")  # pytest -s
     assert err < 0.01 * travelled, f"max deviation {err:.4f} m over {travelled:.2f} m travelled"
     R_ref = sol.sol(t)[3:12].T.reshape(-1, 3, 3)
     yaw_ref = np.unwrap(np.arctan2(R_ref[:, 1, 0], R_ref[:, 0, 0]))

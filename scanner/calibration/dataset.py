@@ -99,11 +99,10 @@ def perturb(nominal: LaserScanner, rng: np.random.Generator) -> LaserScanner:
     )
 
 
-def _board_pose(rng, dist_range, tilt_deg, spread=0.0) -> RigidTransform:
+def _board_pose(board, rng, dist_range, tilt_deg, spread=0.0) -> RigidTransform:
     """A board (or projection plane) facing the camera; its pattern's centre within
     ``spread`` (fraction of the distance) of the optical axis, so that a set of views
     covers the image as a careful calibration does."""
-    board = Chessboard()
     half = np.array([(board.cols - 1) * board.square / 2, (board.rows - 1) * board.square / 2, 0])
     z = rng.uniform(*dist_range)
     R = RotationMatrix(
@@ -172,7 +171,7 @@ def make_scanner_dataset(
         rays = pixel_rays(sensor, 2)
         for k in range(spec.camera_views):
             # The field of view is narrower in water: keep the whole board in the image.
-            X = _board_pose(rng, (0.5, 1.1), 35, spread=0.17 if medium == "air" else 0.08)
+            X = _board_pose(board, rng, (0.5, 1.1), 35, spread=0.17 if medium == "air" else 0.08)
             img = render_board(sensor, board, X, rng, rays=rays, **noise)
             name = f"{medium}/board_{k:03d}.png"
             cv2.imwrite(str(out / name), img)
@@ -189,7 +188,7 @@ def make_scanner_dataset(
             poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
             t += 5.0
         for k in range(spec.plane_views):
-            X = _board_pose(rng, (0.7, 1.3), 25)
+            X = _board_pose(board, rng, (0.7, 1.3), 25)
             img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
             name = f"{medium}/plane_{k:03d}.png"
             cv2.imwrite(str(out / name), img)

@@ -31,7 +31,7 @@ from scanner.calibration.camera_viewport import (
     refractive_pnp,
     tilt_normal,
 )
-from scanner.triangulation import _nearest_on_camera_ray
+from scanner.triangulation import nearest_on_camera_ray
 
 MAX_POINTS = 20000  # detections used in the fit (a seeded subset)
 
@@ -51,8 +51,8 @@ def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
     """Fan angles (n,) where the laser rays of ``steps`` meet the camera rays (oc, dc)."""
     h = 1e-7
     for _ in range(iterations):
-        _, _, g, _ = _gap(model, steps, alpha, oc, dc)
-        _, _, g1, _ = _gap(model, steps, alpha + h, oc, dc)
+        _, _, g = _gap(model, steps, alpha, oc, dc)
+        _, _, g1 = _gap(model, steps, alpha + h, oc, dc)
         dg = (g1 - g) / h
         step = np.where(np.abs(dg) > 1e-12, g / dg, 0.0)
         alpha = np.clip(alpha - step, -model.fan_half_angle * 1.2, model.fan_half_angle * 1.2)
@@ -61,8 +61,8 @@ def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
 
 def _gap(model, steps, alpha, oc, dc):
     ol, dl, ok = model.laser_rays(steps, alpha)
-    t, g = _nearest_on_camera_ray(oc, dc, ol, dl)
-    return ok, t, np.nan_to_num(g, nan=1.0), None
+    t, g = nearest_on_camera_ray(oc, dc, ol, dl)
+    return ok, t, np.nan_to_num(g, nan=1.0)
 
 
 def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> LaserViewportResult:
@@ -109,7 +109,7 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
     best = np.full(len(star), np.inf)
     alpha = np.zeros(len(star))
     for a in grid:
-        _, _, g, _ = _gap(m0, step, np.full(len(star), a), oc, dc)
+        _, _, g = _gap(m0, step, np.full(len(star), a), oc, dc)
         better = np.abs(g) < best
         best = np.where(better, np.abs(g), best)
         alpha = np.where(better, a, alpha)
@@ -119,7 +119,7 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
         m = with_viewport(x)
         a = solve_alpha(m, step, oc, dc, state["alpha"], iterations=3)
         state["alpha"] = a
-        ok, t, g, _ = _gap(m, step, a, oc, dc)
+        ok, t, _ = _gap(m, step, a, oc, dc)
         pent = oc + t[:, None] * dc
         r = np.where(ok[:, None], pent - star, 0.01)
         return r.ravel()
