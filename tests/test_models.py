@@ -14,6 +14,7 @@ from uvms.plant import (
     HydroRegistry,
     add_gantry_arm,
     add_scene_object,
+    add_uvms,
     filter_self_collisions,
     finish_hydrodynamics,
     make_plant,
@@ -108,3 +109,80 @@ def test_arm_reach_and_masses_match_the_paper():
     volume = sum(p.volume for parts in links.values() for p in parts)
     assert mass == pytest.approx(29.0)
     assert mass - 1025.0 * volume == pytest.approx(12.0)
+
+
+def _kinematic_plant(add):
+    from pydrake.multibody.plant import MultibodyPlant
+
+    plant = MultibodyPlant(0.0)
+    handles = add(plant)
+    plant.Finalize()
+    return plant, plant.CreateDefaultContext(), handles
+
+
+def test_eca_chain_is_laid_out_joint_after_joint():
+    """At q = 0 the end-effector sits at the sum of the joint offsets (each in its parent
+    link, the URDF way), 1 m of reach away; a collapsed SDF chain would put it near the
+    base."""
+    from pydrake.multibody.parsing import Parser
+
+    from uvms.plant import model_path
+
+    plant, ctx, arm = _kinematic_plant(
+        lambda p: Parser(p).AddModels(str(model_path("eca5e/eca5e.sdf")))[0]
+    )
+    _, dims = generate.eca5e_geometry()
+    expected = (
+        np.array([0, 0, 0.12])
+        + [dims["l1"], 0, 0]
+        + [dims["l2"], 0, 0]
+        + dims["l3"]
+        + [0, 0, dims["grip"]]
+    )
+    X = plant.CalcRelativeTransform(
+        ctx, plant.GetFrameByName("base_link", arm), plant.GetFrameByName("end_effector", arm)
+    )
+    np.testing.assert_allclose(X.translation(), expected, atol=1e-9)
+    # j3 straight (link3 bent by its fixed offset): j1 to the jaw tip, summed segments.
+    j2 = plant.GetJointByName("j2", arm).frame_on_child()
+    ee = plant.GetFrameByName("end_effector", arm)
+    d = np.linalg.norm(plant.CalcRelativeTransform(ctx, j2, ee).translation())
+    assert d == pytest.approx(
+        np.linalg.norm([dims["l2"], 0, 0] + dims["l3"] + [0, 0, dims["grip"]])
+    )
+
+
+def test_gantry_hand_hangs_an_arm_length_below_the_head():
+    plant, ctx, h = _kinematic_plant(lambda p: add_gantry_arm(p))
+    head = plant.GetFrameByName("head", h.instance)
+    ee = plant.GetFrameByName("end_effector", h.instance)
+    z = plant.CalcRelativeTransform(ctx, head, ee).translation()[2]
+    offsets = sum(offset[2] for _, _, offset, _ in generate.ADROIT_LINKS[1:])
+    assert z == pytest.approx(generate.GANTRY_HEAD_Z - 0.3 + offsets - 0.14)
+
+
+def test_girona_scanner_camera_sees_the_arm_marker():
+    """Sec. 4.2 needs the end-effector's marker in the scanner's view: some arm poses put it
+    in the image, facing the camera, 0.3 to 1.5 m away."""
+    from scanner.files import default_sensor
+
+    def add(p):
+        b = DiagramBuilder()
+        return add_uvms(b, p, None, with_arm=True)
+
+    plant, ctx, h = _kinematic_plant(add)
+    cam = plant.GetFrameByName("scanner_camera", h.vehicle)
+    marker = plant.GetFrameByName("marker", h.arm)
+    sensor = default_sensor()
+    rng = np.random.default_rng(1)
+    lo = plant.GetPositionsFromArray(h.arm, plant.GetPositionLowerLimits())
+    hi = plant.GetPositionsFromArray(h.arm, plant.GetPositionUpperLimits())
+    seen = 0
+    for _ in range(600):
+        plant.SetPositions(ctx, h.arm, rng.uniform(lo, hi))
+        X = plant.CalcRelativeTransform(ctx, cam, marker)
+        p = X.translation()
+        _, ok = sensor.project(p[None])
+        facing = -p @ X.rotation().matrix()[:, 2] / np.linalg.norm(p)
+        seen += bool(ok[0] and facing > 0.5 and 0.3 < np.linalg.norm(p) < 1.5)
+    assert seen >= 5
