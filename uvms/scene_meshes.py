@@ -75,9 +75,16 @@ class SceneMeshes:
     """Meshes of a SceneGraph's geometries with ``role``; call with a SceneGraph context."""
 
     def __init__(
-        self, scene_graph, context, role: Role = Role.kIllustration, exclude: Callable | None = None
+        self,
+        scene_graph,
+        context,
+        role: Role = Role.kIllustration,
+        exclude: Callable | None = None,
+        exclude_geometry: Callable | None = None,
     ):
-        """``exclude(frame_name)`` -> True skips a frame's geometries."""
+        """``exclude(frame_name)`` -> True skips a frame's geometries;
+        ``exclude_geometry(geometry_name)`` -> True skips one geometry (names are scoped:
+        ``model::name``)."""
         self._sg = scene_graph
         query = scene_graph.get_query_output_port().Eval(context)
         inspector = query.inspector()
@@ -86,6 +93,8 @@ class SceneMeshes:
             frame = inspector.GetFrameId(gid)
             name = inspector.GetName(frame)
             if exclude is not None and exclude(name):
+                continue
+            if exclude_geometry is not None and exclude_geometry(inspector.GetName(gid)):
                 continue
             mesh = shape_to_mesh(inspector.GetShape(gid))
             if mesh is None or len(mesh.triangles) == 0:

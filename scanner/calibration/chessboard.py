@@ -6,10 +6,8 @@ Board frame O: the inner-corner grid in its x-y plane, corner (i, j) at
 from a camera that sees it, x right and y down in its image: OpenCV's object frame).
 Metres.
 
-Rendering: every pixel is supersampled (``supersample``^2 rays through the refractive
-camera), each ray meets the board plane, the square it falls on is black or white
-(white margin of one square around the pattern), the intensity is averaged, blurred by the
-lens (Gaussian, ``blur_px``), and shot and read noise are added before 8-bit quantisation.
+Rendering: ``scanner.calibration.pattern_image`` (the square a pixel's ray falls on is
+black or white, with a white margin of one square around the pattern).
 
 Not for: the laser (``scanner.simulate``) or the calibration steps.
 """
@@ -22,6 +20,7 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform
 
+from scanner.calibration.pattern_image import render_pattern
 from uvms.errors import UserError
 
 
@@ -52,50 +51,10 @@ class Chessboard:
         return np.where(on, val, np.nan)
 
 
-def render_board(
-    scanner,
-    board: Chessboard,
-    X_CO: RigidTransform,
-    rng: np.random.Generator,
-    background_dn: float = 60.0,
-    supersample: int = 2,
-    blur_px: float = 0.7,
-    read_noise_dn: float = 1.5,
-    electrons_per_dn: float = 4.0,
-    rays=None,
-) -> np.ndarray:
+def render_board(scanner, board: Chessboard, X_CO: RigidTransform, rng, **kwargs) -> np.ndarray:
     """An 8-bit image of the board at X_CO (board frame in C) seen by ``scanner`` (its
-    medium decides: in air or under water). ``rays``: a precomputed (o, d) of the
-    supersampled pixel grid (see :func:`pixel_rays`)."""
-    cam = scanner.camera
-    H, W = cam.image_height, cam.image_width
-    o, d = rays if rays is not None else pixel_rays(scanner, supersample)
-    R, p = X_CO.rotation().matrix(), X_CO.translation()
-    n = R[:, 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = ((p - o) @ n) / (d @ n)
-    hit = o + t[:, None] * d
-    xy = (hit - p) @ R[:, :2]
-    val = board.shade(xy)
-    val = np.where(np.isfinite(t) & (t > 0) & np.isfinite(val), val, background_dn)
-    img = val.reshape(H, supersample, W, supersample).mean(axis=(1, 3))
-    img = cv2.GaussianBlur(img, (0, 0), blur_px)
-    electrons = rng.poisson(np.maximum(img, 0) * electrons_per_dn)
-    img = electrons / electrons_per_dn + rng.normal(0, read_noise_dn, img.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
-
-
-def pixel_rays(scanner, supersample: int = 2):
-    """Water-side (or air-side) rays of a supersampled pixel grid, row-major: (o, d)."""
-    cam = scanner.camera
-    s = supersample
-    offs = (np.arange(s) + 0.5) / s - 0.5
-    v = (np.arange(cam.image_height)[:, None] + offs[None, :]).ravel()
-    u = (np.arange(cam.image_width)[:, None] + offs[None, :]).ravel()
-    vv, uu = np.meshgrid(v, u, indexing="ij")
-    uv = np.column_stack([uu.ravel(), vv.ravel()])
-    o, d, ok = scanner.camera_rays(np.clip(uv, 0, [cam.image_width - 1, cam.image_height - 1]))
-    return o, d
+    medium decides: in air or under water); ``kwargs`` as :func:`render_pattern`."""
+    return render_pattern(scanner, board.shade, X_CO, rng, **kwargs)
 
 
 def detect_corners(image: np.ndarray, board: Chessboard) -> np.ndarray | None:

@@ -38,7 +38,8 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from scanner.calibration.chessboard import Chessboard, pixel_rays, render_board
+from scanner.calibration.chessboard import Chessboard, render_board
+from scanner.calibration.pattern_image import pixel_rays
 from scanner.camera import PinholeCamera
 from scanner.optics import FlatViewport
 from scanner.sensor import LaserScanner

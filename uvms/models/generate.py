@@ -139,6 +139,25 @@ def _place_children(body: str) -> str:
     return body
 
 
+# The end-effector's calibration marker (paper sec. 4.2; scanner/calibration/marker.py): a
+# 60 mm plate (45 mm ArUco square), facing the link's +x, its frame's z out of the face. It
+# stands 12 mm or more off the link's surface so that a few mm of mounting error (the
+# calibration's unknown) cannot sink it into the link.
+MARKER_PLATE = 0.06
+
+
+def _marker_visual(xyz) -> str:
+    return (
+        f'<visual name="marker">{_pose(xyz, (0, math.pi / 2, 0))}'
+        f"<geometry><box><size>{_f((MARKER_PLATE, MARKER_PLATE, 0.002))}</size></box></geometry>"
+        "<material><diffuse>0.1 0.1 0.1 1</diffuse></material></visual>"
+    )
+
+
+def _marker_frame(link, xyz) -> str:
+    return f'<frame name="marker" attached_to="{link}">{_pose(xyz, (0, math.pi / 2, 0))}</frame>'
+
+
 def _sdf(model, body, static=False) -> str:
     body = _place_children(body)
     st = "<static>true</static>" if static else ""
@@ -228,9 +247,11 @@ def girona500_thruster_frames() -> str:
 
 # Payload-area mounts on the Girona 500 (our choice, front of the lower hull, as in Fig. 5).
 G500_ARM_MOUNT = ((0.55, 0.0, -0.45), (math.pi, 0.0, 0.0))  # arm base z points down
-# The scanner looks forward and 40 deg down, its camera right above the arm (vehicle y = 0),
-# so that it sees the arm's workspace and the marker on the end-effector (sec. 4.2).
-G500_SCANNER_MOUNT = ((0.62, -0.15, -0.30), (0.0, 0.7, 0.0))
+# The scanner looks forward, 34 deg down and 17 deg in towards the arm from the port side:
+# right above the arm, the upper arm hides the wrist and its marker (sec. 4.2); from here
+# about 0.6 % of random arm poses show the whole marker, unhidden, within 55 deg of facing
+# the camera (tests/test_models.py; the mounts tried are in the commit history).
+G500_SCANNER_MOUNT = ((0.45, 0.25, -0.30), (0.0, 0.6, -0.3))
 # Foam added with the arm, as done on the real vehicle: cancels the arm's 12 kg wet weight.
 TRIM_FOAM_DENSITY = 350.0  # kg/m^3, syntactic foam rated to 500 m
 
@@ -259,6 +280,11 @@ ECA_LIMITS = {
 }
 ECA_VELOCITY = 0.6  # rad/s, assumed (no public figure; a typical electric-arm joint speed)
 ECA_EFFORT = {"j1": 150.0, "j2": 150.0, "j3": 100.0, "j4": 30.0, "jaw": 20.0}  # N m
+
+
+def ECA_MARKER_XYZ(dims):  # noqa: N802 (a constant of the geometry)
+    """On the wrist (link4), 70 mm off its axis (its radius is 57 mm)."""
+    return (0.07, 0.0, dims["grip"] * 0.2)
 
 
 def eca5e_geometry():
@@ -298,11 +324,7 @@ def write_eca5e(folder: Path) -> dict[str, BodyParameters]:
     for name, parts in links.items():
         extra = ""
         if name == "link4":
-            extra = (
-                f'<visual name="marker">{_pose((0.06, 0, dims["grip"] * 0.2), (0, math.pi / 2, 0))}'
-                "<geometry><box><size>0.06 0.06 0.002</size></box></geometry>"
-                "<material><diffuse>0.1 0.1 0.1 1</diffuse></material></visual>"
-            )
+            extra = _marker_visual(ECA_MARKER_XYZ(dims))
         x, p = _link(name, parts, color, extra=extra)
         xml.append(x)
         params[name] = p
@@ -369,9 +391,7 @@ def write_eca5e(folder: Path) -> dict[str, BodyParameters]:
     xml.append(
         f'<frame name="end_effector" attached_to="link4">{_pose((0, 0, dims["grip"]))}</frame>'
     )
-    xml.append(
-        f'<frame name="marker" attached_to="link4">{_pose((0.06, 0, dims["grip"] * 0.2), (0, math.pi / 2, 0))}</frame>'
-    )
+    xml.append(_marker_frame("link4", ECA_MARKER_XYZ(dims)))
     (folder / "eca5e.sdf").write_text(_sdf("eca5e", "\n  ".join(xml)))
     return params
 
@@ -401,6 +421,7 @@ ADROIT_LINKS = [  # name, joint axis (in parent), joint offset from parent (m), 
     ),
 ]
 ADROIT_LIMIT, ADROIT_VELOCITY, ADROIT_EFFORT = 2.9, 1.0, 60.0
+ADROIT_MARKER_XYZ = (0.06, 0.0, -0.03)  # on the hand, 60 mm off its axis (radius 45 mm)
 
 
 def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
@@ -460,11 +481,7 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         parts = [Cylinder(r, L, c, a, density * math.pi * r**2 * L, 0.8) for r, L, c, a in shapes]
         extra = ""
         if name == "hand":
-            extra = (
-                f'<visual name="marker">{_pose((0.05, 0, -0.03), (0, math.pi / 2, 0))}'
-                "<geometry><box><size>0.05 0.05 0.002</size></box></geometry>"
-                "<material><diffuse>0.1 0.1 0.1 1</diffuse></material></visual>"
-            )
+            extra = _marker_visual(ADROIT_MARKER_XYZ)
         x, p = _link(name, parts, color, extra=extra)
         xml.append(x)
         params[name] = p
@@ -485,9 +502,7 @@ def write_gantry_arm(folder: Path) -> dict[str, BodyParameters]:
         )
         parent = name
     xml.append(f'<frame name="end_effector" attached_to="hand">{_pose((0, 0, -0.14))}</frame>')
-    xml.append(
-        f'<frame name="marker" attached_to="hand">{_pose((0.05, 0, -0.03), (0, math.pi / 2, 0))}</frame>'
-    )
+    xml.append(_marker_frame("hand", ADROIT_MARKER_XYZ))
     # Pan-tilt with the scanner, on the head beside the arm.
     pan = [Cylinder(0.04, 0.08, (0, 0, -0.04), (0, 0, 1), 1.0, 0.8)]
     scanner = scanner_parts()
