@@ -128,17 +128,35 @@ def _bench_triangulation(args) -> int:
 
 
 def _calibrate_make_dataset(args) -> int:
-    if args.kind != "scanner":
-        raise UserError(
-            "make-dataset --kind arm is not built yet (the scanner-to-arm calibration of "
-            "sec. 4.2 is the next part of the calibration issue)"
-        )
-    from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
     from scanner.files import default_sensor
+
+    if args.kind == "arm":
+        from scanner.calibration.arm_dataset import ArmDatasetSpec, make_arm_dataset
+
+        spec = ArmDatasetSpec(system=args.system, poses=args.poses, scans=args.scans)
+        out = make_arm_dataset(args.out, args.seed, default_sensor(), spec)
+        print(
+            f"wrote arm calibration dataset {out} ({args.system}; the same true sensor as a "
+            f"scanner dataset of seed {args.seed}; truth in ground_truth/)"
+        )
+        return 0
+    from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
 
     spec = DatasetSpec(camera_views=args.views, plane_views=args.planes, laser_steps=args.steps)
     out = make_scanner_dataset(args.out, args.seed, default_sensor(), spec)
     print(f"wrote scanner calibration dataset {out} (manifest.json; truth in ground_truth/)")
+    return 0
+
+
+def _calibrate_arm(args) -> int:
+    from scanner.calibration.arm import calibrate_arm
+
+    report = calibrate_arm(args.dataset, args.calibration, args.out)
+    summary = {"chain_rms_mm": report["chain_rms_mm"], "arm_scan_rms_mm": report["arm_scan_rms_mm"]}
+    if "errors" in report:
+        summary |= {"errors": report["errors"], "goals_met": report["goals_met"]}
+    print(json.dumps(summary, indent=2))
+    print(f"wrote {args.out}/arm_calibration.yaml, report.json, residuals.png")
     return 0
 
 
@@ -206,16 +224,19 @@ def parser() -> argparse.ArgumentParser:
     cal = sub.add_parser(
         "calibrate",
         help="calibration datasets and the scanner's calibration",
-        description="Make calibration datasets and calibrate the scanner (paper sec. 4.1).",
+        description="Make calibration datasets, calibrate the scanner (paper sec. 4.1) and "
+        "the scanner to the arm (sec. 4.2).",
     )
     cals = cal.add_subparsers(dest="name", required=True)
     md = cals.add_parser(
         "make-dataset",
-        help="render a calibration dataset from a true sensor",
-        description="Render chessboard images in air and under water and laser detections "
-        "(0.2 px noise) on projection planes at several mirror steps, from a true sensor "
-        "(the design within tolerances). Ground truth goes to ground_truth/, which the "
-        "calibration never reads.",
+        help="render a calibration dataset from a true sensor (and robot)",
+        description="--kind scanner: chessboard images in air and under water and laser "
+        "detections (0.2 px noise) on projection planes at several mirror steps. --kind arm: "
+        "under-water images of the end-effector's ArUco marker with noisy joint readings, "
+        "and scans of the arm. Both from a true sensor (the design within tolerances; the "
+        "same for the same seed) and, for the arm, true mounting transforms. Ground truth "
+        "goes to ground_truth/, which the calibration never reads.",
     )
     md.add_argument("--kind", choices=["scanner", "arm"], default="scanner")
     md.add_argument("--out", required=True, help="dataset folder")
@@ -223,6 +244,9 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
     md.add_argument("--planes", type=int, default=12, help="projection-plane poses per medium")
     md.add_argument("--steps", type=int, default=21, help="mirror steps imaged per plane")
+    md.add_argument("--system", choices=["auv", "gantry"], default="auv", help="(arm) which robot")
+    md.add_argument("--poses", type=int, default=30, help="(arm) marker poses")
+    md.add_argument("--scans", type=int, default=2, help="(arm) scans of the arm for the check")
     md.set_defaults(func=_calibrate_make_dataset)
     cs = cals.add_parser(
         "scanner",
@@ -234,6 +258,22 @@ def parser() -> argparse.ArgumentParser:
     cs.add_argument("dataset", help="dataset folder (with manifest.json)")
     cs.add_argument("--out", required=True, help="output folder")
     cs.set_defaults(func=_calibrate_scanner)
+    ca = cals.add_parser(
+        "arm",
+        help="the scanner-to-arm calibration of sec. 4.2",
+        description="Marker poses by refraction-aware PnP, then equation 4 (robust least "
+        "squares) for the unknown mounting transforms, their observability, and the check "
+        "of Figure 10 (scanned arm against its model). Writes arm_calibration.yaml, "
+        "report.json and residuals.png to --out.",
+    )
+    ca.add_argument("dataset", help="arm dataset folder (with manifest.json)")
+    ca.add_argument(
+        "--calibration",
+        required=True,
+        help="the calibrated sensor (calibration.yaml of uvms calibrate scanner)",
+    )
+    ca.add_argument("--out", required=True, help="output folder")
+    ca.set_defaults(func=_calibrate_arm)
 
     log = sub.add_parser(
         "log", help="read recorded runs", description="Offline analysis of run logs."

@@ -37,9 +37,9 @@ from scanner.calibration.camera_viewport import calibrate_camera_viewport
 from scanner.calibration.dataset import load_scanner_dataset
 from scanner.calibration.laser_air import calibrate_laser_in_air
 from scanner.calibration.laser_viewport import calibrate_laser_viewport
+from scanner.calibration.results import write_results
 from scanner.cone_table import ConeTable
 from scanner.sensor import LaserScanner
-from uvms.errors import OutputError
 
 
 def _say(progress, text):
@@ -221,22 +221,17 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         report["errors"] = errors
         report["goals"] = GOALS
         report["goals_met"] = {k: bool(abs(errors[k]) <= v) for k, v in GOALS.items()}
-    # Everything in a temporary folder first: a failure leaves no partial result.
-    out.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        tmp = Path(tempfile.mkdtemp(prefix=".calibration-", dir=out.parent))
-    except OSError as e:
-        raise OutputError(f"cannot write to {out.parent}: {e}") from e
-    try:
-        (tmp / "calibration.yaml").write_text(calibration_text)  # the text the table fits
-        table.save(tmp / "cones.npz")
-        (tmp / "report.json").write_text(json.dumps(report, indent=2, default=float) + "\n")
-        _plot(tmp / "residuals.png", cam, la, cvp, lvp)
-        out.mkdir(parents=True, exist_ok=True)
-        for f in tmp.iterdir():
-            shutil.move(str(f), out / f.name)
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+    write_results(
+        out,
+        {
+            "calibration.yaml": lambda p: p.write_text(calibration_text),  # the table's text
+            "cones.npz": table.save,
+            "report.json": lambda p: p.write_text(
+                json.dumps(report, indent=2, default=float) + "\n"
+            ),
+            "residuals.png": lambda p: _plot(p, cam, la, cvp, lvp),
+        },
+    )
     return report
 
 
