@@ -83,3 +83,22 @@ def test_help_mentions_units(capsys):
     with contextlib.suppress(SystemExit):
         main(["sim", "station-keep", "--help"])
     assert "m/s" in capsys.readouterr().out
+
+
+def test_calibrate_arm_on_a_missing_dataset_exits_2(tmp_path, capsys):
+    cal = tmp_path / "calibration.yaml"
+    cal.write_text("not: a sensor\n")
+    code = main(
+        [
+            "calibrate",
+            "arm",
+            str(tmp_path / "nope"),
+            "--calibration",
+            str(cal),
+            "--out",
+            str(tmp_path / "o"),
+        ]
+    )
+    assert code == 2
+    assert "manifest.json" in capsys.readouterr().err
+    assert not (tmp_path / "o").exists()
