@@ -61,7 +61,7 @@ def test_equation_4_recovers_the_unknowns_from_exact_marker_poses(system):
     sol = least_squares(problem.residual, x0, xtol=1e-15, ftol=1e-15, gtol=1e-15)
     est = problem.unknowns(sol.x)
     for name in rig.unknown_names:
-        X = RigidTransform(est[name])
+        X = est[name]
         assert np.linalg.norm(X.translation() - truth[name].translation()) < 1e-7, name
         assert _angle_deg(X, truth[name]) < 1e-5, name
     obs = observability(problem.jacobian(sol.x), 1e-3)
@@ -167,4 +167,16 @@ def test_broken_arm_datasets_are_refused_and_write_nothing(auv_dataset, tmp_path
         cv2.imwrite(str(p), np.full((1024, 1280), 60, np.uint8))
     with pytest.raises(CalibrationError, match="usable in only"):
         calibrate_arm(ds, sensor, tmp_path / "out", progress=False)
+    assert not (tmp_path / "out").exists()
+
+
+def test_all_poses_alike_are_refused_with_what_to_add(auv_dataset, tmp_path):
+    ds = tmp_path / "ds"
+    shutil.copytree(auv_dataset / "ds", ds)
+    manifest = json.loads((ds / "manifest.json").read_text())
+    first = manifest["poses"][0]
+    manifest["poses"] = [dict(first, time_s=4.0 * k) for k in range(8)]
+    (ds / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(CalibrationError, match="cannot determine the unknowns.*add poses"):
+        calibrate_arm(ds, ds / "ground_truth" / "sensor.yaml", tmp_path / "out", progress=False)
     assert not (tmp_path / "out").exists()

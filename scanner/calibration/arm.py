@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import yaml
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
@@ -64,11 +64,11 @@ def _say(progress, text):
         print(text, file=sys.stderr, flush=True)
 
 
-def _motion(x6) -> np.ndarray:
-    M = np.eye(4)
-    M[:3, :3] = Rotation.from_rotvec(x6[:3] / LEVER_M).as_matrix()
-    M[:3, 3] = x6[3:]
-    return M
+def _motion(x6) -> RigidTransform:
+    """A small motion: rotation vector (scaled by LEVER_M, m) and translation (m)."""
+    return RigidTransform(
+        RotationMatrix(Rotation.from_rotvec(x6[:3] / LEVER_M).as_matrix()), x6[3:]
+    )
 
 
 class ChainProblem:
@@ -76,27 +76,24 @@ class ChainProblem:
 
     def __init__(self, rig: ArmRig, knowns: list, X_SM: list, corners_M: np.ndarray):
         self.rig, self.names = rig, rig.unknown_names
-        self.knowns = [{k: X.GetAsMatrix4() for k, X in kn.items()} for kn in knowns]
-        self.X_SM = [X.GetAsMatrix4() for X in X_SM]
-        self.P = np.column_stack([corners_M, np.ones(len(corners_M))]).T  # (4, n)
-        self.nominal = {k: X.GetAsMatrix4() for k, X in rig.nominal_unknowns().items()}
+        self.knowns, self.X_SM = knowns, X_SM
+        self.P = np.asarray(corners_M, float).T  # (3, n)
+        self.nominal = rig.nominal_unknowns()
 
     def unknowns(self, x) -> dict:
+        """The unknowns (RigidTransform by name) at parameters x (6 per unknown)."""
         return {
             n: self.nominal[n] @ _motion(x[6 * i : 6 * i + 6]) for i, n in enumerate(self.names)
         }
 
-    def _chains(self, U, kn):
-        X_AbM = kn["X_AbAee"] @ U["X_AeeM"]
-        X_AbS = U["X_AbS"] if "X_AbS" in U else U["X_AbPb"] @ kn["X_PbPt"] @ U["X_PtS"]
-        return X_AbM, X_AbS
-
     def residual(self, x) -> np.ndarray:
+        """Equation 3 for every pose and corner, stacked (m)."""
         U = self.unknowns(x)
         out = []
         for kn, X_SM in zip(self.knowns, self.X_SM, strict=True):
-            X_AbM, X_AbS = self._chains(U, kn)
-            out.append(((X_AbM - X_AbS @ X_SM) @ self.P)[:3].T.ravel())
+            arm = self.rig.X_AbM(U, kn).multiply(self.P)
+            scanner = (self.rig.X_AbS(U, kn) @ X_SM).multiply(self.P)
+            out.append((arm - scanner).T.ravel())
         return np.concatenate(out)
 
     def per_pose_rms(self, x) -> np.ndarray:
@@ -196,8 +193,7 @@ def arm_scan_check(ds, rig: ArmRig, sensor: LaserScanner, unknowns: dict) -> dic
         X_AbS = rig.X_AbS(unknowns, kn)
         p_Ab = X_AbS.multiply(p_S.T).T
         scene = mesh_scene(rig.arm_meshes_Ab(scan.joints))
-        d = scene.compute_distance(o3d.core.Tensor(p_Ab.astype(np.float32))).numpy()
-        d = d.astype(float)
+        d = scene.compute_distance(o3d.core.Tensor(p_Ab.astype(np.float32))).numpy().astype(float)
         dists.append(d)
         per_scan.append(
             {
@@ -261,7 +257,7 @@ def calibrate_arm(dataset, calibration, out, progress: bool = True) -> dict:
     obs = observability(problem.jacobian(sol.x), max(rms, 1e-6))
     _check_observable(obs, ds.system, "at the solution")
     _say(progress, f"    chain difference RMS {rms * 1e3:.3f} mm over {len(used)} poses")
-    U = {k: RigidTransform(M) for k, M in problem.unknowns(sol.x).items()}
+    U = problem.unknowns(sol.x)
     _say(progress, "4/4 arm scan check (Figure 10)")
     check = arm_scan_check(ds, rig, sensor, U)
     if check["arm_scan_rms_mm"] is not None:

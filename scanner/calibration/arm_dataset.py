@@ -41,7 +41,7 @@ from pydrake.math import RigidTransform
 from scipy.optimize import minimize
 
 from scanner.calibration.arm_rig import SYSTEMS, ArmRig
-from scanner.calibration.dataset import _jitter, perturb
+from scanner.calibration.dataset import _jitter, perturb, read_manifest
 from scanner.calibration.marker import ArucoMarker
 from scanner.calibration.pattern_image import pixel_rays, render_pattern
 from scanner.sensor import LaserScanner
@@ -289,17 +289,7 @@ def load_arm_dataset(root) -> ArmDataset:
     """Read and check a dataset: a missing or unreadable file, or a manifest that
     disagrees with the files or the system, is a clear error naming them."""
     root = Path(root)
-    mpath = root / "manifest.json"
-    if not mpath.is_file():
-        raise ModelNotFoundError(f"{root}: no manifest.json (not a calibration dataset)")
-    try:
-        m = json.loads(mpath.read_text())
-    except json.JSONDecodeError as e:
-        raise ConfigError(f"{mpath}: not valid JSON ({e})") from e
-    if m.get("format") != FORMAT or m.get("kind") != "arm":
-        raise ConfigError(
-            f"{mpath}: format {m.get('format')!r}, kind {m.get('kind')!r}; expected {FORMAT!r}, 'arm'"
-        )
+    mpath, m = read_manifest(root, FORMAT, "arm")
     try:
         system = m["system"]
         marker = ArucoMarker.from_dict(m["marker"], f"{mpath}: marker")

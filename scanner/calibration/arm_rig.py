@@ -49,6 +49,7 @@ class ArmRig:
         if system not in SYSTEMS:
             raise ConfigError(f"unknown system {system!r}; expected one of {SYSTEMS}")
         self.system = system
+        self.joint_names = self.joint_names_of(system)
         builder = DiagramBuilder()
         plant, sg = AddMultibodyPlantSceneGraph(builder, 0.0)
         parser = Parser(plant)
@@ -59,14 +60,12 @@ class ArmRig:
             plant.WeldFrames(
                 plant.GetFrameByName("arm_mount", vehicle), plant.GetFrameByName("base_link", arm)
             )
-            self.joint_names = self.joint_names_of(system)
             self.unknown_names = ("X_AbS", "X_AeeM")
             self._Ab = plant.GetFrameByName("base_link", arm)
             self._S = plant.GetFrameByName("scanner_camera", vehicle)
         else:
             arm = parser.AddModels(str(model_path("gantry_arm/gantry_arm.sdf")))[0]
             plant.WeldFrames(plant.world_frame(), plant.GetFrameByName("gantry_base", arm))
-            self.joint_names = self.joint_names_of(system)
             self.unknown_names = ("X_AeeM", "X_AbPb", "X_PtS")
             self._Ab = plant.GetFrameByName("head", arm)
             self._S = plant.GetFrameByName("scanner_camera", arm)

@@ -269,10 +269,9 @@ class ScannerDataset:
         return LaserScanner.from_file(path) if path.is_file() else None
 
 
-def load_scanner_dataset(root) -> ScannerDataset:
-    """Read and check a dataset: a missing or unreadable file, or a manifest that
-    disagrees with the files, is a clear error naming them."""
-    root = Path(root)
+def read_manifest(root: Path, fmt: str, kind: str) -> tuple[Path, dict]:
+    """A dataset's manifest.json (its path and contents), checked to be of ``fmt`` and
+    ``kind``; a missing, malformed or foreign manifest is a clear error."""
     mpath = root / "manifest.json"
     if not mpath.is_file():
         raise ModelNotFoundError(f"{root}: no manifest.json (not a calibration dataset)")
@@ -280,10 +279,18 @@ def load_scanner_dataset(root) -> ScannerDataset:
         m = json.loads(mpath.read_text())
     except json.JSONDecodeError as e:
         raise ConfigError(f"{mpath}: not valid JSON ({e})") from e
-    if m.get("format") != FORMAT or m.get("kind") != "scanner":
+    if m.get("format") != fmt or m.get("kind") != kind:
         raise ConfigError(
-            f"{mpath}: format {m.get('format')!r}, kind {m.get('kind')!r}; expected {FORMAT!r}, 'scanner'"
+            f"{mpath}: format {m.get('format')!r}, kind {m.get('kind')!r}; expected {fmt!r}, {kind!r}"
         )
+    return mpath, m
+
+
+def load_scanner_dataset(root) -> ScannerDataset:
+    """Read and check a dataset: a missing or unreadable file, or a manifest that
+    disagrees with the files, is a clear error naming them."""
+    root = Path(root)
+    mpath, m = read_manifest(root, FORMAT, "scanner")
     try:
         cb = m["chessboard"]
         board = Chessboard(int(cb["cols"]), int(cb["rows"]), float(cb["square_m"]))

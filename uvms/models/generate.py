@@ -248,9 +248,10 @@ def girona500_thruster_frames() -> str:
 # Payload-area mounts on the Girona 500 (our choice, front of the lower hull, as in Fig. 5).
 G500_ARM_MOUNT = ((0.55, 0.0, -0.45), (math.pi, 0.0, 0.0))  # arm base z points down
 # The scanner looks forward, 34 deg down and 17 deg in towards the arm from the port side:
-# right above the arm, the upper arm hides the wrist and its marker (sec. 4.2); from here
-# about 0.6 % of random arm poses show the whole marker, unhidden, within 55 deg of facing
-# the camera (tests/test_models.py; the mounts tried are in the commit history).
+# right above the arm (y = -0.15, pitch 0.7), the upper arm hid the wrist and its marker in
+# every random arm pose tried (sec. 4.2); from here 30 of 1797 random poses show the whole
+# marker, unhidden, within 55 deg of facing the camera (arm dataset of seed 2,
+# scanner/calibration/arm_dataset.py; tests/test_models.py checks that some do).
 G500_SCANNER_MOUNT = ((0.45, 0.25, -0.30), (0.0, 0.6, -0.3))
 # Foam added with the arm, as done on the real vehicle: cancels the arm's 12 kg wet weight.
 TRIM_FOAM_DENSITY = 350.0  # kg/m^3, syntactic foam rated to 500 m
@@ -282,7 +283,7 @@ ECA_VELOCITY = 0.6  # rad/s, assumed (no public figure; a typical electric-arm j
 ECA_EFFORT = {"j1": 150.0, "j2": 150.0, "j3": 100.0, "j4": 30.0, "jaw": 20.0}  # N m
 
 
-def ECA_MARKER_XYZ(dims):  # noqa: N802 (a constant of the geometry)
+def _eca_marker_xyz(dims):
     """On the wrist (link4), 70 mm off its axis (its radius is 57 mm)."""
     return (0.07, 0.0, dims["grip"] * 0.2)
 
@@ -324,7 +325,7 @@ def write_eca5e(folder: Path) -> dict[str, BodyParameters]:
     for name, parts in links.items():
         extra = ""
         if name == "link4":
-            extra = _marker_visual(ECA_MARKER_XYZ(dims))
+            extra = _marker_visual(_eca_marker_xyz(dims))
         x, p = _link(name, parts, color, extra=extra)
         xml.append(x)
         params[name] = p
@@ -391,7 +392,7 @@ def write_eca5e(folder: Path) -> dict[str, BodyParameters]:
     xml.append(
         f'<frame name="end_effector" attached_to="link4">{_pose((0, 0, dims["grip"]))}</frame>'
     )
-    xml.append(_marker_frame("link4", ECA_MARKER_XYZ(dims)))
+    xml.append(_marker_frame("link4", _eca_marker_xyz(dims)))
     (folder / "eca5e.sdf").write_text(_sdf("eca5e", "\n  ".join(xml)))
     return params
 
