@@ -55,21 +55,31 @@ class StationKeepingCore:
         self.net_buoyancy = float(net_buoyancy_N)
         self.dt = float(period)
 
-    def step(self, X_WB: RigidTransform, nu: np.ndarray, X_WT: RigidTransform, integ: np.ndarray):
+    def step(
+        self,
+        X_WB: RigidTransform,
+        nu: np.ndarray,
+        X_WT: RigidTransform,
+        integ: np.ndarray,
+        v_ff_W: np.ndarray | None = None,
+        r_ff: float = 0.0,
+    ):
         """One control period. Returns (thrusts N, new integrator state (4), wrench (6)).
 
-        X_WB: vehicle pose; nu: body twist [v; w] (m/s, rad/s); X_WT: target pose."""
+        X_WB: vehicle pose; nu: body twist [v; w] (m/s, rad/s); X_WT: target pose;
+        v_ff_W, r_ff: the target's velocity (m/s, world) and yaw rate (rad/s), fed forward
+        when the target moves."""
         g = self.g
         yaw = RollPitchYaw(X_WB.rotation()).yaw_angle()
         yaw_t = RollPitchYaw(X_WT.rotation()).yaw_angle()
         c, s = np.cos(yaw), np.sin(yaw)
         R_YW = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])  # world -> yaw frame
         e = R_YW @ (X_WT.translation() - X_WB.translation())
-        v_ref = g.position * e
+        v_ref = g.position * e + (R_YW @ v_ff_W if v_ff_W is not None else 0.0)
         n = np.linalg.norm(v_ref)
         if n > g.max_speed:
             v_ref *= g.max_speed / n
-        r_ref = np.clip(g.yaw * wrap_angle(yaw_t - yaw), -g.max_yaw_rate, g.max_yaw_rate)
+        r_ref = np.clip(g.yaw * wrap_angle(yaw_t - yaw) + r_ff, -g.max_yaw_rate, g.max_yaw_rate)
         # Body velocity expressed in the yaw frame (roll and pitch are small).
         R_WB = X_WB.rotation().matrix()
         v_Y = R_YW @ R_WB @ nu[:3]
@@ -90,12 +100,15 @@ class StationKeepingCore:
 class StationKeepingController(LeafSystem):
     """Drake system. Input ``vehicle_state`` (13: quaternion wxyz, position m, angular
     velocity rad/s, linear velocity m/s, world frame; the plant's state of the vehicle).
-    Output ``thrust_command`` (n, N), held between control periods (``period``, s)."""
+    Output ``thrust_command`` (n, N), held between control periods (``period``, s).
 
-    def __init__(self, core: StationKeepingCore, X_WT: RigidTransform, n_thrusters: int):
+    ``target``: a fixed pose X_WT, or a function of time t (s) returning (X_WT, v_W m/s,
+    yaw rate rad/s) for a moving target (velocities fed forward)."""
+
+    def __init__(self, core: StationKeepingCore, target, n_thrusters: int):
         super().__init__()
         self._core = core
-        self._X_WT = X_WT
+        self._target = target if callable(target) else (lambda t: (target, None, 0.0))
         self._in = self.DeclareVectorInputPort("vehicle_state", 13)
         self._integ = self.DeclareDiscreteState(4)
         self._cmd = self.DeclareDiscreteState(n_thrusters)
@@ -110,8 +123,9 @@ class StationKeepingController(LeafSystem):
         X_WB = RigidTransform(Quaternion(q), x[4:7])
         R_BW = X_WB.rotation().matrix().T
         nu = np.concatenate([R_BW @ x[10:13], R_BW @ x[7:10]])
+        X_WT, v_ff, r_ff = self._target(context.get_time())
         thrust, integ, _ = self._core.step(
-            X_WB, nu, self._X_WT, context.get_discrete_state(self._integ).value()
+            X_WB, nu, X_WT, context.get_discrete_state(self._integ).value(), v_ff, r_ff
         )
         state.get_mutable_vector(self._integ).SetFromVector(integ)
         state.get_mutable_vector(self._cmd).SetFromVector(thrust)

@@ -127,6 +127,53 @@ def _bench_triangulation(args) -> int:
     return 0
 
 
+def _say(text: str) -> None:
+    print(f"  {text}", file=sys.stderr, flush=True)
+
+
+def _sim_scan_pass(args) -> int:
+    from sims.scan_pass import load_scenario, run
+
+    sc = load_scenario(args.scenario)
+    for name in ("speed", "yaw_rate", "stride"):
+        v = getattr(args, name)
+        if v is not None:
+            setattr(
+                sc, {"speed": "speed_mps", "yaw_rate": "yaw_rate_dps"}.get(name, "scan_stride"), v
+            )
+    sc.validate("command line")
+    s = run(sc, args.seed, args.out, progress=_say)
+    keys = ("rms_uncorrected_mm", "rms_corrected_mm", "rms_true_motion_mm", "improvement")
+    print(json.dumps({k: s[k] for k in keys} | {"goals_met": s["goals_met"]}, indent=2))
+    print(f"wrote {args.out}/run.mcap, deskew.png, summary.json")
+    return 0
+
+
+def _log_deskew(args) -> int:
+    from perception.log_deskew import deskew_log
+
+    rep = deskew_log(args.log, args.out, margin_s=args.margin, progress=_say)
+    print(json.dumps(rep["sweeps"], indent=2))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _bench_deskew(args) -> int:
+    from sims.scan_pass import bench
+
+    result = bench(seed=args.seed, stride=args.stride, progress=None if args.json else _say)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"worst case: {result['rms_uncorrected_mm']:.2f} mm uncorrected -> "
+            f"{result['rms_corrected_mm']:.2f} mm corrected (goal 2); least improvement "
+            f"{result['improvement_min']:.1f}x (goal 10); smoother "
+            f"{result['smoother_ms_per_scan']:.0f} ms per scan"
+        )
+    return 0
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -200,6 +247,22 @@ def parser() -> argparse.ArgumentParser:
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
+    sd = sims.add_parser(
+        "scan-pass",
+        help="one scanner sweep while the Girona 500 moves and turns; motion correction",
+        description="The Girona 500 moves (default 0.2 m/s) and turns (5 deg/s) past an "
+        "amphora 1.5 m from the scanner; one sweep is ray-traced along the true motion, the "
+        "navigation sensors are simulated, GTSAM smooths the trajectory and every line is "
+        "moved by its own pose. summary.json: rms_uncorrected_mm, rms_corrected_mm, "
+        "rms_true_motion_mm (the scanner's own error), improvement.",
+    )
+    sd.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/scan_pass.yaml)")
+    sd.add_argument("--out", required=True, help="output folder")
+    sd.add_argument("--seed", type=int, default=0, help="seed of the scene and the noise")
+    sd.add_argument("--speed", type=float, help="vehicle speed, m/s")
+    sd.add_argument("--yaw-rate", dest="yaw_rate", type=float, help="turn rate, deg/s")
+    sd.add_argument("--stride", type=int, help="image every n-th mirror step")
+    sd.set_defaults(func=_sim_scan_pass)
     sp = sims.add_parser(
         "prism",
         help="sensor accuracy on the prism of sec. 5.1",
@@ -289,6 +352,20 @@ def parser() -> argparse.ArgumentParser:
     ls.add_argument("--json", action="store_true", help="print JSON")
     ls.set_defaults(func=_log_summary)
 
+    ld = logs.add_parser(
+        "deskew",
+        help="re-process a run's raw scanner lines and navigation data into deskewed clouds",
+        description="Triangulates every sweep of a raw scanning run (uvms sim scan-pass "
+        "writes one), smooths the vehicle trajectory with GTSAM from the logged navigation "
+        "messages and moves every line by its pose. OUT.mcap: /cloud/deskewed, "
+        "/cloud/uncorrected (W), /nav/smoothed, /deskew/sweep.",
+    )
+    ld.add_argument("log", help="the run's run.mcap")
+    ld.add_argument("--out", required=True, help="the output MCAP file")
+    ld.add_argument(
+        "--margin", type=float, default=1.0, help="navigation data used around a sweep, s"
+    )
+    ld.set_defaults(func=_log_deskew)
     bench = sub.add_parser(
         "bench",
         help="speed and accuracy benchmarks",
@@ -306,6 +383,17 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--scenario", help="scenario YAML")
     bs.add_argument("--seed", type=int, default=0)
     bs.set_defaults(func=_bench_sim)
+    bd = benches.add_parser(
+        "deskew",
+        help="motion-distortion correction at 0.1, 0.2 and 0.3 m/s with a 5 deg/s turn",
+        description="One sweep per speed (0.1, 0.2, 0.3 m/s, turning 5 deg/s, 1.5 m range, "
+        "realistic navigation noise). Prints rms_uncorrected_mm and rms_corrected_mm (the "
+        "worst case), improvement_min, smoother_ms_per_scan and every case.",
+    )
+    bd.add_argument("--json", action="store_true", help="print JSON")
+    bd.add_argument("--seed", type=int, default=0)
+    bd.add_argument("--stride", type=int, default=10, help="image every n-th mirror step")
+    bd.set_defaults(func=_bench_deskew)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",
