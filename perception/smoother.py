@@ -197,7 +197,7 @@ def smooth(
     if (
         len(nav.imu_t) < 2
         or nav.imu_t[0] > t0 + 1e-6
-        or nav.imu_t[-1] < t1 - 0.5 / nav.config.imu.rate_hz
+        or nav.imu_t[-1] < t1 - 1.0 / nav.config.imu.rate_hz - 1e-9
     ):
         raise ConfigError(f"IMU data do not cover the window [{t0:.3f}, {t1:.3f}] s; cannot smooth")
     warnings = []

@@ -1,0 +1,227 @@
+"""Navigation sensors and the GTSAM smoother against an analytic trajectory."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+
+from perception.navigation import (
+    GRAVITY_W,
+    NavigationConfig,
+    VehicleTruth,
+    load_navigation_config,
+    simulate_navigation,
+)
+from perception.smoother import smooth
+from uvms.config import loads_yaml
+from uvms.errors import ConfigError
+
+
+def _R(t):
+    rpy = RollPitchYaw(0.03 * np.sin(1.3 * t), 0.02 * np.sin(0.9 * t), 0.3 + 0.087 * t)
+    return RotationMatrix(rpy).matrix()
+
+
+def _p(t):
+    return np.array([0.2 * t + 0.05 * np.sin(t), 0.1 * np.sin(0.5 * t), -2 + 0.02 * np.sin(2 * t)])
+
+
+def _v(t):
+    return np.array([0.2 + 0.05 * np.cos(t), 0.05 * np.cos(0.5 * t), 0.04 * np.cos(2 * t)])
+
+
+def _a(t):
+    return np.array([-0.05 * np.sin(t), -0.025 * np.sin(0.5 * t), -0.08 * np.sin(2 * t)])
+
+
+def _w(t, h=1e-5):
+    Rd = (_R(t + h) - _R(t - h)) / (2 * h)
+    S = Rd @ _R(t).T
+    return np.array([S[2, 1], S[0, 2], S[1, 0]])
+
+
+def analytic_truth(t1=6.0, rate=200.0) -> VehicleTruth:
+    """A vehicle that surges, sways, heaves, rolls, pitches and turns (5 deg/s)."""
+    t = np.arange(0, t1 + 1e-9, 1 / rate)
+    q = np.array([RotationMatrix(_R(s)).ToQuaternion().wxyz() for s in t])
+    return VehicleTruth(
+        t,
+        np.array([_p(s) for s in t]),
+        q,
+        np.array([_w(s) for s in t]),
+        np.array([_v(s) for s in t]),
+        np.array([_a(s) for s in t]),
+    )
+
+
+def quiet(cfg: NavigationConfig) -> NavigationConfig:
+    """The same sensors with every noise, bias and error set to zero."""
+    c = dataclasses.replace
+    return c(
+        cfg,
+        imu=c(cfg.imu, gyro_noise_density=0, gyro_bias_sigma=0, gyro_bias_walk=0,
+              accel_noise_density=0, accel_bias_sigma=0, accel_bias_walk=0),
+        dvl=c(cfg.dvl, sigma_mps=0, scale_sigma=0),
+        depth=c(cfg.depth, sigma_m=0),
+        attitude=c(cfg.attitude, roll_pitch_sigma_rad=0, yaw_sigma_rad=0,
+                   roll_pitch_drift_rad=0, yaw_drift_rad=0),
+        fixes=c(cfg.fixes, sigma_m=0),
+    )  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return analytic_truth()
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_navigation_config()
+
+
+def test_imu_measures_body_rate_and_specific_force(truth, cfg):
+    nav = simulate_navigation(truth, quiet(cfg), np.random.default_rng(0))
+    for k in (10, 250, 555):
+        t = nav.imu_t[k]
+        R = _R(t)
+        np.testing.assert_allclose(nav.imu_gyro[k], R.T @ _w(t), atol=1e-9)
+        np.testing.assert_allclose(nav.imu_accel[k], R.T @ (_a(t) - GRAVITY_W), atol=1e-6)
+    # at rest and level an accelerometer reads +g along body z
+    assert abs(np.mean(nav.imu_accel[:, 2]) - 9.81) < 0.2
+
+
+def test_dvl_reads_the_mount_point_velocity(truth, cfg):
+    """Against a central difference of the mount point's world position."""
+    nav = simulate_navigation(truth, quiet(cfg), np.random.default_rng(0))
+    X_BD = cfg.X_BD
+    h = 1e-4
+    for k in (3, 20, 41):
+        t = nav.dvl_t[k]
+
+        def p_WD(s):
+            return _R(s) @ X_BD.translation() + _p(s)
+
+        v_W = (p_WD(t + h) - p_WD(t - h)) / (2 * h)
+        R_WD = _R(t) @ X_BD.rotation().matrix()
+        np.testing.assert_allclose(nav.dvl_v[k], R_WD.T @ v_W, atol=2e-6)
+
+
+def test_dvl_loses_bottom_lock_out_of_range(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(0), seabed_z=-100.0)
+    assert len(nav.dvl_t) == 0
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(0), seabed_z=-4.0)
+    assert len(nav.dvl_t) == len(nav.depth_t)
+
+
+def test_noise_matches_the_configuration(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(1))
+    clean = simulate_navigation(truth, quiet(cfg), np.random.default_rng(1))
+    gyro_sigma = cfg.imu.gyro_noise_density * np.sqrt(cfg.imu.rate_hz)
+    err = nav.imu_gyro - clean.imu_gyro
+    err -= err.mean(axis=0)  # the bias
+    assert np.std(err) == pytest.approx(gyro_sigma, rel=0.1)
+    assert np.std(nav.depth - clean.depth) == pytest.approx(cfg.depth.sigma_m, rel=0.3)
+
+
+def test_outlier_fixes_are_far_off(truth, cfg):
+    c = dataclasses.replace(cfg, fixes=dataclasses.replace(cfg.fixes, outlier_probability=1.0))
+    nav = simulate_navigation(truth, c, np.random.default_rng(0))
+    off = np.linalg.norm(nav.fix_p - np.array([_p(t) for t in nav.fix_t]), axis=1)
+    assert np.all(off > 0.9 * c.fixes.outlier_m)
+
+
+def test_bad_configuration_names_the_field():
+    with pytest.raises(ConfigError, match="rate_hz"):
+        cfg = loads_yaml("imu: {rate_hz: -1}", NavigationConfig)
+        cfg.validate("nav.yaml")
+    with pytest.raises(ConfigError, match="dvl"):
+        loads_yaml("dvl: {sigma_mps: fast}", NavigationConfig, "nav.yaml")
+
+
+def _errors(traj, truth, times):
+    dp, dr = [], []
+    for t in times:
+        X_est, X_true = traj.pose_at(t), truth.pose_at(t)
+        dp.append(np.linalg.norm(X_est.translation() - X_true.translation()))
+        dR = X_est.rotation().inverse().multiply(X_true.rotation())
+        dr.append(np.degrees(dR.ToAngleAxis().angle()))
+    return np.array(dp), np.array(dr)
+
+
+def _relative_error(traj, truth, ta, tb):
+    """Translation (m) and rotation (deg) error of the motion from ta to tb."""
+    est = traj.pose_at(ta).inverse().multiply(traj.pose_at(tb))
+    tru = truth.pose_at(ta).inverse().multiply(truth.pose_at(tb))
+    d = est.inverse().multiply(tru)
+    return np.linalg.norm(d.translation()), np.degrees(d.rotation().ToAngleAxis().angle())
+
+
+def test_smoother_recovers_the_truth_from_exact_data(truth, cfg):
+    nav = simulate_navigation(truth, quiet(cfg), np.random.default_rng(0))
+    nav = dataclasses.replace(nav, config=cfg)  # weights from the real sensors
+    traj = smooth(nav, 1.0, 4.0)
+    dp, dr = _errors(traj, truth, np.linspace(1.0, 4.0, 37))
+    assert dp.max() < 1e-3 and dr.max() < 0.01
+    assert traj.warnings == []
+
+
+def test_smoother_relative_motion_with_realistic_noise(truth, cfg):
+    """What deskewing needs: the motion over 1 s to about a millimetre (the DVL's 0.2 %
+    scale error alone is 0.4 mm at 0.2 m/s; its noise about 0.5 mm)."""
+    errs = []
+    for seed in range(3):
+        nav = simulate_navigation(truth, cfg, np.random.default_rng(seed))
+        traj = smooth(nav, 1.0, 4.0)
+        errs.append(_relative_error(traj, truth, 2.0, 3.0))
+    errs = np.array(errs)
+    assert errs[:, 0].max() < 2.5e-3, errs
+    assert errs[:, 1].max() < 0.03, errs
+    # absolute: the fixes (2 cm) hold the position, the AHRS the attitude
+    dp, dr = _errors(traj, truth, np.linspace(1.0, 4.0, 13))
+    assert dp.max() < 0.05 and dr.max() < 1.0
+
+
+def test_an_outlier_fix_is_rejected(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(4))
+    nav.fix_p = nav.fix_p.copy()
+    k = int(np.flatnonzero(nav.fix_t == 3.0)[0])
+    nav.fix_p[k] += np.array([1.5, -1.0, 0.3])
+    traj = smooth(nav, 0.0, 6.0)
+    assert traj.rejected_fixes == [3.0]
+    assert any("outlier" in w for w in traj.warnings)
+    dp, _ = _errors(traj, truth, np.linspace(0.5, 5.5, 11))
+    assert dp.max() < 0.05
+
+
+def test_dvl_dropout_degrades_with_a_warning(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(5)).without("dvl")
+    traj = smooth(nav, 1.0, 4.0)
+    assert any("no DVL" in w for w in traj.warnings)
+    # IMU, depth and 1 Hz fixes (2 cm) alone hold the velocity to about 1 cm/s: the motion
+    # over a 1 s sweep to a centimetre or two, bounded but no longer millimetric
+    e, _ = _relative_error(traj, truth, 2.0, 3.0)
+    assert 0.002 < e < 0.05
+
+
+def test_smoother_refuses_a_window_without_imu(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(0)).window(0.0, 2.0)
+    with pytest.raises(ConfigError, match="IMU"):
+        smooth(nav, 1.0, 4.0)
+
+
+def test_trajectory_refuses_times_outside_its_window(truth, cfg):
+    nav = simulate_navigation(truth, cfg, np.random.default_rng(0))
+    traj = smooth(nav, 1.0, 2.0)
+    with pytest.raises(ConfigError, match="outside"):
+        traj.pose_at(2.5)
+
+
+def test_truth_interpolation_is_consistent_with_its_velocity(truth):
+    """Between samples the Hermite position and slerped rotation stay on the curve."""
+    for t in (0.1234, 2.71828, 5.5555):
+        X = truth.pose_at(t)
+        assert np.linalg.norm(X.translation() - _p(t)) < 1e-8
+        dR = RotationMatrix(_R(t)).inverse().multiply(X.rotation())
+        assert dR.ToAngleAxis().angle() < 1e-6
+    assert isinstance(truth.pose_at(1.0), RigidTransform)
