@@ -174,6 +174,28 @@ def _bench_deskew(args) -> int:
     return 0
 
 
+def _bench_perception(args) -> int:
+    from sims.perception_bench import bench
+
+    result = bench(
+        trials=args.trials,
+        pose_trials=args.pose_trials,
+        seed=args.seed,
+        progress=None if args.json else _say,
+    )
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        pe, pd, um = result["pose_error_mm"], result["pose_error_deg"], result["update_ms"]
+        print(
+            f"pose error {pe['median']:.2f} / {pe['p95']:.2f} mm, {pd['median']:.2f} / "
+            f"{pd['p95']:.2f} deg (median / 95th); rotation about the axis undetermined in "
+            f"{100 * result['axis_undetermined_rate']:.0f} %; update {um['median']:.0f} ms; "
+            f"recognition {100 * result['recognition_accuracy']:.0f} %"
+        )
+    return 0
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -394,6 +416,18 @@ def parser() -> argparse.ArgumentParser:
     bd.add_argument("--seed", type=int, default=0)
     bd.add_argument("--stride", type=int, default=10, help="image every n-th mirror step")
     bd.set_defaults(func=_bench_deskew)
+    bp = benches.add_parser(
+        "perception",
+        help="amphora pose, tracking and recognition on randomised 6 Hz scans",
+        description="Randomised trials: one object on the seabed, one 6 Hz sweep from 1-2 m, "
+        "30 %% of the object occluded. Prints pose_error_mm and pose_error_deg (median, p95, "
+        "max), update_ms (a tracking update), acquire_ms, recognition_accuracy and more.",
+    )
+    bp.add_argument("--json", action="store_true", help="print JSON")
+    bp.add_argument("--seed", type=int, default=0)
+    bp.add_argument("--trials", type=int, default=100, help="recognition trials")
+    bp.add_argument("--pose-trials", dest="pose_trials", type=int, default=50)
+    bp.set_defaults(func=_bench_perception)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",

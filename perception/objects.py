@@ -1,0 +1,113 @@
+"""Finding a known object in world-frame clouds and following it from scan to scan.
+
+:class:`ObjectTracker` does, for each new cloud (points in W, m): seabed removal and
+clustering (``perception.segmentation``); then, while the object is not yet held, a global
+fit of its model to every candidate cluster (largest first), keeping the best valid one;
+once held, only a refinement from the last pose on the cluster nearest it (tracking), with
+a fall back to the global fit when that fails. For an object whose model is symmetric
+about an axis (the amphora), the rotation about the axis counts as known once a scan has
+determined it (the handle seen), and tracking keeps it through scans that do not.
+
+Every update returns a :class:`TrackResult`: found or not and why, the pose estimate, and
+the grasp and pre-grasp poses (``perception.grasp``) when the pose is fully known. A cloud
+that is empty, all NaN, or holds no fitting cluster gives "not found", never a pose.
+
+Not for: naming an unknown object (``perception.recognition``).
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+from pydrake.math import RigidTransform
+
+from perception.grasp import GraspPoses, grasp_poses
+from perception.object_models import object_model
+from perception.registration import ModelMatcher, PoseEstimate, RegistrationConfig
+from perception.segmentation import SegmentationConfig, segment
+
+TRACK_GATE_M = 0.3  # a tracked object's cluster must lie this close to its last position
+
+
+@dataclasses.dataclass
+class TrackResult:
+    """found: a valid pose this update; estimate: the pose estimate (None if none);
+    pose_known: position, tilt and the rotation about any symmetry axis are all known;
+    grasp: grasp and pre-grasp poses when pose_known and the model has a grasp frame;
+    reason: why not found; method: 'global', 'tracking' or 'none'; time_ms; clusters."""
+
+    found: bool
+    estimate: PoseEstimate | None
+    pose_known: bool
+    grasp: GraspPoses | None
+    reason: str
+    method: str
+    time_ms: float
+    clusters: int
+
+
+class ObjectTracker:
+    """Follows one library object (default the amphora)."""
+
+    def __init__(
+        self,
+        name: str = "amphora",
+        segmentation: SegmentationConfig | None = None,
+        registration: RegistrationConfig | None = None,
+        max_candidates: int = 4,
+    ):
+        self.model = object_model(name)
+        self.matcher = ModelMatcher(self.model, registration)
+        self.seg_cfg = segmentation or SegmentationConfig()
+        self.max_candidates = int(max_candidates)
+        self.X_WO: RigidTransform | None = None
+        self.axis_known = self.model.symmetry_axis is None
+
+    def reset(self) -> None:
+        """Forget the object (re-acquire from scratch on the next update)."""
+        self.X_WO = None
+        self.axis_known = self.model.symmetry_axis is None
+
+    def update(self, points_W: np.ndarray) -> TrackResult:
+        t0 = time.perf_counter()
+
+        def done(found, est, reason, method, n):
+            known = bool(found and self.axis_known)
+            g = grasp_poses(self.model, est.X_WO) if known and self.model.X_OG is not None else None
+            return TrackResult(
+                found, est, known, g, reason, method, 1e3 * (time.perf_counter() - t0), n
+            )
+
+        seg = segment(points_W, self.seg_cfg)
+        if not seg.clusters:
+            return done(
+                False, None, "; ".join(seg.warnings) or "no cluster above the seabed", "none", 0
+            )
+        n = len(seg.clusters)
+        if self.X_WO is not None:
+            p = self.X_WO.translation()
+            d = [np.linalg.norm(c.mean(axis=0)[:2] - p[:2]) for c in seg.clusters]
+            i = int(np.argmin(d))
+            if d[i] < TRACK_GATE_M + np.max(self.model.extent):
+                est = self.matcher.estimate(seg.clusters[i], self.X_WO, seabed=seg.seabed)
+                if est.valid:
+                    if est.axis_angle_determined:
+                        self.axis_known = True
+                    self.X_WO = est.X_WO
+                    return done(True, est, "", "tracking", n)
+        # acquire
+        best, reasons = None, []
+        for c in seg.clusters[: self.max_candidates]:
+            est = self.matcher.estimate(c, seabed=seg.seabed)
+            if est.valid and (best is None or est.cost_m < best.cost_m):
+                best = est
+            elif not est.valid:
+                reasons.append(est.reason)
+        if best is None:
+            self.reset()
+            return done(
+                False, None, f"{self.model.name} not found ({'; '.join(reasons)})", "global", n
+            )
+        self.axis_known = self.model.symmetry_axis is None or bool(best.axis_angle_determined)
+        self.X_WO = best.X_WO
+        return done(True, best, "", "global", n)
