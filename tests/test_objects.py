@@ -1,0 +1,173 @@
+"""Object pose, recognition, tracking and grasp poses (perception), on model samples with
+known poses and on simulated 6 Hz scans."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from perception.grasp import grasp_poses
+from perception.object_models import LIBRARY, object_model
+from perception.objects import ObjectTracker
+from perception.recognition import Recognizer
+from perception.registration import ModelMatcher
+from perception.segmentation import segment
+from uvms.errors import ConfigError
+
+SEABED = np.array([0.0, 0.0, 1.0, 0.0])  # z = 0
+
+
+def _angle_deg(R1, R2):
+    return np.degrees(R1.inverse().multiply(R2).ToAngleAxis().angle())
+
+
+def _placed(name, yaw, xy=(0.2, -0.1)):
+    m = object_model(name)
+    base = -float(np.asarray(m.mesh.vertices)[:, 2].min())
+    return RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], base])
+
+
+def _view(name, X_WO, keep=lambda p_O: np.ones(len(p_O), bool), noise=0.0003, seed=0):
+    """Model surface samples above z = 5 cm (the seabed band), moved to X_WO."""
+    rng = np.random.default_rng(seed)
+    p_O = object_model(name).points
+    p_O = p_O[keep(p_O)]
+    p_W = X_WO.multiply(p_O.T).T
+    p_W = p_W[p_W[:, 2] > 0.07]
+    return p_W + rng.normal(0, noise, p_W.shape)
+
+
+def test_library_comes_from_the_scene_models():
+    amphora = object_model("amphora")
+    np.testing.assert_allclose(amphora.X_OG.translation(), [0.13, 0.0, 0.47], atol=1e-9)
+    np.testing.assert_allclose(amphora.extent, [0.3, 0.3, 0.6], atol=0.01)
+    np.testing.assert_allclose(object_model("box").extent, [0.5, 0.4, 0.4], atol=1e-6)
+    assert all(object_model(n).cloud.has_normals() for n in LIBRARY)
+    with pytest.raises(ConfigError, match="unknown object"):
+        object_model("anchor")
+
+
+def test_pre_grasp_is_behind_the_grasp_along_its_z():
+    amphora = object_model("amphora")
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        X_WO = RigidTransform(RollPitchYaw(rng.uniform(-3, 3, 3)), rng.uniform(-2, 2, 3))
+        g = grasp_poses(amphora, X_WO)
+        np.testing.assert_allclose(g.X_WG.translation(), X_WO.multiply(amphora.X_OG.translation()))
+        X_GP = g.X_WG.inverse().multiply(g.X_WP)
+        np.testing.assert_allclose(X_GP.translation(), [0, 0, -0.2], atol=1e-12)
+        assert _angle_deg(g.X_WG.rotation(), g.X_WP.rotation()) < 1e-6
+    with pytest.raises(ConfigError, match="grasp frame"):
+        grasp_poses(object_model("box"), RigidTransform())
+
+
+@pytest.mark.parametrize("yaw", [0.3, 2.5, -1.7])
+def test_amphora_pose_from_a_full_view_is_exact(yaw):
+    X_WO = _placed("amphora", yaw)
+    est = ModelMatcher(object_model("amphora")).estimate(_view("amphora", X_WO), seabed=SEABED)
+    assert est.valid, est.reason
+    assert np.linalg.norm(est.X_WO.translation() - X_WO.translation()) < 1e-3
+    assert _angle_deg(est.X_WO.rotation(), X_WO.rotation()) < 0.5
+    assert est.axis_angle_determined
+    assert abs(est.support_gap_m) < 0.01
+
+
+def test_amphora_without_its_handle_in_view_says_so():
+    """The handle is at +x in O: a view of the other side determines everything but the
+    rotation about the axis, and says so."""
+    X_WO = _placed("amphora", 1.0)
+    cloud = _view("amphora", X_WO, keep=lambda p: p[:, 0] < -0.02)
+    est = ModelMatcher(object_model("amphora")).estimate(cloud, seabed=SEABED)
+    assert est.valid
+    assert est.axis_angle_determined is False
+    assert np.linalg.norm(est.X_WO.translation() - X_WO.translation()) < 2e-3
+    axis_est = est.X_WO.rotation().matrix()[:, 2]
+    assert np.degrees(np.arccos(min(1.0, axis_est[2]))) < 0.5
+
+
+def test_tracking_follows_a_small_motion():
+    m = ModelMatcher(object_model("box"))
+    X0 = _placed("box", 0.4)
+    X1 = RigidTransform(RollPitchYaw(0, 0, 0.43), X0.translation() + [0.02, -0.01, 0])
+    est = m.estimate(_view("box", X1), X0, seabed=SEABED)
+    assert est.valid and est.method == "tracking"
+    assert np.linalg.norm(est.X_WO.translation() - X1.translation()) < 1e-3
+
+
+def test_segmentation_removes_the_seabed_and_splits_objects():
+    rng = np.random.default_rng(0)
+    floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.01, 20000)])
+    a = _view("amphora", _placed("amphora", 0.0, (0.4, 0.4)))
+    b = _view("box", _placed("box", 0.0, (-0.4, -0.3)))
+    seg = segment(np.vstack([floor, a, b]))
+    assert seg.seabed is not None and seg.seabed[2] > 0.99 and abs(seg.seabed[3]) < 0.01
+    assert len(seg.clusters) == 2
+    centres = sorted(tuple(np.round(c.mean(axis=0)[:2], 1)) for c in seg.clusters)
+    assert centres[0][0] < 0 < centres[1][0]
+
+
+@pytest.mark.parametrize(
+    "cloud",
+    [
+        np.zeros((0, 3)),
+        np.full((500, 3), np.nan),
+        np.random.default_rng(0).normal(0, 0.005, (3000, 3)),
+    ],
+    ids=["empty", "nan", "seabed only"],
+)
+def test_tracker_says_not_found_and_why(cloud):
+    res = ObjectTracker("amphora").update(cloud)
+    assert not res.found and res.estimate is None and res.grasp is None
+    assert res.reason
+
+
+def test_tracker_never_takes_another_object_for_the_amphora():
+    rng = np.random.default_rng(1)
+    floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.005, 20000)])
+    for name in ("box", "sphere", "cup"):
+        res = ObjectTracker("amphora").update(np.vstack([floor, _view(name, _placed(name, 0.7))]))
+        assert not res.found, (name, res.estimate)
+
+
+@pytest.fixture(scope="module")
+def scanner():
+    from sims.perception_bench import TrialScanner
+
+    return TrialScanner()
+
+
+def _scan_trial(scanner, name, k):
+    from perception.deskew import surface_distance
+    from sims.perception_bench import _occlude, _scene, _view
+
+    rng = np.random.default_rng([7, k])
+    X_WO, obj, meshes = _scene(name, rng)
+    _, X_WC = _view(X_WO, object_model(name), rng)
+    p, p_true = scanner.sweep(meshes, X_WC, seed=k)
+    return X_WO, _occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
+
+
+def test_amphora_pose_from_one_occluded_6hz_sweep(scanner):
+    """The issue's goal on a few randomised sweeps: within 5 mm and 2 deg (the rotation
+    about the axis only when the estimator claims it), and the grasp poses when known."""
+    from sims.perception_bench import pose_errors
+
+    amphora = object_model("amphora")
+    for k in range(4):
+        X_WO, cloud = _scan_trial(scanner, "amphora", k)
+        res = ObjectTracker("amphora").update(cloud)
+        assert res.found, res.reason
+        mm, deg = pose_errors(res.estimate.X_WO, X_WO, amphora.symmetry_axis, res.pose_known)
+        assert mm < 5.0 and deg < 2.0, (k, mm, deg, res.pose_known)
+        assert (res.grasp is not None) == res.pose_known
+
+
+def test_recognition_names_each_object(scanner):
+    rec = Recognizer()
+    for k, name in enumerate(LIBRARY):
+        _, cloud = _scan_trial(scanner, name, 100 + k)
+        seg = segment(cloud)
+        got = rec.recognize(seg.clusters[0], seg.seabed)
+        assert got.name == name, {
+            n: (e.cost_m, e.valid, e.reason) for n, e in got.candidates.items()
+        }
+        assert got.confidence > 0.2
