@@ -196,6 +196,22 @@ def _bench_perception(args) -> int:
     return 0
 
 
+def _bench_mapping(args) -> int:
+    from sims.mapping_bench import bench
+
+    result = bench(seed=args.seed, max_boxes=args.max_boxes, progress=None if args.json else _say)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(
+            f"insert {result['insert_ms']:.1f} ms ({result['insert_points']} points); "
+            f"{result['map_voxels']} voxels -> {result['map_boxes_merged']} boxes; checker: "
+            f"{result['checker_boxes_loaded']} boxes in {result['checker_add_ms']:.0f} ms, "
+            f"{result['checks_per_s']:.0f} checks/s"
+        )
+    return 0
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -428,6 +444,18 @@ def parser() -> argparse.ArgumentParser:
     bp.add_argument("--trials", type=int, default=100, help="recognition trials")
     bp.add_argument("--pose-trials", dest="pose_trials", type=int, default=50)
     bp.set_defaults(func=_bench_perception)
+    bm = benches.add_parser(
+        "mapping",
+        help="OctoMap insertion, self filter and collision-checker update times",
+        description="insert_ms (a 100 000-point sweep into a 5 cm OctoMap), self_filter_ms, "
+        "the 10 000-voxel map merged into boxes, the time to load boxes into Drake's "
+        "collision checker of the gantry arm (up to --max-boxes), a one-tile update, and "
+        "checks_per_s.",
+    )
+    bm.add_argument("--json", action="store_true", help="print JSON")
+    bm.add_argument("--seed", type=int, default=0)
+    bm.add_argument("--max-boxes", dest="max_boxes", type=int, default=300)
+    bm.set_defaults(func=_bench_mapping)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",

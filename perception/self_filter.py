@@ -1,0 +1,47 @@
+"""Self-filtering: a cloud's points on the robot's own links are removed before they reach
+the map, as MoveIt's self filter does, so that the arm never becomes its own obstacle.
+
+The robot's geometry (the plant's collision shapes of the given model instances, through
+``uvms.scene_meshes``) is placed at the current joint state and every point within
+``padding_m`` of it, or inside it, is dropped (Open3D signed distance to the link meshes).
+The padding covers the scanner's noise and the links' motion during a sweep.
+
+Units m, frame W. Not for: the map itself (``perception.occupancy``).
+"""
+
+import numpy as np
+import open3d as o3d
+from pydrake.geometry import Role
+
+from uvms.scene_meshes import SceneMeshes
+
+
+class SelfFilter:
+    """Built once from a diagram's SceneGraph and a context; call with the SceneGraph's
+    context of the moment. ``instances``: the model-instance names that are "self"."""
+
+    def __init__(self, scene_graph, sg_context, instances, padding_m: float = 0.03):
+        names = tuple(f"{n}::" for n in instances)
+        self.meshes = SceneMeshes(
+            scene_graph,
+            sg_context,
+            role=Role.kProximity,
+            exclude=lambda frame: not frame.startswith(names),
+        )
+        self.padding_m = float(padding_m)
+
+    def keep(self, points_W: np.ndarray, sg_context) -> np.ndarray:
+        """Mask (n,) of the points (n,3, m, W) that are not on the robot."""
+        p = np.asarray(points_W, float).reshape(-1, 3)
+        keep = np.all(np.isfinite(p), axis=1)
+        meshes = self.meshes(sg_context)
+        if not meshes or not keep.any():
+            return keep
+        scene = o3d.t.geometry.RaycastingScene()
+        for m in meshes:
+            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+        q = o3d.core.Tensor(p[keep].astype(np.float32))
+        d = scene.compute_signed_distance(q).numpy()
+        idx = np.flatnonzero(keep)
+        keep[idx[d <= self.padding_m]] = False
+        return keep

@@ -1,0 +1,131 @@
+"""Occupancy map (OctoMap), self filter and the map's collision boxes."""
+
+import numpy as np
+import pytest
+
+from perception.map_collision import MapCollision, _runs
+from perception.occupancy import OccupancyMap
+from uvms.errors import ConfigError
+
+
+def test_map_marks_hits_occupied_and_carves_the_rays():
+    m = OccupancyMap(0.05)
+    rng = np.random.default_rng(0)
+    floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), np.full(20000, -1.5)])
+    st = m.insert(floor, [0, 0, 0])
+    assert st.points < 2000 and st.dropped == 0  # one point per voxel
+    assert m.is_occupied([0.01, 0.01, -1.49]) is True
+    assert m.is_occupied([0.0, 0.0, -0.75]) is False  # free along the rays
+    assert m.is_occupied([5.0, 5.0, 5.0]) is None  # never seen
+    c, s = m.occupied()
+    assert len(c) == pytest.approx(1600, rel=0.05)
+    assert np.all(np.abs(c[:, 2] + 1.5) < 0.05)
+
+
+def test_map_survives_bad_points_and_refuses_a_bad_origin():
+    m = OccupancyMap(0.05, max_range_m=3.0)
+    p = np.array([[0, 0, -1.0], [np.nan, 0, 0], [0, 0, -10.0]])
+    st = m.insert(p, [0, 0, 0])
+    assert st.points == 1 and st.dropped == 2
+    with pytest.raises(ConfigError, match="origin"):
+        m.insert(p, [np.nan, 0, 0])
+
+
+def test_an_obstacle_that_moves_away_is_carved_out():
+    m = OccupancyMap(0.05)
+    pts = np.column_stack(
+        [
+            np.full(400, 1.0),
+            np.repeat(np.linspace(-0.4, 0.4, 20), 20),
+            np.tile(np.linspace(-0.4, 0.4, 20), 20),
+        ]
+    )
+    m.insert(pts, [0, 0, 0])
+    assert m.is_occupied([1.0, 0.0, 0.0])
+    for _ in range(6):  # the wall is gone: a farther wall is seen through its place
+        m.insert(pts * [2, 1, 1], [0, 0, 0])
+    assert m.is_occupied([1.0, 0.0, 0.0]) is False
+
+
+class _Recorder:
+    """A stand-in checker that keeps the added boxes by group."""
+
+    def __init__(self):
+        self.groups = {}
+
+    def AddCollisionShapeToFrame(self, group, frame, shape, X):
+        self.groups.setdefault(group, []).append(
+            (shape.width(), shape.depth(), shape.height(), X.translation())
+        )
+
+    def RemoveAllAddedCollisionShapes(self, group):
+        self.groups.pop(group, None)
+
+
+def _covered(rec, cell):
+    """The voxel keys the recorded boxes cover."""
+    keys = set()
+    for boxes in rec.groups.values():
+        for w, d, h, p in boxes:
+            assert d == pytest.approx(cell) and h == pytest.approx(cell)
+            n = int(round(w / cell))
+            first = np.floor((p - [w / 2, d / 2, h / 2]) / cell + 0.5).astype(int)
+            keys |= {(first[0] + i, first[1], first[2]) for i in range(n)}
+    return keys
+
+
+def test_boxes_cover_exactly_the_voxels_and_update_by_tile():
+    rng = np.random.default_rng(0)
+    keys = np.unique(rng.integers(0, 30, (3000, 3)), axis=0)
+    cell = 0.05
+    rec = _Recorder()
+    mc = MapCollision(rec, None, cell_m=cell, tile_m=0.5)
+    st = mc.update((keys + 0.5) * cell)
+    assert _covered(rec, cell) == set(map(tuple, keys))
+    assert st.boxes < len(keys)  # merged
+    # change one voxel: only its tile is re-added
+    moved = keys.copy()
+    moved[0] = [100, 100, 100]
+    st2 = mc.update((moved + 0.5) * cell)
+    assert st2.tiles_changed == 2
+    assert _covered(rec, cell) == set(map(tuple, moved))
+
+
+def test_runs_merge_along_x():
+    runs = _runs(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [4, 0, 0], [0, 1, 0]]))
+    assert sorted((tuple(k), n) for k, n in runs) == [
+        ((0, 0, 0), 3),
+        ((0, 1, 0), 1),
+        ((4, 0, 0), 1),
+    ]
+
+
+def test_self_filter_removes_the_arm_and_keeps_the_rest():
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from perception.self_filter import SelfFilter
+    from uvms.plant import add_gantry_arm
+
+    b = DiagramBuilder()
+    plant, sg = AddMultibodyPlantSceneGraph(b, 0.0)
+    h = add_gantry_arm(plant)
+    plant.Finalize()
+    d = b.Build()
+    ctx = d.CreateDefaultContext()
+    sgc = sg.GetMyContextFromRoot(ctx)
+    f = SelfFilter(sg, sgc, [plant.GetModelInstanceName(h.instance)], padding_m=0.03)
+    rng = np.random.default_rng(0)
+    on_arm = np.concatenate(
+        [np.asarray(m.sample_points_uniformly(500).points) for m in f.meshes(sgc)]
+    )
+    on_arm += rng.normal(0, 0.005, on_arm.shape)
+    far = np.array([[10.0, 10.0, -5.0], [-5.0, 3.0, -1.0]])
+    keep = f.keep(np.vstack([on_arm, far, [[np.nan, 0, 0]]]), sgc)
+    assert not keep[: len(on_arm)].any()
+    assert keep[len(on_arm) : len(on_arm) + 2].all() and not keep[-1]
+    # move the arm: its old place is no longer "self"
+    q = plant.GetPositions(plant.GetMyContextFromRoot(ctx)).copy()
+    q[0] += 1.0  # gantry X
+    plant.SetPositions(plant.GetMyContextFromRoot(ctx), q)
+    assert f.keep(on_arm, sgc).mean() > 0.5
