@@ -17,6 +17,7 @@ import time
 import numpy as np
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
+from pydrake.multibody.tree import BodyIndex
 
 GROUP_PREFIX = "occupancy_map/"
 
@@ -108,3 +109,120 @@ class MapCollision:
                 self._boxes[t] = len(runs)
         self._tiles = new_tiles
         return UpdateStats(len(keys), self.boxes, len(changed), 1e3 * (time.perf_counter() - t0))
+
+
+@dataclasses.dataclass
+class GridStats:
+    """voxels: occupied voxels given; cells: grid cells marked (after growing by the
+    padding); time_ms: wall time of the update."""
+
+    voxels: int
+    cells: int
+    time_ms: float
+
+
+class VoxelMapChecker:
+    """The fast route: the robot's collision geometry, sampled as points on and inside
+    each shape (``spacing_m`` apart, at most half a cell), against a boolean grid of the
+    map's occupied voxels grown by ``padding_m`` (rounded up to whole cells).
+
+    Drake's checker still checks the robot against itself and the fixed scene;
+    :meth:`config_free` and :meth:`edge_free` add the map. An update costs one pass over
+    the voxels, whatever their number (``update``), where adding shapes to Drake's checker
+    slows with every shape already in (see :class:`MapCollision`).
+
+    checker: the robot's Drake collision checker; lower, upper: the grid's box in W (m)."""
+
+    def __init__(
+        self, checker, lower, upper, cell_m: float = 0.05, padding_m: float = 0.01, spacing_m=None
+    ):
+        from uvms.scene_meshes import shape_to_mesh
+
+        self.checker = checker
+        self.plant = checker.plant()
+        self.cell = float(cell_m)
+        self.padding = float(padding_m)
+        self.lower = np.asarray(lower, float)
+        self.shape = np.ceil((np.asarray(upper, float) - self.lower) / self.cell).astype(int) + 1
+        self.grid = np.zeros(self.shape, dtype=bool)
+        spacing = float(spacing_m or self.cell / 2)
+        inspector = checker.model().scene_graph().model_inspector()
+        self.bodies, self.points = [], []
+        for i in range(self.plant.num_bodies()):
+            body = self.plant.get_body(BodyIndex(i))
+            if not checker.IsPartOfRobot(body):
+                continue
+            pts = []
+            for gid in self.plant.GetCollisionGeometriesForBody(body):
+                mesh = shape_to_mesh(inspector.GetShape(gid))
+                if mesh is None:
+                    continue
+                mesh.transform(inspector.GetPoseInFrame(gid).GetAsMatrix4())
+                n = max(8, int(mesh.get_surface_area() / spacing**2))
+                surface = np.asarray(mesh.sample_points_uniformly(n).points)
+                inner = surface + (mesh.get_center() - surface) * 0.5  # halfway in
+                pts += [surface, inner, mesh.get_center()[None]]
+            if pts:
+                self.bodies.append(body)
+                self.points.append(np.concatenate(pts))
+
+        self._p_B = np.concatenate(self.points) if self.points else np.zeros((0, 3))
+        ends = np.cumsum([len(p) for p in self.points])
+        self._slices = [
+            slice(int(e - len(p)), int(e)) for e, p in zip(ends, self.points, strict=True)
+        ]
+
+    @property
+    def samples(self) -> int:
+        return int(len(self._p_B))
+
+    def update(self, centres: np.ndarray, sizes: np.ndarray | None = None) -> GridStats:
+        """Mark the occupied voxels (centres (n,3) m, edge lengths (n,) m)."""
+        t0 = time.perf_counter()
+        c = np.asarray(centres, float).reshape(-1, 3)
+        grid = np.zeros(self.shape, dtype=bool)
+        if len(c):
+            half = (
+                np.asarray(sizes, float) if sizes is not None else np.full(len(c), self.cell)
+            ) / 2
+            half = half[:, None] + self.padding
+            lo = np.floor((c - half - self.lower) / self.cell).astype(int)
+            hi = np.floor((c + half - 1e-9 - self.lower) / self.cell).astype(int)
+            lo = np.clip(lo, 0, self.shape - 1)
+            hi = np.clip(hi, 0, self.shape - 1)
+            span = hi - lo
+            if np.all(span == span[0]):  # one size: shifted copies, vectorised
+                for dx in range(span[0, 0] + 1):
+                    for dy in range(span[0, 1] + 1):
+                        for dz in range(span[0, 2] + 1):
+                            grid[lo[:, 0] + dx, lo[:, 1] + dy, lo[:, 2] + dz] = True
+            else:
+                for a, b in zip(lo, hi, strict=True):
+                    grid[a[0] : b[0] + 1, a[1] : b[1] + 1, a[2] : b[2] + 1] = True
+        self.grid = grid
+        return GridStats(len(c), int(grid.sum()), 1e3 * (time.perf_counter() - t0))
+
+    def map_free(self, q: np.ndarray) -> bool:
+        """No robot sample in a (grown) occupied cell at configuration q."""
+        ctx = self.checker.UpdatePositions(np.asarray(q, float))
+        p = np.empty_like(self._p_B)
+        for body, sl in zip(self.bodies, self._slices, strict=True):
+            X = self.plant.EvalBodyPoseInWorld(ctx, body)
+            p[sl] = self._p_B[sl] @ X.rotation().matrix().T + X.translation()
+        k = np.floor((p - self.lower) / self.cell).astype(int)
+        k = k[np.all((k >= 0) & (k < self.shape), axis=1)]
+        return not (len(k) and self.grid[k[:, 0], k[:, 1], k[:, 2]].any())
+
+    def config_free(self, q: np.ndarray) -> bool:
+        """Free of the map, of the fixed scene and of itself (Drake's checker)."""
+        return self.map_free(q) and self.checker.CheckConfigCollisionFree(np.asarray(q, float))
+
+    def edge_free(self, q1: np.ndarray, q2: np.ndarray) -> bool:
+        """The straight edge q1 -> q2, checked every edge_step_size (the checker's) for
+        the map, and by Drake's checker for the rest."""
+        q1, q2 = np.asarray(q1, float), np.asarray(q2, float)
+        n = max(1, int(np.ceil(np.linalg.norm(q2 - q1) / self.checker.edge_step_size())))
+        for s in np.linspace(0.0, 1.0, n + 1):
+            if not self.map_free((1 - s) * q1 + s * q2):
+                return False
+        return self.checker.CheckEdgeCollisionFree(q1, q2)

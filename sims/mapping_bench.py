@@ -8,7 +8,9 @@
 - ``checker_add_ms``: adding boxes to Drake's SceneGraphCollisionChecker of the gantry arm
   (8 DoF + pan-tilt), in tiles, until ``max_boxes`` are in; ``checker_tile_update_ms``: an
   update that changes one tile afterwards; ``checks_per_s``: CheckConfigCollisionFree on
-  random configurations against those boxes.
+  random configurations against those boxes;
+- the voxel-grid route (``VoxelMapChecker``) with the whole map: ``grid_update_ms`` and
+  ``grid_checks_per_s`` (the map, the fixed scene and self-collision).
 """
 
 import time
@@ -16,7 +18,7 @@ import time
 import numpy as np
 from pydrake.math import RigidTransform
 
-from perception.map_collision import MapCollision
+from perception.map_collision import MapCollision, VoxelMapChecker
 from perception.object_models import object_model
 from perception.occupancy import OccupancyMap
 
@@ -116,6 +118,13 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
     for q in qs:
         checker.CheckConfigCollisionFree(q)
     checks = len(qs) / (time.perf_counter() - t)
+    # the voxel-grid route with the whole map, on a checker without map shapes
+    bare, _, _, _ = _gantry_checker()
+    grid = VoxelMapChecker(bare, [-0.5, -0.5, -2.5], [4.5, 3.5, 1.0])
+    grid_ms = [grid.update(voxels).time_ms for _ in range(5)]
+    t = time.perf_counter()
+    free = [grid.config_free(q) for q in qs]
+    grid_checks = len(qs) / (time.perf_counter() - t)
     return {
         "benchmark": "mapping",
         "resolution_m": 0.05,
@@ -129,7 +138,11 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
         "checker_add_ms": add_ms,
         "checker_tile_update_ms": tile_ms,
         "checks_per_s": checks,
-        "goals": {"insert_ms": 50.0, "checker_update_ms_10000_voxels": 50.0},
+        "grid_update_ms": float(np.median(grid_ms)),
+        "grid_checks_per_s": grid_checks,
+        "grid_free_fraction": float(np.mean(free)),
+        "grid_robot_samples": grid.samples,
+        "goals": {"insert_ms": 50.0, "update_ms_10000_voxels": 50.0},
     }
 
 

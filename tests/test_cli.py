@@ -102,3 +102,12 @@ def test_calibrate_arm_on_a_missing_dataset_exits_2(tmp_path, capsys):
     assert code == 2
     assert "manifest.json" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_scan_pass_bad_settings_exit_2_before_simulating(tmp_path, capsys):
+    assert main(["sim", "scan-pass", "--out", str(tmp_path / "o"), "--stride", "0"]) == 2
+    assert "scan_stride" in capsys.readouterr().err
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("speed_mps: fast\n")
+    assert main(["sim", "scan-pass", "--out", str(tmp_path / "o"), "--scenario", str(bad)]) == 2
+    assert "speed_mps" in capsys.readouterr().err

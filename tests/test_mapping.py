@@ -129,3 +129,38 @@ def test_self_filter_removes_the_arm_and_keeps_the_rest():
     q[0] += 1.0  # gantry X
     plant.SetPositions(plant.GetMyContextFromRoot(ctx), q)
     assert f.keep(on_arm, sgc).mean() > 0.5
+
+
+def test_voxel_route_agrees_with_drakes_boxes():
+    """Two routes to map collisions: the voxel grid against the same voxels as boxes in
+    Drake's checker. The grid may be more cautious (it grows voxels to whole cells) but
+    never calls a configuration free that collides with the boxes."""
+    from pydrake.planning import SceneGraphCollisionChecker
+
+    from perception.map_collision import VoxelMapChecker
+    from sims.mapping_bench import _gantry_checker
+
+    rng = np.random.default_rng(3)
+    keys = np.unique(rng.integers([4, 4, -30], [60, 50, -6], (60, 3)), axis=0)
+    voxels = (keys + 0.5) * 0.05
+    checker, plant, inst, diagram = _gantry_checker()
+    boxes = MapCollision(checker, plant.world_frame())
+    boxes.update(voxels)
+    bare = SceneGraphCollisionChecker(
+        model=_gantry_checker()[3],
+        robot_model_instances=[inst],
+        edge_step_size=0.05,
+        env_collision_padding=0.01,
+    )
+    grid = VoxelMapChecker(bare, [-0.5, -0.5, -2.5], [4.5, 3.5, 1.0], padding_m=0.01)
+    grid.update(voxels)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    lo, hi = np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi)
+    hits = 0
+    for q in rng.uniform(lo, hi, (600, len(lo))):
+        if bare.CheckConfigCollisionFree(q) and not checker.CheckConfigCollisionFree(q):
+            hits += 1  # collides with the map's boxes only
+            assert not grid.map_free(q)
+        if grid.map_free(q):
+            assert checker.CheckConfigCollisionFree(q) or not bare.CheckConfigCollisionFree(q)
+    assert hits > 5  # the test saw map collisions

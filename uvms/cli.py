@@ -207,7 +207,8 @@ def _bench_mapping(args) -> int:
             f"insert {result['insert_ms']:.1f} ms ({result['insert_points']} points); "
             f"{result['map_voxels']} voxels -> {result['map_boxes_merged']} boxes; checker: "
             f"{result['checker_boxes_loaded']} boxes in {result['checker_add_ms']:.0f} ms, "
-            f"{result['checks_per_s']:.0f} checks/s"
+            f"{result['checks_per_s']:.0f} checks/s; voxel grid: {result['map_voxels']} voxels "
+            f"in {result['grid_update_ms']:.1f} ms, {result['grid_checks_per_s']:.0f} checks/s"
         )
     return 0
 
