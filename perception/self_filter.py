@@ -37,11 +37,20 @@ class SelfFilter:
         meshes = self.meshes(sg_context)
         if not meshes or not keep.any():
             return keep
+        # only points near some link's box need the distance query
+        idx = np.flatnonzero(keep)
+        near = np.zeros(len(idx), bool)
+        pad = self.padding_m
+        for m in meshes:
+            box = m.get_axis_aligned_bounding_box()
+            lo, hi = np.asarray(box.min_bound) - pad, np.asarray(box.max_bound) + pad
+            near |= np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
+        idx = idx[near]
+        if len(idx) == 0:
+            return keep
         scene = o3d.t.geometry.RaycastingScene()
         for m in meshes:
             scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
-        q = o3d.core.Tensor(p[keep].astype(np.float32))
-        d = scene.compute_signed_distance(q).numpy()
-        idx = np.flatnonzero(keep)
-        keep[idx[d <= self.padding_m]] = False
+        d = scene.compute_signed_distance(o3d.core.Tensor(p[idx].astype(np.float32))).numpy()
+        keep[idx[d <= pad]] = False
         return keep

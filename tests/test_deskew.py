@@ -120,3 +120,38 @@ def test_log_deskew_cli_errors(tmp_path):
         main(["log", "deskew", str(tmp_path / "other.mcap"), "--out", str(tmp_path / "o.mcap")])
         == 2
     )
+
+
+def test_online_deskew_matches_the_offline_figure():
+    """The same pass deskewed as the data arrive (no data after the sweep) stays within
+    the goal and close to the offline smoothing."""
+    from perception.deskew import deskew
+    from perception.online_deskew import OnlineDeskewer
+    from sims.scan_pass import load_scenario, scan_pass
+
+    sc = load_scenario()
+    sc.speed_mps, sc.scan_stride, sc.run_in_s = 0.3, 20, 6.0
+    r = scan_pass(sc, seed=5)
+    nav, t1 = r.nav, float(r.times.max())
+    on = OnlineDeskewer(nav.config, r.X_BC, lag_s=1.0)
+    for t, g, a in zip(nav.imu_t, nav.imu_gyro, nav.imu_accel, strict=True):
+        if t <= t1 + 1e-9:
+            on.add_imu(t, g, a)
+    for t, v in zip(nav.dvl_t, nav.dvl_v, strict=True):
+        if t <= t1:
+            on.add_dvl(t, v)
+    for t, d in zip(nav.depth_t, nav.depth, strict=True):
+        if t <= t1:
+            on.add_depth(t, d)
+    for t, a in zip(nav.attitude_t, nav.attitude_rpy, strict=True):
+        if t <= t1:
+            on.add_attitude(t, a)
+    assert not on.add_fix(t1, [np.nan, 0, 0])  # dropped
+    out = on.sweep(r.points_C, r.times)
+    t_ref = 0.5 * (r.times.min() + r.times.max())
+    X_WCref_true = r.truth.pose_at(t_ref).multiply(r.X_BC)
+    rel = deskew(r.points_C, r.times, out.trajectory, r.X_BC, t_ref)
+    rms_online = 1e3 * surface_rms(X_WCref_true.multiply(rel.T).T, r.meshes)
+    assert rms_online < 2.0
+    assert rms_online < r.summary["rms_corrected_mm"] + 0.3
+    assert out.points_W.shape == r.points_C.shape
