@@ -213,6 +213,22 @@ def _bench_mapping(args) -> int:
     return 0
 
 
+def _bench_control(args) -> int:
+    from control.bench import run
+
+    result = run(steps=args.steps)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        for b in ("osqp", "qpsolvers:daqp", "qpsolvers:quadprog"):
+            r = result[b]
+            print(
+                f"{b:20s} median {r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, "
+                f"worst violation {r['max_violation']:.1e}"
+            )
+    return 0
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -457,6 +473,16 @@ def parser() -> argparse.ArgumentParser:
     bm.add_argument("--seed", type=int, default=0)
     bm.add_argument("--max-boxes", dest="max_boxes", type=int, default=300)
     bm.set_defaults(func=_bench_mapping)
+    bc = benches.add_parser(
+        "control",
+        help="time of one task-priority control step (OSQP, daqp, quadprog)",
+        description="One full control step (Jacobians, tasks, every QP level) along an "
+        "approach, one core: median_ms, p99_ms and max_violation per backend (OSQP, and "
+        "daqp and quadprog through qpsolvers on the same hierarchy).",
+    )
+    bc.add_argument("--json", action="store_true", help="print JSON")
+    bc.add_argument("--steps", type=int, default=600)
+    bc.set_defaults(func=_bench_control)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",

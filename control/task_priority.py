@@ -1,0 +1,233 @@
+"""The task-priority controller: strict priorities solved as a cascade of QPs on OSQP.
+
+Given hard constraints (inequality tasks: joint limits, velocity limits, manipulability)
+and levels of equality tasks in priority order (``control.tasks``), each control step
+solves, for level k = 1..K over the controlled velocities x (8, ``control.kinematics``):
+
+    min  1/2 |J_k x - e_k|^2 + 1/2 damping |x|^2
+    s.t. lo <= A x <= hi                 (the hard constraints)
+         J_i x = J_i x_i*   for i < k    (what every level above achieved)
+
+so a lower level can never disturb a higher one. Each level is one OSQP problem made once
+with a fixed (dense) sparsity pattern, updated in place every step (``update``), warm
+started from the last solution, polished, and its answer checked (status and constraint
+violation, ``max_violation``) before it is trusted. A level that fails gives way: the
+answer of the levels above stands, the levels below still act in what is left, and the
+reason is reported. A task that is not finite (a NaN target), or hard constraints that
+cannot be met, give a safe hold (all zero) with the reason: the controller never raises
+out of the loop.
+
+``backend="qpsolvers:<name>"`` solves the same hierarchy through qpsolvers (for example
+daqp or quadprog), for comparison (``uvms bench control``).
+
+Output (:class:`ControlOutput`): the vehicle body-velocity reference [u v w p q r] (p = q
+= 0: not actuated) and the joint-velocity reference (4), SI units.
+"""
+
+import dataclasses
+import os
+import sys
+import time
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from control.kinematics import N_X
+
+INF = 1e20
+VIOLATION_TOL = 1e-6
+
+
+@dataclasses.dataclass
+class ControlOutput:
+    """x (8); v_B_ref (6) m/s, rad/s; qd_ref (4) rad/s; ok: every level solved; hold: the
+    safe hold was commanded; reasons: per failed level; residuals: |J_k x - e_k| per
+    level; max_violation: of the returned x against every constraint; time_ms."""
+
+    x: np.ndarray
+    v_B_ref: np.ndarray
+    qd_ref: np.ndarray
+    ok: bool
+    hold: bool
+    reasons: list
+    residuals: list
+    max_violation: float
+    time_ms: float
+
+
+_PATTERNS: dict = {}
+
+
+def _pattern(shape, upper: bool):
+    """(rows, cols, indptr) of every entry of a dense (or upper-triangular) matrix in
+    column-major order, cached by shape."""
+    key = (shape, upper)
+    if key not in _PATTERNS:
+        m, n = shape
+        rows, cols = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
+        mask = rows <= cols if upper else np.ones((m, n), bool)
+        r, c = rows.T[mask.T], cols.T[mask.T]
+        _PATTERNS[key] = (r, c, np.concatenate([[0], np.cumsum(mask.sum(axis=0))]))
+    return _PATTERNS[key]
+
+
+def _dense_csc(M: np.ndarray, upper: bool = False) -> sp.csc_matrix:
+    """M as CSC with every entry stored (also zeros), so that the pattern never changes;
+    ``upper``: only the upper triangle (OSQP's P)."""
+    r, c, indptr = _pattern(M.shape, upper)
+    return sp.csc_matrix((M[r, c], r, indptr), shape=M.shape)
+
+
+def _values(M: np.ndarray, upper: bool = False) -> np.ndarray:
+    r, c, _ = _pattern(M.shape, upper)
+    return M[r, c]
+
+
+_DEVNULL = None
+
+
+class _QuietCStdout:
+    """OSQP 1.1 prints "Polishing not needed ..." from C even with verbose off: silence the
+    process's fd 1 around a solve."""
+
+    def __enter__(self):
+        global _DEVNULL
+        if _DEVNULL is None:
+            _DEVNULL = os.open(os.devnull, os.O_WRONLY)
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(_DEVNULL, 1)
+
+    def __exit__(self, *exc):
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+        return False
+
+
+class _Level:
+    """One OSQP problem of fixed shape."""
+
+    def __init__(self):
+        self.solver = None
+
+    def solve(self, P, q, A, lo, hi):
+        if self.solver is not None and A.shape != self.shape:
+            self.solver = None  # a level above gave way: this one has fewer rows now
+        if self.solver is None:
+            self.shape = A.shape
+            self.solver = osqp.OSQP()
+            self.solver.setup(
+                P=_dense_csc(P, upper=True),
+                q=q,
+                A=_dense_csc(A),
+                l=lo,
+                u=hi,
+                verbose=False,
+                polishing=True,
+                warm_starting=True,
+                eps_abs=1e-8,
+                eps_rel=1e-8,
+                max_iter=4000,
+            )
+        else:
+            self.solver.update(Px=_values(P, upper=True), Ax=_values(A), q=q, l=lo, u=hi)
+        with _QuietCStdout():
+            r = self.solver.solve(raise_error=False)
+        return r.x, str(r.info.status)
+
+
+def _violation(A, lo, hi, x) -> float:
+    if x is None or not np.all(np.isfinite(x)):
+        return np.inf
+    Ax = A @ x
+    return float(max(0.0, np.max(Ax - hi, initial=0.0), np.max(lo - Ax, initial=0.0)))
+
+
+class TaskPriorityController:
+    """kin: a ``UvmsKinematics``; constraints: inequality tasks; levels: lists of equality
+    tasks, highest priority first; damping: the regularisation weight."""
+
+    def __init__(self, kin, constraints, levels, damping: float = 1e-4, backend: str = "osqp"):
+        self.kin = kin
+        self.constraints = list(constraints)
+        self.levels = [list(level) for level in levels]
+        self.damping = float(damping)
+        self.backend = backend
+        self._qp = [_Level() for _ in self.levels]
+
+    def _solve(self, k, P, q, A, lo, hi):
+        if self.backend == "osqp":
+            return self._qp[k].solve(P, q, A, lo, hi)
+        import qpsolvers
+
+        name = self.backend.split(":", 1)[1]
+        eq = np.isclose(lo, hi)
+        ineq_up = ~eq & (hi < INF / 2)
+        ineq_lo = ~eq & (lo > -INF / 2)
+        G = np.vstack([A[ineq_up], -A[ineq_lo]])
+        h = np.concatenate([hi[ineq_up], -lo[ineq_lo]])
+        x = qpsolvers.solve_qp(
+            P,
+            q,
+            G=G,
+            h=h,
+            A=A[eq] if eq.any() else None,
+            b=hi[eq] if eq.any() else None,
+            solver=name,
+        )
+        return x, "solved" if x is not None else "failed"
+
+    def step(self, X_WB, q_arm) -> ControlOutput:
+        t0 = time.perf_counter()
+        reasons, residuals = [], []
+        try:
+            self.kin.set_state(X_WB, q_arm)
+            blocks = [c.evaluate(self.kin) for c in self.constraints]
+            A_h = np.vstack([b[0] for b in blocks]) if blocks else np.zeros((0, N_X))
+            lo_h = np.concatenate([b[1][0] for b in blocks]) if blocks else np.zeros(0)
+            hi_h = np.concatenate([b[1][1] for b in blocks]) if blocks else np.zeros(0)
+            lo_h, hi_h = np.clip(lo_h, -INF, INF), np.clip(hi_h, -INF, INF)
+            x = np.zeros(N_X)  # satisfies every constraint task by construction (they allow rest)
+            bad_input = False
+            kept_J, kept_b = [], []
+            for k, level in enumerate(self.levels):
+                tasks = [t.evaluate(self.kin) for t in level]
+                J = np.vstack([t[0] for t in tasks])
+                e = np.concatenate([t[1] for t in tasks])
+                if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
+                    names = ", ".join(t.name for t in level)
+                    reasons.append(f"level {k + 1} ({names}): non-finite task (a NaN target?)")
+                    residuals.append(np.nan)
+                    bad_input = True
+                    continue
+                P = J.T @ J + self.damping * np.eye(N_X)
+                q = -J.T @ e
+                A = np.vstack([A_h, *kept_J]) if kept_J else A_h
+                lo = np.concatenate([lo_h, *kept_b])
+                hi = np.concatenate([hi_h, *kept_b])
+                xk, status = self._solve(k, P, q, A, lo, hi)
+                viol = _violation(A, lo, hi, xk)
+                if status != "solved" or viol > 10 * VIOLATION_TOL:
+                    reasons.append(
+                        f"level {k + 1} ({', '.join(t.name for t in level)}): {status}, violation {viol:.1e}"
+                    )
+                    residuals.append(float(np.linalg.norm(J @ x - e)))
+                    break  # this level and those below give way
+                x = xk
+                residuals.append(float(np.linalg.norm(J @ x - e)))
+                kept_J.append(J)
+                kept_b.append(J @ x)
+            viol = _violation(A_h, lo_h, hi_h, x)
+            hold = bad_input or not np.all(np.isfinite(x)) or viol > 10 * VIOLATION_TOL
+        except Exception as e:  # numerical trouble must not leave the loop
+            reasons.append(f"controller failure: {e}")
+            hold, viol = True, np.inf
+        if hold:
+            x = np.zeros(N_X)
+            reasons.append("safe hold: zero velocity references")
+        v_B = np.array([x[0], x[1], x[2], 0.0, 0.0, x[3]])
+        return ControlOutput(
+            x, v_B, x[4:].copy(), not reasons, hold, reasons, residuals, float(viol),
+            1e3 * (time.perf_counter() - t0),
+        )  # fmt: skip

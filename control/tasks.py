@@ -1,0 +1,170 @@
+"""Tasks for the task-priority controller: each a small class with an error and a Jacobian
+over the controlled velocities x (``control.kinematics``: [u, v, w, r, q1'..q4']), in the
+manner of pink and mink.
+
+An equality task asks J x = e (``kind = "eq"``): e is the wanted rate of the task
+variable (a gain times its error, saturated). An inequality task asks lo <= A x <= hi
+(``kind = "ineq"``). ``evaluate(kin)`` returns (J or A, e or (lo, hi)) for the current
+state of a :class:`control.kinematics.UvmsKinematics`. SI units; angles in rad.
+
+Not for: solving the hierarchy (``control.task_priority``).
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from control.kinematics import N_X
+
+
+def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
+    n = np.linalg.norm(e)
+    return e if n <= limit or n == 0 else e * (limit / n)
+
+
+@dataclasses.dataclass
+class EndEffectorPose:
+    """E to the target X_WT: rotation error (axis-angle, W) then position error (W).
+    gain: 1/s; max_speed: m/s; max_rate: rad/s. ``position_only`` drops the rotation."""
+
+    X_WT: RigidTransform
+    gain: float = 1.0
+    max_speed: float = 0.1
+    max_rate: float = 0.3
+    position_only: bool = False
+    kind: str = "eq"
+    name: str = "end_effector"
+
+    def error(self, kin) -> np.ndarray:
+        X_WE = kin.X_WE
+        dR = self.X_WT.rotation().multiply(X_WE.rotation().inverse())
+        aa = dR.ToAngleAxis()
+        return np.concatenate(
+            [aa.axis() * aa.angle(), self.X_WT.translation() - X_WE.translation()]
+        )
+
+    def evaluate(self, kin):
+        e = self.error(kin)
+        J = kin.jacobian()
+        rate = np.concatenate(
+            [
+                _saturate(self.gain * e[:3], self.max_rate),
+                _saturate(self.gain * e[3:], self.max_speed),
+            ]
+        )
+        if self.position_only:
+            return J[3:], rate[3:]
+        return J, rate
+
+
+@dataclasses.dataclass
+class ArmConfiguration:
+    """The arm near a preferred configuration q_pref (4,) rad; gain 1/s."""
+
+    q_pref: np.ndarray
+    gain: float = 0.5
+    kind: str = "eq"
+    name: str = "arm_configuration"
+
+    def evaluate(self, kin):
+        J = np.zeros((4, N_X))
+        J[:, 4:] = np.eye(4)
+        return J, self.gain * (np.asarray(self.q_pref, float) - kin.q_arm)
+
+
+@dataclasses.dataclass
+class VehicleYaw:
+    """The vehicle's yaw to yaw_ref (rad); gain 1/s. (Roll and pitch are not actuated.)"""
+
+    yaw_ref: float
+    gain: float = 0.5
+    kind: str = "eq"
+    name: str = "vehicle_yaw"
+
+    def evaluate(self, kin):
+        yaw = RollPitchYaw(kin.X_WB.rotation()).yaw_angle()
+        e = (self.yaw_ref - yaw + np.pi) % (2 * np.pi) - np.pi
+        J = np.zeros((1, N_X))
+        J[0, 3] = 1.0
+        return J, np.array([self.gain * e])
+
+
+@dataclasses.dataclass
+class VehicleStill:
+    """The vehicle's controlled velocities to zero (the arm does the work); weightless
+    preference for a low level."""
+
+    kind: str = "eq"
+    name: str = "vehicle_still"
+
+    def evaluate(self, kin):
+        J = np.zeros((4, N_X))
+        J[:, :4] = np.eye(4)
+        return J, np.zeros(4)
+
+
+@dataclasses.dataclass
+class JointLimits:
+    """Joint rates that keep the joints ``margin`` (rad) inside their limits, approaching
+    them no faster than gain (1/s) times the remaining distance."""
+
+    margin: float = 0.05
+    gain: float = 2.0
+    kind: str = "ineq"
+    name: str = "joint_limits"
+
+    def evaluate(self, kin):
+        A = np.zeros((4, N_X))
+        A[:, 4:] = np.eye(4)
+        lo = self.gain * (kin.q_lower + self.margin - kin.q_arm)
+        hi = self.gain * (kin.q_upper - self.margin - kin.q_arm)
+        # already beyond a limit: only motion back inside is allowed
+        return A, (np.minimum(lo, 0.0), np.maximum(hi, 0.0))
+
+
+@dataclasses.dataclass
+class VelocityLimits:
+    """|x_i| <= limit: vehicle speeds (m/s), yaw rate (rad/s), the joints' rated speeds."""
+
+    vehicle_speed: float = 0.3
+    yaw_rate: float = 0.3
+    kind: str = "ineq"
+    name: str = "velocity_limits"
+
+    def evaluate(self, kin):
+        lim = np.concatenate([[self.vehicle_speed] * 3, [self.yaw_rate], kin.qd_max])
+        return np.eye(N_X), (-lim, lim)
+
+
+@dataclasses.dataclass
+class Manipulability:
+    """Keep the arm's manipulability m = sqrt(det(Jp Jp^T)) (Jp: the end-effector's
+    position Jacobian over the four joints) at least ``minimum``: grad(m) q' >=
+    gain (minimum - m), the gradient by forward differences (step ``h`` rad; m does not
+    depend on the vehicle's pose)."""
+
+    minimum: float = 0.02
+    gain: float = 1.0
+    h: float = 1e-4
+    kind: str = "ineq"
+    name: str = "manipulability"
+
+    @staticmethod
+    def value(kin) -> float:
+        Jp = kin.arm_position_jacobian()
+        return float(np.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)))
+
+    def evaluate(self, kin):
+        q = kin.q_arm.copy()
+        m = self.value(kin)
+        grad = np.zeros(4)
+        for i in range(4):
+            d = np.zeros(4)
+            d[i] = self.h
+            kin.set_arm(q + d)
+            grad[i] = (self.value(kin) - m) / self.h
+        kin.set_arm(q)
+        A = np.zeros((1, N_X))
+        A[0, 4:] = grad
+        return A, (np.array([self.gain * (self.minimum - m)]), np.array([np.inf]))
