@@ -229,6 +229,22 @@ def _bench_control(args) -> int:
     return 0
 
 
+def _bench_mpc(args) -> int:
+    from sims.mpc_bench import bench
+
+    result = bench(duration=args.duration, current_mps=args.current)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        m, p = result["mpc"], result["pid"]
+        print(
+            f"MPC solve {m['solve_ms_median']:.2f} ms median (goal 5); RMS velocity error "
+            f"MPC {m['rms']['all']:.4f}, PID {p['rms']['all']:.4f} "
+            f"(ratio {result['mpc_over_pid_rms']:.2f})"
+        )
+    return 0
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -483,6 +499,17 @@ def parser() -> argparse.ArgumentParser:
     bc.add_argument("--json", action="store_true", help="print JSON")
     bc.add_argument("--steps", type=int, default=600)
     bc.set_defaults(func=_bench_control)
+    bmp = benches.add_parser(
+        "mpc",
+        help="vehicle MPC against PID velocity tracking under a current, same run",
+        description="The Girona 500 tracks steps in surge, sway, heave and yaw rate against "
+        "a current (default 0.2 m/s), with the MPC and then the PID. Prints the RMS errors, "
+        "mpc_over_pid_rms and the MPC's solve_ms (median, p95) and linearize_ms.",
+    )
+    bmp.add_argument("--json", action="store_true", help="print JSON")
+    bmp.add_argument("--duration", type=float, default=50.0, help="simulated s")
+    bmp.add_argument("--current", type=float, default=0.2, help="current speed, m/s")
+    bmp.set_defaults(func=_bench_mpc)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",

@@ -1,0 +1,227 @@
+"""A linear MPC on OSQP that tracks a body-velocity reference with the vehicle's
+thrusters, and a PID to compare it with.
+
+Model: the velocity dynamics of ``control.vehicle_model`` linearised by Drake
+(``FirstOrderTaylorApproximation``) around the current velocity and thrusts, with the
+current (measured, or estimated) as the water's twist, discretised with a zero-order hold
+(``dt``). Every ``relinearize_every`` solves the model is linearised again.
+
+QP over the horizon (N steps of dt): variables x_1..x_N (nu, 6 each) and f_0..f_{N-1}
+(thrusts, n each), equality dynamics x_{k+1} = Ad x_k + Bd f_k + cd, box constraints
+|f| <= f_max (thruster saturation: the allocation is inside the MPC); cost
+sum |x_k - nu_ref|_Q^2 + |f_k|_R^2 + |f_k - f_{k-1}|_S^2, plus a penalty on the roll and
+pitch moments the thrusts make. Fixed sparsity (every block entry stored), warm start,
+polish, and the answer's constraint violation checked: when the solve fails the last good
+command is held (and the failure counted).
+
+:class:`VelocityPid`: PI-D per controlled axis (u, v, w, r) plus the net-buoyancy
+feed-forward, through the least-squares allocator with uniform saturation scaling
+(``uvms.thrusters.ThrusterAllocator``): the classic alternative.
+
+SI units; nu in B: [u v w p q r].
+"""
+
+import dataclasses
+import time
+
+import numpy as np
+import osqp
+import scipy.linalg
+import scipy.sparse as sp
+
+from control.task_priority import _QuietCStdout
+from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
+
+
+@dataclasses.dataclass
+class MpcConfig:
+    """horizon: steps; dt: s; q: weights on [u v w p q r] errors; r: on thrust (1/N^2);
+    s: on thrust changes; moment_weight: on the roll and pitch moments of the thrusts;
+    relinearize_every: solves between linearisations."""
+
+    horizon: int = 20
+    dt: float = 0.1
+    q: tuple = (400.0, 400.0, 400.0, 5.0, 5.0, 200.0)
+    r: float = 1e-4
+    s: float = 1e-3
+    moment_weight: float = 1e-2
+    relinearize_every: int = 10
+
+
+def _zoh(A, B, c, dt):
+    n, m = B.shape
+    M = np.zeros((n + m + 1, n + m + 1))
+    M[:n, :n], M[:n, n : n + m], M[:n, -1] = A, B, c
+    E = scipy.linalg.expm(M * dt)
+    return E[:n, :n], E[:n, n : n + m], E[:n, -1]
+
+
+class _Pattern:
+    """A fixed CSC pattern from a boolean mask; values of a dense matrix in its order."""
+
+    def __init__(self, mask: np.ndarray):
+        self.shape = mask.shape
+        cols, rows = np.nonzero(mask.T)
+        self.r, self.c = rows, cols
+        self.indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=0))])
+
+    def csc(self, M):
+        return sp.csc_matrix((M[self.r, self.c], self.r, self.indptr), shape=self.shape)
+
+    def values(self, M):
+        return M[self.r, self.c]
+
+
+class VehicleMpc:
+    """The MPC; ``solve(nu, nu_ref, nu_c)`` returns the thrusts (n,) to apply now."""
+
+    def __init__(self, params: VehicleParameters, cfg: MpcConfig | None = None):
+        self.p = params
+        self.cfg = cfg or MpcConfig()
+        self.system = VehicleVelocityDynamics(params)
+        self.n, self.m = 6, params.B_f.shape[1]
+        self.solver = None
+        self.f_prev = np.zeros(self.m)
+        self.solves = 0
+        self.failures = 0
+        self.last_solve_ms = 0.0
+        self.last_linearize_ms = 0.0
+        self._lin = None
+        N, n, m = self.cfg.horizon, self.n, self.m
+        self.nz = N * (n + m)
+        # cost (constant): P upper triangle
+        Q = np.diag(self.cfg.q)
+        Bm = params.B_f[3:5]  # roll and pitch moment rows
+        R = self.cfg.r * np.eye(m) + self.cfg.moment_weight * Bm.T @ Bm
+        S = self.cfg.s * np.eye(m)
+        P = np.zeros((self.nz, self.nz))
+        for k in range(N):
+            xi = k * n
+            P[xi : xi + n, xi : xi + n] = Q
+            ui = N * n + k * m
+            P[ui : ui + m, ui : ui + m] = R + 2 * S if k < N - 1 else R + S
+            if k < N - 1:
+                P[ui : ui + m, ui + m : ui + 2 * m] = -S
+                P[ui + m : ui + 2 * m, ui : ui + m] = -S
+        self._Q, self._S = Q, S
+        self._P = P
+        self._Ppat = _Pattern(np.triu(np.abs(P) > 0))
+        # constraint pattern: dynamics rows (dense blocks) + thrust bounds
+        rows = N * n + N * m
+        mask = np.zeros((rows, self.nz), bool)
+        for k in range(N):
+            r0 = k * n
+            mask[r0 : r0 + n, k * n : k * n + n] = True  # -x_{k+1} (identity diag) and ...
+            if k > 0:
+                mask[r0 : r0 + n, (k - 1) * n : k * n] = True  # Ad x_k
+            mask[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = True  # Bd f_k
+        mask[N * n :, N * n :] = np.eye(N * m, dtype=bool)
+        self._Apat = _Pattern(mask)
+
+    def _linearize(self, nu, nu_c):
+        t = time.perf_counter()
+        A, B, c = linearize(self.system, nu, self.f_prev, nu_c)
+        self._lin = _zoh(A, B, c, self.cfg.dt)
+        self.last_linearize_ms = 1e3 * (time.perf_counter() - t)
+
+    def solve(self, nu, nu_ref, nu_c=None) -> np.ndarray:
+        """Thrusts (n,) N for the current twist nu (6), a reference twist (6) held over the
+        horizon, and the current's twist nu_c (6, in B)."""
+        cfg, N, n, m = self.cfg, self.cfg.horizon, self.n, self.m
+        nu = np.asarray(nu, float)
+        nu_c = np.zeros(6) if nu_c is None else np.asarray(nu_c, float)
+        if self._lin is None or self.solves % cfg.relinearize_every == 0:
+            self._linearize(nu, nu_c)
+        Ad, Bd, cd = self._lin
+        t = time.perf_counter()
+        A = np.zeros(self._Apat.shape)
+        lo = np.zeros(self._Apat.shape[0])
+        hi = np.zeros(self._Apat.shape[0])
+        for k in range(N):
+            r0 = k * n
+            A[r0 : r0 + n, k * n : k * n + n] = -np.eye(n)
+            if k > 0:
+                A[r0 : r0 + n, (k - 1) * n : k * n] = Ad
+            A[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = Bd
+            rhs = -cd - (Ad @ nu if k == 0 else 0.0)
+            lo[r0 : r0 + n] = rhs
+            hi[r0 : r0 + n] = rhs
+        A[N * n :, N * n :] = np.eye(N * m)
+        lo[N * n :] = -np.tile(self.p.f_max, N)
+        hi[N * n :] = np.tile(self.p.f_max, N)
+        q = np.zeros(self.nz)
+        ref = np.asarray(nu_ref, float)
+        for k in range(N):
+            q[k * n : k * n + n] = -self._Q @ ref
+        q[N * n : N * n + m] += -self._S @ self.f_prev  # change from the last command
+        if self.solver is None:
+            self.solver = osqp.OSQP()
+            self.solver.setup(
+                P=self._Ppat.csc(self._P),
+                q=q,
+                A=self._Apat.csc(A),
+                l=lo,
+                u=hi,
+                verbose=False,
+                polishing=True,
+                warm_starting=True,
+                eps_abs=1e-6,
+                eps_rel=1e-6,
+                max_iter=4000,
+            )
+        else:
+            self.solver.update(q=q, l=lo, u=hi, Ax=self._Apat.values(A))
+        with _QuietCStdout():
+            r = self.solver.solve(raise_error=False)
+        self.solves += 1
+        ok = str(r.info.status) == "solved" and r.x is not None and np.all(np.isfinite(r.x))
+        if ok:
+            z = r.x
+            viol = max(0.0, np.max(A @ z - hi), np.max(lo - A @ z))
+            ok = viol < 1e-4 * max(1.0, np.max(np.abs(hi[np.isfinite(hi)])))
+        if ok:
+            f = np.clip(z[N * n : N * n + m], -self.p.f_max, self.p.f_max)
+            self.f_prev = f
+        else:
+            self.failures += 1
+        self.last_solve_ms = 1e3 * (time.perf_counter() - t)
+        return self.f_prev.copy()
+
+
+@dataclasses.dataclass
+class PidGains:
+    """Per [u v w r]: kp N/(m/s) (N m/(rad/s) for r), ki N/m, kd N s/m."""
+
+    kp: tuple = (400.0, 600.0, 600.0, 150.0)
+    ki: tuple = (300.0, 400.0, 400.0, 60.0)
+    kd: tuple = (0.0, 0.0, 0.0, 0.0)
+    integral_limit: float = 200.0
+
+
+class VelocityPid:
+    """The PID alternative: wrench [X Y Z . . N] from the velocity errors, allocated."""
+
+    def __init__(self, allocator, net_buoyancy_N: float, dt: float, gains: PidGains | None = None):
+        self.alloc, self.net = allocator, float(net_buoyancy_N)
+        self.dt = float(dt)
+        self.g = gains or PidGains()
+        self.integ = np.zeros(4)
+        self.e_prev = None
+
+    def solve(self, nu, nu_ref, R_WB=None) -> np.ndarray:
+        idx = [0, 1, 2, 5]
+        e = np.asarray(nu_ref, float)[idx] - np.asarray(nu, float)[idx]
+        self.integ = np.clip(
+            self.integ + e * self.dt, -self.g.integral_limit, self.g.integral_limit
+        )
+        de = np.zeros(4) if self.e_prev is None else (e - self.e_prev) / self.dt
+        self.e_prev = e
+        w4 = (
+            np.asarray(self.g.kp) * e
+            + np.asarray(self.g.ki) * self.integ
+            + np.asarray(self.g.kd) * de
+        )
+        up_B = np.array([0.0, 0.0, 1.0]) if R_WB is None else R_WB.T[:, 2]
+        f_B = w4[:3] - self.net * up_B
+        thrust, _ = self.alloc.allocate(np.array([f_B[0], f_B[1], f_B[2], 0.0, 0.0, w4[3]]))
+        return thrust

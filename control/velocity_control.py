@@ -1,0 +1,50 @@
+"""The vehicle's velocity controller as a Drake system: the MPC or the PID
+(``control.mpc``) behind one interface.
+
+Inputs: ``vehicle_state`` (13: quaternion wxyz, position m, angular velocity rad/s, linear
+velocity m/s, in W; the plant's state of the vehicle), ``current`` (6: the water's velocity
+in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnected: the
+``reference`` function of time given at construction). Output ``thrust_command`` (n, N),
+held between control periods (``period``, s). Each update records its solve time.
+"""
+
+import time
+
+import numpy as np
+from pydrake.common.eigen_geometry import Quaternion
+from pydrake.math import RotationMatrix
+from pydrake.systems.framework import LeafSystem
+
+
+class VehicleVelocityController(LeafSystem):
+    def __init__(self, core, n_thrusters: int, period: float, reference=None, kind: str = "mpc"):
+        super().__init__()
+        self.core, self.kind = core, kind
+        self._reference = reference or (lambda t: np.zeros(6))
+        self._state = self.DeclareVectorInputPort("vehicle_state", 13)
+        self._current = self.DeclareVectorInputPort("current", 6)
+        self._ref = self.DeclareVectorInputPort("velocity_reference", 6)
+        self._cmd = self.DeclareDiscreteState(n_thrusters)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("thrust_command", self._cmd)
+        self.solve_ms = []
+        self.log = []  # (t, nu, nu_ref)
+
+    def _update(self, context, state):
+        x = self._state.Eval(context)
+        q = x[:4] / np.linalg.norm(x[:4])
+        R_WB = RotationMatrix(Quaternion(q)).matrix()
+        nu = np.concatenate([R_WB.T @ x[10:13], R_WB.T @ x[7:10]])
+        t = context.get_time()
+        ref = self._ref.Eval(context) if self._ref.HasValue(context) else self._reference(t)
+        c = self._current.Eval(context)
+        nu_c = np.concatenate([R_WB.T @ c[:3], np.zeros(3)])
+        t0 = time.perf_counter()
+        if self.kind == "mpc":
+            f = self.core.solve(nu, ref, nu_c)
+            self.solve_ms.append(self.core.last_solve_ms)
+        else:
+            f = self.core.solve(nu, ref, R_WB)
+            self.solve_ms.append(1e3 * (time.perf_counter() - t0))
+        self.log.append((t, nu, np.asarray(ref, float)))
+        state.get_mutable_vector(self._cmd).SetFromVector(f)

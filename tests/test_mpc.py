@@ -1,0 +1,87 @@
+"""Vehicle velocity model, its Drake linearisation, the MPC and the PID."""
+
+import numpy as np
+import pytest
+
+from control.mpc import MpcConfig, VehicleMpc, _zoh
+from control.vehicle_model import VehicleVelocityDynamics, linearize, lumped_vehicle
+
+
+@pytest.fixture(scope="module")
+def params():
+    return lumped_vehicle()
+
+
+def _xdot(system, nu, f):
+    ctx = system.CreateDefaultContext()
+    ctx.SetContinuousState(nu)
+    system.get_input_port(0).FixValue(ctx, f)
+    return system.EvalTimeDerivatives(ctx).CopyToVector()
+
+
+def test_lumped_vehicle_matches_the_plant(params):
+    assert params.M_RB[0, 0] == pytest.approx(168.0, rel=0.02)
+    np.testing.assert_allclose(params.M, params.M.T, atol=1e-6)
+    assert np.all(np.linalg.eigvalsh(params.M) > 0)
+    assert 0 < params.net_buoyancy_N < 0.02 * 9.81 * params.M_RB[0, 0]  # trimmed ~1 % buoyant
+
+
+def test_drake_linearisation_matches_finite_differences(params):
+    system = VehicleVelocityDynamics(params)
+    rng = np.random.default_rng(0)
+    nu_c = np.array([0.15, -0.05, 0, 0, 0, 0])
+    system.set_current(nu_c)
+    nu0, f0 = rng.uniform(-0.3, 0.3, 6), rng.uniform(-50, 50, 5)
+    A, B, c = linearize(system, nu0, f0)
+    h = 1e-6
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = h
+        fd = (_xdot(system, nu0 + d, f0) - _xdot(system, nu0 - d, f0)) / (2 * h)
+        np.testing.assert_allclose(A[:, i], fd, atol=1e-6)
+    for j in range(5):
+        d = np.zeros(5)
+        d[j] = h
+        fd = (_xdot(system, nu0, f0 + d) - _xdot(system, nu0, f0 - d)) / (2 * h)
+        np.testing.assert_allclose(B[:, j], fd, atol=1e-8)
+    # the affine term: nu_dot = A nu + B f + c holds exactly at the point
+    np.testing.assert_allclose(A @ nu0 + B @ f0 + c, _xdot(system, nu0, f0), atol=1e-12)
+
+
+def test_zero_order_hold_against_integration(params):
+    from scipy.integrate import solve_ivp
+
+    system = VehicleVelocityDynamics(params)
+    A, B, c = linearize(system, np.zeros(6), np.zeros(5), np.zeros(6))
+    A = np.asarray(A)
+    c0 = np.asarray(c) - A @ np.zeros(6) - np.asarray(B) @ np.zeros(5)
+    Ad, Bd, cd = _zoh(A, np.asarray(B), c0, 0.1)
+    x0, f = np.array([0.1, 0, 0.05, 0, 0, 0.02]), np.array([30, 30, -20, -20, 10.0])
+    sol = solve_ivp(lambda t, x: A @ x + B @ f + c0, (0, 0.1), x0, rtol=1e-11, atol=1e-13)
+    np.testing.assert_allclose(Ad @ x0 + Bd @ f + cd, sol.y[:, -1], atol=1e-9)
+
+
+def test_mpc_respects_saturation_and_tracks(params):
+    mpc = VehicleMpc(params, MpcConfig())
+    nu = np.zeros(6)
+    f = mpc.solve(nu, np.array([0.8, 0, 0, 0, 0, 0]))  # far beyond what a step can do
+    assert np.all(np.abs(f) <= params.f_max + 1e-6)
+    assert np.isclose(np.max(np.abs(f[:2])), params.f_max[0], rtol=1e-3)  # surge pair saturated
+    # in its own linear model the MPC settles on a reachable reference
+    Ad, Bd, cd = mpc._lin
+    ref = np.array([0.2, 0.0, 0.0, 0, 0, 0.1])
+    x = np.zeros(6)
+    for _ in range(150):
+        x = Ad @ x + Bd @ mpc.solve(x, ref) + cd
+    assert abs(x[0] - 0.2) < 0.01 and abs(x[5] - 0.1) < 0.01
+    assert mpc.failures == 0
+
+
+def test_mpc_beats_pid_under_current_in_one_short_run():
+    """A shortened bench: surge and sway steps, 0.2 m/s current."""
+    from sims.mpc_bench import bench
+
+    r = bench(duration=20.0)
+    assert r["mpc"]["failures"] == 0
+    assert r["mpc_over_pid_rms"] < 1.0
+    assert r["mpc"]["solve_ms_median"] < 20.0  # loose: timing belongs to the bench
