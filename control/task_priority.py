@@ -126,9 +126,9 @@ class _Level:
                 verbose=False,
                 polishing=True,
                 warm_starting=True,
-                eps_abs=1e-8,
-                eps_rel=1e-8,
-                max_iter=4000,
+                eps_abs=1e-6,
+                eps_rel=1e-6,
+                max_iter=10000,
             )
         else:
             self.solver.update(Px=_values(P, upper=True), Ax=_values(A), q=q, l=lo, u=hi)
@@ -146,13 +146,15 @@ def _violation(A, lo, hi, x) -> float:
 
 class TaskPriorityController:
     """kin: a ``UvmsKinematics``; constraints: inequality tasks; levels: lists of equality
-    tasks, highest priority first; damping: the regularisation weight."""
+    tasks, highest priority first; damping: the regularisation weight, one number or one
+    per variable (a larger weight on the vehicle's velocities makes the arm do the fine
+    motion: the vehicle is slow to follow a velocity reference)."""
 
-    def __init__(self, kin, constraints, levels, damping: float = 1e-4, backend: str = "osqp"):
+    def __init__(self, kin, constraints, levels, damping=1e-4, backend: str = "osqp"):
         self.kin = kin
         self.constraints = list(constraints)
         self.levels = [list(level) for level in levels]
-        self.damping = float(damping)
+        self.damping = np.broadcast_to(np.asarray(damping, float), (N_X,)).copy()
         self.backend = backend
         self._qp = [_Level() for _ in self.levels]
 
@@ -201,7 +203,7 @@ class TaskPriorityController:
                     residuals.append(np.nan)
                     bad_input = True
                     continue
-                P = J.T @ J + self.damping * np.eye(N_X)
+                P = J.T @ J + np.diag(self.damping)
                 q = -J.T @ e
                 A = np.vstack([A_h, *kept_J]) if kept_J else A_h
                 lo = np.concatenate([lo_h, *kept_b])

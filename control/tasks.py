@@ -168,3 +168,25 @@ class Manipulability:
         A = np.zeros((1, N_X))
         A[0, 4:] = grad
         return A, (np.array([self.gain * (self.minimum - m)]), np.array([np.inf]))
+
+
+@dataclasses.dataclass
+class VehicleDepthLimits:
+    """Keep the vehicle's origin between z_min and z_max (m, W; z up): its world vertical
+    velocity R_WB[2, :] (u, v, w) may approach a limit no faster than gain (1/s) times the
+    distance left (off the tank floor, below the surface)."""
+
+    z_min: float
+    z_max: float = 0.0
+    gain: float = 0.5
+    kind: str = "ineq"
+    name: str = "vehicle_depth_limits"
+
+    def evaluate(self, kin):
+        X = kin.X_WB
+        z = X.translation()[2]
+        A = np.zeros((1, N_X))
+        A[0, :3] = X.rotation().matrix()[2]
+        lo = self.gain * (self.z_min - z)
+        hi = self.gain * (self.z_max - z)
+        return A, (np.array([min(lo, 0.0)]), np.array([max(hi, 0.0)]))

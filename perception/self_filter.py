@@ -30,11 +30,12 @@ class SelfFilter:
         )
         self.padding_m = float(padding_m)
 
-    def keep(self, points_W: np.ndarray, sg_context) -> np.ndarray:
-        """Mask (n,) of the points (n,3, m, W) that are not on the robot."""
+    def keep(self, points_W: np.ndarray, sg_context=None, query=None) -> np.ndarray:
+        """Mask (n,) of the points (n,3, m, W) that are not on the robot, the robot placed
+        by a SceneGraph context or a QueryObject."""
         p = np.asarray(points_W, float).reshape(-1, 3)
         keep = np.all(np.isfinite(p), axis=1)
-        meshes = self.meshes(sg_context)
+        meshes = self.meshes.at_query(query) if query is not None else self.meshes(sg_context)
         if not meshes or not keep.any():
             return keep
         # only points near some link's box need the distance query

@@ -107,7 +107,10 @@ class SceneMeshes:
 
     def __call__(self, context) -> list:
         """The meshes placed at their frames' world poses in ``context`` (SceneGraph's)."""
-        query = self._sg.get_query_output_port().Eval(context)
+        return self.at_query(self._sg.get_query_output_port().Eval(context))
+
+    def at_query(self, query) -> list:
+        """The meshes placed by a SceneGraph QueryObject (e.g. another system's input)."""
         out = []
         for frame, mesh in self._items:
             X_WF = query.GetPoseInWorld(frame)

@@ -11,6 +11,7 @@ Body frames are x forward, y left, z up (FLU); marine data in FRD is converted w
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from pathlib import Path
@@ -257,11 +258,17 @@ G500_SCANNER_MOUNT = ((0.45, 0.25, -0.30), (0.0, 0.6, -0.3))
 TRIM_FOAM_DENSITY = 350.0  # kg/m^3, syntactic foam rated to 500 m
 
 
+TRIM_FOAM_XYZ = (0.77, -0.06, 0.46)  # m in the base frame, on top of the frame's front
+
+
 def trim_foam_parts(wet_weight_kg: float) -> list:
     volume = wet_weight_kg / (RHO - TRIM_FOAM_DENSITY)
     length = 0.6
     r = math.sqrt(volume / (math.pi * length))
-    return [Cylinder(r, length, (0.0, 0.0, 0.46), (1, 0, 0), TRIM_FOAM_DENSITY * volume, 0.3)]
+    # Placed where its lift cancels the arm's wet weight moment at the working pose
+    # (Q_START of sims/grasp.py: the arm reaching forward and down): 0.77 m forward,
+    # 6 cm to starboard; a 12 kg moment error at 0.77 m would pitch the vehicle 16 deg.
+    return [Cylinder(r, length, TRIM_FOAM_XYZ, (1, 0, 0), TRIM_FOAM_DENSITY * volume, 0.3)]
 
 
 # --------------------------------------------------------------------------------------
@@ -607,6 +614,7 @@ def lathe_obj(profile, n=48, name="solid") -> str:
     return "\n".join(lines) + "\n"
 
 
+AMPHORA_MASS, CLAY_DENSITY = 11.0, 2000.0  # kg, kg/m^3 (terracotta)
 AMPHORA_PROFILE = [  # (radius, height) in m: a Dressel-like amphora 0.6 m tall
     (0.03, 0.0),
     (0.06, 0.05),
@@ -709,9 +717,17 @@ def write_scenes(folder: Path) -> dict[str, BodyParameters]:
         Cylinder(0.14, 0.3, (0, 0, 0.22), (0, 0, 1), 8.0, 0.8),
         Cylinder(0.05, 0.22, (0, 0, 0.48), (0, 0, 1), 3.0, 0.8),
     ]
-    params["amphora"] = derive(amphora, rho=RHO)
-    # Grasp frame on the handle: z points into the handle (approach direction), sec. 5.3.
-    grasp = f'<frame name="grasp" attached_to="amphora">{_pose((0.13, 0, 0.47), (0, -math.pi / 2, 0))}</frame>'
+    # Flooded and open, it displaces only its clay (11 kg / 2000 kg/m^3), not its outer
+    # shape: the shape's 20 L would float it up at 10 kg of lift.
+    params["amphora"] = dataclasses.replace(
+        derive(amphora, rho=RHO),
+        volume=AMPHORA_MASS / CLAY_DENSITY,
+        center_of_buoyancy=derive(amphora, rho=RHO).center_of_gravity,
+    )
+    # Grasp frame on the handle's outer bar (x = 0.13 m, z = 0.48 m), z pointing down: the
+    # end-effector comes from above, as an arm hanging under the vehicle reaches best
+    # (sec. 5.3's pre-grasp is then 20 cm above it); the jaws close across the bar.
+    grasp = f'<frame name="grasp" attached_to="amphora">{_pose((0.13, 0, 0.48), (math.pi, 0, 0))}</frame>'
     (folder / "amphora.sdf").write_text(
         _mesh_model("amphora", "amphora.obj", params["amphora"], (0.75, 0.4, 0.25, 1), frames=grasp)
     )

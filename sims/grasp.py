@@ -1,0 +1,603 @@
+"""``uvms sim grasp``: the autonomous two-stage grasp of an amphora (paper sec. 5.3).
+
+The Girona 500 with the ECA ARM 5E, in the CIRS tank, picks an amphora from the floor,
+closed loop in Drake:
+
+- perception (``perception: scanner``): the vehicle's laser scanner sweeps at 6 Hz
+  (ray-traced against the tank, the amphora and the robot's own links); each finished
+  sweep goes to W through the sensor pose of each line, loses the robot's own points
+  (``perception.self_filter``) and updates the amphora's tracker (``perception.objects``).
+  ``perception: truth`` gives the mission the true pose instead (for fast tests);
+- the mission (:class:`GraspMission`, 10 Hz): a state machine, every transition logged:
+  ``approach`` (wait for a full pose while closing in on the pre-grasp), ``pre_grasp``
+  (the end-effector to the pre-grasp pose, 20 cm back along the grasp frame's -z),
+  ``grasp`` (straight along z to the grasp pose), ``close`` (the jaw closes; a weld
+  constraint end-effector/amphora switched on), ``hold``, ``surface``; then ``done`` or
+  ``failed`` with the reason;
+- control: the task-priority controller (``control.task_priority``: joint and velocity
+  limits, manipulability; the end-effector pose; the preferred arm configuration; the
+  vehicle's yaw and rest) gives the vehicle body-velocity and the joint-velocity
+  references; the vehicle's velocity controller (MPC, or PID) turns the first into thrusts;
+  the arm's joint PD tracks the integrated joint references.
+
+Outputs: ``run.mcap`` (frames, the amphora's estimate and truth, clouds, mission states,
+commands), ``replay.html``, ``summary.json`` (``success``, ``time_to_grasp_s``,
+``ee_error_at_grasp_mm``, ``ee_error_at_grasp_deg``, ``max_roll_pitch_deg``,
+``collisions``, ``real_time_factor``; with ``--trials``, ``success_rate`` and the
+distributions).
+"""
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
+
+from control.kinematics import UvmsKinematics
+from control.task_priority import TaskPriorityController
+from control.tasks import (
+    ArmConfiguration,
+    EndEffectorPose,
+    JointLimits,
+    Manipulability,
+    VehicleDepthLimits,
+    VehicleStill,
+    VehicleYaw,
+    VelocityLimits,
+)
+from sims.outputs import prepare_output_dir, write_summary
+from uvms.config import load_yaml
+from uvms.errors import ConfigError, SimulationError
+
+DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
+Q_START = (0.3, 0.7, -0.4, 0.0)
+JAW_OPEN, JAW_CLOSED = 0.5, 0.05
+FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
+# regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
+VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
+
+
+@dataclasses.dataclass
+class GraspScenario:
+    """amphora_xy_m, amphora_yaw_rad: its pose on the tank floor (W); start_xyz_m,
+    start_yaw_rad: the vehicle's; current_mps: constant current in W; perception:
+    "scanner" or "truth"; velocity_control: "mpc" or "pid"; time_step, mission_period:
+    s; max_time_s: the mission's limit; position_tolerance_m, angle_tolerance_deg: at the
+    pre-grasp and grasp poses; settle_s: time within tolerance before moving on;
+    surface_m: how far up the amphora is brought; replay: write replay.html."""
+
+    amphora_xy_m: list[float] = dataclasses.field(default_factory=lambda: [1.6, 0.0])
+    amphora_yaw_rad: float = 3.14159
+    start_xyz_m: list[float] = dataclasses.field(default_factory=lambda: [-0.6, 0.3, -3.8])
+    start_yaw_rad: float = 0.0
+    current_mps: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+    perception: str = "scanner"
+    velocity_control: str = "mpc"
+    time_step: float = 0.01
+    mission_period: float = 0.1
+    max_time_s: float = 120.0
+    position_tolerance_m: float = 0.01
+    angle_tolerance_deg: float = 3.0
+    settle_s: float = 1.0
+    surface_m: float = 1.0
+    replay: bool = True
+
+    def validate(self, where: str) -> None:
+        if self.perception not in ("scanner", "truth"):
+            raise ConfigError(f"{where}: field 'perception' must be 'scanner' or 'truth'")
+        if self.velocity_control not in ("mpc", "pid"):
+            raise ConfigError(f"{where}: field 'velocity_control' must be 'mpc' or 'pid'")
+        for name in ("time_step", "mission_period", "max_time_s", "position_tolerance_m"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{where}: field '{name}' must be positive")
+        if len(self.amphora_xy_m) != 2 or len(self.start_xyz_m) != 3 or len(self.current_mps) != 3:
+            raise ConfigError(
+                f"{where}: amphora_xy_m needs 2 numbers, start_xyz_m and current_mps 3"
+            )
+
+
+def load_scenario(path=None) -> GraspScenario:
+    path = Path(path) if path else DEFAULT_SCENARIO
+    sc = load_yaml(path, GraspScenario)
+    sc.validate(str(path))
+    return sc
+
+
+@dataclasses.dataclass
+class Estimate:
+    """What the mission knows of the amphora: X_WO (None: nothing yet), pose_known, the
+    time of the sweep it came from (s), the number of sweeps so far, and why not found."""
+
+    X_WO: RigidTransform | None = None
+    pose_known: bool = False
+    t: float = -1.0
+    sweeps: int = 0
+    reason: str = ""
+
+
+class ScanPerception(LeafSystem):
+    """The scanner and the amphora's tracker. Inputs: ``body_poses`` and ``query`` (the
+    plant's and SceneGraph's). Output ``estimate`` (AbstractValue of :class:`Estimate`).
+    Lines are imaged at the camera rate; the scene's meshes (tank, amphora, the robot's
+    links) are placed at the start of each sweep."""
+
+    def __init__(self, plant, scene_graph, sg_context, X_BC, base_body, robot_instances, seed=0):
+        from perception.objects import ObjectTracker
+        from perception.self_filter import SelfFilter
+        from scanner.cone_table import CameraRayTable
+        from scanner.files import default_cone_table, default_sensor
+        from scanner.simulate import ScanSimulator
+        from scanner.system import ScannerCore
+        from scanner.triangulation import Triangulator
+        from uvms.scene_meshes import SceneMeshes
+
+        super().__init__()
+        sensor = default_sensor()
+        stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= 6.0)
+        tri = Triangulator(
+            sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
+        )
+        self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
+        sim = ScanSimulator(sensor, [], pixel_noise_px=0.2, fan_samples=500, seed=seed)
+        self.core = ScannerCore(sim, tri, sensor.steps[::stride])
+        names = [plant.GetModelInstanceName(i) for i in robot_instances]
+        self.self_filter = SelfFilter(scene_graph, sg_context, names, padding_m=0.03)
+        self.tracker = ObjectTracker("amphora")
+        self.X_BC, self._base = X_BC, base_body.index()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self._query = self.DeclareAbstractInputPort(
+            "query", scene_graph.get_query_output_port().Allocate()
+        )
+        self._est = self.DeclareAbstractState(AbstractValue.Make(Estimate()))
+        self.DeclareStateOutputPort("estimate", self._est)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / sensor.camera_fps, 0.0, self._line)
+        self.last_cloud = np.zeros((0, 3))
+        self.update_ms = []
+
+    def _line(self, context, state):
+        if self.core.at_sweep_start:
+            self.core.sim.set_meshes(self.scene.at_query(self._query.Eval(context)))
+        X_WB = self._poses.Eval(context)[self._base]
+        X_WC = RigidTransform(X_WB.multiply(self.X_BC))
+        done = self.core.image_line(context.get_time(), X_WC)
+        if done is None:
+            return
+        t0 = time.perf_counter()
+        scan, points_C, ok = done
+        # each line to W through its own sensor pose (the one it was imaged at)
+        p_W = np.full_like(points_C, np.nan)
+        for k, X in enumerate(scan.X_WC):
+            m = (scan.line == k) & ok
+            p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
+        p_W = p_W[ok]
+        p_W = p_W[self.self_filter.keep(p_W, query=self._query.Eval(context))]
+        self.last_cloud = p_W
+        res = self.tracker.update(p_W)
+        prev = context.get_abstract_state(int(self._est)).get_value()
+        est = Estimate(
+            res.estimate.X_WO if res.found else prev.X_WO,
+            bool(res.pose_known) if res.found else prev.pose_known,
+            context.get_time() if res.found else prev.t,
+            prev.sweeps + 1,
+            res.reason,
+        )
+        state.get_mutable_abstract_state(int(self._est)).set_value(est)
+        self.update_ms.append(1e3 * (time.perf_counter() - t0))
+
+
+class TruthPerception(LeafSystem):
+    """The amphora's true pose as the estimate (perception: truth)."""
+
+    def __init__(self, plant, amphora_body):
+        super().__init__()
+        self._i = amphora_body.index()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self.DeclareAbstractOutputPort(
+            "estimate", lambda: AbstractValue.Make(Estimate()), self._calc
+        )
+
+    def _calc(self, context, output):
+        X = RigidTransform(self._poses.Eval(context)[self._i])
+        output.set_value(Estimate(X, True, context.get_time(), 1, ""))
+
+
+class GraspMission(LeafSystem):
+    """The state machine and the task-priority controller. Inputs: the plant's state, the
+    amphora ``estimate``. Outputs: ``velocity_reference`` (6, B) for the vehicle's
+    controller and ``arm_desired_state`` (10) for the arm's PD."""
+
+    STATES = ("approach", "pre_grasp", "grasp", "close", "hold", "surface", "done", "failed")
+
+    def __init__(self, plant, h, sc: GraspScenario, estimate_port_source):
+        from perception.grasp import grasp_poses
+        from perception.object_models import object_model
+
+        super().__init__()
+        self.sc = sc
+        self.plant, self.h = plant, h
+        self._grasp_poses = grasp_poses
+        self.model = object_model("amphora")
+        self.kin = UvmsKinematics()
+        self.events = []  # (t, state, note)
+        self.state = "approach"
+        self.t_state = 0.0
+        self.t_ok = None
+        self.want_weld = False
+        self.grasp_record = None
+        self.hold_reason = ""
+        self._plant_ctx = plant.CreateDefaultContext()
+        self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
+        self._vref = self.DeclareDiscreteState(6)
+        q0 = np.concatenate([Q_START, [JAW_OPEN], np.zeros(5)])
+        self._qref = self.DeclareDiscreteState(q0)
+        self.DeclarePeriodicDiscreteUpdateEvent(sc.mission_period, 0.0, self._update)
+        self.DeclareStateOutputPort("velocity_reference", self._vref)
+        self.DeclareStateOutputPort("arm_desired_state", self._qref)
+        self.controller = None
+        self.X_WO_used = None
+        self._flip = None
+        self._z_surface0 = None
+        self.trace = []
+
+    def _go(self, t, state, note=""):
+        self.events.append((t, state, note))
+        self.state, self.t_state, self.t_ok = state, t, None
+
+    def _read(self, context):
+        x = self._x.Eval(context)
+        self.plant.SetPositionsAndVelocities(self._plant_ctx, x)
+        X_WB = self.h.base_body.EvalPoseInWorld(self._plant_ctx)
+        q_arm = np.array(
+            [
+                self.plant.GetJointByName(n, self.h.arm).get_angle(self._plant_ctx)
+                for n in ("j1", "j2", "j3", "j4")
+            ]
+        )
+        return X_WB, q_arm
+
+    def _tp(self, X_WT, max_speed):
+        return TaskPriorityController(
+            self.kin,
+            [
+                JointLimits(),
+                VelocityLimits(),
+                Manipulability(),
+                VehicleDepthLimits(FLOOR_Z + 0.8, -0.5),
+            ],
+            [
+                [EndEffectorPose(X_WT, gain=0.4, max_speed=max_speed)],
+                [ArmConfiguration(np.array(Q_START))],
+                [VehicleYaw(self._yaw_ref), VehicleStill()],
+            ],
+            damping=VEHICLE_DAMPING,
+        )
+
+    def _grasp_for(self, X_WB, q_arm):
+        """The grasp and pre-grasp poses; the jaws are symmetric, so of the grasp frame and
+        the same turned half a turn about its z, the one nearer the end-effector's present
+        orientation (chosen once per attempt, so that it does not flip)."""
+        if self._flip is None:
+            self.kin.set_state(X_WB, q_arm)
+            R_E = self.kin.X_WE.rotation()
+            X_OG = self.model.X_OG
+            turned = X_OG.multiply(RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3)))
+            angle = [
+                (self.X_WO_used.multiply(X).rotation().inverse().multiply(R_E))
+                .ToAngleAxis()
+                .angle()
+                for X in (X_OG, turned)
+            ]
+            self._flip = bool(angle[1] < angle[0])
+        model = self.model if not self._flip else self._flipped_model()
+        return self._grasp_poses(model, self.X_WO_used)
+
+    def _flipped_model(self):
+        m = dataclasses.replace(self.model)
+        m.X_OG = self.model.X_OG.multiply(RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3)))
+        return m
+
+    def _update(self, context, state):
+        t = context.get_time()
+        sc = self.sc
+        X_WB, q_arm = self._read(context)
+        est = self._est.Eval(context)
+        qref = context.get_discrete_state(self._qref).get_value().copy()
+        vref = np.zeros(6)
+        jaw = qref[4]
+        if t > sc.max_time_s and self.state not in ("done", "failed"):
+            self._go(t, "failed", f"time limit {sc.max_time_s:.0f} s")
+        if self.state in ("approach", "pre_grasp", "grasp"):
+            if est.X_WO is not None and not (np.all(np.isfinite(est.X_WO.translation()))):
+                est = Estimate()
+            if est.X_WO is not None and (est.pose_known or self.state == "approach"):
+                self.X_WO_used = est.X_WO
+            if self.X_WO_used is None:
+                self.hold_reason = est.reason or "no estimate yet"
+            else:
+                if not hasattr(self, "_yaw_ref"):
+                    self._yaw_ref = RollPitchYaw(X_WB.rotation()).yaw_angle()
+                g = self._grasp_for(X_WB, q_arm)
+                target = g.X_WG if self.state == "grasp" else g.X_WP
+                speed = 0.03 if self.state == "grasp" else 0.1
+                out = self._tp(target, speed).step(X_WB, q_arm)
+                vref, qd = out.v_B_ref, out.qd_ref
+                self.trace.append((t, out.x.copy(), list(out.reasons), self._flip, target))
+                # integrate the joint references (the PD then builds the torque that holds
+                # the arm's wet weight), kept within 0.25 rad of the joints (no wind-up)
+                qref[:4] = np.clip(qref[:4] + qd * sc.mission_period, q_arm - 0.25, q_arm + 0.25)
+                qref[5:9] = qd
+                self.kin.set_state(X_WB, q_arm)
+                E = self.kin.X_WE
+                pe = np.linalg.norm(E.translation() - target.translation())
+                ae = np.degrees(
+                    target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()
+                )
+                within = (
+                    pe < sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
+                    and ae < sc.angle_tolerance_deg
+                )
+                if self.state == "approach" and est.pose_known:
+                    self._go(t, "pre_grasp", "full amphora pose from perception")
+                elif self.state in ("pre_grasp", "grasp") and within:
+                    self.t_ok = self.t_ok if self.t_ok is not None else t
+                    if t - self.t_ok >= sc.settle_s:
+                        if self.state == "pre_grasp":
+                            self._go(t, "grasp", f"at pre-grasp: {1e3 * pe:.1f} mm, {ae:.2f} deg")
+                        else:
+                            self.grasp_record = (t, pe, ae)
+                            self._go(t, "close", f"at grasp: {1e3 * pe:.1f} mm, {ae:.2f} deg")
+                else:
+                    self.t_ok = None
+        elif self.state == "close":
+            jaw = max(JAW_CLOSED, jaw - 0.5 * sc.mission_period)
+            self.want_weld = True
+            if jaw <= JAW_CLOSED + 1e-9:
+                self._go(t, "hold", "jaw closed, amphora held")
+        elif self.state == "hold":
+            if t - self.t_state >= 1.0:
+                self._go(t, "surface")
+        elif self.state == "surface":
+            if self._z_surface0 is None:
+                self._z_surface0 = X_WB.translation()[2]
+            vref = np.array([0.0, 0.0, 0.2, 0, 0, 0])
+            if X_WB.translation()[2] - self._z_surface0 >= sc.surface_m:
+                self._go(t, "done", f"surfaced {sc.surface_m:.1f} m with the amphora")
+            elif t - self.t_state > 10 * sc.surface_m / 0.2:
+                self._go(t, "failed", "could not rise with the amphora")
+        qref[4] = jaw
+        if self.state in ("close", "hold", "surface", "done", "failed"):
+            qref[5:] = 0.0
+        state.get_mutable_vector(self._vref).SetFromVector(vref)
+        state.get_mutable_vector(self._qref).SetFromVector(qref)
+
+
+def build(sc: GraspScenario, seed: int, meshcat=None):
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+
+    from control.mpc import MpcConfig, VehicleMpc, VelocityPid
+    from control.vehicle_model import lumped_vehicle
+    from control.velocity_control import VehicleVelocityController
+    from uvms.current import OceanCurrent
+    from uvms.plant import (
+        add_scene_object,
+        add_uvms,
+        filter_vehicle_arm_collisions,
+        finish_hydrodynamics,
+        make_plant,
+        pose,
+    )
+    from uvms.thrusters import ThrusterAllocator
+
+    builder = DiagramBuilder()
+    plant, sg = make_plant(builder, sc.time_step)
+    h = add_uvms(builder, plant, sg, with_arm=True)
+    tank = add_scene_object(plant, "tank", pose((0, 0, 0)))
+    X_WO = pose((*sc.amphora_xy_m, FLOOR_Z), (0, 0, sc.amphora_yaw_rad))
+    amphora = add_scene_object(plant, "amphora", X_WO, h.registry)
+    body_O = plant.GetBodyByName("amphora", amphora)
+    ee = plant.GetFrameByName("end_effector", h.arm)
+    X_OG = plant.GetFrameByName("grasp", amphora).GetFixedPoseInBodyFrame()
+    weld = plant.AddWeldConstraint(ee.body(), ee.GetFixedPoseInBodyFrame(), body_O, X_OG)
+    # Until it is grasped the amphora is held where it lies by a second constraint (a
+    # free amphora resting on the floor crept round in yaw, about 1.4 deg/s, in SAP).
+    tank_body = plant.GetBodyByName("tank", tank)  # welded at the origin
+    rest = plant.AddWeldConstraint(tank_body, X_WO, body_O, RigidTransform())
+    plant.Finalize()
+    filter_vehicle_arm_collisions(plant, sg, h)
+    # The gripper's crude shapes cannot straddle the handle's bar: no contact between
+    # the gripper (link4, jaw) and the amphora; the hold is the weld constraint.
+    from pydrake.geometry import CollisionFilterDeclaration, GeometrySet
+
+    gripper = plant.CollectRegisteredGeometries(
+        [plant.GetBodyByName(n, h.arm) for n in ("link4", "jaw_link")]
+    )
+    sg.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeBetween(
+            gripper, GeometrySet(plant.GetCollisionGeometriesForBody(body_O))
+        )
+    )
+    current = builder.AddSystem(OceanCurrent(sc.current_mps, 0.0, 0.05, seed=seed))
+    finish_hydrodynamics(builder, h, h.registry, plant, 1025.0, current)
+    params = lumped_vehicle(with_arm=True)
+    if sc.velocity_control == "mpc":
+        cfg = MpcConfig()
+        core, period = VehicleMpc(params, cfg), cfg.dt
+    else:
+        period = 0.05
+        core = VelocityPid(ThrusterAllocator(h.thruster_specs), params.net_buoyancy_N, period)
+    vctrl = builder.AddSystem(
+        VehicleVelocityController(core, len(h.thruster_specs), period, kind=sc.velocity_control)
+    )
+    builder.Connect(plant.get_state_output_port(h.vehicle), vctrl.GetInputPort("vehicle_state"))
+    builder.Connect(current.get_output_port(), vctrl.GetInputPort("current"))
+    builder.Connect(vctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
+    mission = builder.AddSystem(GraspMission(plant, h, sc, None))
+    builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))
+    builder.Connect(
+        mission.GetOutputPort("velocity_reference"), vctrl.GetInputPort("velocity_reference")
+    )
+    builder.Connect(
+        mission.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(h.arm)
+    )
+    if sc.perception == "scanner":
+        sg_ctx = sg.CreateDefaultContext()
+        # the camera frame in the vehicle's base frame (the scanner is welded to it)
+        X_BC = plant.CalcRelativeTransform(
+            plant.CreateDefaultContext(),
+            h.base_body.body_frame(),
+            plant.GetFrameByName("scanner_camera", h.vehicle),
+        )
+        perc = builder.AddSystem(
+            ScanPerception(plant, sg, sg_ctx, X_BC, h.base_body, [h.vehicle, h.arm], seed)
+        )
+        builder.Connect(sg.get_query_output_port(), perc.GetInputPort("query"))
+    else:
+        perc = builder.AddSystem(TruthPerception(plant, body_O))
+    builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
+    builder.Connect(perc.GetOutputPort("estimate"), mission.GetInputPort("estimate"))
+    vis = None
+    if meshcat is not None:
+        vis = MeshcatVisualizer.AddToBuilder(
+            builder, sg, meshcat, MeshcatVisualizerParams(publish_period=0.1)
+        )
+    diagram = builder.Build()
+    return diagram, plant, h, mission, perc, vctrl, (weld, rest), body_O, X_WO, vis
+
+
+def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
+    from uvms.log import McapLog
+    from uvms.plant import pose
+
+    if out is not None:
+        out = prepare_output_dir(out)
+    meshcat = None
+    if out is not None and sc.replay:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    diagram, plant, h, mission, perc, vctrl, (weld, rest), body_O, X_WO, vis = build(
+        sc, seed, meshcat
+    )
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    pctx = plant.GetMyContextFromRoot(ctx)
+    plant.SetFreeBodyPose(pctx, h.base_body, pose(sc.start_xyz_m, (0, 0, sc.start_yaw_rad)))
+    for n, q in zip(("j1", "j2", "j3", "j4"), Q_START, strict=True):
+        plant.GetJointByName(n, h.arm).set_angle(pctx, q)
+    plant.GetJointByName("jaw", h.arm).set_angle(pctx, JAW_OPEN)
+    plant.SetConstraintActiveStatus(pctx, weld, False)
+    plant.SetConstraintActiveStatus(pctx, rest, True)
+    log = McapLog(out / "run.mcap") if out is not None else None
+    sim.Initialize()
+    if vis is not None:
+        vis.StartRecording()
+    t_wall = time.perf_counter()
+    max_rp, z0, welded, true_grasp = 0.0, None, False, None
+    ee = plant.GetFrameByName("end_effector", h.arm)
+    grasp_frame = plant.GetFrameByName("grasp", body_O.model_instance())
+    collisions = 0
+    status = "completed"
+    try:
+        t = 0.0
+        while t < sc.max_time_s + 5.0 and mission.state not in ("done", "failed"):
+            t += sc.mission_period
+            try:
+                sim.AdvanceTo(t)
+            except RuntimeError as e:
+                raise SimulationError(
+                    f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
+                ) from e
+            if mission.state == "close" and true_grasp is None:
+                X_WE = plant.CalcRelativeTransform(pctx, plant.world_frame(), ee)
+                X_WG = plant.CalcRelativeTransform(pctx, plant.world_frame(), grasp_frame)
+                # the jaws are symmetric: the grasp frame or its half turn about z
+                X_GG = RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3))
+                ang = min(
+                    X.rotation().inverse().multiply(X_WE.rotation()).ToAngleAxis().angle()
+                    for X in (X_WG, X_WG.multiply(X_GG))
+                )
+                err_mm = 1e3 * np.linalg.norm(X_WE.translation() - X_WG.translation())
+                true_grasp = (float(err_mm), float(np.degrees(ang)))
+            if mission.want_weld and not welded:
+                plant.SetConstraintActiveStatus(pctx, weld, True)
+                plant.SetConstraintActiveStatus(pctx, rest, False)
+                welded = True
+                z0 = plant.EvalBodyPoseInWorld(pctx, body_O).translation()[2]
+            X_WB = plant.EvalBodyPoseInWorld(pctx, h.base_body)
+            rpy = RollPitchYaw(X_WB.rotation())
+            max_rp = max(max_rp, abs(rpy.roll_angle()), abs(rpy.pitch_angle()))
+            if not np.all(np.isfinite(X_WB.translation())):
+                raise SimulationError(f"vehicle state is not finite at t = {t:.2f} s")
+            if log is not None:
+                est = perc.GetOutputPort("estimate").Eval(perc.GetMyContextFromRoot(ctx))
+                log.write_pose("/vehicle/pose", t, X_WB)
+                log.write_pose("/amphora/truth", t, plant.EvalBodyPoseInWorld(pctx, body_O))
+                if est.X_WO is not None:
+                    log.write_pose("/amphora/estimate", t, est.X_WO)
+                log.write_json(
+                    "/mission/state", {"state": mission.state, "pose_known": est.pose_known}, t
+                )
+                if (
+                    isinstance(perc, ScanPerception)
+                    and int(round(t / sc.mission_period)) % 5 == 0
+                    and len(perc.last_cloud)
+                ):
+                    log.write_cloud("/cloud/world", t, perc.last_cloud)
+            if progress and int(round(t / sc.mission_period)) % 50 == 0:
+                progress(f"t = {t:5.1f} s: {mission.state}")
+    except KeyboardInterrupt:
+        status = "interrupted"
+    wall = time.perf_counter() - t_wall
+    t_end = ctx.get_time()
+    lifted = None
+    if z0 is not None:
+        lifted = float(plant.EvalBodyPoseInWorld(pctx, body_O).translation()[2] - z0)
+    success = mission.state == "done" and lifted is not None and lifted > 0.8 * sc.surface_m
+    g = mission.grasp_record
+    summary = {
+        "scenario": "grasp",
+        "seed": seed,
+        "status": status,
+        "success": bool(success),
+        "final_state": mission.state,
+        "events": [{"t": e[0], "state": e[1], "note": e[2]} for e in mission.events],
+        "time_to_grasp_s": g[0] if g else None,
+        "ee_error_at_grasp_mm": true_grasp[0] if true_grasp else None,
+        "ee_error_at_grasp_deg": true_grasp[1] if true_grasp else None,
+        "ee_error_at_grasp_estimated_mm": 1e3 * g[1] if g else None,
+        "amphora_lifted_m": lifted,
+        "max_roll_pitch_deg": float(np.degrees(max_rp)),
+        "collisions": collisions,
+        "perception": sc.perception,
+        "velocity_control": sc.velocity_control,
+        "perception_update_ms_median": float(np.median(perc.update_ms))
+        if getattr(perc, "update_ms", None)
+        else None,
+        "sim_time_s": t_end,
+        "wall_time_s": wall,
+        "real_time_factor": t_end / wall if wall > 0 else None,
+        "goals": {
+            "ee_error_at_grasp_mm": 10.0,
+            "ee_error_at_grasp_deg": 3.0,
+            "real_time_factor": 1.0,
+        },
+    }
+    if log is not None:
+        log.write_json("/summary", summary, t_end)
+        log.finish()
+    if out is not None:
+        if vis is not None:
+            vis.StopRecording()
+            vis.PublishRecording()
+            (out / "replay.html").write_text(meshcat.StaticHtml())
+        write_summary(out, summary)
+    return summary
