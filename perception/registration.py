@@ -256,8 +256,9 @@ class ModelMatcher:
         else:
             starts = self._upright_starts(source, seabed)
         results = []
+        lock = axial and X_WO_prior is not None  # tracking: ICP must not walk the turn
         for T in starts:
-            T_OW = self._refine(source, T, coarse)
+            T_OW = self._refine(source, T, coarse, lock_axis=lock)
             results.append((self._score(source, T_OW)[2], T_OW))
         if X_WO_prior is None and min(r[0] for r in results) > 0.5 * fine[0]:
             # not standing as in its model? the feature-based start as well
@@ -291,7 +292,8 @@ class ModelMatcher:
             if X_WO_prior is None or determined:  # tracking keeps its angle if unsure
                 T_OW = self._rotate(T_OW, angles[int(np.argmin(values))])
             T_OW = self._refine(source, T_OW, fine, lock_axis=True)
-            T_OW = self._best_turn(source, T_OW, np.radians(np.arange(-2.0, 2.01, 0.2)))
+            if X_WO_prior is None or determined:  # a flat cost would let the turn walk
+                T_OW = self._best_turn(source, T_OW, np.radians(np.arange(-2.0, 2.01, 0.2)))
         T_OW = self._refine(source, T_OW, fine, lock_axis=axial)
         fitness, rmse, cost = self._score(source, T_OW)
         X_WO = RigidTransform(np.linalg.inv(T_OW))

@@ -68,7 +68,9 @@ class GraspScenario:
     "scanner" or "truth"; velocity_control: "mpc" or "pid"; time_step, mission_period:
     s; max_time_s: the mission's limit; position_tolerance_m, angle_tolerance_deg: at the
     pre-grasp and grasp poses; settle_s: time within tolerance before moving on;
-    surface_m: how far up the amphora is brought; replay: write replay.html."""
+    surface_m: how far up the amphora is brought; replay: write replay.html;
+    search_centre_xy_m: the mission's prior of where the amphora is (empty: its true
+    place; the randomised trials give the area's centre)."""
 
     amphora_xy_m: list[float] = dataclasses.field(default_factory=lambda: [1.6, 0.0])
     amphora_yaw_rad: float = 3.14159
@@ -85,6 +87,11 @@ class GraspScenario:
     settle_s: float = 1.0
     surface_m: float = 1.0
     replay: bool = True
+    search_centre_xy_m: list[float] = dataclasses.field(default_factory=list)
+
+    def prior_xy_m(self) -> list:
+        """Where the mission looks first: the search area's centre (default: the truth)."""
+        return list(self.search_centre_xy_m or self.amphora_xy_m)
 
     def validate(self, where: str) -> None:
         if self.perception not in ("scanner", "truth"):
@@ -245,6 +252,7 @@ class GraspMission(LeafSystem):
         self.controller = None
         self.X_WO_used = None
         self._flip = None
+        self._prior = False
         self._z_surface0 = None
         self.trace = []
 
@@ -320,6 +328,15 @@ class GraspMission(LeafSystem):
                 est = Estimate()
             if est.X_WO is not None and (est.pose_known or self.state == "approach"):
                 self.X_WO_used = est.X_WO
+            if self.X_WO_used is None and self.state == "approach":
+                # nothing seen yet: head for the pre-grasp of the prior (the search area's
+                # centre, the handle facing the vehicle) until the scanner sees it
+                self.X_WO_used = RigidTransform(
+                    RollPitchYaw(0, 0, sc.amphora_yaw_rad), [*sc.prior_xy_m(), FLOOR_Z]
+                )
+                self._prior = True
+            if self._prior and est.X_WO is not None:
+                self.X_WO_used, self._prior, self._flip = est.X_WO, False, None
             if self.X_WO_used is None:
                 self.hold_reason = est.reason or "no estimate yet"
             else:
@@ -378,6 +395,22 @@ class GraspMission(LeafSystem):
             qref[5:] = 0.0
         state.get_mutable_vector(self._vref).SetFromVector(vref)
         state.get_mutable_vector(self._qref).SetFromVector(qref)
+
+
+def _estimate_stats(rows) -> dict:
+    """Median and max of the amphora estimate's error (mm, deg) per mission state."""
+    out = {}
+    for state in ("approach", "pre_grasp", "grasp"):
+        r = [(mm, deg) for _, s, mm, deg, known in rows if s == state and known]
+        if r:
+            a = np.array(r)
+            out[state] = {
+                "mm_median": float(np.median(a[:, 0])),
+                "mm_max": float(a[:, 0].max()),
+                "deg_median": float(np.median(a[:, 1])),
+                "deg_max": float(a[:, 1].max()),
+            }
+    return out
 
 
 def build(sc: GraspScenario, seed: int, meshcat=None):
@@ -502,6 +535,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         vis.StartRecording()
     t_wall = time.perf_counter()
     max_rp, z0, welded, true_grasp = 0.0, None, False, None
+    est_err = []  # (t, state, mm, deg, pose_known) of the amphora's estimate
     ee = plant.GetFrameByName("end_effector", h.arm)
     grasp_frame = plant.GetFrameByName("grasp", body_O.model_instance())
     collisions = 0
@@ -533,6 +567,24 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 welded = True
                 z0 = plant.EvalBodyPoseInWorld(pctx, body_O).translation()[2]
             X_WB = plant.EvalBodyPoseInWorld(pctx, h.base_body)
+            est_now = perc.GetOutputPort("estimate").Eval(perc.GetMyContextFromRoot(ctx))
+            if est_now.X_WO is not None and not welded:
+                X_true = plant.EvalBodyPoseInWorld(pctx, body_O)
+                est_err.append(
+                    (
+                        t,
+                        mission.state,
+                        1e3 * np.linalg.norm(est_now.X_WO.translation() - X_true.translation()),
+                        np.degrees(
+                            X_true.rotation()
+                            .inverse()
+                            .multiply(est_now.X_WO.rotation())
+                            .ToAngleAxis()
+                            .angle()
+                        ),
+                        est_now.pose_known,
+                    )
+                )
             rpy = RollPitchYaw(X_WB.rotation())
             max_rp = max(max_rp, abs(rpy.roll_angle()), abs(rpy.pitch_angle()))
             if not np.all(np.isfinite(X_WB.translation())):
@@ -576,6 +628,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "ee_error_at_grasp_estimated_mm": 1e3 * g[1] if g else None,
         "amphora_lifted_m": lifted,
         "max_roll_pitch_deg": float(np.degrees(max_rp)),
+        "estimate_error": _estimate_stats(est_err),
         "collisions": collisions,
         "perception": sc.perception,
         "velocity_control": sc.velocity_control,
