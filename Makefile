@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
 	@touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/uvms sim station-keep --out $(OUT)
+	$(VENV)/bin/uvms sim grasp --out $(OUT)
 
 test: $(STAMP)
 	$(PY) -m pytest -q

@@ -57,6 +57,7 @@ DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
 Q_START = (0.3, 0.7, -0.4, 0.0)
 JAW_OPEN, JAW_CLOSED = 0.5, 0.05
 FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
+STALE_S = 3.0  # s without a new estimate before the mission holds
 # regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
 VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
 
@@ -252,6 +253,7 @@ class GraspMission(LeafSystem):
         self.controller = None
         self.X_WO_used = None
         self._flip = None
+        self._tps = {}
         self._prior = False
         self._z_surface0 = None
         self.trace = []
@@ -273,6 +275,14 @@ class GraspMission(LeafSystem):
         return X_WB, q_arm
 
     def _tp(self, X_WT, max_speed):
+        """The controller for this speed, made once (its QPs then warm-start), aimed at X_WT."""
+        if max_speed not in self._tps:
+            self._tps[max_speed] = self._make_tp(X_WT, max_speed)
+        tp = self._tps[max_speed]
+        tp.levels[0][0].X_WT = X_WT
+        return tp
+
+    def _make_tp(self, X_WT, max_speed):
         return TaskPriorityController(
             self.kin,
             [
@@ -337,9 +347,21 @@ class GraspMission(LeafSystem):
                 self._prior = True
             if self._prior and est.X_WO is not None:
                 self.X_WO_used, self._prior, self._flip = est.X_WO, False, None
+            stale = self.state in ("pre_grasp", "grasp") and t - est.t > STALE_S
+            if stale and self.state == "pre_grasp" and t - est.t > 4 * STALE_S:
+                self._go(t, "approach", f"amphora lost for {t - est.t:.0f} s: re-acquiring")
+            if self.X_WO_used is None or stale:
+                qref[5:9] = 0.0  # hold: no joint motion
             if self.X_WO_used is None:
                 self.hold_reason = est.reason or "no estimate yet"
+            elif stale:
+                if self.hold_reason != "stale":
+                    self.events.append(
+                        (t, self.state, f"holding: no estimate for {t - est.t:.1f} s")
+                    )
+                self.hold_reason = "stale"  # hold still (zero references) until it is back
             else:
+                self.hold_reason = ""
                 if not hasattr(self, "_yaw_ref"):
                     self._yaw_ref = RollPitchYaw(X_WB.rotation()).yaw_angle()
                 g = self._grasp_for(X_WB, q_arm)
@@ -653,4 +675,74 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
             vis.PublishRecording()
             (out / "replay.html").write_text(meshcat.StaticHtml())
         write_summary(out, summary)
+    return summary
+
+
+def _trial_scenario(sc: GraspScenario, rng) -> GraspScenario:
+    """A randomised copy: the amphora anywhere in a 1 m square around the scenario's place
+    with any yaw, a current of 0 to 0.2 m/s in any horizontal direction; the mission knows
+    only the square's centre."""
+    t = dataclasses.replace(sc)
+    centre = list(sc.amphora_xy_m)
+    t.amphora_xy_m = [centre[0] + rng.uniform(-0.5, 0.5), centre[1] + rng.uniform(-0.5, 0.5)]
+    t.amphora_yaw_rad = float(rng.uniform(-np.pi, np.pi))
+    speed, heading = rng.uniform(0.0, 0.2), rng.uniform(-np.pi, np.pi)
+    t.current_mps = [speed * np.cos(heading), speed * np.sin(heading), 0.0]
+    t.search_centre_xy_m = centre
+    t.replay = False
+    return t
+
+
+def _dist(values) -> dict:
+    a = np.array([v for v in values if v is not None], float)
+    if a.size == 0:
+        return {"median": None, "p95": None, "max": None}
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+    }
+
+
+def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) -> dict:
+    """``uvms sim grasp --trials N``: N randomised missions; summary.json gets the success
+    rate, the distributions and every trial's summary (the first trial's run.mcap too)."""
+    if trials < 1:
+        raise ConfigError(f"--trials must be at least 1, got {trials}")
+    out = prepare_output_dir(out)
+    results = []
+    t0 = time.perf_counter()
+    for k in range(trials):
+        rng = np.random.default_rng([seed, k])
+        tsc = _trial_scenario(sc, rng)
+        s = run(tsc, seed + k, out if k == 0 else None)
+        s["amphora_xy_m"], s["amphora_yaw_rad"] = tsc.amphora_xy_m, tsc.amphora_yaw_rad
+        s["current_mps"] = tsc.current_mps
+        results.append(s)
+        if progress:
+            ok = sum(r["success"] for r in results)
+            progress(
+                f"trial {k + 1}/{trials}: {'success' if s['success'] else s['final_state']}; {ok}/{k + 1} so far"
+            )
+    summary = {
+        "scenario": "grasp",
+        "trials": trials,
+        "seed": seed,
+        "success_rate": sum(r["success"] for r in results) / trials,
+        "time_to_grasp_s": _dist(r["time_to_grasp_s"] for r in results),
+        "ee_error_at_grasp_mm": _dist(r["ee_error_at_grasp_mm"] for r in results),
+        "ee_error_at_grasp_deg": _dist(r["ee_error_at_grasp_deg"] for r in results),
+        "max_roll_pitch_deg": _dist(r["max_roll_pitch_deg"] for r in results),
+        "real_time_factor": _dist(r["real_time_factor"] for r in results),
+        "failures": [
+            {"trial": i, "state": r["final_state"], "events": r["events"][-1:]}
+            for i, r in enumerate(results)
+            if not r["success"]
+        ],
+        "perception": sc.perception,
+        "wall_time_s": time.perf_counter() - t0,
+        "goals": {"success_rate": 0.95, "ee_error_at_grasp_mm": 10.0, "ee_error_at_grasp_deg": 3.0},
+        "runs": results,
+    }
+    write_summary(out, summary)
     return summary

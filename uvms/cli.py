@@ -245,6 +245,32 @@ def _bench_mpc(args) -> int:
     return 0
 
 
+def _sim_grasp(args) -> int:
+    from sims.grasp import load_scenario, run, run_trials
+
+    sc = load_scenario(args.scenario)
+    if args.perception:
+        sc.perception = args.perception
+    if args.control:
+        sc.velocity_control = args.control
+    if args.no_replay:
+        sc.replay = False
+    sc.validate("command line")
+    if args.trials is not None:
+        s = run_trials(sc, args.trials, args.seed, args.out, progress=_say)
+        keys = ("trials", "success_rate", "ee_error_at_grasp_mm", "ee_error_at_grasp_deg")
+    else:
+        s = run(sc, args.seed, args.out, progress=_say)
+        keys = (
+            "success", "final_state", "time_to_grasp_s", "ee_error_at_grasp_mm",
+            "ee_error_at_grasp_deg", "max_roll_pitch_deg", "real_time_factor",
+        )  # fmt: skip
+    print(json.dumps({k: s[k] for k in keys}, indent=2))
+    extra = "" if args.trials is not None else ", run.mcap, replay.html"
+    print(f"wrote {args.out}/summary.json{extra}")
+    return 0 if (s.get("success") or s.get("success_rate")) else 1
+
+
 def _calibrate_make_dataset(args) -> int:
     from scanner.files import default_sensor
 
@@ -318,6 +344,23 @@ def parser() -> argparse.ArgumentParser:
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
+    sg = sims.add_parser(
+        "grasp",
+        help="the autonomous two-stage amphora grasp (paper sec. 5.3): the main job",
+        description="The Girona 500 with the ECA arm finds the amphora with its laser "
+        "scanner, aligns the end-effector 20 cm above the grasp pose, grasps, closes the jaw "
+        "and surfaces. summary.json: success, time_to_grasp_s, ee_error_at_grasp_mm/deg, "
+        "max_roll_pitch_deg, collisions, real_time_factor (with --trials N: success_rate "
+        "and the distributions).",
+    )
+    sg.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/grasp.yaml)")
+    sg.add_argument("--out", required=True, help="output folder")
+    sg.add_argument("--seed", type=int, default=0)
+    sg.add_argument("--trials", type=int, help="randomised trials (amphora, yaw, current)")
+    sg.add_argument("--perception", choices=["scanner", "truth"], help="override the scenario")
+    sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")
+    sg.add_argument("--no-replay", action="store_true", help="skip replay.html")
+    sg.set_defaults(func=_sim_grasp)
     sd = sims.add_parser(
         "scan-pass",
         help="one scanner sweep while the Girona 500 moves and turns; motion correction",
