@@ -38,14 +38,12 @@ class SelfFilter:
         meshes = self.meshes.at_query(query) if query is not None else self.meshes(sg_context)
         if not meshes or not keep.any():
             return keep
-        # only points near some link's box need the distance query
+        # only points inside the robot's box (grown by the padding) need the query
         idx = np.flatnonzero(keep)
-        near = np.zeros(len(idx), bool)
         pad = self.padding_m
-        for m in meshes:
-            box = m.get_axis_aligned_bounding_box()
-            lo, hi = np.asarray(box.min_bound) - pad, np.asarray(box.max_bound) + pad
-            near |= np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
+        lo = np.min([np.asarray(m.get_min_bound()) for m in meshes], axis=0) - pad
+        hi = np.max([np.asarray(m.get_max_bound()) for m in meshes], axis=0) + pad
+        near = np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
         idx = idx[near]
         if len(idx) == 0:
             return keep

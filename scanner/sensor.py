@@ -239,6 +239,20 @@ class LaserScanner:
         """Exact refractive projection of points in water p_C (n,3, m, in C) to pixels.
         Returns (uv (n,2), ok): ok is False (uv NaN) for points not beyond the viewport,
         behind the camera, or outside the image."""
+        uv, ok, _ = self._project(p_C)
+        return uv, ok
+
+    def project_with_rays(self, p_C: np.ndarray):
+        """``project`` and, from the same light paths, the camera rays in water that reach
+        the points: (uv, ok, o, d) with o, d as ``camera_rays`` gives for uv (without
+        going back through the lens distortion)."""
+        uv, ok, d_air = self._project(p_C)
+        o, d, ok_r = self.camera_viewport.to_water(np.zeros_like(d_air), d_air)
+        ok &= ok_r
+        o[~ok], d[~ok] = np.nan, np.nan
+        return uv, ok, o, d
+
+    def _project(self, p_C: np.ndarray):
         d, ok = self.camera_viewport.from_water(np.asarray(p_C, float).reshape(-1, 3))
         with np.errstate(invalid="ignore", divide="ignore"):
             ok &= d[:, 2] > 1e-9
@@ -246,7 +260,8 @@ class LaserScanner:
         uv = self.camera.pixels_of_normalized(np.where(ok[:, None], xy, 0.0))
         ok &= self.camera.in_image(uv)
         uv[~ok] = np.nan
-        return uv, ok
+        d = np.where(ok[:, None], d, [[0.0, 0.0, 1.0]])
+        return uv, ok, d
 
     def in_air(self) -> "LaserScanner":
         """The same sensor with its viewports taken off (every index that of air): the

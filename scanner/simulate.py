@@ -139,9 +139,7 @@ class ScanSimulator:
         seen = np.zeros(len(p_C), dtype=bool)
         if not good.any():
             return uv, seen
-        uv_g, ok = s.project(p_C[good])
-        o, d, ok_r = s.camera_rays(np.where(ok[:, None], uv_g, 0.0))
-        ok &= ok_r
+        uv_g, ok, o, d = s.project_with_rays(p_C[good])
         R, p = X_WC.rotation().matrix(), X_WC.translation()
         t_hit = np.full(len(uv_g), np.nan)
         if ok.any():

@@ -62,6 +62,18 @@ def test_projected_laser_points_lie_on_their_pixel_rays():
         assert miss.max() < 1e-9
 
 
+def test_rays_from_projection_equal_the_pixels_rays():
+    """project_with_rays (the simulator's shortcut) gives the rays camera_rays gives for
+    the same pixels, without going back through the lens distortion."""
+    uv, st, p = _detections(SCANNER.steps, 400, seed=7)
+    uv2, ok, o, d = SCANNER.project_with_rays(p)
+    assert ok.all()
+    np.testing.assert_allclose(uv2, uv, atol=1e-9)
+    o_ref, d_ref, _ = SCANNER.camera_rays(uv)
+    np.testing.assert_allclose(o, o_ref, atol=1e-9)
+    np.testing.assert_allclose(d, d_ref, atol=1e-9)
+
+
 def test_points_sampled_on_a_fitted_cone_lie_on_it():
     pts, o, d = sample_laser_sheet(SCANNER, -900, 0.4, 5.2)
     cone = fit_cone(pts, o, d)
