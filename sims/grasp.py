@@ -419,6 +419,32 @@ class GraspMission(LeafSystem):
         state.get_mutable_vector(self._qref).SetFromVector(qref)
 
 
+def _robot_contacts(plant, pctx, robot_bodies) -> set:
+    """Names of the robot's bodies touching anything that is not the robot (point pairs
+    and hydroelastic surfaces of the plant's last step)."""
+    res = plant.get_contact_results_output_port().Eval(pctx)
+    out = set()
+    for i in range(res.num_point_pair_contacts()):
+        c = res.point_pair_contact_info(i)
+        a, b = int(c.bodyA_index()), int(c.bodyB_index())
+        if (a in robot_bodies) != (b in robot_bodies):
+            out.add(
+                plant.get_body(c.bodyA_index() if a in robot_bodies else c.bodyB_index()).name()
+            )
+    if res.num_hydroelastic_contacts():
+        inspector = plant.EvalSceneGraphInspector(pctx)
+        for i in range(res.num_hydroelastic_contacts()):
+            surf = res.hydroelastic_contact_info(i).contact_surface()
+            bodies = [
+                plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+                for g in (surf.id_M(), surf.id_N())
+            ]
+            inside = [int(b.index()) in robot_bodies for b in bodies]
+            if inside[0] != inside[1]:
+                out.add(bodies[0].name() if inside[0] else bodies[1].name())
+    return out
+
+
 def _estimate_stats(rows) -> dict:
     """Median and max of the amphora estimate's error (mm, deg) per mission state."""
     out = {}
@@ -560,7 +586,10 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
     est_err = []  # (t, state, mm, deg, pose_known) of the amphora's estimate
     ee = plant.GetFrameByName("end_effector", h.arm)
     grasp_frame = plant.GetFrameByName("grasp", body_O.model_instance())
-    collisions = 0
+    collisions, in_contact, contact_log = 0, False, []
+    robot_bodies = {int(b) for inst in (h.vehicle, h.arm) for b in plant.GetBodyIndices(inst)} | {
+        int(plant.GetBodyByName("trim_foam").index())
+    }
     status = "completed"
     try:
         t = 0.0
@@ -607,6 +636,11 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                         est_now.pose_known,
                     )
                 )
+            touching = _robot_contacts(plant, pctx, robot_bodies)
+            if touching and not in_contact:
+                collisions += 1
+                contact_log.append({"t": t, "bodies": sorted(touching)})
+            in_contact = bool(touching)
             rpy = RollPitchYaw(X_WB.rotation())
             max_rp = max(max_rp, abs(rpy.roll_angle()), abs(rpy.pitch_angle()))
             if not np.all(np.isfinite(X_WB.translation())):
@@ -620,6 +654,29 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 log.write_json(
                     "/mission/state", {"state": mission.state, "pose_known": est.pose_known}, t
                 )
+                mctx = mission.GetMyContextFromRoot(ctx)
+                log.write_json(
+                    "/commands",
+                    {
+                        "velocity_reference_B": mission.GetOutputPort("velocity_reference").Eval(
+                            mctx
+                        ),
+                        "arm_desired_state": mission.GetOutputPort("arm_desired_state").Eval(mctx),
+                        "thrust_command_N": vctrl.get_output_port().Eval(
+                            vctrl.GetMyContextFromRoot(ctx)
+                        ),
+                    },
+                    t,
+                )
+                poses = plant.get_body_poses_output_port().Eval(pctx)
+                frames = {}
+                for inst in (h.vehicle, h.arm):
+                    for bi in plant.GetBodyIndices(inst):
+                        b = plant.get_body(bi)
+                        if not b.name().endswith("_added_mass"):
+                            frames[f"{plant.GetModelInstanceName(inst)}/{b.name()}"] = poses[bi]
+                frames["amphora"] = poses[body_O.index()]
+                log.write_frames(t, frames)
                 if (
                     isinstance(perc, ScanPerception)
                     and int(round(t / sc.mission_period)) % 5 == 0
@@ -652,6 +709,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "max_roll_pitch_deg": float(np.degrees(max_rp)),
         "estimate_error": _estimate_stats(est_err),
         "collisions": collisions,
+        "contacts": contact_log[:20],
         "perception": sc.perception,
         "velocity_control": sc.velocity_control,
         "perception_update_ms_median": float(np.median(perc.update_ms))

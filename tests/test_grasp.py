@@ -68,3 +68,21 @@ def test_grasp_cli_bad_settings_exit_2(tmp_path, capsys):
         )
         == 2
     )
+
+
+def test_contact_count_sees_the_vehicle_on_the_floor():
+    from pydrake.systems.analysis import Simulator
+
+    from sims.grasp import _robot_contacts, build
+    from uvms.plant import pose
+
+    sc = load_scenario()
+    sc.perception, sc.replay = "truth", False
+    diagram, plant, h, *_ = build(sc, 0)
+    robot = {int(b) for inst in (h.vehicle, h.arm) for b in plant.GetBodyIndices(inst)}
+    for z, expect in ((-3.8, False), (-4.55, True)):
+        sim = Simulator(diagram)
+        pctx = plant.GetMyContextFromRoot(sim.get_mutable_context())
+        plant.SetFreeBodyPose(pctx, h.base_body, pose((-3.0, 0.0, z)))
+        sim.AdvanceTo(0.05)
+        assert bool(_robot_contacts(plant, pctx, robot)) == expect, z
