@@ -58,6 +58,7 @@ Q_START = (0.3, 0.7, -0.4, 0.0)
 JAW_OPEN, JAW_CLOSED = 0.5, 0.05
 FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
 STALE_S = 3.0  # s without a new estimate before the mission holds
+EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
 # regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
 VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
 
@@ -253,6 +254,7 @@ class GraspMission(LeafSystem):
         self.controller = None
         self.X_WO_used = None
         self._flip = None
+        self._ee_int = np.zeros(3)
         self._tps = {}
         self._prior = False
         self._z_surface0 = None
@@ -261,6 +263,7 @@ class GraspMission(LeafSystem):
     def _go(self, t, state, note=""):
         self.events.append((t, state, note))
         self.state, self.t_state, self.t_ok = state, t, None
+        self._ee_int = np.zeros(3)
 
     def _read(self, context):
         x = self._x.Eval(context)
@@ -292,7 +295,7 @@ class GraspMission(LeafSystem):
                 VehicleDepthLimits(FLOOR_Z + 0.8, -0.5),
             ],
             [
-                [EndEffectorPose(X_WT, gain=0.4, max_speed=max_speed)],
+                [EndEffectorPose(X_WT, gain=EE_GAIN, max_speed=max_speed)],
                 [ArmConfiguration(np.array(Q_START))],
                 [VehicleYaw(self._yaw_ref), VehicleStill()],
             ],
@@ -367,7 +370,18 @@ class GraspMission(LeafSystem):
                 g = self._grasp_for(X_WB, q_arm)
                 target = g.X_WG if self.state == "grasp" else g.X_WP
                 speed = 0.03 if self.state == "grasp" else 0.1
-                out = self._tp(target, speed).step(X_WB, q_arm)
+                # integral action on the end-effector's position (a current pushes the
+                # vehicle, which follows its velocity reference only so well): the aim is
+                # shifted by the integrated error, within EE_INTEGRAL_MAX_M
+                self.kin.set_state(X_WB, q_arm)
+                e_p = target.translation() - self.kin.X_WE.translation()
+                if np.linalg.norm(e_p) < 0.1:
+                    self._ee_int = np.clip(self._ee_int + e_p * sc.mission_period, -1, 1)
+                shift = np.clip(
+                    EE_KI / EE_GAIN * self._ee_int, -EE_INTEGRAL_MAX_M, EE_INTEGRAL_MAX_M
+                )
+                aim = RigidTransform(target.rotation(), target.translation() + shift)
+                out = self._tp(aim, speed).step(X_WB, q_arm)
                 vref, qd = out.v_B_ref, out.qd_ref
                 self.trace.append((t, out.x.copy(), list(out.reasons), self._flip, target))
                 # integrate the joint references (the PD then builds the torque that holds
