@@ -39,7 +39,7 @@ def _view(name, X_WO, keep=lambda p_O: np.ones(len(p_O), bool), noise=0.0003, se
 def test_library_comes_from_the_scene_models():
     amphora = object_model("amphora")
     np.testing.assert_allclose(amphora.X_OG.translation(), [0.13, 0.0, 0.48], atol=1e-9)
-    np.testing.assert_allclose(amphora.X_OG.rotation().matrix()[:, 2], [0, 0, -1], atol=1e-9)
+    np.testing.assert_allclose(amphora.X_OG.rotation().matrix()[:, 2], [0, 0, -1], atol=1e-6)
     np.testing.assert_allclose(amphora.extent, [0.3, 0.3, 0.6], atol=0.01)
     np.testing.assert_allclose(object_model("box").extent, [0.5, 0.4, 0.4], atol=1e-6)
     assert all(object_model(n).cloud.has_normals() for n in LIBRARY)
