@@ -419,10 +419,13 @@ class GraspMission(LeafSystem):
             if t - self.t_state >= 1.0:
                 self._go(t, "surface")
         elif self.state == "surface":
+            # up until the held amphora (the end-effector holding it) has risen surface_m
+            self.kin.set_state(X_WB, q_arm)
+            z_ee = self.kin.X_WE.translation()[2]
             if self._z_surface0 is None:
-                self._z_surface0 = X_WB.translation()[2]
+                self._z_surface0 = z_ee
             vref = np.array([0.0, 0.0, 0.2, 0, 0, 0])
-            if X_WB.translation()[2] - self._z_surface0 >= sc.surface_m:
+            if z_ee - self._z_surface0 >= sc.surface_m:
                 self._go(t, "done", f"surfaced {sc.surface_m:.1f} m with the amphora")
             elif t - self.t_state > 10 * sc.surface_m / 0.2:
                 self._go(t, "failed", "could not rise with the amphora")
