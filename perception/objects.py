@@ -27,6 +27,7 @@ from perception.registration import ModelMatcher, PoseEstimate, RegistrationConf
 from perception.segmentation import SegmentationConfig, segment
 
 TRACK_GATE_M = 0.3  # a tracked object's cluster must lie this close to its last position
+CONFIRM_SWEEPS, CONFIRM_DEG = 2, 3.0  # the turn about an axis, confirmed by agreeing sweeps
 
 
 @dataclasses.dataclass
@@ -62,11 +63,33 @@ class ObjectTracker:
         self.max_candidates = int(max_candidates)
         self.X_WO: RigidTransform | None = None
         self.axis_known = self.model.symmetry_axis is None
+        self._candidate = None
 
     def reset(self) -> None:
         """Forget the object (re-acquire from scratch on the next update)."""
         self.X_WO = None
         self.axis_known = self.model.symmetry_axis is None
+        self._candidate = None
+
+    def _confirm(self, est) -> None:
+        """The turn about a symmetry axis counts as known once CONFIRM_SWEEPS successive
+        updates determined it and agreed within CONFIRM_DEG (one sweep can be fooled by
+        points that are not the object's, such as the robot's own near the handle)."""
+        if self.axis_known or not est.axis_angle_determined:
+            if not est.axis_angle_determined:
+                self._candidate = None if not self.axis_known else self._candidate
+            return
+        R = est.X_WO.rotation()
+        if self._candidate is not None:
+            R0, count = self._candidate
+            if np.degrees(R0.inverse().multiply(R).ToAngleAxis().angle()) < CONFIRM_DEG:
+                self._candidate = (R, count + 1)
+                if count + 1 >= CONFIRM_SWEEPS:
+                    self.axis_known = True
+                return
+        self._candidate = (R, 1)
+        if CONFIRM_SWEEPS <= 1:
+            self.axis_known = True
 
     def update(self, points_W: np.ndarray) -> TrackResult:
         t0 = time.perf_counter()
@@ -91,8 +114,7 @@ class ObjectTracker:
             if d[i] < TRACK_GATE_M + np.max(self.model.extent):
                 est = self.matcher.estimate(seg.clusters[i], self.X_WO, seabed=seg.seabed)
                 if est.valid:
-                    if est.axis_angle_determined:
-                        self.axis_known = True
+                    self._confirm(est)
                     self.X_WO = est.X_WO
                     return done(True, est, "", "tracking", n)
         # acquire
@@ -108,6 +130,8 @@ class ObjectTracker:
             return done(
                 False, None, f"{self.model.name} not found ({'; '.join(reasons)})", "global", n
             )
-        self.axis_known = self.model.symmetry_axis is None or bool(best.axis_angle_determined)
+        self.axis_known = self.model.symmetry_axis is None
+        self._candidate = None
+        self._confirm(best)
         self.X_WO = best.X_WO
         return done(True, best, "", "global", n)

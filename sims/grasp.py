@@ -353,6 +353,7 @@ class GraspMission(LeafSystem):
             stale = self.state in ("pre_grasp", "grasp") and t - est.t > STALE_S
             if stale and self.state == "pre_grasp" and t - est.t > 4 * STALE_S:
                 self._go(t, "approach", f"amphora lost for {t - est.t:.0f} s: re-acquiring")
+                stale = False  # in approach: head for the last estimate while searching
             if self.X_WO_used is None or stale:
                 qref[5:9] = 0.0  # hold: no joint motion
             if self.X_WO_used is None:
@@ -398,7 +399,7 @@ class GraspMission(LeafSystem):
                     pe < sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
                     and ae < sc.angle_tolerance_deg
                 )
-                if self.state == "approach" and est.pose_known:
+                if self.state == "approach" and est.pose_known and t - est.t <= STALE_S:
                     self._go(t, "pre_grasp", "full amphora pose from perception")
                 elif self.state in ("pre_grasp", "grasp") and within:
                     self.t_ok = self.t_ok if self.t_ok is not None else t

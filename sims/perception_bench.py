@@ -154,7 +154,8 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         if not res.found:
             continue
         found += 1
-        known = res.pose_known
+        # one sweep's own claim (the tracker confirms the turn over two sweeps)
+        known = bool(res.estimate.axis_angle_determined)
         e_mm, e_deg = pose_errors(res.estimate.X_WO, X_WO, amphora.symmetry_axis, known)
         mm.append(e_mm)
         deg.append(e_deg)

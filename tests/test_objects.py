@@ -157,9 +157,11 @@ def test_amphora_pose_from_one_occluded_6hz_sweep(scanner):
         X_WO, cloud = _scan_trial(scanner, "amphora", k)
         res = ObjectTracker("amphora").update(cloud)
         assert res.found, res.reason
-        mm, deg = pose_errors(res.estimate.X_WO, X_WO, amphora.symmetry_axis, res.pose_known)
-        assert mm < 5.0 and deg < 2.0, (k, mm, deg, res.pose_known)
-        assert (res.grasp is not None) == res.pose_known
+        claimed = bool(res.estimate.axis_angle_determined)
+        mm, deg = pose_errors(res.estimate.X_WO, X_WO, amphora.symmetry_axis, claimed)
+        assert mm < 5.0 and deg < 2.0, (k, mm, deg, claimed)
+        # one sweep never makes the full pose known: the turn needs a second, agreeing one
+        assert not res.pose_known and res.grasp is None
 
 
 def test_recognition_names_each_object(scanner):
@@ -172,3 +174,15 @@ def test_recognition_names_each_object(scanner):
             n: (e.cost_m, e.valid, e.reason) for n, e in got.candidates.items()
         }
         assert got.confidence > 0.2
+
+
+def test_tracker_confirms_the_turn_over_two_agreeing_sweeps():
+    X_WO = _placed("amphora", 0.8)
+    tracker = ObjectTracker("amphora")
+    rng = np.random.default_rng(2)
+    floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.003, 20000)])
+    first = tracker.update(np.vstack([floor, _view("amphora", X_WO, seed=1)]))
+    assert first.found and first.estimate.axis_angle_determined and not first.pose_known
+    second = tracker.update(np.vstack([floor, _view("amphora", X_WO, seed=2)]))
+    assert second.found and second.pose_known and second.grasp is not None
+    assert _angle_deg(second.estimate.X_WO.rotation(), X_WO.rotation()) < 0.5
