@@ -41,7 +41,7 @@ o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)  # no RANSAC c
 class RegistrationConfig:
     """voxel_m: downsampling for features and ICP; fpfh_radius_vox, normal_radius_vox:
     radii in voxels; icp_distances: correspondence distances of the refinement stages (m);
-    min_fitness, max_rmse_m: validity thresholds; ransac_iterations, ransac_confidence;
+    min_fitness, max_rmse_m: validity thresholds (tracking_min_fitness when tracking); ransac_iterations, ransac_confidence;
     axis_margin: the best rotation about a symmetry axis must have a cost this much lower
     (relative) than any other rotation more than axis_separation_deg away;
     max_support_gap_m: how far the model's lowest point may be from the seabed (its
@@ -52,6 +52,7 @@ class RegistrationConfig:
     fpfh_radius_vox: float = 6.0
     icp_distances: tuple = (0.08, 0.03, 0.012, 0.006)
     min_fitness: float = 0.9
+    tracking_min_fitness: float = 0.6
     max_rmse_m: float = 0.0015
     ransac_iterations: int = 60000
     ransac_confidence: float = 0.999
@@ -306,8 +307,11 @@ class ModelMatcher:
             low = v[np.argmin(v[:, 2])]
             gap = float(low[2] - _seabed_height(seabed, low[:2]))
         reasons = []
-        if fitness < cfg.min_fitness:
-            reasons.append(f"fitness {fitness:.2f} < {cfg.min_fitness}")
+        # tracking may keep a fit that other points crowd (the robot's own gripper right
+        # above the object): the prior rules out the far-off fits a low share allows
+        need = cfg.min_fitness if X_WO_prior is None else cfg.tracking_min_fitness
+        if fitness < need:
+            reasons.append(f"fitness {fitness:.2f} < {need}")
         if rmse > cfg.max_rmse_m:
             reasons.append(f"RMSE {1e3 * rmse:.2f} mm > {1e3 * cfg.max_rmse_m:.1f} mm")
         if gap is not None and abs(gap) > cfg.max_support_gap_m:

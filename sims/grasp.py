@@ -59,6 +59,8 @@ JAW_OPEN, JAW_CLOSED = 0.5, 0.05
 FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
 STALE_S = 3.0  # s without a new estimate before the mission holds
 EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
+CLOSE_RANGE_M = 0.3  # m from the pre-grasp: the arm hides the amphora; the estimate stands
+INSPECT_RADIUS_M, INSPECT_RATE = 0.45, 0.08  # m, rad/s: going round an amphora to see its handle
 # regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
 VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
 
@@ -254,6 +256,8 @@ class GraspMission(LeafSystem):
         self.controller = None
         self.X_WO_used = None
         self._flip = None
+        self._inspect_t0, self._inspect_phi0 = None, 0.0
+        self._close = False
         self._ee_int = np.zeros(3)
         self._tps = {}
         self._prior = False
@@ -321,6 +325,18 @@ class GraspMission(LeafSystem):
         model = self.model if not self._flip else self._flipped_model()
         return self._grasp_poses(model, self.X_WO_used)
 
+    def _inspection_pose(self, t):
+        """An end-effector pose 0.8 m above the amphora and INSPECT_RADIUS_M off its axis,
+        going round it at INSPECT_RATE rad/s from the side the vehicle came from, z down."""
+        p = self.X_WO_used.translation()
+        if self._inspect_t0 is None:
+            self.kin.set_state(self.kin.X_WB, self.kin.q_arm)
+            d = self.kin.X_WE.translation() - p
+            self._inspect_t0, self._inspect_phi0 = t, float(np.arctan2(d[1], d[0]))
+        phi = self._inspect_phi0 + INSPECT_RATE * (t - self._inspect_t0)
+        c = p + np.array([INSPECT_RADIUS_M * np.cos(phi), INSPECT_RADIUS_M * np.sin(phi), 0.8])
+        return RigidTransform(RollPitchYaw(np.pi, 0.0, -phi), c)
+
     def _flipped_model(self):
         m = dataclasses.replace(self.model)
         m.X_OG = self.model.X_OG.multiply(RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3)))
@@ -350,7 +366,11 @@ class GraspMission(LeafSystem):
                 self._prior = True
             if self._prior and est.X_WO is not None:
                 self.X_WO_used, self._prior, self._flip = est.X_WO, False, None
-            stale = self.state in ("pre_grasp", "grasp") and t - est.t > STALE_S
+            # in the grasp stage the gripper hides the handle from the scanner: the last
+            # good estimate stands (the move is a short straight one along the grasp z)
+            # at close range the arm and gripper hide the amphora from the scanner too:
+            # within CLOSE_RANGE_M of the pre-grasp the last good estimate stands as well
+            stale = self.state == "pre_grasp" and t - est.t > STALE_S and not self._close
             if stale and self.state == "pre_grasp" and t - est.t > 4 * STALE_S:
                 self._go(t, "approach", f"amphora lost for {t - est.t:.0f} s: re-acquiring")
                 stale = False  # in approach: head for the last estimate while searching
@@ -370,6 +390,10 @@ class GraspMission(LeafSystem):
                     self._yaw_ref = RollPitchYaw(X_WB.rotation()).yaw_angle()
                 g = self._grasp_for(X_WB, q_arm)
                 target = g.X_WG if self.state == "grasp" else g.X_WP
+                if self.state == "approach" and not self._prior and t - est.t <= STALE_S:
+                    # seen, but its handle not yet: look at it from around (the scanner
+                    # sees what lies below the end-effector)
+                    target = self._inspection_pose(t)
                 speed = 0.03 if self.state == "grasp" else 0.1
                 # integral action on the end-effector's position (a current pushes the
                 # vehicle, which follows its velocity reference only so well): the aim is
@@ -392,6 +416,7 @@ class GraspMission(LeafSystem):
                 self.kin.set_state(X_WB, q_arm)
                 E = self.kin.X_WE
                 pe = np.linalg.norm(E.translation() - target.translation())
+                self._close = self.state in ("pre_grasp", "grasp") and pe < CLOSE_RANGE_M
                 ae = np.degrees(
                     target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()
                 )
