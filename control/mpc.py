@@ -27,9 +27,8 @@ import time
 import numpy as np
 import osqp
 import scipy.linalg
-import scipy.sparse as sp
 
-from control.task_priority import _QuietCStdout
+from control.osqp_tools import FixedPattern, QuietCStdout
 from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
 
 
@@ -54,22 +53,6 @@ def _zoh(A, B, c, dt):
     M[:n, :n], M[:n, n : n + m], M[:n, -1] = A, B, c
     E = scipy.linalg.expm(M * dt)
     return E[:n, :n], E[:n, n : n + m], E[:n, -1]
-
-
-class _Pattern:
-    """A fixed CSC pattern from a boolean mask; values of a dense matrix in its order."""
-
-    def __init__(self, mask: np.ndarray):
-        self.shape = mask.shape
-        cols, rows = np.nonzero(mask.T)
-        self.r, self.c = rows, cols
-        self.indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=0))])
-
-    def csc(self, M):
-        return sp.csc_matrix((M[self.r, self.c], self.r, self.indptr), shape=self.shape)
-
-    def values(self, M):
-        return M[self.r, self.c]
 
 
 class VehicleMpc:
@@ -105,7 +88,7 @@ class VehicleMpc:
                 P[ui + m : ui + 2 * m, ui : ui + m] = -S
         self._Q, self._S = Q, S
         self._P = P
-        self._Ppat = _Pattern(np.triu(np.abs(P) > 0))
+        self._Ppat = FixedPattern(np.triu(np.abs(P) > 0))
         # constraint pattern: dynamics rows (dense blocks) + thrust bounds
         rows = N * n + N * m
         mask = np.zeros((rows, self.nz), bool)
@@ -116,12 +99,24 @@ class VehicleMpc:
                 mask[r0 : r0 + n, (k - 1) * n : k * n] = True  # Ad x_k
             mask[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = True  # Bd f_k
         mask[N * n :, N * n :] = np.eye(N * m, dtype=bool)
-        self._Apat = _Pattern(mask)
+        self._Apat = FixedPattern(mask)
 
     def _linearize(self, nu, nu_c):
         t = time.perf_counter()
         A, B, c = linearize(self.system, nu, self.f_prev, nu_c)
         self._lin = _zoh(A, B, c, self.cfg.dt)
+        # the constraint matrix changes only with the model: made here, pushed once
+        N, n, m = self.cfg.horizon, self.n, self.m
+        Ad, Bd, _ = self._lin
+        M = np.zeros(self._Apat.shape)
+        for k in range(N):
+            r0 = k * n
+            M[r0 : r0 + n, k * n : k * n + n] = -np.eye(n)
+            if k > 0:
+                M[r0 : r0 + n, (k - 1) * n : k * n] = Ad
+            M[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = Bd
+        M[N * n :, N * n :] = np.eye(N * m)
+        self._A, self._A_new = M, True
         self.last_linearize_ms = 1e3 * (time.perf_counter() - t)
 
     def solve(self, nu, nu_ref, nu_c=None) -> np.ndarray:
@@ -132,21 +127,13 @@ class VehicleMpc:
         nu_c = np.zeros(6) if nu_c is None else np.asarray(nu_c, float)
         if self._lin is None or self.solves % cfg.relinearize_every == 0:
             self._linearize(nu, nu_c)
-        Ad, Bd, cd = self._lin
+        Ad, _, cd = self._lin
         t = time.perf_counter()
-        A = np.zeros(self._Apat.shape)
+        A = self._A
         lo = np.zeros(self._Apat.shape[0])
-        hi = np.zeros(self._Apat.shape[0])
-        for k in range(N):
-            r0 = k * n
-            A[r0 : r0 + n, k * n : k * n + n] = -np.eye(n)
-            if k > 0:
-                A[r0 : r0 + n, (k - 1) * n : k * n] = Ad
-            A[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = Bd
-            rhs = -cd - (Ad @ nu if k == 0 else 0.0)
-            lo[r0 : r0 + n] = rhs
-            hi[r0 : r0 + n] = rhs
-        A[N * n :, N * n :] = np.eye(N * m)
+        lo[: N * n] = np.tile(-cd, N)
+        lo[:n] -= Ad @ nu
+        hi = lo.copy()
         lo[N * n :] = -np.tile(self.p.f_max, N)
         hi[N * n :] = np.tile(self.p.f_max, N)
         q = np.zeros(self.nz)
@@ -169,9 +156,12 @@ class VehicleMpc:
                 eps_rel=1e-6,
                 max_iter=4000,
             )
-        else:
+        elif self._A_new:
             self.solver.update(q=q, l=lo, u=hi, Ax=self._Apat.values(A))
-        with _QuietCStdout():
+        else:
+            self.solver.update(q=q, l=lo, u=hi)
+        self._A_new = False
+        with QuietCStdout():
             r = self.solver.solve(raise_error=False)
         self.solves += 1
         ok = str(r.info.status) == "solved" and r.x is not None and np.all(np.isfinite(r.x))

@@ -25,15 +25,13 @@ Output (:class:`ControlOutput`): the vehicle body-velocity reference [u v w p q 
 """
 
 import dataclasses
-import os
-import sys
 import time
 
 import numpy as np
 import osqp
-import scipy.sparse as sp
 
 from control.kinematics import N_X
+from control.osqp_tools import QuietCStdout, dense_pattern
 
 INF = 1e20
 VIOLATION_TOL = 1e-6
@@ -56,55 +54,6 @@ class ControlOutput:
     time_ms: float
 
 
-_PATTERNS: dict = {}
-
-
-def _pattern(shape, upper: bool):
-    """(rows, cols, indptr) of every entry of a dense (or upper-triangular) matrix in
-    column-major order, cached by shape."""
-    key = (shape, upper)
-    if key not in _PATTERNS:
-        m, n = shape
-        rows, cols = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
-        mask = rows <= cols if upper else np.ones((m, n), bool)
-        r, c = rows.T[mask.T], cols.T[mask.T]
-        _PATTERNS[key] = (r, c, np.concatenate([[0], np.cumsum(mask.sum(axis=0))]))
-    return _PATTERNS[key]
-
-
-def _dense_csc(M: np.ndarray, upper: bool = False) -> sp.csc_matrix:
-    """M as CSC with every entry stored (also zeros), so that the pattern never changes;
-    ``upper``: only the upper triangle (OSQP's P)."""
-    r, c, indptr = _pattern(M.shape, upper)
-    return sp.csc_matrix((M[r, c], r, indptr), shape=M.shape)
-
-
-def _values(M: np.ndarray, upper: bool = False) -> np.ndarray:
-    r, c, _ = _pattern(M.shape, upper)
-    return M[r, c]
-
-
-_DEVNULL = None
-
-
-class _QuietCStdout:
-    """OSQP 1.1 prints "Polishing not needed ..." from C even with verbose off: silence the
-    process's fd 1 around a solve."""
-
-    def __enter__(self):
-        global _DEVNULL
-        if _DEVNULL is None:
-            _DEVNULL = os.open(os.devnull, os.O_WRONLY)
-        sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(_DEVNULL, 1)
-
-    def __exit__(self, *exc):
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
-        return False
-
-
 class _Level:
     """One OSQP problem of fixed shape."""
 
@@ -118,9 +67,9 @@ class _Level:
             self.shape = A.shape
             self.solver = osqp.OSQP()
             self.solver.setup(
-                P=_dense_csc(P, upper=True),
+                P=dense_pattern(P.shape, upper=True).csc(P),
                 q=q,
-                A=_dense_csc(A),
+                A=dense_pattern(A.shape).csc(A),
                 l=lo,
                 u=hi,
                 verbose=False,
@@ -131,8 +80,14 @@ class _Level:
                 max_iter=10000,
             )
         else:
-            self.solver.update(Px=_values(P, upper=True), Ax=_values(A), q=q, l=lo, u=hi)
-        with _QuietCStdout():
+            self.solver.update(
+                Px=dense_pattern(P.shape, upper=True).values(P),
+                Ax=dense_pattern(A.shape).values(A),
+                q=q,
+                l=lo,
+                u=hi,
+            )
+        with QuietCStdout():
             r = self.solver.solve(raise_error=False)
         return r.x, str(r.info.status)
 

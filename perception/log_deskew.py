@@ -49,6 +49,7 @@ def deskew_log(run, out, margin_s: float = 1.0, smoother=None, progress=None) ->
     steps = np.array([s for _, s, _ in d["lines"]])
     tri = _triangulator(sensor, steps, progress)
     meshes = scene_meshes(d["scene"]) if d["scene"] else None
+    truth = _true_poses(run) if meshes is not None else None  # read once
     reports = []
     wall = time.perf_counter()
     log = McapLog(out)
@@ -84,7 +85,7 @@ def deskew_log(run, out, margin_s: float = 1.0, smoother=None, progress=None) ->
             if meshes is not None:
                 rep["rms_world_mm"] = 1e3 * surface_rms(clouds["deskewed"], meshes)
                 rel = deskew(p_C, times, traj, X_BC, t_ref)
-                X_WC_ref_true = _true_pose(run, t_ref)
+                X_WC_ref_true = _pose_at(truth, t_ref)
                 if X_WC_ref_true is not None:
                     X_WC = X_WC_ref_true.multiply(X_BC)
                     rep["rms_corrected_mm"] = 1e3 * surface_rms(X_WC.multiply(rel.T).T, meshes)
@@ -103,12 +104,10 @@ def deskew_log(run, out, margin_s: float = 1.0, smoother=None, progress=None) ->
     }
 
 
-def _true_pose(run: Path, t: float):
-    """X_WB at t from the log's /truth/vehicle poses (interpolated), or None."""
+def _true_poses(run: Path):
+    """The log's /truth/vehicle poses: (t (n,), p (n,3), q wxyz (n,4)), or None."""
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
-    from pydrake.common.eigen_geometry import Quaternion
-    from pydrake.math import RigidTransform, RotationMatrix
 
     ts, ps, qs = [], [], []
     with open(run, "rb") as f:
@@ -118,12 +117,22 @@ def _true_pose(run: Path, t: float):
             p, o = dec.pose.position, dec.pose.orientation
             ps.append([p.x, p.y, p.z])
             qs.append([o.w, o.x, o.y, o.z])
-    if len(ts) < 2 or not ts[0] <= t <= ts[-1]:
+    if len(ts) < 2:
         return None
+    return np.asarray(ts), np.asarray(ps), np.asarray(qs)
+
+
+def _pose_at(truth, t: float):
+    """X_WB at t, interpolated (slerp, linear) in the true poses; None outside them."""
+    from pydrake.common.eigen_geometry import Quaternion
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    if truth is None or not truth[0][0] <= t <= truth[0][-1]:
+        return None
+    ts, ps, qs = truth
     i = int(np.clip(np.searchsorted(ts, t) - 1, 0, len(ts) - 2))
     s = (t - ts[i]) / (ts[i + 1] - ts[i])
-    q = Quaternion(np.asarray(qs[i]) / np.linalg.norm(qs[i])).slerp(
-        s, Quaternion(np.asarray(qs[i + 1]) / np.linalg.norm(qs[i + 1]))
+    q = Quaternion(qs[i] / np.linalg.norm(qs[i])).slerp(
+        s, Quaternion(qs[i + 1] / np.linalg.norm(qs[i + 1]))
     )
-    p = (1 - s) * np.asarray(ps[i]) + s * np.asarray(ps[i + 1])
-    return RigidTransform(RotationMatrix(q), p)
+    return RigidTransform(RotationMatrix(q), (1 - s) * ps[i] + s * ps[i + 1])

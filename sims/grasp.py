@@ -49,7 +49,8 @@ from control.tasks import (
     VehicleYaw,
     VelocityLimits,
 )
-from sims.outputs import prepare_output_dir, write_summary
+from perception.grasp import HALF_TURN, grasp_poses
+from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
 from uvms.errors import ConfigError, SimulationError
 
@@ -225,16 +226,12 @@ class GraspMission(LeafSystem):
     amphora ``estimate``. Outputs: ``velocity_reference`` (6, B) for the vehicle's
     controller and ``arm_desired_state`` (10) for the arm's PD."""
 
-    STATES = ("approach", "pre_grasp", "grasp", "close", "hold", "surface", "done", "failed")
-
-    def __init__(self, plant, h, sc: GraspScenario, estimate_port_source):
-        from perception.grasp import grasp_poses
+    def __init__(self, plant, h, sc: GraspScenario):
         from perception.object_models import object_model
 
         super().__init__()
         self.sc = sc
         self.plant, self.h = plant, h
-        self._grasp_poses = grasp_poses
         self.model = object_model("amphora")
         self.kin = UvmsKinematics()
         self.events = []  # (t, state, note)
@@ -253,7 +250,6 @@ class GraspMission(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(sc.mission_period, 0.0, self._update)
         self.DeclareStateOutputPort("velocity_reference", self._vref)
         self.DeclareStateOutputPort("arm_desired_state", self._qref)
-        self.controller = None
         self.X_WO_used = None
         self._flip = None
         self._inspect_t0, self._inspect_phi0 = None, 0.0
@@ -262,7 +258,6 @@ class GraspMission(LeafSystem):
         self._tps = {}
         self._prior = False
         self._z_surface0 = None
-        self.trace = []
 
     def _go(self, t, state, note=""):
         self.events.append((t, state, note))
@@ -307,23 +302,23 @@ class GraspMission(LeafSystem):
         )
 
     def _grasp_for(self, X_WB, q_arm):
-        """The grasp and pre-grasp poses; the jaws are symmetric, so of the grasp frame and
-        the same turned half a turn about its z, the one nearer the end-effector's present
-        orientation (chosen once per attempt, so that it does not flip)."""
+        """The grasp and pre-grasp poses; of the grasp frame and its half turn (symmetric
+        jaws), the one nearer the end-effector's present orientation, chosen once per
+        attempt so that it does not flip."""
         if self._flip is None:
             self.kin.set_state(X_WB, q_arm)
             R_E = self.kin.X_WE.rotation()
-            X_OG = self.model.X_OG
-            turned = X_OG.multiply(RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3)))
             angle = [
-                (self.X_WO_used.multiply(X).rotation().inverse().multiply(R_E))
+                grasp_poses(self.model, self.X_WO_used, turned=turned)
+                .X_WG.rotation()
+                .inverse()
+                .multiply(R_E)
                 .ToAngleAxis()
                 .angle()
-                for X in (X_OG, turned)
+                for turned in (False, True)
             ]
             self._flip = bool(angle[1] < angle[0])
-        model = self.model if not self._flip else self._flipped_model()
-        return self._grasp_poses(model, self.X_WO_used)
+        return grasp_poses(self.model, self.X_WO_used, turned=self._flip)
 
     def _inspection_pose(self, t):
         """An end-effector pose 0.8 m above the amphora and INSPECT_RADIUS_M off its axis,
@@ -336,11 +331,6 @@ class GraspMission(LeafSystem):
         phi = self._inspect_phi0 + INSPECT_RATE * (t - self._inspect_t0)
         c = p + np.array([INSPECT_RADIUS_M * np.cos(phi), INSPECT_RADIUS_M * np.sin(phi), 0.8])
         return RigidTransform(RollPitchYaw(np.pi, 0.0, -phi), c)
-
-    def _flipped_model(self):
-        m = dataclasses.replace(self.model)
-        m.X_OG = self.model.X_OG.multiply(RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3)))
-        return m
 
     def _update(self, context, state):
         t = context.get_time()
@@ -408,7 +398,6 @@ class GraspMission(LeafSystem):
                 aim = RigidTransform(target.rotation(), target.translation() + shift)
                 out = self._tp(aim, speed).step(X_WB, q_arm)
                 vref, qd = out.v_B_ref, out.qd_ref
-                self.trace.append((t, out.x.copy(), list(out.reasons), self._flip, target))
                 # integrate the joint references (the PD then builds the torque that holds
                 # the arm's wet weight), kept within 0.25 rad of the joints (no wind-up)
                 qref[:4] = np.clip(qref[:4] + qd * sc.mission_period, q_arm - 0.25, q_arm + 0.25)
@@ -564,7 +553,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
     builder.Connect(plant.get_state_output_port(h.vehicle), vctrl.GetInputPort("vehicle_state"))
     builder.Connect(current.get_output_port(), vctrl.GetInputPort("current"))
     builder.Connect(vctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
-    mission = builder.AddSystem(GraspMission(plant, h, sc, None))
+    mission = builder.AddSystem(GraspMission(plant, h, sc))
     builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))
     builder.Connect(
         mission.GetOutputPort("velocity_reference"), vctrl.GetInputPort("velocity_reference")
@@ -648,10 +637,9 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 X_WE = plant.CalcRelativeTransform(pctx, plant.world_frame(), ee)
                 X_WG = plant.CalcRelativeTransform(pctx, plant.world_frame(), grasp_frame)
                 # the jaws are symmetric: the grasp frame or its half turn about z
-                X_GG = RigidTransform(RollPitchYaw(0, 0, np.pi), np.zeros(3))
                 ang = min(
                     X.rotation().inverse().multiply(X_WE.rotation()).ToAngleAxis().angle()
-                    for X in (X_WG, X_WG.multiply(X_GG))
+                    for X in (X_WG, X_WG.multiply(HALF_TURN))
                 )
                 err_mm = 1e3 * np.linalg.norm(X_WE.translation() - X_WG.translation())
                 true_grasp = (float(err_mm), float(np.degrees(ang)))
@@ -689,7 +677,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
             if not np.all(np.isfinite(X_WB.translation())):
                 raise SimulationError(f"vehicle state is not finite at t = {t:.2f} s")
             if log is not None:
-                est = perc.GetOutputPort("estimate").Eval(perc.GetMyContextFromRoot(ctx))
+                est = est_now
                 log.write_pose("/vehicle/pose", t, X_WB)
                 log.write_pose("/amphora/truth", t, plant.EvalBodyPoseInWorld(pctx, body_O))
                 if est.X_WO is not None:
@@ -730,6 +718,10 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 progress(f"t = {t:5.1f} s: {mission.state}")
     except KeyboardInterrupt:
         status = "interrupted"
+    except BaseException:
+        if log is not None:
+            log.finish()  # what was logged stays readable
+        raise
     wall = time.perf_counter() - t_wall
     t_end = ctx.get_time()
     lifted = None
@@ -771,10 +763,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         log.write_json("/summary", summary, t_end)
         log.finish()
     if out is not None:
-        if vis is not None:
-            vis.StopRecording()
-            vis.PublishRecording()
-            (out / "replay.html").write_text(meshcat.StaticHtml())
+        write_replay(out, vis, meshcat)
         write_summary(out, summary)
     return summary
 

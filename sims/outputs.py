@@ -33,3 +33,12 @@ def write_summary(out: Path, summary: dict) -> Path:
     path = out / "summary.json"
     path.write_text(json.dumps(summary, indent=2, default=lambda x: np.asarray(x).tolist()) + "\n")
     return path
+
+
+def write_replay(out: Path, visualizer, meshcat) -> None:
+    """replay.html: the Meshcat recording of the run (nothing when there was none)."""
+    if visualizer is None:
+        return
+    visualizer.StopRecording()
+    visualizer.PublishRecording()
+    (out / "replay.html").write_text(meshcat.StaticHtml())

@@ -22,7 +22,7 @@ from control.station_keeping import (
     StationKeepingGains,
     wrap_angle,
 )
-from sims.outputs import prepare_output_dir, write_summary
+from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
 from uvms.current import OceanCurrent
 from uvms.errors import SimulationError
@@ -248,10 +248,7 @@ def run(
         if log:
             log.finish()
     if out is not None:
-        if vis is not None:
-            vis.StopRecording()
-            vis.PublishRecording()
-            (out / "replay.html").write_text(meshcat.StaticHtml())
+        write_replay(out, vis, meshcat)
         write_summary(out, summary)
     return summary
 

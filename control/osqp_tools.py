@@ -1,0 +1,58 @@
+"""What both OSQP users here (``control.task_priority``, ``control.mpc``) need: matrices
+with a fixed sparsity pattern, so that a problem made once is updated in place
+(``OSQP.update(Px=..., Ax=...)`` keeps the pattern), and a solve without OSQP 1.1's stray
+print.
+"""
+
+import functools
+import os
+import sys
+
+import numpy as np
+import scipy.sparse as sp
+
+
+class FixedPattern:
+    """A CSC pattern from a boolean mask (every True entry stored, zeros included); the
+    values of a dense matrix in that pattern's order."""
+
+    def __init__(self, mask: np.ndarray):
+        self.shape = mask.shape
+        cols, rows = np.nonzero(mask.T)  # column-major order
+        self.r, self.c = rows, cols
+        self.indptr = np.concatenate([[0], np.cumsum(mask.sum(axis=0))])
+
+    def csc(self, M: np.ndarray) -> sp.csc_matrix:
+        return sp.csc_matrix((M[self.r, self.c], self.r, self.indptr), shape=self.shape)
+
+    def values(self, M: np.ndarray) -> np.ndarray:
+        return M[self.r, self.c]
+
+
+@functools.cache
+def dense_pattern(shape: tuple, upper: bool = False) -> FixedPattern:
+    """Every entry of a dense matrix (``upper``: of its upper triangle, OSQP's P)."""
+    m, n = shape
+    rows, cols = np.meshgrid(np.arange(m), np.arange(n), indexing="ij")
+    return FixedPattern(rows <= cols if upper else np.ones((m, n), bool))
+
+
+_DEVNULL = None
+
+
+class QuietCStdout:
+    """OSQP 1.1 prints "Polishing not needed ..." from C even with verbose off: silence the
+    process's fd 1 around a solve."""
+
+    def __enter__(self):
+        global _DEVNULL
+        if _DEVNULL is None:
+            _DEVNULL = os.open(os.devnull, os.O_WRONLY)
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(_DEVNULL, 1)
+
+    def __exit__(self, *exc):
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+        return False
