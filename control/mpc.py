@@ -1,5 +1,6 @@
 """A linear MPC on OSQP that tracks a body-velocity reference with the vehicle's
-thrusters, and a PID to compare it with.
+thrusters, and a PID to compare it with. Both take ``set_available(mask)``: a failed
+thruster's bounds close and the wrench is spread over the others.
 
 Model: the velocity dynamics of ``control.vehicle_model`` linearised by Drake
 (``FirstOrderTaylorApproximation``) around the current velocity and thrusts, with the
@@ -36,7 +37,10 @@ from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, li
 class MpcConfig:
     """horizon: steps; dt: s; q: weights on [u v w p q r] errors; r: on thrust (1/N^2);
     s: on thrust changes; moment_weight: on the roll and pitch moments of the thrusts;
-    relinearize_every: solves between linearisations."""
+    relinearize_every: solves between linearisations; degraded_rp_weight,
+    degraded_moment_weight: the roll/pitch-rate and moment weights once a thruster is lost
+    (tried on a lost heave thruster in the grasp: 0/0 let the pitch swing +-12 deg, 5/1e-3
+    +-6 deg, 50/0 +-4 deg)."""
 
     horizon: int = 20
     dt: float = 0.1
@@ -45,6 +49,8 @@ class MpcConfig:
     s: float = 1e-3
     moment_weight: float = 1e-2
     relinearize_every: int = 10
+    degraded_rp_weight: float = 50.0
+    degraded_moment_weight: float = 0.0
 
 
 def _zoh(A, B, c, dt):
@@ -65,6 +71,7 @@ class VehicleMpc:
         self.n, self.m = 6, params.B_f.shape[1]
         self.solver = None
         self.f_prev = np.zeros(self.m)
+        self.f_max = np.asarray(params.f_max, float).copy()  # N; 0 for a failed thruster
         self.solves = 0
         self.failures = 0
         self.last_solve_ms = 0.0
@@ -72,23 +79,18 @@ class VehicleMpc:
         self._lin = None
         N, n, m = self.cfg.horizon, self.n, self.m
         self.nz = N * (n + m)
-        # cost (constant): P upper triangle
-        Q = np.diag(self.cfg.q)
-        Bm = params.B_f[3:5]  # roll and pitch moment rows
-        R = self.cfg.r * np.eye(m) + self.cfg.moment_weight * Bm.T @ Bm
-        S = self.cfg.s * np.eye(m)
-        P = np.zeros((self.nz, self.nz))
+        # cost: P upper triangle, on a fixed pattern (dense thrust blocks) so that a
+        # reconfiguration after a thruster failure only pushes new values
+        self._S = self.cfg.s * np.eye(m)
+        self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
+        pat = np.zeros((self.nz, self.nz), bool)
         for k in range(N):
-            xi = k * n
-            P[xi : xi + n, xi : xi + n] = Q
+            pat[k * n : (k + 1) * n, k * n : (k + 1) * n] = np.eye(n, dtype=bool)
             ui = N * n + k * m
-            P[ui : ui + m, ui : ui + m] = R + 2 * S if k < N - 1 else R + S
+            pat[ui : ui + m, ui : ui + m] = True
             if k < N - 1:
-                P[ui : ui + m, ui + m : ui + 2 * m] = -S
-                P[ui + m : ui + 2 * m, ui : ui + m] = -S
-        self._Q, self._S = Q, S
-        self._P = P
-        self._Ppat = FixedPattern(np.triu(np.abs(P) > 0))
+                pat[ui : ui + m, ui + m : ui + 2 * m] = np.eye(m, dtype=bool)
+        self._Ppat = FixedPattern(np.triu(pat))
         # constraint pattern: dynamics rows (dense blocks) + thrust bounds
         rows = N * n + N * m
         mask = np.zeros((rows, self.nz), bool)
@@ -100,6 +102,45 @@ class VehicleMpc:
             mask[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = True  # Bd f_k
         mask[N * n :, N * n :] = np.eye(N * m, dtype=bool)
         self._Apat = FixedPattern(mask)
+
+    def _cost(self, q, moment_weight) -> np.ndarray:
+        """The QP's Hessian for the weights q on [u v w p q r] and on the thrusts' roll
+        and pitch moments."""
+        N, n, m = self.cfg.horizon, self.n, self.m
+        self._Q = np.diag(q)
+        Bm = self.p.B_f[3:5]  # roll and pitch moment rows
+        R = self.cfg.r * np.eye(m) + moment_weight * Bm.T @ Bm
+        S = self._S
+        P = np.zeros((self.nz, self.nz))
+        for k in range(N):
+            P[k * n : (k + 1) * n, k * n : (k + 1) * n] = self._Q
+            ui = N * n + k * m
+            P[ui : ui + m, ui : ui + m] = R + 2 * S if k < N - 1 else R + S
+            if k < N - 1:
+                P[ui : ui + m, ui + m : ui + 2 * m] = -S
+                P[ui + m : ui + 2 * m, ui : ui + m] = -S
+        return P
+
+    def set_available(self, available) -> bool:
+        """Thrusters flagged False get 0 N from now on (their bounds close): the MPC spreads
+        the wrench over the others. With a thruster lost the remaining ones may not keep
+        their roll and pitch moments at zero as well: the moment penalty and the roll and
+        pitch rate weights become the ``degraded_*`` ones (the vehicle is passively stable
+        in both; the model leaves the restoring moments out). Returns whether u, v, w and r stay independent."""
+        from uvms.thrusters import controllable
+
+        available = np.asarray(available, bool)
+        self.f_max = np.where(available, self.p.f_max, 0.0)
+        self.f_prev = np.where(available, self.f_prev, 0.0)
+        self._lin = None  # the linearisation point had the failed thrusts in it
+        q, mw = list(self.cfg.q), self.cfg.moment_weight
+        if not np.all(available):
+            q[3] = q[4] = self.cfg.degraded_rp_weight
+            mw = self.cfg.degraded_moment_weight
+        self._P = self._cost(q, mw)
+        if self.solver is not None:
+            self.solver.update(Px=self._Ppat.values(self._P))
+        return controllable(self.p.B_f, available)
 
     def _linearize(self, nu, nu_c):
         t = time.perf_counter()
@@ -134,8 +175,8 @@ class VehicleMpc:
         lo[: N * n] = np.tile(-cd, N)
         lo[:n] -= Ad @ nu
         hi = lo.copy()
-        lo[N * n :] = -np.tile(self.p.f_max, N)
-        hi[N * n :] = np.tile(self.p.f_max, N)
+        lo[N * n :] = -np.tile(self.f_max, N)
+        hi[N * n :] = np.tile(self.f_max, N)
         q = np.zeros(self.nz)
         ref = np.asarray(nu_ref, float)
         for k in range(N):
@@ -170,7 +211,7 @@ class VehicleMpc:
             viol = max(0.0, np.max(A @ z - hi), np.max(lo - A @ z))
             ok = viol < 1e-4 * max(1.0, np.max(np.abs(hi[np.isfinite(hi)])))
         if ok:
-            f = np.clip(z[N * n : N * n + m], -self.p.f_max, self.p.f_max)
+            f = np.clip(z[N * n : N * n + m], -self.f_max, self.f_max)
             self.f_prev = f
         else:
             self.failures += 1
@@ -197,6 +238,10 @@ class VelocityPid:
         self.g = gains or PidGains()
         self.integ = np.zeros(4)
         self.e_prev = None
+
+    def set_available(self, available) -> bool:
+        """Allocate over the available thrusters only (see ThrusterAllocator)."""
+        return self.alloc.set_available(available)
 
     def solve(self, nu, nu_ref, R_WB=None) -> np.ndarray:
         idx = [0, 1, 2, 5]

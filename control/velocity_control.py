@@ -4,8 +4,10 @@
 Inputs: ``vehicle_state`` (13: quaternion wxyz, position m, angular velocity rad/s, linear
 velocity m/s, in W; the plant's state of the vehicle), ``current`` (6: the water's velocity
 in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnected: the
-``reference`` function of time given at construction). Output ``thrust_command`` (n, N),
-held between control periods (``period``, s). Each update records its solve time.
+``reference`` function of time given at construction), ``thruster_health`` (n: 1 available,
+0 failed; unconnected: all available; a change reconfigures the MPC or the allocation).
+Output ``thrust_command`` (n, N), held between control periods (``period``, s). Each
+update records its solve time.
 """
 
 import time
@@ -24,6 +26,9 @@ class VehicleVelocityController(LeafSystem):
         self._state = self.DeclareVectorInputPort("vehicle_state", 13)
         self._current = self.DeclareVectorInputPort("current", 6)
         self._ref = self.DeclareVectorInputPort("velocity_reference", 6)
+        self._health = self.DeclareVectorInputPort("thruster_health", n_thrusters)
+        self._available = np.ones(n_thrusters, bool)
+        self.reconfigurations = []  # (t, available mask, u v w r still independent)
         self._cmd = self.DeclareDiscreteState(n_thrusters)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
         self.DeclareStateOutputPort("thrust_command", self._cmd)
@@ -39,6 +44,12 @@ class VehicleVelocityController(LeafSystem):
         ref = self._ref.Eval(context) if self._ref.HasValue(context) else self._reference(t)
         c = self._current.Eval(context)
         nu_c = np.concatenate([R_WB.T @ c[:3], np.zeros(3)])
+        if self._health.HasValue(context):
+            available = self._health.Eval(context) > 0.5
+            if np.any(available != self._available):
+                self._available = available
+                ok = self.core.set_available(available)
+                self.reconfigurations.append((t, available.copy(), bool(ok)))
         t0 = time.perf_counter()
         if self.kind == "mpc":
             f = self.core.solve(nu, ref, nu_c)

@@ -13,7 +13,11 @@ closed loop in Drake:
   (the end-effector to the pre-grasp pose, 20 cm back along the grasp frame's -z),
   ``grasp`` (straight along z to the grasp pose), ``close`` (the jaw closes; a weld
   constraint end-effector/amphora switched on), ``hold``, ``surface``; then ``done`` or
-  ``failed`` with the reason;
+  ``failed`` with the reason. A thruster failure (``control.thruster_monitor``, from the
+  drives' feedback) reconfigures the vehicle's controller over the thrusters left; when
+  those can no longer produce X, Y, Z, M and N independently the mission goes to ``abort``
+  (the arm still, straight up on the heave thrusters, or the net buoyancy) and ends
+  ``aborted`` at the surface, the reason in summary.json;
 - control: the task-priority controller (``control.task_priority``: joint and velocity
   limits, manipulability; the end-effector pose; the preferred arm configuration; the
   vehicle's yaw and rest) gives the vehicle body-velocity and the joint-velocity
@@ -53,6 +57,7 @@ from perception.grasp import HALF_TURN, grasp_poses
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
 from uvms.errors import ConfigError, SimulationError
+from uvms.thrusters import ThrusterFault, controllable
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
 Q_START = (0.3, 0.7, -0.4, 0.0)
@@ -61,6 +66,8 @@ FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
 STALE_S = 3.0  # s without a new estimate before the mission holds
 EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
 CLOSE_RANGE_M = 0.3  # m from the pre-grasp: the arm hides the amphora; the estimate stands
+PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
+SURFACE_Z_M, ABORT_RISE_MPS, ABORT_LIMIT_S = -0.5, 0.2, 60.0  # m (W), m/s, s
 INSPECT_RADIUS_M, INSPECT_RATE = 0.45, 0.08  # m, rad/s: going round an amphora to see its handle
 # regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
 VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
@@ -93,6 +100,7 @@ class GraspScenario:
     surface_m: float = 1.0
     replay: bool = True
     search_centre_xy_m: list[float] = dataclasses.field(default_factory=list)
+    thruster_faults: list[ThrusterFault] = dataclasses.field(default_factory=list)
 
     def prior_xy_m(self) -> list:
         """Where the mission looks first: the search area's centre (default: the truth)."""
@@ -223,7 +231,7 @@ class TruthPerception(LeafSystem):
 
 class GraspMission(LeafSystem):
     """The state machine and the task-priority controller. Inputs: the plant's state, the
-    amphora ``estimate``. Outputs: ``velocity_reference`` (6, B) for the vehicle's
+    amphora ``estimate``, ``thruster_health`` (n). Outputs: ``velocity_reference`` (6, B) for the vehicle's
     controller and ``arm_desired_state`` (10) for the arm's PD."""
 
     def __init__(self, plant, h, sc: GraspScenario):
@@ -244,6 +252,12 @@ class GraspMission(LeafSystem):
         self._plant_ctx = plant.CreateDefaultContext()
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
+        self._B = h.thrusters._B
+        self._health = self.DeclareVectorInputPort("thruster_health", self._B.shape[1])
+        self._names = [s.name for s in h.thruster_specs]
+        self._available = np.ones(self._B.shape[1], bool)
+        self.abort_reason = ""
+        self.fault_actions = {}  # thruster name: "redistributed" or "abort"
         self._vref = self.DeclareDiscreteState(6)
         q0 = np.concatenate([Q_START, [JAW_OPEN], np.zeros(5)])
         self._qref = self.DeclareDiscreteState(q0)
@@ -332,6 +346,35 @@ class GraspMission(LeafSystem):
         c = p + np.array([INSPECT_RADIUS_M * np.cos(phi), INSPECT_RADIUS_M * np.sin(phi), 0.8])
         return RigidTransform(RollPitchYaw(np.pi, 0.0, -phi), c)
 
+    def _check_thrusters(self, t, context):
+        """A newly failed thruster is logged; the mission goes on only while the thrusters
+        left can still produce X, Y, Z, M and N independently (the precision of the grasp
+        needs the pitch held); otherwise it aborts to the surface, the controller spreading
+        the thrust over what is left. The Girona 500 has no spare thruster: every single
+        loss aborts (a heave thruster's loss leaves u, v, w and r, but not the pitch)."""
+        if not self._health.HasValue(context):
+            return
+        available = self._health.Eval(context) > 0.5
+        lost = [self._names[j] for j in np.flatnonzero(self._available & ~available)]
+        if not lost:
+            return
+        self._available = available
+        names = ", ".join(lost)
+        go_on = controllable(self._B, available, PRECISION_DOFS)
+        self.fault_actions.update({n: "redistributed" if go_on else "abort" for n in lost})
+        if go_on:
+            self.events.append((t, self.state, f"thruster {names} failed: thrust redistributed"))
+            return
+        if self.state in ("done", "failed", "abort", "aborted"):
+            return
+        keeps = controllable(self._B, available, (0, 1, 2, 5))
+        self.abort_reason = f"thruster {names} failed at {t:.1f} s: " + (
+            "the thrusters left hold u, v, w and r but not the pitch moment, which the grasp needs"
+            if keeps
+            else "u, v, w and r are no longer independently controllable"
+        )
+        self._go(t, "abort", self.abort_reason)
+
     def _update(self, context, state):
         t = context.get_time()
         sc = self.sc
@@ -340,7 +383,8 @@ class GraspMission(LeafSystem):
         qref = context.get_discrete_state(self._qref).get_value().copy()
         vref = np.zeros(6)
         jaw = qref[4]
-        if t > sc.max_time_s and self.state not in ("done", "failed"):
+        self._check_thrusters(t, context)
+        if t > sc.max_time_s and self.state not in ("done", "failed", "abort", "aborted"):
             self._go(t, "failed", f"time limit {sc.max_time_s:.0f} s")
         if self.state in ("approach", "pre_grasp", "grasp"):
             if est.X_WO is not None and not (np.all(np.isfinite(est.X_WO.translation()))):
@@ -444,8 +488,18 @@ class GraspMission(LeafSystem):
                 self._go(t, "done", f"surfaced {sc.surface_m:.1f} m with the amphora")
             elif t - self.t_state > 10 * sc.surface_m / 0.2:
                 self._go(t, "failed", "could not rise with the amphora")
+        elif self.state == "abort":
+            vref = np.array([0.0, 0.0, ABORT_RISE_MPS, 0, 0, 0])
+            if X_WB.translation()[2] >= SURFACE_Z_M:
+                self._go(t, "aborted", f"at the surface: {self.abort_reason}")
+            elif t - self.t_state > ABORT_LIMIT_S:
+                self._go(
+                    t,
+                    "aborted",
+                    f"not at the surface in {ABORT_LIMIT_S:.0f} s: {self.abort_reason}",
+                )
         qref[4] = jaw
-        if self.state in ("close", "hold", "surface", "done", "failed"):
+        if self.state in ("close", "hold", "surface", "done", "failed", "abort", "aborted"):
             qref[5:] = 0.0
         state.get_mutable_vector(self._vref).SetFromVector(vref)
         state.get_mutable_vector(self._qref).SetFromVector(qref)
@@ -477,6 +531,21 @@ def _robot_contacts(plant, pctx, robot_bodies) -> set:
     return out
 
 
+def _fault_report(sc, vctrl, mission) -> list:
+    """Each injected thruster fault: when it happened, when the monitor saw it, and what
+    the mission did about it (the controller spreads the thrust over the rest either way)."""
+    seen = {name: t for t, name in vctrl.monitor.detections}
+    return [
+        {
+            "name": f.name,
+            "t_injected_s": f.t_s,
+            "t_detected_s": seen.get(f.name),
+            "action": mission.fault_actions.get(f.name),
+        }
+        for f in sc.thruster_faults
+    ]
+
+
 def _estimate_stats(rows) -> dict:
     """Median and max of the amphora estimate's error (mm, deg) per mission state."""
     out = {}
@@ -497,6 +566,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
     from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
     from control.mpc import MpcConfig, VehicleMpc, VelocityPid
+    from control.thruster_monitor import ThrusterMonitor
     from control.vehicle_model import lumped_vehicle
     from control.velocity_control import VehicleVelocityController
     from uvms.current import OceanCurrent
@@ -553,7 +623,13 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
     builder.Connect(plant.get_state_output_port(h.vehicle), vctrl.GetInputPort("vehicle_state"))
     builder.Connect(current.get_output_port(), vctrl.GetInputPort("current"))
     builder.Connect(vctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
+    h.thrusters.set_faults(sc.thruster_faults)
+    monitor = builder.AddSystem(ThrusterMonitor(h.thruster_specs, sc.time_step, seed=seed))
+    builder.Connect(vctrl.get_output_port(), monitor.GetInputPort("thrust_command"))
+    builder.Connect(h.thrusters.GetOutputPort("thrust"), monitor.GetInputPort("thrust"))
+    builder.Connect(monitor.GetOutputPort("health"), vctrl.GetInputPort("thruster_health"))
     mission = builder.AddSystem(GraspMission(plant, h, sc))
+    builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))
     builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))
     builder.Connect(
         mission.GetOutputPort("velocity_reference"), vctrl.GetInputPort("velocity_reference")
@@ -583,6 +659,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
             builder, sg, meshcat, MeshcatVisualizerParams(publish_period=0.1)
         )
     diagram = builder.Build()
+    vctrl.monitor = monitor  # its detections go into summary.json
     return diagram, plant, h, mission, perc, vctrl, (weld, rest), body_O, X_WO, vis
 
 
@@ -625,7 +702,8 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
     status = "completed"
     try:
         t = 0.0
-        while t < sc.max_time_s + 5.0 and mission.state not in ("done", "failed"):
+        end = sc.max_time_s + ABORT_LIMIT_S + 5.0
+        while t < end and mission.state not in ("done", "failed", "aborted"):
             t += sc.mission_period
             try:
                 sim.AdvanceTo(t)
@@ -742,9 +820,15 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "ee_error_at_grasp_estimated_mm": 1e3 * g[1] if g else None,
         "amphora_lifted_m": lifted,
         "max_roll_pitch_deg": float(np.degrees(max_rp)),
+        "vehicle_final_z_m": float(plant.EvalBodyPoseInWorld(pctx, h.base_body).translation()[2]),
         "estimate_error": _estimate_stats(est_err),
         "collisions": collisions,
         "contacts": contact_log[:20],
+        "abort_reason": mission.abort_reason or None,
+        "thruster_faults": _fault_report(sc, vctrl, mission),
+        "thruster_false_detections": sorted(
+            {n for _, n in vctrl.monitor.detections} - {f.name for f in sc.thruster_faults}
+        ),
         "perception": sc.perception,
         "velocity_control": sc.velocity_control,
         "perception_update_ms_median": float(np.median(perc.update_ms))

@@ -10,10 +10,12 @@ The allocation matrix B (6 x n, Fossen ordering [X Y Z K M N]) is derived from t
 frames of the model: column j is [d_j; p_j x d_j] with p_j and d_j the position and +x axis
 of thruster j in the body frame, so tau = B f.
 
+A :class:`ThrusterFault` stops a thruster at a given time (its motor unpowered: the speed
+decays to zero); :func:`controllable` says whether the thrusters still available can
+produce a set of DoF independently.
+
 Not for: the vehicle controller (``control``) or hydrodynamic loads (``uvms.hydrodynamics``).
 """
-
-from __future__ import annotations
 
 import dataclasses
 
@@ -24,7 +26,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import LeafSystem
 
-from uvms.errors import AllocationError
+from uvms.errors import AllocationError, ConfigError
 
 
 @dataclasses.dataclass
@@ -64,6 +66,21 @@ def thrusters_from_plant(plant, body, names, **kwargs) -> list[ThrusterSpec]:
     return specs
 
 
+@dataclasses.dataclass
+class ThrusterFault:
+    """Thruster ``name`` loses power at ``t_s`` (s): its speed decays to zero and stays."""
+
+    name: str = ""
+    t_s: float = 0.0
+
+
+def controllable(B: np.ndarray, available, dofs=(0, 1, 2, 5)) -> bool:
+    """Whether the thrusters flagged in ``available`` (n, bool) can still produce the rows
+    ``dofs`` of [X Y Z K M N] independently (rank of those rows of B over those columns)."""
+    Bc = np.asarray(B)[np.ix_(list(dofs), np.flatnonzero(np.asarray(available, bool)))]
+    return Bc.shape[1] > 0 and np.linalg.matrix_rank(Bc, tol=1e-6) == len(dofs)
+
+
 def allocation_matrix(specs: list[ThrusterSpec]) -> np.ndarray:
     """B (6 x n) with tau = B f; columns [d; p x d] (N per N, N m per N)."""
     return np.column_stack([np.concatenate([s.d_B, np.cross(s.p_BT, s.d_B)]) for s in specs])
@@ -90,6 +107,16 @@ class ThrusterAllocator:
             )
         self._pinv = np.linalg.pinv(Bc)
         self.f_max = np.array([s.max_thrust for s in specs])
+        self.available = np.ones(len(specs), bool)
+
+    def set_available(self, available) -> bool:
+        """Allocate over the thrusters flagged ``available`` only (the others get 0 N);
+        returns whether the controlled DoF are still independent. When they are not, the
+        allocation stays the least-squares best over what is left."""
+        self.available = np.asarray(available, bool).copy()
+        Bc = self.B[self.controlled] * self.available
+        self._pinv = np.linalg.pinv(Bc, rcond=1e-6)
+        return controllable(self.B, self.available, self.controlled)
 
     def allocate(self, tau6: np.ndarray) -> tuple[np.ndarray, bool]:
         """Forces (N) for the wrench ``tau6`` (Fossen ordering, only controlled rows used);
@@ -107,11 +134,14 @@ class Thrusters(LeafSystem):
     Input ``thrust_command`` (n, N). Outputs ``thrust`` (n, N, the thrust produced now) and
     ``spatial_forces`` (ExternallyAppliedSpatialForce list on the body). State: propeller
     speeds (rad/s), updated every ``time_step`` (s) with the exact discretisation of the
-    first-order lag.
+    first-order lag. ``thrust`` stands for the drives' speed feedback (what a real
+    thruster controller reports), from which faults are detected
+    (``control.thruster_monitor``). :meth:`set_faults` injects :class:`ThrusterFault`.
     """
 
     def __init__(self, body, specs: list[ThrusterSpec], time_step: float):
         super().__init__()
+        self._fault_t = np.full(len(specs), np.inf)  # s: when each thruster loses power
         self._body_index = body.index()
         self._specs = specs
         n = len(specs)
@@ -141,6 +171,18 @@ class Thrusters(LeafSystem):
             },
         )
 
+    def set_faults(self, faults: list[ThrusterFault]) -> None:
+        """Thrusters that lose power (by name) at their times; raises ConfigError on a
+        name that is not a thruster of this vehicle."""
+        names = [s.name for s in self._specs]
+        self._fault_t[:] = np.inf
+        for f in faults:
+            if f.name not in names:
+                raise ConfigError(
+                    f"thruster fault: no thruster '{f.name}' (known: {', '.join(names)})"
+                )
+            self._fault_t[names.index(f.name)] = float(f.t_s)
+
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
         """Propeller speed (rad/s) giving thrust f (N), saturated at max_speed."""
         f = np.asarray(f, float)
@@ -153,6 +195,7 @@ class Thrusters(LeafSystem):
     def _update(self, context, discrete_state):
         n = context.get_discrete_state(self._speed).value()
         n_cmd = self.speed_for_thrust(self._cmd.Eval(context))
+        n_cmd[context.get_time() >= self._fault_t] = 0.0  # unpowered: spins down
         discrete_state.get_mutable_vector(self._speed).SetFromVector(
             n_cmd + (n - n_cmd) * self._decay
         )

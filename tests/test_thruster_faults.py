@@ -1,0 +1,129 @@
+"""Thruster faults: what the Girona's layout can still do, detection from the drives'
+feedback, the MPC's redistribution, and the grasp mission's abort to the surface."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import Sine
+
+from control.mpc import MpcConfig, VehicleMpc
+from control.thruster_monitor import ThrusterMonitor
+from control.vehicle_model import VehicleVelocityDynamics, lumped_vehicle
+from uvms.plant import G500_THRUSTERS
+from uvms.thrusters import ThrusterFault, Thrusters, controllable
+
+HEAVE_BOW = G500_THRUSTERS.index("HeaveBow")
+
+
+@pytest.fixture(scope="module")
+def params():
+    return lumped_vehicle()
+
+
+def test_no_spare_thruster_on_the_girona(params):
+    """Five thrusters for X Y Z M N: every single loss breaks that; a heave thruster's
+    loss still leaves u, v, w and r; a surge or the sway thruster's does not."""
+    B = params.B_f
+    assert controllable(B, np.ones(5, bool), (0, 1, 2, 4, 5))
+    for j, name in enumerate(G500_THRUSTERS):
+        avail = np.ones(5, bool)
+        avail[j] = False
+        assert not controllable(B, avail, (0, 1, 2, 4, 5)), name
+        assert controllable(B, avail, (0, 1, 2, 5)) == name.startswith("Heave"), name
+    assert not controllable(B, np.zeros(5, bool), (2,))
+
+
+def _integrate(params, mpc, ref, seconds, nu0=None):
+    """The nonlinear velocity model (not the MPC's linearisation) under the MPC's thrusts,
+    integrated at 10 ms with the command held for the MPC's 0.1 s."""
+    system = VehicleVelocityDynamics(params)
+    ctx = system.CreateDefaultContext()
+    nu = np.zeros(6) if nu0 is None else np.array(nu0, float)
+    thrusts = []
+    for _ in range(int(seconds / 0.1)):
+        f = mpc.solve(nu, ref)
+        thrusts.append(f)
+        system.get_input_port(0).FixValue(ctx, f)
+        for _ in range(10):
+            ctx.SetContinuousState(nu)
+            nu = nu + 0.01 * system.EvalTimeDerivatives(ctx).CopyToVector()
+    return nu, np.array(thrusts)
+
+
+def test_mpc_spreads_the_thrust_over_the_thrusters_left(params):
+    ref = np.array([0.1, 0.0, 0.1, 0.0, 0.0, 0.05])
+    healthy = VehicleMpc(params, MpcConfig())
+    _, f_healthy = _integrate(params, healthy, ref, 2.0)
+    assert np.max(np.abs(f_healthy[:, HEAVE_BOW])) > 5.0  # it used the bow heave thruster
+    mpc = VehicleMpc(params, MpcConfig())
+    avail = np.ones(5, bool)
+    avail[HEAVE_BOW] = False
+    assert mpc.set_available(avail)  # u, v, w, r still independent
+    nu, f = _integrate(params, mpc, ref, 15.0)
+    assert np.all(f[:, HEAVE_BOW] == 0.0)
+    assert np.max(np.abs(f[:, G500_THRUSTERS.index("HeaveStern")])) > 5.0
+    np.testing.assert_allclose(nu[[0, 2, 5]], ref[[0, 2, 5]], atol=0.01)
+    assert mpc.failures == 0
+
+
+def _thruster_rig(faults, seconds, seed=0):
+    """The thrusters alone, commanded sinusoids of +-60 N, watched by the monitor."""
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import SpatialInertia
+
+    from uvms.thrusters import ThrusterSpec
+
+    plant = MultibodyPlant(0.0)
+    body = plant.AddRigidBody("b", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.Finalize()
+    rng = np.random.default_rng(seed)
+    specs = [ThrusterSpec(n, np.zeros(3), np.array([1.0, 0, 0])) for n in G500_THRUSTERS]
+    builder = DiagramBuilder()
+    thr = builder.AddSystem(Thrusters(body, specs, 0.01))
+    thr.set_faults(faults)
+    src = builder.AddSystem(Sine(np.full(5, 60.0), rng.uniform(0.5, 2.0, 5), rng.uniform(0, 6, 5)))
+    mon = builder.AddSystem(ThrusterMonitor(specs, 0.01, seed=seed))
+    builder.Connect(src.get_output_port(0), thr.GetInputPort("thrust_command"))
+    builder.Connect(src.get_output_port(0), mon.GetInputPort("thrust_command"))
+    builder.Connect(thr.GetOutputPort("thrust"), mon.GetInputPort("thrust"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)  # nothing asks for the forces: body_poses stays unconnected
+    sim.AdvanceTo(seconds)
+    health = mon.GetOutputPort("health").Eval(mon.GetMyContextFromRoot(sim.get_context()))
+    return mon, health
+
+
+def test_monitor_finds_a_dead_thruster_and_no_healthy_one():
+    mon, health = _thruster_rig([ThrusterFault("HeaveBow", 2.0)], 6.0)
+    assert [n for _, n in mon.detections] == ["HeaveBow"]
+    t_detect = mon.detections[0][0]
+    assert 2.0 < t_detect < 3.0  # 0.5 s of evidence, once it is asked for thrust
+    np.testing.assert_array_equal(health, [1, 1, 0, 1, 1])
+    assert np.all(np.delete(mon.max_residual_N, HEAVE_BOW) < 5.0)  # the others: noise only
+    for seed in (1, 2):
+        mon, health = _thruster_rig([], 6.0, seed)
+        assert mon.detections == [] and np.all(health == 1)
+
+
+def test_unknown_thruster_fault_is_refused():
+    from uvms.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="no thruster 'Bow'"):
+        _thruster_rig([ThrusterFault("Bow", 1.0)], 0.1)
+
+
+def test_grasp_aborts_to_the_surface_on_a_surge_thruster_loss():
+    from sims.grasp import SURFACE_Z_M, load_scenario, run
+
+    sc = load_scenario()
+    sc.perception, sc.replay, sc.max_time_s = "truth", False, 60.0
+    sc.thruster_faults = [ThrusterFault("SurgePort", 5.0)]
+    s = run(sc, seed=0)
+    assert not s["success"] and s["final_state"] == "aborted"
+    assert "SurgePort" in s["abort_reason"]
+    assert "at the surface" in s["events"][-1]["note"]
+    (fault,) = s["thruster_faults"]
+    assert fault["action"] == "abort" and 5.0 < fault["t_detected_s"] < 10.0
+    assert s["thruster_false_detections"] == []
+    assert s["vehicle_final_z_m"] >= SURFACE_Z_M
