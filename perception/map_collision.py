@@ -18,6 +18,7 @@ import numpy as np
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
+from scipy import ndimage
 
 GROUP_PREFIX = "occupancy_map/"
 
@@ -171,6 +172,18 @@ class VoxelMapChecker:
         self._slices = [
             slice(int(e - len(p)), int(e)) for e, p in zip(ends, self.points, strict=True)
         ]
+        # each body's bounding sphere (centre in B, radius)
+        centres, radii = [], []
+        for pts in self.points:
+            c = 0.5 * (pts.min(axis=0) + pts.max(axis=0))
+            centres.append(c)
+            radii.append(float(np.linalg.norm(pts - c, axis=1).max()))
+        self._centres = np.array(centres).reshape(-1, 3)
+        self._radii = np.array(radii)
+        # chessboard distance (cells) from each cell to the nearest occupied one: a body
+        # whose bounding sphere's cells are all nearer than that needs no point test
+        self._reach = np.ceil(self._radii / self.cell).astype(int) + 1
+        self._clearance = np.full(tuple(self.shape), np.iinfo(np.int32).max, dtype=np.int32)
 
     @property
     def samples(self) -> int:
@@ -200,15 +213,27 @@ class VoxelMapChecker:
                 for a, b in zip(lo, hi, strict=True):
                     grid[a[0] : b[0] + 1, a[1] : b[1] + 1, a[2] : b[2] + 1] = True
         self.grid = grid
+        if grid.any():
+            self._clearance = ndimage.distance_transform_cdt(~grid, metric="chessboard").astype(
+                np.int32
+            )
+        else:
+            self._clearance[:] = np.iinfo(np.int32).max
         return GridStats(len(c), int(grid.sum()), 1e3 * (time.perf_counter() - t0))
 
     def map_free(self, q: np.ndarray) -> bool:
-        """No robot sample in a (grown) occupied cell at configuration q."""
+        """No robot sample in a (grown) occupied cell at configuration q. Bodies whose
+        bounding sphere is farther from every occupied cell than its radius (the
+        chessboard distance map of the grid, made at each update) skip their points."""
         ctx = self.checker.UpdatePositions(np.asarray(q, float))
-        p = np.empty_like(self._p_B)
-        for body, sl in zip(self.bodies, self._slices, strict=True):
-            X = self.plant.EvalBodyPoseInWorld(ctx, body)
-            p[sl] = self._p_B[sl] @ X.rotation().matrix().T + X.translation()
+        M = np.array([self.plant.EvalBodyPoseInWorld(ctx, b).GetAsMatrix34() for b in self.bodies])
+        R, t = M[:, :, :3], M[:, :, 3]
+        c_W = np.einsum("bij,bj->bi", R, self._centres) + t
+        k = np.clip(np.floor((c_W - self.lower) / self.cell).astype(int), 0, self.shape - 1)
+        near = np.flatnonzero(self._clearance[k[:, 0], k[:, 1], k[:, 2]] <= self._reach)
+        if len(near) == 0:
+            return True
+        p = np.concatenate([self._p_B[self._slices[i]] @ R[i].T + t[i] for i in near])
         k = np.floor((p - self.lower) / self.cell).astype(int)
         k = k[np.all((k >= 0) & (k < self.shape), axis=1)]
         return not (len(k) and self.grid[k[:, 0], k[:, 1], k[:, 2]].any())

@@ -30,12 +30,14 @@ class SelfFilter:
         )
         self.padding_m = float(padding_m)
 
-    def keep(self, points_W: np.ndarray, sg_context=None, query=None) -> np.ndarray:
+    def keep(self, points_W: np.ndarray, sg_context=None, query=None, meshes=None) -> np.ndarray:
         """Mask (n,) of the points (n,3, m, W) that are not on the robot, the robot placed
-        by a SceneGraph context or a QueryObject."""
+        by a SceneGraph context or a QueryObject, or given as its meshes in W (a list from
+        ``self.meshes.at_query``, kept from an earlier moment)."""
         p = np.asarray(points_W, float).reshape(-1, 3)
         keep = np.all(np.isfinite(p), axis=1)
-        meshes = self.meshes.at_query(query) if query is not None else self.meshes(sg_context)
+        if meshes is None:
+            meshes = self.meshes.at_query(query) if query is not None else self.meshes(sg_context)
         if not meshes or not keep.any():
             return keep
         # only points inside the robot's box (grown by the padding) need the query

@@ -95,6 +95,11 @@ class ScanSimulator:
         meshes: legacy Open3D triangle meshes in W.
         pixel_noise_px: 1-sigma detection noise, pixels.
         fan_samples: laser rays cast per line before the per-row resampling.
+        blind_range_m: lit points nearer than this to the laser's exit (m) are not
+            detected (None: all are). The camera is focused for the working range; a line
+            on something much closer (the robot's own arm right under the scanner) is a
+            wide blur that a line detector's width test rejects. Without it such points
+            are triangulated on the cone model's far root, metres off.
         seed: for the noise.
     """
 
@@ -105,6 +110,7 @@ class ScanSimulator:
         pixel_noise_px: float = 0.2,
         fan_samples: int = 1500,
         seed: int = 0,
+        blind_range_m: float | None = None,
     ):
         if pixel_noise_px < 0:
             raise ConfigError(f"pixel noise must be >= 0 px, got {pixel_noise_px}")
@@ -112,6 +118,7 @@ class ScanSimulator:
         self.set_meshes(meshes)
         self.pixel_noise_px = float(pixel_noise_px)
         self.fan_samples = int(fan_samples)
+        self.blind_range_m = blind_range_m
         self.rng = np.random.default_rng(seed)
 
     def set_meshes(self, meshes: list) -> None:
@@ -127,6 +134,8 @@ class ScanSimulator:
         t = np.full(len(alpha), np.nan)
         if ok.any():
             t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
+        if self.blind_range_m is not None:
+            t[t < self.blind_range_m] = np.nan  # too near to be detected
         p_W = o_W + t[:, None] * d_W
         p_C = o + t[:, None] * d
         return p_C, p_W

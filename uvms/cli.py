@@ -245,6 +245,51 @@ def _bench_mpc(args) -> int:
     return 0
 
 
+def _sim_obstacles(args) -> int:
+    from sims.obstacles import load_scenario, run, run_trials
+
+    sc = load_scenario(args.scenario)
+    if args.no_replay:
+        sc.replay = False
+    if args.cycles is not None:
+        sc.cycles = args.cycles
+    sc.validate("command line")
+    if args.trials is not None:
+        s = run_trials(sc, args.trials, args.seed, args.out, progress=_say)
+        keys = (
+            "trials", "collision_free_rate", "waypoints_reached", "waypoints_total",
+            "waypoint_error_mm_max", "replans", "replan_latency_s_median",
+            "plan_time_ms_median", "real_time_factor",
+        )  # fmt: skip
+    else:
+        s = run(sc, args.seed, args.out, progress=_say)
+        keys = (
+            "status", "collisions", "waypoints_reached", "waypoints_total",
+            "waypoint_error_mm_max", "replans", "replan_latency_s_median",
+            "plan_time_ms_median", "real_time_factor",
+        )  # fmt: skip
+    print(json.dumps({k: s[k] for k in keys}, indent=2))
+    extra = "" if args.trials is not None else ", run.mcap, ee_position.png, replay.html"
+    print(f"wrote {args.out}/summary.json{extra}")
+    return 0 if s["collisions"] == 0 else 1
+
+
+def _bench_planning(args) -> int:
+    from planning.bench import bench
+
+    r = bench(queries=args.queries, voxels=args.voxels, seed=args.seed, progress=_say)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(
+            f"RRT-Connect {r['rrt_connect_ms']['median']:.0f} ms median (goal 200), "
+            f"p95 {r['rrt_connect_ms']['p95']:.0f} ms; whole query "
+            f"{r['query_ms']['median']:.0f} ms; {r['solved']}/{r['queries']} solved with "
+            f"{r['map_voxels']} voxels; {r['state_checks_per_s']:.0f} checks/s"
+        )
+    return 0
+
+
 def _sim_grasp(args) -> int:
     from sims.grasp import load_scenario, run, run_trials
 
@@ -361,6 +406,22 @@ def parser() -> argparse.ArgumentParser:
     sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")
     sg.add_argument("--no-replay", action="store_true", help="skip replay.html")
     sg.set_defaults(func=_sim_grasp)
+    so = sims.add_parser(
+        "obstacles",
+        help="arm motion among a priori unknown obstacles (paper sec. 5.2)",
+        description="The gantry arm cycles its end-effector through three way-points while "
+        "the scanner maps a box, a cup and a sphere between them; RRT-Connect on the live "
+        "map, with abort and replan. summary.json: collisions, waypoints_reached, "
+        "waypoint_error_mm_max, replans, replan_latency_s_median, plan_time_ms_median "
+        "(with --trials N: random layouts and collision_free_rate).",
+    )
+    so.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/obstacles.yaml)")
+    so.add_argument("--out", required=True, help="output folder")
+    so.add_argument("--seed", type=int, default=0)
+    so.add_argument("--trials", type=int, help="random obstacle layouts")
+    so.add_argument("--cycles", type=int, help="cycles through the way-points (default 3)")
+    so.add_argument("--no-replay", action="store_true", help="skip replay.html")
+    so.set_defaults(func=_sim_obstacles)
     sd = sims.add_parser(
         "scan-pass",
         help="one scanner sweep while the Girona 500 moves and turns; motion correction",
@@ -553,6 +614,18 @@ def parser() -> argparse.ArgumentParser:
     bmp.add_argument("--duration", type=float, default=50.0, help="simulated s")
     bmp.add_argument("--current", type=float, default=0.2, help="current speed, m/s")
     bmp.set_defaults(func=_bench_mpc)
+    bpl = benches.add_parser(
+        "planning",
+        help="RRT-Connect plan time on the gantry with a 10 000-voxel map",
+        description="Random level end-effector way-points (through IK) among random boxes "
+        "making about --voxels occupied 5 cm voxels: RRT-Connect, simplification and "
+        "whole-query times (median, p95), solved queries, state checks per second.",
+    )
+    bpl.add_argument("--json", action="store_true", help="print JSON")
+    bpl.add_argument("--queries", type=int, default=30)
+    bpl.add_argument("--voxels", type=int, default=10_000)
+    bpl.add_argument("--seed", type=int, default=0)
+    bpl.set_defaults(func=_bench_planning)
     bt = benches.add_parser(
         "triangulation",
         help="points/s and agreement of cone-table, plane and exact triangulation",

@@ -1,0 +1,218 @@
+"""Plan execution with a live map: abort and replan, as MoveIt's plan execution does.
+
+:class:`ExecutionMonitor` owns one goal at a time (:meth:`go_to`): it plans
+(``planning.rrt``), times the path (``planning.timing``) and gives the arm its reference
+(:meth:`reference`). At every map update (:meth:`on_map_update`) it re-checks the rest of
+the path from where the arm is; if that now collides it stops the arm where it is and
+plans again from there to the same goal, at most ``max_replans`` times per goal. The
+planner's own wall time passes in simulated time too: the new path starts that much after
+the map update (the arm holds meanwhile), which is what ``replan latency`` measures.
+
+Every decision is an event (``events``: dicts with t, event, goal and detail): planned,
+blocked, replanned, goal_in_collision, unreachable, no_path, gave_up, reached.
+Statuses of a goal: "planning", "moving", "holding" (stopped, with ``reason``), "arrived"
+(the path has ended; the caller checks the end-effector).
+"""
+
+import time
+
+import numpy as np
+
+from planning.gantry import GantryPlanningModel, PlanningError
+from planning.rrt import plan
+from planning.timing import TimedPath, time_parameterize
+
+ESCAPE = 0.08  # m, rad: the stretch next to the arm a re-check and a start repair let be
+
+
+class ExecutionMonitor:
+    def __init__(
+        self,
+        model: GantryPlanningModel,
+        max_replans: int = 5,
+        plan_time_s: float = 1.0,
+        gantry_box=None,
+        seed: int = 0,
+    ):
+        self.model = model
+        self.max_replans = int(max_replans)
+        self.plan_time_s = float(plan_time_s)
+        self.gantry_box = gantry_box
+        self.seed = int(seed)
+        self.events: list[dict] = []
+        self.plan_ms: list[float] = []  # RRT-Connect (with simplification) per query
+        self.replan_latency_s: list[float] = []
+        self.path: TimedPath | None = None
+        self.t0 = 0.0  # s: when the path starts
+        self.q_hold = None
+        self.goal = None
+        self.goal_name = ""
+        self.status = "holding"
+        self.reason = "no goal yet"
+        self.replans = 0  # for this goal
+        self.total_replans = 0
+        self._queries = 0
+        self._travelled: list[np.ndarray] = []
+
+    def _event(self, t, event, detail=""):
+        self.events.append(
+            {"t": float(t), "event": event, "goal": self.goal_name, "detail": detail}
+        )
+
+    def _hold(self, t, q_now, reason):
+        self.path, self.q_hold = None, np.array(q_now, float)
+        self.status, self.reason = "holding", reason
+
+    def _plan_from(self, t, q_now) -> float | None:
+        """Plan q_now -> goal; on success the path starts after the planner's wall time.
+        Returns that wall time (s), or None (holding, with the reason logged)."""
+        t_wall = time.perf_counter()
+        r = plan(
+            self.model,
+            q_now,
+            self.goal,
+            time_limit_s=self.plan_time_s,
+            gantry_box=self.gantry_box,
+            seed=self.seed + self._queries,
+        )
+        self._queries += 1
+        if r.status == "invalid_start":
+            # the arm is within the planning padding of something seen close by: start
+            # from a free configuration next to it (as MoveIt's FixStartStateCollision
+            # does), or back along the way it came
+            back = self._repair_start(q_now)
+            if back is not None:
+                r = plan(
+                    self.model,
+                    back,
+                    self.goal,
+                    time_limit_s=self.plan_time_s,
+                    gantry_box=self.gantry_box,
+                    seed=self.seed + self._queries,
+                )
+                self._queries += 1
+                if r.ok:
+                    r.path = np.vstack([q_now, r.path])
+        if not r.ok:
+            self._event(t, "no_path" if r.status == "timeout" else r.status, r.reason)
+            self._hold(t, q_now, r.reason)
+            return None
+        self.plan_ms.append(r.plan_ms)
+        try:
+            timed = time_parameterize(self.model, r.path)
+        except PlanningError as e:
+            self._event(t, "no_path", str(e))
+            self._hold(t, q_now, str(e))
+            return None
+        wall = time.perf_counter() - t_wall
+        self.path, self.t0 = timed, t + wall
+        self.status, self.reason = "moving", ""
+        self._event(
+            t,
+            "planned",
+            f"{len(r.path)} way-points, {timed.duration:.1f} s, RRT-Connect {r.rrt_ms:.0f} ms "
+            f"+ simplification {r.simplify_ms:.0f} ms",
+        )
+        return wall
+
+    def _repair_start(self, q_now, samples: int = 60):
+        """A configuration free with the planning padding, reached from q_now by a straight
+        move free with the monitor's padding once ESCAPE (m, rad) away from q_now (the arm
+        may already be within the padding of something seen right next to it): random
+        ones 0.05-0.3 away first, then the way the arm came."""
+        m = self.model
+        rng = np.random.default_rng(self.seed + 7919 * self._queries)
+
+        def reachable(q):
+            d = np.linalg.norm(q - q_now)
+            n = max(1, int(np.ceil(d / 0.02)))
+            return all(
+                m.config_free(q_now + (q - q_now) * s, monitor=True)
+                for s in np.linspace(0, 1, n + 1)
+                if s * d >= ESCAPE
+            )
+
+        for radius in (0.1, 0.2, 0.3):
+            for _ in range(samples // 3):
+                d = rng.normal(size=8)
+                q = q_now + radius * d / np.linalg.norm(d)
+                if m.config_free(q) and reachable(q):
+                    return q
+        for q in reversed(self._travelled):
+            if m.config_free(q):
+                return q
+        return None
+
+    def go_to(self, t: float, q_now, q_goal, name: str = "") -> bool:
+        """Start towards q_goal (8). False (and holding, the reason logged) when it is
+        outside the limits, in collision or not reachable in time."""
+        self.goal, self.goal_name = np.array(q_goal, float), name
+        self.replans = 0
+        self._travelled = [np.array(q_now, float)]  # where the arm has been for this goal
+        if not np.all(np.isfinite(self.goal)) or not self.model.within_limits(self.goal):
+            self._event(t, "unreachable", "goal outside the joint limits")
+            self._hold(t, q_now, "goal outside the joint limits")
+            return False
+        if not self.model.config_free(self.goal):
+            why = self.model.why_not_free(self.goal)
+            self._event(t, "goal_in_collision", why)
+            self._hold(t, q_now, f"goal {why}")
+            return False
+        self.status = "planning"
+        return self._plan_from(t, q_now) is not None
+
+    def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's reference now: q (8) and qd (8)."""
+        if self.path is None:
+            q = self.q_hold if self.q_hold is not None else np.zeros(8)
+            return q, np.zeros(8)
+        return self.path.q(t - self.t0), self.path.qd(t - self.t0)
+
+    def target_ahead(self, t: float, horizon_s: float = 1.0) -> np.ndarray | None:
+        """The configuration horizon_s ahead on the path (the goal while holding)."""
+        if self.path is None:
+            return self.goal
+        return self.path.q(t - self.t0 + horizon_s)
+
+    def update(self, t: float, q_now) -> None:
+        """Call every control tick: notes the arm's progress and the path's end."""
+        if self.path is None:
+            return
+        if np.linalg.norm(q_now - self._travelled[-1]) > 0.02:
+            self._travelled.append(np.array(q_now, float))
+        if t - self.t0 >= self.path.duration and self.status == "moving":
+            self.status = "arrived"
+
+    def on_map_update(self, t: float, q_now) -> bool:
+        """Re-check the rest of the path against the new map; on a collision stop and
+        replan. Returns True when the path was blocked."""
+        if self.path is None or self.status != "moving":
+            return False
+        rest = self.path.samples(t - self.t0)
+        # the first ESCAPE of the rest is where the arm is now: if it is within the
+        # padding of what was just seen, stopping there helps nothing; moving on does
+        near = np.linalg.norm(rest - np.asarray(q_now, float), axis=1) < ESCAPE
+        lead = int(np.argmin(near)) if not near.all() else len(rest)
+        blocked = next(
+            (q for q in rest[lead:] if not self.model.config_free(q, monitor=True)), None
+        )
+        if blocked is None:
+            return False
+        self._event(t, "blocked", "the rest of the path now crosses the map")
+        if self.replans >= self.max_replans:
+            self._event(t, "gave_up", f"{self.replans} replans for this goal")
+            self._hold(t, q_now, f"gave up after {self.replans} replans")
+            return True
+        self.replans += 1
+        self.total_replans += 1
+        self._hold(t, q_now, "replanning")
+        if not self.model.config_free(self.goal, monitor=True):
+            why = self.model.why_not_free(self.goal)
+            self._event(t, "goal_in_collision", why)
+            self._hold(t, q_now, f"goal {why}")
+            return True
+        wall = self._plan_from(t, q_now)
+        if wall is not None:
+            self.replan_latency_s.append(wall)
+            self._event(t, "replanned", f"new path starts {wall:.2f} s after the update")
+        return True

@@ -1,0 +1,684 @@
+"""``uvms sim obstacles``: arm motion among obstacles unknown in advance (paper sec. 5.2).
+
+The fixed-base system (gantry X, Y; 6R arm; pan-tilt scanner) in its tank moves its
+end-effector cyclically through three way-points (attitude held at roll, pitch, yaw =
+0, 2 pi, 0, that is level) while a box, a cup and a sphere stand between them. The map
+starts empty; obstacles enter it only as the scanner sees them:
+
+- the scanner, ray-traced in the loop (about 6 sweeps/s), on the pan-tilt, which points it
+  at the end-effector's place 1 s ahead on the path (``planning.look_ahead``);
+- each sweep loses the robot's own points and the tank's (both known to the planner:
+  ``perception.self_filter``), goes into the OctoMap (``perception.occupancy``), whose
+  occupied voxels become the planner's map (``perception.map_collision.VoxelMapChecker``);
+- per way-point: inverse kinematics on the current map, RRT-Connect, Toppra, and the
+  execution monitor (``planning.monitor``) re-checking the rest of the path at every map
+  update, stopping and replanning when it is blocked;
+- the arm's joints follow the timed path through their PD actuators, with integral action
+  on the joint errors (the arm's wet weight);
+- collisions are counted against the true geometry (robot against tank and obstacles,
+  closer than ``collision_margin_m``) from SceneGraph's signed distances.
+
+Outputs: ``run.mcap`` (frames, the end-effector, the map, clouds, plans, the monitor's
+events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
+``summary.json`` (``collisions``, ``waypoints_reached``, ``waypoint_error_mm_max``,
+``replans``, ``replan_latency_s_median``, ``plan_time_ms_median``, ``real_time_factor``;
+with ``--trials``, ``collision_free_rate`` and the per-trial results).
+"""
+
+import dataclasses
+import time
+from pathlib import Path
+
+import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+
+from sims.outputs import prepare_output_dir, write_replay, write_summary
+from uvms.config import load_yaml
+from uvms.errors import ConfigError, SimulationError
+
+DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
+FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
+KINDS = ("box", "cup", "sphere")
+JOINT_KI = 2.0  # 1/s: integral action on the joint errors
+
+
+@dataclasses.dataclass
+class Obstacle:
+    """kind: box, cup or sphere, standing on the floor at xy_m (m, W); size_m: the box's
+    [x, y, z] edges, the sphere's [radius], the cup's [scale] of the 0.16 m cup mesh."""
+
+    kind: str = "box"
+    xy_m: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
+    size_m: list[float] = dataclasses.field(default_factory=lambda: [0.5, 0.4, 0.45])
+
+
+def _default_obstacles():
+    return [
+        Obstacle("box", [0.0, -0.5], [0.5, 0.4, 0.45]),
+        Obstacle("cup", [0.3, 0.05], [2.2]),
+        Obstacle("sphere", [-0.3, 0.05], [0.18]),
+    ]
+
+
+@dataclasses.dataclass
+class ObstacleScenario:
+    """waypoints_m: end-effector positions (m, W), visited in order, ``cycles`` times, the
+    end-effector level (roll, pitch, yaw = 0, 2 pi, 0); gantry_base_xyz_m: where the
+    gantry's base frame is in W; q_home: the start (8: m, m, rad x 6); pan_tilt_home: rad;
+    time_step, control_period: s; waypoint_tolerance_m; settle_s: time allowed to get
+    within the tolerance once a path has ended; max_replans: per way-point; plan_time_s:
+    RRT-Connect's time limit; map_resolution_m; collision_margin_m; max_time_s; replay."""
+
+    waypoints_m: list[list[float]] = dataclasses.field(
+        default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
+    )
+    cycles: int = 3
+    obstacles: list[Obstacle] = dataclasses.field(default_factory=_default_obstacles)
+    gantry_base_xyz_m: list[float] = dataclasses.field(
+        default_factory=lambda: [-1.925, -1.385, -0.2]
+    )
+    q_home: list[float] = dataclasses.field(
+        default_factory=lambda: [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0]
+    )
+    pan_tilt_home: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])
+    time_step: float = 0.01
+    control_period: float = 0.05
+    waypoint_tolerance_m: float = 0.005
+    settle_s: float = 3.0
+    max_replans: int = 5
+    plan_time_s: float = 1.0
+    map_resolution_m: float = 0.05
+    collision_margin_m: float = 0.005
+    max_time_s: float = 400.0
+    replay: bool = True
+
+    def validate(self, where: str) -> None:
+        if len(self.waypoints_m) < 2 or any(len(w) != 3 for w in self.waypoints_m):
+            raise ConfigError(f"{where}: waypoints_m needs at least 2 points of 3 numbers")
+        if not np.all(np.isfinite(np.array(self.waypoints_m, float))):
+            raise ConfigError(f"{where}: waypoints_m must be finite")
+        for i, o in enumerate(self.obstacles):
+            if o.kind not in KINDS:
+                raise ConfigError(f"{where}: obstacles[{i}].kind must be one of {KINDS}")
+            need = {"box": 3, "sphere": 1, "cup": 1}[o.kind]
+            if len(o.size_m) != need or min(o.size_m) <= 0 or len(o.xy_m) != 2:
+                raise ConfigError(
+                    f"{where}: obstacles[{i}]: a {o.kind} needs {need} positive size(s) and xy_m"
+                )
+        if len(self.q_home) != 8 or len(self.pan_tilt_home) != 2:
+            raise ConfigError(f"{where}: q_home needs 8 numbers, pan_tilt_home 2")
+        for name in ("time_step", "control_period", "waypoint_tolerance_m", "plan_time_s"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"{where}: field '{name}' must be positive")
+        if self.cycles < 1:
+            raise ConfigError(f"{where}: cycles must be at least 1")
+
+
+def load_scenario(path=None) -> ObstacleScenario:
+    path = Path(path) if path else DEFAULT_SCENARIO
+    sc = load_yaml(path, ObstacleScenario)
+    sc.validate(str(path))
+    return sc
+
+
+def _add_obstacles(plant, obstacles) -> list:
+    """The obstacles as geometry of the world body (they stand still): collision and
+    illustration roles. Returns their geometry names."""
+    from pydrake.geometry import Box, Mesh, Sphere
+    from pydrake.multibody.plant import CoulombFriction
+
+    from uvms.plant import model_path
+
+    world = plant.world_body()
+    names = []
+    for i, o in enumerate(obstacles):
+        if o.kind == "box":
+            shape = Box(*o.size_m)
+            X = RigidTransform([*o.xy_m, FLOOR_Z + o.size_m[2] / 2])
+            color = [0.3, 0.5, 0.3, 1.0]
+        elif o.kind == "sphere":
+            shape = Sphere(o.size_m[0])
+            X = RigidTransform([*o.xy_m, FLOOR_Z + o.size_m[0]])
+            color = [0.8, 0.2, 0.2, 1.0]
+        else:
+            shape = Mesh(str(model_path("scenes/cup.obj")), o.size_m[0])
+            X = RigidTransform([*o.xy_m, FLOOR_Z])
+            color = [0.9, 0.9, 0.95, 1.0]
+        name = f"obstacle_{i}_{o.kind}"
+        plant.RegisterCollisionGeometry(world, X, shape, name, CoulombFriction(0.5, 0.5))
+        plant.RegisterVisualGeometry(world, X, shape, name, np.array(color))
+        names.append(name)
+    return names
+
+
+class ScanMapper(LeafSystem):
+    """The pan-tilt scanner, line by line at the camera rate, and the occupancy map.
+
+    Inputs ``body_poses``, ``query``. After each sweep: the points in W (each line through
+    its own sensor pose), without the robot's and the tank's own points, go into the
+    OctoMap; ``sweeps`` counts them and ``last_cloud`` keeps the last."""
+
+    def __init__(self, plant, scene_graph, sg_context, instance, resolution_m, seed=0):
+        from perception.occupancy import OccupancyMap
+        from perception.self_filter import SelfFilter
+        from scanner.cone_table import CameraRayTable
+        from scanner.files import default_cone_table, default_sensor
+        from scanner.simulate import ScanSimulator
+        from scanner.system import ScannerCore
+        from scanner.triangulation import Triangulator
+        from uvms.scene_meshes import SceneMeshes
+
+        super().__init__()
+        sensor = default_sensor()
+        stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= 6.0)
+        tri = Triangulator(
+            sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
+        )
+        self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
+        sim = ScanSimulator(
+            sensor, [], pixel_noise_px=0.2, fan_samples=200, seed=seed,
+            blind_range_m=sensor.range_min,
+        )  # fmt: skip
+        self.core = ScannerCore(sim, tri, sensor.steps[::stride])
+        name = plant.GetModelInstanceName(instance)
+        self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
+        # voxels the robot stands in now are its own (motion blur), not obstacles
+        self.robot_space = SelfFilter(scene_graph, sg_context, [name], padding_m=0.08)
+        self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
+        self.map = OccupancyMap(resolution_m)
+        camera = plant.GetFrameByName("scanner_camera", instance)
+        self._body = camera.body().index()
+        self._X_BC = camera.GetFixedPoseInBodyFrame()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self._query = self.DeclareAbstractInputPort(
+            "query", scene_graph.get_query_output_port().Allocate()
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / sensor.camera_fps, 0.0, self._line)
+        self.sweeps = 0
+        self.last_cloud = np.zeros((0, 3))
+        self.last_sweep_t = -1.0
+        self.timing_ms = {"scan": [], "filter": [], "insert": []}
+        self._t_scan = 0.0
+
+    def _line(self, context, state):
+        t0 = time.perf_counter()
+        if self.core.at_sweep_start:
+            query = self._query.Eval(context)
+            self.core.sim.set_meshes(self.scene.at_query(query))
+            # the ray tracer holds the robot where it is now for the whole sweep: its
+            # points are filtered against this pose as well as the sweep's last one
+            self._robot_at_start = self.self_filter.meshes.at_query(query)
+        X_WC = RigidTransform(self._poses.Eval(context)[self._body].multiply(self._X_BC))
+        done = self.core.image_line(context.get_time(), X_WC)
+        self._t_scan += time.perf_counter() - t0
+        if done is None:
+            return
+        self.timing_ms["scan"].append(1e3 * self._t_scan)
+        self._t_scan = 0.0
+        scan, points_C, ok = done
+        t1 = time.perf_counter()
+        p_W = np.full_like(points_C, np.nan)
+        for k, X in enumerate(scan.X_WC):
+            m = (scan.line == k) & ok
+            p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
+        p_W = p_W[ok]
+        query = self._query.Eval(context)
+        p_W = p_W[self.self_filter.keep(p_W, meshes=self._robot_at_start)]
+        p_W = p_W[self.self_filter.keep(p_W, query=query)]
+        p_W = p_W[self.tank_filter.keep(p_W, query=query)]
+        self.timing_ms["filter"].append(1e3 * (time.perf_counter() - t1))
+        st = self.map.insert(p_W, X_WC.translation())
+        self.timing_ms["insert"].append(st.time_ms)
+        self.last_cloud = p_W
+        self.sweeps += 1
+        self.last_sweep_t = context.get_time()
+
+
+class PathFollower(LeafSystem):
+    """The arm's desired state (20: positions then velocities, GANTRY_JOINTS order) from
+    the monitor's reference and the pan-tilt policy, with integral action on the planned
+    joints' errors (updated every ``period``). Input: the plant's state of the gantry."""
+
+    def __init__(self, monitor, n_q: int, idx, period: float):
+        super().__init__()
+        self.monitor = monitor
+        self.pan_tilt = np.zeros(2)
+        self._idx = np.asarray(idx)
+        self._x = self.DeclareVectorInputPort("gantry_state", 2 * n_q)
+        self._int = self.DeclareDiscreteState(8)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._integrate)
+        self._period = period
+        self.DeclareVectorOutputPort("desired_state", 2 * n_q, self._calc)
+        self._n = n_q
+
+    def _integrate(self, context, state):
+        t = context.get_time()
+        q_ref, _ = self.monitor.reference(t)
+        q = self._x.Eval(context)[: self._n][self._idx[:8]]
+        e = q_ref - q
+        i = context.get_discrete_state(self._int).value()
+        # integral action only once the arm is close to its reference (no wind-up)
+        i = np.clip(i + JOINT_KI * e * self._period, -0.05, 0.05)
+        state.get_mutable_vector(self._int).SetFromVector(i)
+
+    def _calc(self, context, output: BasicVector):
+        # the desired-state input is in GANTRY_JOINTS order: 10 positions, 10 velocities
+        t = context.get_time()
+        q_ref, qd_ref = self.monitor.reference(t)
+        x = np.zeros(2 * self._n)
+        x[:8] = q_ref + context.get_discrete_state(self._int).value()
+        x[8:10] = self.pan_tilt
+        x[self._n : self._n + 8] = qd_ref
+        output.SetFromVector(x)
+
+
+def _collision_count(query, robot_ids, margin):
+    """Robot geometry closer than ``margin`` to anything else (pairs of names)."""
+    hits = []
+    inspector = query.inspector()
+    for pair in query.ComputeSignedDistancePairwiseClosestPoints(margin):
+        a, b = pair.id_A in robot_ids, pair.id_B in robot_ids
+        if a != b and pair.distance < margin:
+            hits.append((inspector.GetName(pair.id_A), inspector.GetName(pair.id_B)))
+    return hits
+
+
+def build(sc: ObstacleScenario, seed: int, meshcat=None):
+    from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
+
+    from uvms.current import OceanCurrent
+    from uvms.plant import (
+        add_gantry_arm,
+        add_scene_object,
+        filter_self_collisions,
+        finish_hydrodynamics,
+        make_plant,
+    )
+
+    builder = DiagramBuilder()
+    plant, sg = make_plant(builder, sc.time_step)
+    X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
+    h = add_gantry_arm(plant, X_WG)
+    add_scene_object(plant, "gantry_tank")
+    obstacle_names = _add_obstacles(plant, sc.obstacles)
+    plant.Finalize()
+    filter_self_collisions(plant, sg, h.instance)
+    current = builder.AddSystem(OceanCurrent([0.0, 0.0, 0.0]))
+    finish_hydrodynamics(builder, None, h.registry, plant, 1025.0, current)
+    vis = None
+    if meshcat is not None:
+        vis = MeshcatVisualizer.AddToBuilder(
+            builder, sg, meshcat, MeshcatVisualizerParams(publish_period=0.1)
+        )
+    return builder, plant, sg, h, X_WG, obstacle_names, vis
+
+
+def waypoint_poses(sc: ObstacleScenario) -> list[RigidTransform]:
+    """The way-points as end-effector poses: level (roll, pitch, yaw = 0, 2 pi, 0)."""
+    R = RollPitchYaw(0.0, 2 * np.pi, 0.0)
+    return [RigidTransform(R, np.asarray(w, float)) for w in sc.waypoints_m]
+
+
+def _gantry_box(sc, model) -> tuple:
+    """The gantry's travel cut to the way-points' box grown by 0.8 m (the planner's
+    workspace, as MoveIt's workspace parameters)."""
+    p = np.array(sc.waypoints_m)[:, :2] - np.asarray(sc.gantry_base_xyz_m)[:2]
+    return (p.min(axis=0) - 0.8, p.max(axis=0) + 0.8)
+
+
+def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
+    """One run; writes the outputs to ``out`` when given. Returns the summary."""
+    from planning.gantry import GantryPlanningModel, GantrySetup, PlanningError
+    from planning.look_ahead import PanTiltAim
+    from planning.monitor import ExecutionMonitor
+    from uvms.log import McapLog
+    from uvms.plant import GANTRY_JOINTS
+
+    if out is not None:
+        out = prepare_output_dir(out)
+    meshcat = None
+    if out is not None and sc.replay:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    builder, plant, sg, h, X_WG, obstacle_names, vis = build(sc, seed, meshcat)
+    model = GantryPlanningModel(GantrySetup(X_WG, cell_m=sc.map_resolution_m))
+    monitor = ExecutionMonitor(
+        model,
+        max_replans=sc.max_replans,
+        plan_time_s=sc.plan_time_s,
+        gantry_box=_gantry_box(sc, model),
+        seed=seed,
+    )
+    idx = [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
+    nq = plant.num_positions()
+    if nq != len(GANTRY_JOINTS):
+        raise SimulationError(f"the obstacle scene should move only the gantry's joints: {nq}")
+    follower = builder.AddSystem(PathFollower(monitor, nq, idx, sc.control_period))
+    builder.Connect(plant.get_state_output_port(), follower.GetInputPort("gantry_state"))
+    builder.Connect(
+        follower.GetOutputPort("desired_state"), plant.get_desired_state_input_port(h.instance)
+    )
+    sg_ctx0 = sg.CreateDefaultContext()
+    mapper = builder.AddSystem(
+        ScanMapper(plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, seed=seed)
+    )
+    builder.Connect(plant.get_body_poses_output_port(), mapper.GetInputPort("body_poses"))
+    builder.Connect(sg.get_query_output_port(), mapper.GetInputPort("query"))
+    diagram = builder.Build()
+    sim = Simulator(diagram)
+    ctx = sim.get_mutable_context()
+    pctx = plant.GetMyContextFromRoot(ctx)
+    sgctx = sg.GetMyContextFromRoot(ctx)
+    q0 = np.zeros(nq)
+    q0[idx[:8]] = sc.q_home
+    q0[idx[8:]] = sc.pan_tilt_home
+    plant.SetPositions(pctx, q0)
+    monitor.q_hold = np.array(sc.q_home, float)
+    follower.pan_tilt = np.array(sc.pan_tilt_home, float)
+    model.pan_tilt = np.array(sc.pan_tilt_home, float)
+    aim = PanTiltAim(plant, h.instance)
+    ee = plant.GetFrameByName("end_effector", h.instance)
+    robot_ids = {
+        g for b in plant.GetBodyIndices(h.instance)
+        for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+    }  # fmt: skip
+    targets = waypoint_poses(sc)
+    order = [k % len(targets) for k in range(sc.cycles * len(targets))]
+    log = McapLog(out / "run.mcap") if out is not None else None
+    sim.Initialize()
+    if vis is not None:
+        vis.StartRecording()
+
+    def q_now():
+        return plant.GetPositions(pctx)[idx[:8]]
+
+    results = []  # per way-point: dict
+    ee_trace = []  # (t, x, y, z)
+    collisions, in_collision, collision_log = 0, False, []
+    sweeps_seen = 0
+    status = "completed"
+    t_wall = time.perf_counter()
+    t = 0.0
+    k_goal = -1
+    goal_t0 = 0.0
+    arrived_t = None
+    map_stats = {"voxels": [], "update_ms": []}
+
+    def next_goal(t):
+        nonlocal k_goal, goal_t0, arrived_t
+        k_goal += 1
+        goal_t0, arrived_t = t, None
+        if k_goal >= len(order):
+            return
+        w = order[k_goal]
+        name = f"way-point {w + 1} (cycle {k_goal // len(targets) + 1})"
+        try:
+            q_goal = model.ik(targets[w], q_now(), seed=seed + k_goal)
+        except PlanningError as e:
+            monitor.goal_name = name
+            monitor._event(t, "unreachable", str(e))
+            results.append({"goal": name, "reached": False, "error_mm": None, "reason": str(e)})
+            monitor._hold(t, q_now(), str(e))
+            return next_goal(t)
+        if not monitor.go_to(t, q_now(), q_goal, name):
+            results.append(
+                {"goal": name, "reached": False, "error_mm": None, "reason": monitor.reason}
+            )
+            return next_goal(t)
+
+    try:
+        next_goal(0.0)
+        while k_goal < len(order) and t < sc.max_time_s:
+            t += sc.control_period
+            try:
+                sim.AdvanceTo(t)
+            except RuntimeError as e:
+                raise SimulationError(
+                    f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
+                ) from e
+            q = q_now()
+            if not np.all(np.isfinite(q)):
+                raise SimulationError(f"the arm's state is not finite at t = {t:.2f} s")
+            monitor.update(t, q)
+            if mapper.sweeps > sweeps_seen:  # a new map
+                sweeps_seen = mapper.sweeps
+                centres, sizes = mapper.map.occupied()
+                mine = ~mapper.robot_space.keep(
+                    centres, query=sg.get_query_output_port().Eval(sgctx)
+                )
+                centres, sizes = centres[~mine], sizes[~mine]
+                model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
+                st = model.update_map(centres, sizes)
+                map_stats["voxels"].append(len(centres))
+                map_stats["update_ms"].append(st.time_ms)
+                monitor.on_map_update(t, q)
+                if log is not None and sweeps_seen % 3 == 0:
+                    log.write_cloud("/map/occupied", t, centres)
+                    log.write_cloud("/cloud/world", t, mapper.last_cloud)
+            # the pan-tilt looks where the arm is going
+            ahead = monitor.target_ahead(t)
+            if ahead is not None:
+                p_target = model.X_WE(ahead).translation()
+                follower.pan_tilt = aim.aim(plant.GetPositions(pctx), p_target)
+            X_WE = ee.CalcPoseInWorld(pctx)
+            ee_trace.append((t, *X_WE.translation()))
+            hits = _collision_count(
+                sg.get_query_output_port().Eval(sgctx), robot_ids, sc.collision_margin_m
+            )
+            if hits and not in_collision:
+                collisions += 1
+                collision_log.append({"t": t, "pairs": sorted(set(hits))[:5]})
+            in_collision = bool(hits)
+            # way-point logic
+            if k_goal < len(order):
+                target = targets[order[k_goal]]
+                err = float(np.linalg.norm(X_WE.translation() - target.translation()))
+                if monitor.status == "arrived":
+                    arrived_t = t if arrived_t is None else arrived_t
+                    if err <= sc.waypoint_tolerance_m or t - arrived_t > sc.settle_s:
+                        reached = err <= sc.waypoint_tolerance_m
+                        ang = np.degrees(
+                            target.rotation()
+                            .inverse()
+                            .multiply(X_WE.rotation())
+                            .ToAngleAxis()
+                            .angle()
+                        )
+                        results.append(
+                            {
+                                "goal": monitor.goal_name,
+                                "reached": bool(reached),
+                                "error_mm": 1e3 * err,
+                                "error_deg": float(ang),
+                                "t": t,
+                                "time_s": t - goal_t0,
+                                "replans": monitor.replans,
+                            }
+                        )
+                        monitor._event(
+                            t,
+                            "reached" if reached else "missed",
+                            f"{1e3 * err:.1f} mm, {ang:.2f} deg",
+                        )
+                        next_goal(t)
+                elif monitor.status == "holding":
+                    # no path, goal now in collision, or too many replans: the arm holds
+                    # where it is and the run goes on to the next way-point
+                    results.append(
+                        {"goal": monitor.goal_name, "reached": False, "error_mm": None,
+                         "reason": monitor.reason}
+                    )  # fmt: skip
+                    next_goal(t)
+            if log is not None:
+                frames = {}
+                poses = plant.get_body_poses_output_port().Eval(pctx)
+                for bi in plant.GetBodyIndices(h.instance):
+                    frames[f"gantry_arm/{plant.get_body(bi).name()}"] = poses[bi]
+                log.write_frames(t, frames)
+                log.write_pose("/end_effector/pose", t, X_WE)
+            if progress and int(round(t / sc.control_period)) % 100 == 0:
+                done = sum(r["reached"] for r in results)
+                progress(
+                    f"t = {t:5.1f} s: {monitor.goal_name}, {monitor.status}; "
+                    f"{done}/{len(results)} way-points reached, {monitor.total_replans} replans"
+                )
+    except KeyboardInterrupt:
+        status = "interrupted"
+    except BaseException:
+        if log is not None:
+            log.finish()
+        raise
+    wall = time.perf_counter() - t_wall
+    t_end = ctx.get_time()
+    if k_goal < len(order) and status == "completed":
+        status = "time limit"
+    errors = [r["error_mm"] for r in results if r.get("error_mm") is not None]
+    summary = {
+        "scenario": "obstacles",
+        "seed": seed,
+        "status": status,
+        "collisions": collisions,
+        "collision_log": collision_log[:20],
+        "waypoints_total": len(order),
+        "waypoints_reached": int(sum(r["reached"] for r in results)),
+        "waypoint_error_mm_max": max(errors) if errors else None,
+        "waypoints": results,
+        "replans": monitor.total_replans,
+        "replan_latency_s_median": float(np.median(monitor.replan_latency_s))
+        if monitor.replan_latency_s
+        else None,
+        "plan_time_ms_median": float(np.median(monitor.plan_ms)) if monitor.plan_ms else None,
+        "plans": len(monitor.plan_ms),
+        "events": monitor.events,
+        "map_voxels_final": map_stats["voxels"][-1] if map_stats["voxels"] else 0,
+        "map_update_ms_median": float(np.median(map_stats["update_ms"]))
+        if map_stats["update_ms"]
+        else None,
+        "sweeps": mapper.sweeps,
+        "scanner_ms_per_sweep_median": float(np.median(mapper.timing_ms["scan"]))
+        if mapper.timing_ms["scan"]
+        else None,
+        "sim_time_s": t_end,
+        "wall_time_s": wall,
+        "real_time_factor": t_end / wall if wall > 0 else None,
+        "pan_tilt_policy": "the camera's axis at the end-effector's place 1 s ahead on the path",
+        "goals": {
+            "collisions": 0,
+            "waypoint_error_mm_max": 5.0,
+            "replan_latency_s_median": 0.5,
+            "plan_time_ms_median": 200.0,
+            "real_time_factor": 1.0,
+        },
+    }
+    if log is not None:
+        for e in monitor.events:
+            log.write_json("/monitor/events", e, e["t"])
+        log.write_json("/summary", summary, t_end)
+        log.finish()
+    if out is not None:
+        _plot(out / "ee_position.png", np.array(ee_trace), results, targets, order)
+        write_replay(out, vis, meshcat)
+        write_summary(out, summary)
+    return summary
+
+
+def _plot(path, trace, results, targets, order):
+    """End-effector position against time, the way-points as stars (paper Figure 13)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7), sharex=True)
+    for i, (ax, name) in enumerate(zip(axes, "xyz", strict=True)):
+        if len(trace):
+            ax.plot(trace[:, 0], trace[:, 1 + i], lw=1.2)
+        for k, r in enumerate(results):
+            if r.get("t") is not None:
+                w = targets[order[k]].translation()
+                ax.plot(r["t"], w[i], "k*", ms=10)
+        ax.set_ylabel(f"{name} (m)")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("End-effector position; way-points reached marked *")
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
+    """A copy with a random layout: one obstacle of each kind, in random order, on each
+    leg between consecutive way-points (35-65 % along it, up to 0.1 m aside), random sizes
+    (box edges 0.3-0.55 m, 0.3-0.5 m high; sphere radius 0.12-0.2 m; cup scale 1.8-2.6)."""
+    t = dataclasses.replace(sc)
+    w = np.array(sc.waypoints_m, float)
+    kinds = list(rng.permutation(KINDS))
+    obstacles = []
+    for i in range(len(w)):
+        a, b = w[i, :2], w[(i + 1) % len(w), :2]
+        d = b - a
+        n = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
+        xy = a + rng.uniform(0.35, 0.65) * d + rng.uniform(-0.1, 0.1) * n
+        kind = kinds[i % len(kinds)]
+        if kind == "box":
+            size = [*rng.uniform(0.3, 0.55, 2), rng.uniform(0.3, 0.5)]
+        elif kind == "sphere":
+            size = [rng.uniform(0.12, 0.2)]
+        else:
+            size = [rng.uniform(1.8, 2.6)]
+        obstacles.append(Obstacle(str(kind), [float(v) for v in xy], [float(v) for v in size]))
+    t.obstacles = obstacles
+    t.replay = False
+    return t
+
+
+def run_trials(sc: ObstacleScenario, trials: int, seed: int, out, progress=None) -> dict:
+    """``--trials N``: N random layouts; summary.json gets collision_free_rate, the
+    figures' distributions and each trial's summary (the first trial's outputs too)."""
+    if trials < 1:
+        raise ConfigError(f"--trials must be at least 1, got {trials}")
+    out = prepare_output_dir(out)
+    results = []
+    t0 = time.perf_counter()
+    for k in range(trials):
+        tsc = random_layout(sc, np.random.default_rng([seed, k]))
+        s = run(tsc, seed + k, out if k == 0 else None)
+        s["obstacles"] = [dataclasses.asdict(o) for o in tsc.obstacles]
+        results.append(s)
+        if progress:
+            free = sum(r["collisions"] == 0 for r in results)
+            progress(
+                f"layout {k + 1}/{trials}: {s['collisions']} collisions, "
+                f"{s['waypoints_reached']}/{s['waypoints_total']} way-points, "
+                f"{s['replans']} replans; {free}/{k + 1} collision-free so far"
+            )
+
+    def dist(key):
+        a = np.array([r[key] for r in results if r[key] is not None], float)
+        if a.size == 0:
+            return None
+        return {"median": float(np.median(a)), "max": float(a.max()), "min": float(a.min())}
+
+    summary = {
+        "scenario": "obstacles",
+        "trials": trials,
+        "seed": seed,
+        "collision_free_rate": sum(r["collisions"] == 0 for r in results) / trials,
+        "collisions": int(sum(r["collisions"] for r in results)),
+        "waypoints_reached": int(sum(r["waypoints_reached"] for r in results)),
+        "waypoints_total": int(sum(r["waypoints_total"] for r in results)),
+        "waypoint_error_mm_max": dist("waypoint_error_mm_max"),
+        "replans": int(sum(r["replans"] for r in results)),
+        "replan_latency_s_median": dist("replan_latency_s_median"),
+        "plan_time_ms_median": dist("plan_time_ms_median"),
+        "real_time_factor": dist("real_time_factor"),
+        "wall_time_s": time.perf_counter() - t0,
+        "runs": results,
+    }
+    write_summary(out, summary)
+    return summary

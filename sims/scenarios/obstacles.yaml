@@ -1,0 +1,23 @@
+# uvms sim obstacles: arm motion among obstacles unknown in advance (paper sec. 5.2).
+waypoints_m:                 # end-effector positions in W (m), held level
+  - [-0.6, -0.5, -1.7]
+  - [0.6, -0.5, -1.7]
+  - [0.0, 0.6, -1.7]
+cycles: 3
+obstacles:                   # on the tank floor (z = -2 m), between the way-points
+  - {kind: box, xy_m: [0.0, -0.5], size_m: [0.5, 0.4, 0.45]}
+  - {kind: cup, xy_m: [0.3, 0.05], size_m: [2.2]}
+  - {kind: sphere, xy_m: [-0.3, 0.05], size_m: [0.18]}
+gantry_base_xyz_m: [-1.925, -1.385, -0.2]
+q_home: [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0]
+pan_tilt_home: [0.0, 0.6]
+time_step: 0.01
+control_period: 0.05
+waypoint_tolerance_m: 0.005
+settle_s: 3.0
+max_replans: 5
+plan_time_s: 1.0
+map_resolution_m: 0.05
+collision_margin_m: 0.005
+max_time_s: 400.0
+replay: true
