@@ -125,7 +125,9 @@ class GridStats:
 class VoxelMapChecker:
     """The fast route: the robot's collision geometry, sampled as points on and inside
     each shape (``spacing_m`` apart, at most half a cell), against a boolean grid of the
-    map's occupied voxels grown by ``padding_m`` (rounded up to whole cells).
+    map's occupied voxels grown by ``padding_m`` (rounded up to whole cells: with the
+    voxels on the grid's cells, a padding below half a cell adds one cell each side, one
+    from half a cell to 1.5 cells two).
 
     Drake's checker still checks the robot against itself and the fixed scene;
     :meth:`config_free` and :meth:`edge_free` add the map. An update costs one pass over
@@ -188,6 +190,17 @@ class VoxelMapChecker:
     @property
     def samples(self) -> int:
         return int(len(self._p_B))
+
+    def with_padding(self, padding_m: float) -> "VoxelMapChecker":
+        """Another checker on the same robot samples (and Drake checker), with its own
+        empty grid grown by ``padding_m``."""
+        import copy
+
+        other = copy.copy(self)
+        other.padding = float(padding_m)
+        other.grid = np.zeros(self.shape, dtype=bool)
+        other._clearance = np.full(tuple(self.shape), np.iinfo(np.int32).max, dtype=np.int32)
+        return other
 
     def update(self, centres: np.ndarray, sizes: np.ndarray | None = None) -> GridStats:
         """Mark the occupied voxels (centres (n,3) m, edge lengths (n,) m)."""

@@ -65,7 +65,7 @@ def bench(queries: int = 30, voxels: int = 10_000, seed: int = 0, progress=None)
             rrt.append(r.rrt_ms)
             simp.append(r.simplify_ms)
             total.append(r.plan_ms)
-            checked += path_free(model, r.path)
+            checked += path_free(model, r.path, step=0.02, monitor=True)
         if progress:
             progress(f"query {k + 1}/{len(goals) - 1}: {r.status} {r.plan_ms:.0f} ms")
 

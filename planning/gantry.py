@@ -42,14 +42,15 @@ class GantrySetup:
     m; cell_m) and the padding added around occupied voxels (m): ``padding_m`` when
     planning, the smaller ``monitor_padding_m`` when re-checking a path being executed
     (the hysteresis keeps a path planned with clearance from being blocked by every new
-    voxel next to the ones it went round)."""
+    voxel next to the ones it went round). On 5 cm cells these grow each voxel by two
+    cells and by one each side."""
 
     X_WG: RigidTransform
     map_lower: tuple = (-2.4, -1.9, -2.2)
     map_upper: tuple = (2.4, 1.9, 0.2)
     cell_m: float = 0.05
-    padding_m: float = 0.05
-    monitor_padding_m: float = 0.02
+    padding_m: float = 0.06
+    monitor_padding_m: float = 0.01
 
 
 class GantryPlanningModel:
@@ -78,17 +79,15 @@ class GantryPlanningModel:
         )
         # robot samples one cell apart: every occupied voxel, grown by the padding, marks
         # at least two whole cells (10 cm) across, which no sampled surface slips through
-        self.map, self.map_monitor = (
-            VoxelMapChecker(
-                self.checker,
-                setup.map_lower,
-                setup.map_upper,
-                setup.cell_m,
-                padding,
-                spacing_m=setup.cell_m,
-            )
-            for padding in (setup.padding_m, setup.monitor_padding_m)
+        self.map = VoxelMapChecker(
+            self.checker,
+            setup.map_lower,
+            setup.map_upper,
+            setup.cell_m,
+            setup.padding_m,
+            spacing_m=setup.cell_m,
         )
+        self.map_monitor = self.map.with_padding(setup.monitor_padding_m)
         self._idx = np.array(
             [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
         )

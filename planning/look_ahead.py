@@ -26,21 +26,36 @@ class PanTiltAim:
         self._hi = plant.GetPositionUpperLimits()[self._idx]
 
     def _error(self, q, p_W) -> np.ndarray:
-        """The target's direction in the camera frame, x and y (0 when on the axis)."""
+        """The target's unit direction in the camera frame less the optical axis (zero
+        only when the target is on the axis, in front)."""
         self.plant.SetPositions(self.ctx, q)
         X_WC = self.camera.CalcPoseInWorld(self.ctx)
         d = X_WC.inverse().multiply(np.asarray(p_W, float))
-        return d[:2] / max(np.linalg.norm(d), 1e-9)
+        return d / max(np.linalg.norm(d), 1e-9) - np.array([0.0, 0.0, 1.0])
 
-    def aim(self, q_full, p_W, iterations: int = 6) -> np.ndarray:
+    def aim(self, q_full, p_W, iterations: int = 12) -> np.ndarray:
+        """From the present angles and from the pan turned half round with the tilt
+        mirrored (a target behind needs it when the tilt would reach its limit): the one
+        that points better."""
         q = np.array(q_full, float)
-        x = q[self._idx].copy()
+        x0 = q[self._idx].copy()
+        pan = (x0[0] + 2 * np.pi) % (2 * np.pi) - np.pi  # x0[0] + pi, wrapped
+        best = None
+        for start in (x0, np.array([pan, -x0[1]])):
+            x = self._solve(q, np.clip(start, self._lo, self._hi), p_W, iterations)
+            q[self._idx] = x
+            e = float(np.linalg.norm(self._error(q, p_W)))
+            if best is None or e < best[0] - 1e-6:
+                best = (e, x)
+        return best[1]
+
+    def _solve(self, q, x, p_W, iterations):
         for _ in range(iterations):
             q[self._idx] = x
             e = self._error(q, p_W)
             if np.linalg.norm(e) < 1e-4:
                 break
-            J = np.zeros((2, 2))
+            J = np.zeros((3, 2))
             for j in range(2):
                 dq = q.copy()
                 dq[self._idx[j]] += 1e-5

@@ -131,11 +131,15 @@ def plan(
     )
 
 
-def path_free(model: GantryPlanningModel, path: np.ndarray, step: float = 0.04) -> bool:
-    """Every segment of a joint path (k, 8), sampled every ``step``, is free."""
+def path_free(
+    model: GantryPlanningModel, path: np.ndarray, step: float = 0.04, monitor: bool = False
+) -> bool:
+    """Every segment of a joint path (k, 8), sampled every ``step``, is free (with the
+    monitor's padding, if asked: what a path checked at the planner's resolution is
+    guaranteed at any finer one)."""
     for a, b in zip(path[:-1], path[1:], strict=True):
         n = max(1, int(np.ceil(np.linalg.norm(b - a) / step)))
         for s in np.linspace(0.0, 1.0, n + 1):
-            if not model.config_free((1 - s) * a + s * b):
+            if not model.config_free((1 - s) * a + s * b, monitor=monitor):
                 return False
     return True
