@@ -42,6 +42,7 @@ class ExecutionMonitor:
         self.events: list[dict] = []
         self.plan_ms: list[float] = []  # RRT-Connect (with simplification) per query
         self.replan_latency_s: list[float] = []
+        self.plans: list[tuple[float, np.ndarray]] = []  # (t s, the joint polyline (k, 8))
         self.path: TimedPath | None = None
         self.t0 = 0.0  # s: when the path starts
         self.q_hold = None
@@ -106,6 +107,7 @@ class ExecutionMonitor:
             return None
         wall = time.perf_counter() - t_wall
         self.path, self.t0 = timed, t + wall
+        self.plans.append((t, r.path.copy()))
         self.status, self.reason = "moving", ""
         self._event(
             t,

@@ -578,6 +578,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     if log is not None:
         for e in monitor.events:
             log.write_json("/monitor/events", e, e["t"])
+        for t_plan, path in monitor.plans:
+            ee = [model.X_WE(q).translation() for q in path]
+            log.write_json("/planning/plan", {"q": path, "ee_positions_W_m": ee}, t_plan)
         log.write_json("/summary", summary, t_end)
         log.finish()
     if out is not None:
