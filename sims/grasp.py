@@ -880,7 +880,8 @@ def _dist(values) -> dict:
 
 def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) -> dict:
     """``uvms sim grasp --trials N``: N randomised missions; summary.json gets the success
-    rate, the distributions and every trial's summary (the first trial's run.mcap too)."""
+    rate, the distributions and every trial's summary (the first trial's run.mcap too);
+    after each trial it holds the runs so far (a stopped campaign keeps them)."""
     if trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {trials}")
     out = prepare_output_dir(out)
@@ -893,6 +894,7 @@ def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) ->
         s["amphora_xy_m"], s["amphora_yaw_rad"] = tsc.amphora_xy_m, tsc.amphora_yaw_rad
         s["current_mps"] = tsc.current_mps
         results.append(s)
+        write_summary(out, {"trials_done": len(results), "trials": trials, "runs": results})
         if progress:
             ok = sum(r["success"] for r in results)
             progress(

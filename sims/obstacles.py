@@ -642,7 +642,8 @@ def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
 
 def run_trials(sc: ObstacleScenario, trials: int, seed: int, out, progress=None) -> dict:
     """``--trials N``: N random layouts; summary.json gets collision_free_rate, the
-    figures' distributions and each trial's summary (the first trial's outputs too)."""
+    figures' distributions and each trial's summary (the first trial's outputs too);
+    after each trial it holds the runs so far (a stopped campaign keeps them)."""
     if trials < 1:
         raise ConfigError(f"--trials must be at least 1, got {trials}")
     out = prepare_output_dir(out)
@@ -653,6 +654,7 @@ def run_trials(sc: ObstacleScenario, trials: int, seed: int, out, progress=None)
         s = run(tsc, seed + k, out if k == 0 else None)
         s["obstacles"] = [dataclasses.asdict(o) for o in tsc.obstacles]
         results.append(s)
+        write_summary(out, {"trials_done": len(results), "trials": trials, "runs": results})
         if progress:
             free = sum(r["collisions"] == 0 for r in results)
             progress(
