@@ -74,9 +74,13 @@ class ScannerCore:
     def sweep_period(self) -> float:
         return len(self.steps) / self.sim.scanner.camera_fps
 
-    def image_line(self, t: float, X_WC: RigidTransform):
+    def image_line(self, t: float, X_WC: RigidTransform, X_WC_nav: RigidTransform | None = None):
+        """Image the next line from the true pose X_WC; the scan records X_WC_nav (what
+        the navigation says the pose was; default X_WC) as the line's pose."""
         step = int(self.steps[self._k])
         line = self.sim.scan(X_WC, [step], t0=t)
+        if X_WC_nav is not None:
+            line.X_WC = [X_WC_nav]
         self._lines.append(line)
         self._k += 1
         if self._k < len(self.steps):

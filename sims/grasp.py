@@ -101,6 +101,7 @@ class GraspScenario:
     replay: bool = True
     search_centre_xy_m: list[float] = dataclasses.field(default_factory=list)
     thruster_faults: list[ThrusterFault] = dataclasses.field(default_factory=list)
+    navigation_noise: bool = True
 
     def prior_xy_m(self) -> list:
         """Where the mission looks first: the search area's centre (default: the truth)."""
@@ -174,6 +175,7 @@ class ScanPerception(LeafSystem):
         self._query = self.DeclareAbstractInputPort(
             "query", scene_graph.get_query_output_port().Allocate()
         )
+        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._est = self.DeclareAbstractState(AbstractValue.Make(Estimate()))
         self.DeclareStateOutputPort("estimate", self._est)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / sensor.camera_fps, 0.0, self._line)
@@ -183,9 +185,10 @@ class ScanPerception(LeafSystem):
     def _line(self, context, state):
         if self.core.at_sweep_start:
             self.core.sim.set_meshes(self.scene.at_query(self._query.Eval(context)))
-        X_WB = self._poses.Eval(context)[self._base]
-        X_WC = RigidTransform(X_WB.multiply(self.X_BC))
-        done = self.core.image_line(context.get_time(), X_WC)
+        # the line is imaged from the true pose and placed in W from the navigation's
+        X_WC_true = RigidTransform(self._poses.Eval(context)[self._base].multiply(self.X_BC))
+        X_WC = RigidTransform(self._nav.Eval(context).multiply(self.X_BC))
+        done = self.core.image_line(context.get_time(), X_WC_true, X_WC)
         if done is None:
             return
         t0 = time.perf_counter()
@@ -212,20 +215,25 @@ class ScanPerception(LeafSystem):
 
 
 class TruthPerception(LeafSystem):
-    """The amphora's true pose as the estimate (perception: truth)."""
+    """The amphora's true pose relative to the vehicle as the estimate (perception:
+    truth), placed in W through the navigation's estimate of the vehicle (input ``X_WB``),
+    as a perfect sensor on board would see it."""
 
-    def __init__(self, plant, amphora_body):
+    def __init__(self, plant, amphora_body, base_body):
         super().__init__()
-        self._i = amphora_body.index()
+        self._i, self._b = amphora_body.index(), base_body.index()
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )
+        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self.DeclareAbstractOutputPort(
             "estimate", lambda: AbstractValue.Make(Estimate()), self._calc
         )
 
     def _calc(self, context, output):
-        X = RigidTransform(self._poses.Eval(context)[self._i])
+        poses = self._poses.Eval(context)
+        X_BO = poses[self._b].InvertAndCompose(poses[self._i])
+        X = RigidTransform(self._nav.Eval(context).multiply(X_BO))
         output.set_value(Estimate(X, True, context.get_time(), 1, ""))
 
 
@@ -252,6 +260,7 @@ class GraspMission(LeafSystem):
         self._plant_ctx = plant.CreateDefaultContext()
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
+        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._B = h.thrusters._B
         self._health = self.DeclareVectorInputPort("thruster_health", self._B.shape[1])
         self._names = [s.name for s in h.thruster_specs]
@@ -281,7 +290,7 @@ class GraspMission(LeafSystem):
     def _read(self, context):
         x = self._x.Eval(context)
         self.plant.SetPositionsAndVelocities(self._plant_ctx, x)
-        X_WB = self.h.base_body.EvalPoseInWorld(self._plant_ctx)
+        X_WB = RigidTransform(self._nav.Eval(context))  # the navigation's estimate
         q_arm = np.array(
             [
                 self.plant.GetJointByName(n, self.h.arm).get_angle(self._plant_ctx)
@@ -531,6 +540,21 @@ def _robot_contacts(plant, pctx, robot_bodies) -> set:
     return out
 
 
+def _navigation_report(sc, mission) -> dict:
+    """The navigation estimate's error over the run: position (m) and attitude (deg)."""
+    errors = getattr(mission.navigation, "errors", None)
+    if not sc.navigation_noise or not errors:
+        return {"noise": False}
+    e = np.array(errors)
+    return {
+        "noise": True,
+        "position_error_m_median": float(np.median(e[:, 1])),
+        "position_error_m_max": float(e[:, 1].max()),
+        "attitude_error_deg_median": float(np.degrees(np.median(e[:, 2]))),
+        "attitude_error_deg_max": float(np.degrees(e[:, 2].max())),
+    }
+
+
 def _fault_report(sc, vctrl, mission) -> list:
     """Each injected thruster fault: when it happened, when the monitor saw it, and what
     the mission did about it (the controller spreads the thrust over the rest either way)."""
@@ -560,6 +584,41 @@ def _estimate_stats(rows) -> dict:
                 "deg_max": float(a[:, 1].max()),
             }
     return out
+
+
+class _TruePose(LeafSystem):
+    """The vehicle's true pose as its "estimate" (navigation_noise: false)."""
+
+    def __init__(self, plant, base_body):
+        super().__init__()
+        self._i = base_body.index()
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WB",
+            lambda: AbstractValue.Make(RigidTransform()),
+            lambda c, o: o.set_value(RigidTransform(self._poses.Eval(c)[self._i])),
+        )
+
+
+def _navigation(builder, plant, h, sc, seed):
+    """The system of the vehicle's pose estimate (noisy, or the truth): output X_WB."""
+    if sc.navigation_noise:
+        from perception.dead_reckoning import DeadReckoning
+        from perception.navigation import load_navigation_config
+
+        nav = builder.AddSystem(
+            DeadReckoning(plant, h.base_body, load_navigation_config(), seed=seed + 17)
+        )
+        builder.Connect(
+            plant.get_body_spatial_velocities_output_port(), nav.GetInputPort("body_velocities")
+        )
+    else:
+        nav = builder.AddSystem(_TruePose(plant, h.base_body))
+    nav.set_name("navigation")
+    builder.Connect(plant.get_body_poses_output_port(), nav.GetInputPort("body_poses"))
+    return nav
 
 
 def build(sc: GraspScenario, seed: int, meshcat=None):
@@ -630,6 +689,10 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
     builder.Connect(monitor.GetOutputPort("health"), vctrl.GetInputPort("thruster_health"))
     mission = builder.AddSystem(GraspMission(plant, h, sc))
     builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))
+    nav_system = _navigation(builder, plant, h, sc, seed)
+    mission.navigation = nav_system  # its error record goes into summary.json
+    nav = nav_system.GetOutputPort("X_WB")
+    builder.Connect(nav, mission.GetInputPort("X_WB"))
     builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))
     builder.Connect(
         mission.GetOutputPort("velocity_reference"), vctrl.GetInputPort("velocity_reference")
@@ -650,7 +713,8 @@ def build(sc: GraspScenario, seed: int, meshcat=None):
         )
         builder.Connect(sg.get_query_output_port(), perc.GetInputPort("query"))
     else:
-        perc = builder.AddSystem(TruthPerception(plant, body_O))
+        perc = builder.AddSystem(TruthPerception(plant, body_O, h.base_body))
+    builder.Connect(nav, perc.GetInputPort("X_WB"))
     builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
     builder.Connect(perc.GetOutputPort("estimate"), mission.GetInputPort("estimate"))
     vis = None
@@ -825,6 +889,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "collisions": collisions,
         "contacts": contact_log[:20],
         "abort_reason": mission.abort_reason or None,
+        "navigation": _navigation_report(sc, mission),
         "thruster_faults": _fault_report(sc, vctrl, mission),
         "thruster_false_detections": sorted(
             {n for _, n in vctrl.monitor.detections} - {f.name for f in sc.thruster_faults}

@@ -32,8 +32,10 @@ class _LostPerception(LeafSystem):
 
     def __init__(self, plant):
         super().__init__()
-        self.DeclareAbstractInputPort("body_poses", plant.get_body_poses_output_port().Allocate())
         from pydrake.math import RigidTransform
+
+        self.DeclareAbstractInputPort("body_poses", plant.get_body_poses_output_port().Allocate())
+        self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
 
         bad = Estimate(RigidTransform([np.nan, 0.0, 0.0]), True, 0.0, 1, "")
         self.DeclareAbstractOutputPort(
@@ -46,7 +48,7 @@ def test_nan_estimate_never_moves_to_the_grasp(monkeypatch):
     fails cleanly at its time limit, with the reason; no exception leaves the loop."""
     import sims.grasp as g
 
-    monkeypatch.setattr(g, "TruthPerception", lambda plant, body: _LostPerception(plant))
+    monkeypatch.setattr(g, "TruthPerception", lambda plant, body, base: _LostPerception(plant))
     sc = load_scenario()
     sc.perception, sc.replay, sc.max_time_s = "truth", False, 8.0
     s = run(sc, seed=0)

@@ -225,3 +225,57 @@ def test_truth_interpolation_is_consistent_with_its_velocity(truth):
         dR = RotationMatrix(_R(t)).inverse().multiply(X.rotation())
         assert dR.ToAngleAxis().angle() < 1e-6
     assert isinstance(truth.pose_at(1.0), RigidTransform)
+
+
+def _dead_reckoning(cfg, seconds, v_W, seed=0):
+    """The dead-reckoning error model alone, the vehicle moving at v_W (m/s) in W."""
+    from pydrake.math import RigidTransform
+    from pydrake.multibody.math import SpatialVelocity
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import SpatialInertia
+    from pydrake.systems.analysis import Simulator
+
+    from perception.dead_reckoning import DeadReckoning
+
+    plant = MultibodyPlant(0.0)
+    body = plant.AddRigidBody("b", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.Finalize()
+    dr = DeadReckoning(plant, body, cfg, period=0.05, seed=seed)
+    sim = Simulator(dr)
+    ctx = sim.get_mutable_context()
+    X = RigidTransform([1.0, 2.0, -3.0])
+    dr.GetInputPort("body_poses").FixValue(ctx, [RigidTransform(), X])
+    v = SpatialVelocity(np.zeros(3), np.asarray(v_W, float))
+    dr.GetInputPort("body_velocities").FixValue(ctx, [SpatialVelocity.Zero(), v])
+    sim.AdvanceTo(seconds)
+    return dr, dr.GetOutputPort("X_WB").Eval(ctx), X
+
+
+def test_dead_reckoning_drifts_by_the_dvl_scale_error_and_fixes_bound_it():
+    import dataclasses as dc
+
+    from perception.navigation import load_navigation_config
+
+    cfg = load_navigation_config()
+    quiet = dc.replace(
+        cfg,
+        attitude=dc.replace(
+            cfg.attitude, roll_pitch_drift_rad=0.0, yaw_drift_rad=0.0,
+            roll_pitch_sigma_rad=0.0, yaw_sigma_rad=0.0,
+        ),
+        dvl=dc.replace(cfg.dvl, sigma_mps=0.0),
+        fixes=dc.replace(cfg.fixes, rate_hz=0.0),
+    )  # fmt: skip
+    dr, X_est, X = _dead_reckoning(quiet, 100.0, [0.2, 0.0, 0.0])
+    # with only the scale error: the error is scale x distance, along the motion
+    err = X_est.translation() - X.translation()
+    np.testing.assert_allclose(err[:2], [dr._scale * 0.2 * 100.0, 0.0], atol=1e-9)
+    # the real sensors, with the floor markers' fixes: bounded at the centimetre level
+    worst = []
+    for seed in range(3):
+        dr, X_est, X = _dead_reckoning(cfg, 120.0, [0.2, 0.1, 0.0], seed)
+        worst.append(max(e[1] for e in dr.errors))
+    assert max(worst) < 0.08  # yaw drift (0.5 deg) x 0.22 m/s, pulled back over ~10 s
+    no_fix = dc.replace(cfg, fixes=dc.replace(cfg.fixes, rate_hz=0.0))
+    dr, _, _ = _dead_reckoning(no_fix, 120.0, [0.2, 0.1, 0.0], 0)
+    assert dr.errors[-1][1] > 0.05  # without them it wanders off (yaw error x distance)

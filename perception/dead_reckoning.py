@@ -1,0 +1,99 @@
+"""The vehicle's navigation estimate in a closed loop: the error of a DVL + AHRS + depth
+dead-reckoning filter corrected by the tank's floor-marker fixes, as a Drake system.
+
+The full estimator (``perception.smoother``) is too slow to run at every control step of
+a campaign, so the loop gets its error instead, built from the same sensor figures
+(``navigation.yaml``, :class:`perception.navigation.NavigationConfig`):
+
+- attitude: the AHRS's slow Gauss-Markov errors in roll, pitch (``roll_pitch_drift_rad``)
+  and yaw (``yaw_drift_rad``), correlation time ``drift_time_s``, plus a tenth of its white
+  noise (what survives the filter);
+- horizontal position: the velocity error integrated, the DVL's scale error (drawn once)
+  times the true velocity, the yaw error turning the velocity, and its white noise; every
+  fix (``fixes.rate_hz``, ``sigma_m``) pulls the error towards that fix's own error with
+  gain ``fix_gain`` (a complementary filter);
+- depth: the pressure sensor's white noise, averaged over ``depth_average`` samples.
+
+Inputs ``body_poses``, ``body_velocities`` (the plant's). Output ``X_WB`` (AbstractValue of
+RigidTransform: the estimate of the vehicle's base frame). Updated every ``period`` s.
+``errors`` keeps (t, position error m, attitude error rad) for the summary.
+"""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.systems.framework import LeafSystem
+
+from perception.navigation import NavigationConfig
+
+
+class DeadReckoning(LeafSystem):
+    def __init__(
+        self,
+        plant,
+        base_body,
+        cfg: NavigationConfig,
+        period: float = 0.05,
+        fix_gain: float = 0.1,
+        depth_average: int = 10,
+        seed: int = 0,
+    ):
+        super().__init__()
+        self._i = base_body.index()
+        self._cfg, self._dt = cfg, float(period)
+        self._gain = float(fix_gain)
+        self._rng = np.random.default_rng(seed)
+        self._seed = int(seed)
+        self._scale = self._rng.normal(0.0, cfg.dvl.scale_sigma)
+        self._depth_sigma = cfg.depth.sigma_m / np.sqrt(max(1, depth_average))
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
+        self._vels = self.DeclareAbstractInputPort(
+            "body_velocities", plant.get_body_spatial_velocities_output_port().Allocate()
+        )
+        # state: [attitude error rpy (3), horizontal position error (2), time to next fix]
+        a = cfg.attitude
+        rpy0 = self._rng.normal(
+            0.0, [a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad]
+        )
+        self._x = self.DeclareDiscreteState(np.concatenate([rpy0, np.zeros(2), [0.0]]))
+        self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareAbstractOutputPort(
+            "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc
+        )
+        self.errors = []
+
+    def _update(self, context, state):
+        cfg, dt, rng = self._cfg, self._dt, self._rng
+        x = context.get_discrete_state(self._x).value().copy()
+        a = cfg.attitude
+        phi = np.exp(-dt / a.drift_time_s)
+        sig = np.array([a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad])
+        x[:3] = phi * x[:3] + sig * np.sqrt(1 - phi**2) * rng.standard_normal(3)
+        v_W = self._vels.Eval(context)[self._i].translational()[:2]
+        yaw_err = x[2]
+        turn = np.array([[np.cos(yaw_err), -np.sin(yaw_err)], [np.sin(yaw_err), np.cos(yaw_err)]])
+        v_err = (turn - np.eye(2)) @ v_W + self._scale * v_W
+        v_err += cfg.dvl.sigma_mps * rng.standard_normal(2)
+        x[3:5] += v_err * dt
+        x[5] -= dt
+        if cfg.fixes.rate_hz > 0 and x[5] <= 0:
+            x[3:5] += self._gain * (cfg.fixes.sigma_m * rng.standard_normal(2) - x[3:5])
+            x[5] += 1.0 / cfg.fixes.rate_hz
+        state.get_mutable_vector(self._x).SetFromVector(x)
+        self.errors.append(
+            (context.get_time(), float(np.linalg.norm(x[3:5])), float(np.linalg.norm(x[:3])))
+        )
+
+    def _calc(self, context, output):
+        x = context.get_discrete_state(self._x).value()
+        X_WB = self._poses.Eval(context)[self._i]
+        a = self._cfg.attitude
+        white = 0.1 * np.array([a.roll_pitch_sigma_rad, a.roll_pitch_sigma_rad, a.yaw_sigma_rad])
+        # the white parts are drawn per update, not per evaluation: seeded by the time
+        k = int(round(context.get_time() / self._dt))
+        w = np.random.default_rng([self._seed, k]).standard_normal(4)
+        rpy = RollPitchYaw(X_WB.rotation()).vector() + x[:3] + white * w[:3]
+        p = X_WB.translation() + np.array([x[3], x[4], self._depth_sigma * w[3]])
+        output.set_value(RigidTransform(RollPitchYaw(rpy), p))
