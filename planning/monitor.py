@@ -55,12 +55,14 @@ class ExecutionMonitor:
         self._queries = 0
         self._travelled: list[np.ndarray] = []
 
-    def _event(self, t, event, detail=""):
+    def note(self, t, event, detail=""):
+        """Log an event (t s) about the present goal."""
         self.events.append(
             {"t": float(t), "event": event, "goal": self.goal_name, "detail": detail}
         )
 
-    def _hold(self, t, q_now, reason):
+    def hold(self, t, q_now, reason):
+        """Stop the arm at q_now and say why."""
         self.path, self.q_hold = None, np.array(q_now, float)
         self.status, self.reason = "holding", reason
 
@@ -95,21 +97,21 @@ class ExecutionMonitor:
                 if r.ok:
                     r.path = np.vstack([q_now, r.path])
         if not r.ok:
-            self._event(t, "no_path" if r.status == "timeout" else r.status, r.reason)
-            self._hold(t, q_now, r.reason)
+            self.note(t, "no_path" if r.status == "timeout" else r.status, r.reason)
+            self.hold(t, q_now, r.reason)
             return None
         self.plan_ms.append(r.plan_ms)
         try:
             timed = time_parameterize(self.model, r.path)
         except PlanningError as e:
-            self._event(t, "no_path", str(e))
-            self._hold(t, q_now, str(e))
+            self.note(t, "no_path", str(e))
+            self.hold(t, q_now, str(e))
             return None
         wall = time.perf_counter() - t_wall
         self.path, self.t0 = timed, t + wall
         self.plans.append((t, r.path.copy()))
         self.status, self.reason = "moving", ""
-        self._event(
+        self.note(
             t,
             "planned",
             f"{len(r.path)} way-points, {timed.duration:.1f} s, RRT-Connect {r.rrt_ms:.0f} ms "
@@ -152,13 +154,13 @@ class ExecutionMonitor:
         self.replans = 0
         self._travelled = [np.array(q_now, float)]  # where the arm has been for this goal
         if not np.all(np.isfinite(self.goal)) or not self.model.within_limits(self.goal):
-            self._event(t, "unreachable", "goal outside the joint limits")
-            self._hold(t, q_now, "goal outside the joint limits")
+            self.note(t, "unreachable", "goal outside the joint limits")
+            self.hold(t, q_now, "goal outside the joint limits")
             return False
         if not self.model.config_free(self.goal):
             why = self.model.why_not_free(self.goal)
-            self._event(t, "goal_in_collision", why)
-            self._hold(t, q_now, f"goal {why}")
+            self.note(t, "goal_in_collision", why)
+            self.hold(t, q_now, f"goal {why}")
             return False
         self.status = "planning"
         return self._plan_from(t, q_now) is not None
@@ -200,21 +202,21 @@ class ExecutionMonitor:
         )
         if blocked is None:
             return False
-        self._event(t, "blocked", "the rest of the path now crosses the map")
+        self.note(t, "blocked", "the rest of the path now crosses the map")
         if self.replans >= self.max_replans:
-            self._event(t, "gave_up", f"{self.replans} replans for this goal")
-            self._hold(t, q_now, f"gave up after {self.replans} replans")
+            self.note(t, "gave_up", f"{self.replans} replans for this goal")
+            self.hold(t, q_now, f"gave up after {self.replans} replans")
             return True
         self.replans += 1
         self.total_replans += 1
-        self._hold(t, q_now, "replanning")
+        self.hold(t, q_now, "replanning")
         if not self.model.config_free(self.goal, monitor=True):
             why = self.model.why_not_free(self.goal)
-            self._event(t, "goal_in_collision", why)
-            self._hold(t, q_now, f"goal {why}")
+            self.note(t, "goal_in_collision", why)
+            self.hold(t, q_now, f"goal {why}")
             return True
         wall = self._plan_from(t, q_now)
         if wall is not None:
             self.replan_latency_s.append(wall)
-            self._event(t, "replanned", f"new path starts {wall:.2f} s after the update")
+            self.note(t, "replanned", f"new path starts {wall:.2f} s after the update")
         return True

@@ -421,9 +421,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             q_goal = model.ik(targets[w], q_now(), seed=seed + k_goal)
         except PlanningError as e:
             monitor.goal_name = name
-            monitor._event(t, "unreachable", str(e))
+            monitor.note(t, "unreachable", str(e))
             results.append({"goal": name, "reached": False, "error_mm": None, "reason": str(e)})
-            monitor._hold(t, q_now(), str(e))
+            monitor.hold(t, q_now(), str(e))
             return next_goal(t)
         if not monitor.go_to(t, q_now(), q_goal, name):
             results.append(
@@ -500,7 +500,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                                 "replans": monitor.replans,
                             }
                         )
-                        monitor._event(
+                        monitor.note(
                             t,
                             "reached" if reached else "missed",
                             f"{1e3 * err:.1f} mm, {ang:.2f} deg",

@@ -25,7 +25,7 @@ attitude:                     # AHRS output
   yaw_sigma_rad: 0.0087         # 0.5 deg
   roll_pitch_drift_rad: 0.0017
   yaw_drift_rad: 0.0087
-  drift_time_s: 30.0
+  drift_time_s: 600.0         # the short-term change of the error is the gyro's (README)
 fixes:                        # visual markers on the tank floor (paper sec. 5.3)
   rate_hz: 1.0
   sigma_m: 0.02
