@@ -18,6 +18,10 @@ closed loop in Drake:
   those can no longer produce X, Y, Z, M and N independently the mission goes to ``abort``
   (the arm still, straight up on the heave thrusters, or the net buoyancy) and ends
   ``aborted`` at the surface, the reason in summary.json;
+- navigation (``navigation_noise``, on by default): the mission and the scanner's lines
+  know the vehicle only through its navigation estimate (``perception.dead_reckoning``:
+  AHRS drift, DVL dead reckoning, depth, the floor markers' fixes); the lines are imaged
+  from the true pose and placed in W with the estimate;
 - control: the task-priority controller (``control.task_priority``: joint and velocity
   limits, manipulability; the end-effector pose; the preferred arm configuration; the
   vehicle's yaw and rest) gives the vehicle body-velocity and the joint-velocity
