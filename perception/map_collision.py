@@ -202,8 +202,13 @@ class VoxelMapChecker:
         other._clearance = np.full(tuple(self.shape), np.iinfo(np.int32).max, dtype=np.int32)
         return other
 
-    def update(self, centres: np.ndarray, sizes: np.ndarray | None = None) -> GridStats:
-        """Mark the occupied voxels (centres (n,3) m, edge lengths (n,) m)."""
+    def update(
+        self, centres: np.ndarray, sizes: np.ndarray | None = None, clearance_from=None
+    ) -> GridStats:
+        """Mark the occupied voxels (centres (n,3) m, edge lengths (n,) m).
+        clearance_from: a checker of the same grid with a padding at least as large,
+        updated with the same voxels: its distance map serves this one too (a body far
+        from all of its cells is far from all of these), which saves making one."""
         t0 = time.perf_counter()
         c = np.asarray(centres, float).reshape(-1, 3)
         grid = np.zeros(self.shape, dtype=bool)
@@ -226,7 +231,9 @@ class VoxelMapChecker:
                 for a, b in zip(lo, hi, strict=True):
                     grid[a[0] : b[0] + 1, a[1] : b[1] + 1, a[2] : b[2] + 1] = True
         self.grid = grid
-        if grid.any():
+        if clearance_from is not None:
+            self._clearance = clearance_from._clearance
+        elif grid.any():
             self._clearance = ndimage.distance_transform_cdt(~grid, metric="chessboard").astype(
                 np.int32
             )

@@ -113,8 +113,9 @@ class GantryPlanningModel:
 
     def update_map(self, centres, sizes=None):
         """The occupied voxels (centres (n,3) m, edges (n,) m) into both map grids."""
-        self.map_monitor.update(centres, sizes)
-        return self.map.update(centres, sizes)
+        st = self.map.update(centres, sizes)
+        self.map_monitor.update(centres, sizes, clearance_from=self.map)
+        return st
 
     def config_free(self, q8, monitor: bool = False) -> bool:
         """Free of itself, the tank and the map grown by the planning padding (or the

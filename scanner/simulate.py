@@ -193,6 +193,104 @@ class ScanSimulator:
         uv, seen = self._seen(p_C, X_WC)
         return uv[seen], p_C[seen], p_W[seen]
 
+    # --- many lines at once (the same light paths, one numpy pass) ----------------------
+    def _lit_many(self, steps, alpha, R, p):
+        """``_lit`` for rays of their own steps (n,), fan angles (n,) and camera poses
+        (rotations R (n,3,3), positions p (n,3))."""
+        o, d, ok = self.scanner.laser_rays(steps, alpha)
+        o_W = np.einsum("nij,nj->ni", R, o) + p
+        d_W = np.einsum("nij,nj->ni", R, d)
+        t = np.full(len(alpha), np.nan)
+        if ok.any():
+            t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
+        if self.blind_range_m is not None:
+            t[t < self.blind_range_m] = np.nan
+        return o + t[:, None] * d, o_W + t[:, None] * d_W
+
+    def _seen_many(self, p_C, R, p):
+        """``_seen`` for points of their own camera poses."""
+        good = np.isfinite(p_C[:, 0])
+        uv = np.full((len(p_C), 2), np.nan)
+        seen = np.zeros(len(p_C), dtype=bool)
+        if not good.any():
+            return uv, seen
+        uv_g, ok, o, d = self.scanner.project_with_rays(p_C[good])
+        Rg, pg = R[good], p[good]
+        t_hit = np.full(len(uv_g), np.nan)
+        if ok.any():
+            o_W = np.einsum("nij,nj->ni", Rg[ok], o[ok]) + pg[ok]
+            d_W = np.einsum("nij,nj->ni", Rg[ok], d[ok])
+            t_hit[ok] = _cast(self.scene, o_W, d_W)
+        t_point = np.linalg.norm(p_C[good] - o, axis=1)
+        with np.errstate(invalid="ignore"):
+            visible = ok & (t_hit >= t_point - OCCLUSION_TOLERANCE)
+        uv[good] = uv_g
+        seen[np.flatnonzero(good)[visible]] = True
+        return uv, seen
+
+    def lines(self, steps, poses: list[RigidTransform]):
+        """Many lines at once, line k at ``steps[k]`` from ``poses[k]``: the same light
+        paths as :meth:`line` for each (a test holds them equal), in one pass. Returns
+        (line index (n,), uv_true (n,2), p_C (n,3), p_W (n,3))."""
+        s = self.scanner
+        steps = np.asarray(steps, dtype=int)
+        L, F = len(steps), self.fan_samples
+        R_all = np.array([X.rotation().matrix() for X in poses]).reshape(L, 3, 3)
+        p_all = np.array([X.translation() for X in poses]).reshape(L, 3)
+        alpha = np.linspace(-s.fan_half_angle, s.fan_half_angle, F)
+        li = np.repeat(np.arange(L), F)
+        al = np.tile(alpha, L)
+        p_C, _ = self._lit_many(steps[li], al, R_all[li], p_all[li])
+        uv, seen = self._seen_many(p_C, R_all[li], p_all[li])
+        same = li[:-1] == li[1:]  # neighbours within one line
+        gap = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
+        gap_f = np.where(np.isfinite(gap) & same, gap, np.inf)
+        before = np.concatenate([[np.inf], np.where(same[:-1], gap_f[:-1], np.inf)])
+        after = np.concatenate([np.where(same[1:], gap_f[1:], np.inf), [np.inf]])
+        jump = (gap_f > SURFACE_JUMP) & (gap_f > JUMP_RATIO * np.minimum(before, after))
+        pair = same & seen[:-1] & seen[1:] & np.isfinite(gap) & ~jump
+        idx = np.flatnonzero(pair)
+        v0, v1 = uv[idx, 1], uv[idx + 1, 1]
+        first = np.ceil(np.minimum(v0, v1))
+        count = (np.floor(np.maximum(v0, v1)) - first + 1).astype(int)
+        count[v0 == v1] = 0
+        count = np.maximum(count, 0)
+        if count.sum() == 0:
+            e = np.zeros((0, 3))
+            return np.zeros(0, int), np.zeros((0, 2)), e, e
+        which = np.repeat(np.arange(len(idx)), count)
+        offset = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
+        rows = first[which] + offset
+        f = (rows - v0[which]) / (v1[which] - v0[which])
+        i = idx[which]
+        alpha_r = al[i] + f * (al[i + 1] - al[i])
+        line_r = li[i]
+        p_C, p_W = self._lit_many(steps[line_r], alpha_r, R_all[line_r], p_all[line_r])
+        uv, seen = self._seen_many(p_C, R_all[line_r], p_all[line_r])
+        return line_r[seen], uv[seen], p_C[seen], p_W[seen]
+
+    def scan_lines(self, steps, poses: list[RigidTransform], times) -> Scan:
+        """A :class:`Scan` of the lines ``steps[k]`` imaged at ``times[k]`` (s) from
+        ``poses[k]``, computed at once (:meth:`lines`)."""
+        steps = np.asarray(steps, dtype=int)
+        times = np.asarray(times, float)
+        line, uv_true, p_C, p_W = self.lines(steps, poses)
+        n = len(line)
+        uv = uv_true.copy()
+        uv[:, 0] += self.rng.normal(0.0, self.pixel_noise_px, n)
+        return Scan(
+            uv=uv,
+            steps=steps[line].astype(float),
+            times=times[line],
+            line=line,
+            p_C_true=p_C,
+            p_W_true=p_W,
+            uv_true=uv_true,
+            line_steps=steps,
+            line_times=times,
+            X_WC=list(poses),
+        )
+
     def line_ends(self, step: int, X_WC: RigidTransform):
         """The exact pixels (n,2) and points p_C (n,3) of the fan's two extreme rays
         (alpha = -/+ half-angle) where they light the scene and are seen; n <= 2."""

@@ -58,13 +58,25 @@ class ScannerCore:
     """Sweeps line by line: call ``image_line(t, X_WC)`` once per camera frame; it returns
     the finished (Scan, points_C (n,3), ok) after the sweep's last line, else None."""
 
-    def __init__(self, simulator: ScanSimulator, triangulator: Triangulator, steps, method="cone"):
+    def __init__(
+        self,
+        simulator: ScanSimulator,
+        triangulator: Triangulator,
+        steps,
+        method="cone",
+        batch: bool = False,
+    ):
+        """batch: image the sweep's lines together at its end, each from the pose given
+        for it at its time (the same light paths, several times faster); the scene is
+        the one set at the sweep's start either way."""
         self.sim = simulator
         self.tri = triangulator
         self.steps = np.asarray(steps, dtype=int)
         self.method = method
+        self.batch = bool(batch)
         self._k = 0
         self._lines: list[Scan] = []
+        self._pending: list = []  # batch: (t, X_WC, X_WC_nav) per line
 
     @property
     def at_sweep_start(self) -> bool:
@@ -78,15 +90,23 @@ class ScannerCore:
         """Image the next line from the true pose X_WC; the scan records X_WC_nav (what
         the navigation says the pose was; default X_WC) as the line's pose."""
         step = int(self.steps[self._k])
-        line = self.sim.scan(X_WC, [step], t0=t)
-        if X_WC_nav is not None:
-            line.X_WC = [X_WC_nav]
-        self._lines.append(line)
+        if self.batch:
+            self._pending.append((t, RigidTransform(X_WC), X_WC_nav))
+        else:
+            line = self.sim.scan(X_WC, [step], t0=t)
+            if X_WC_nav is not None:
+                line.X_WC = [X_WC_nav]
+            self._lines.append(line)
         self._k += 1
         if self._k < len(self.steps):
             return None
-        scan = _concat_scans(self._lines)
-        self._k, self._lines = 0, []
+        if self.batch:
+            ts = [p[0] for p in self._pending]
+            scan = self.sim.scan_lines(self.steps, [p[1] for p in self._pending], ts)
+            scan.X_WC = [p[2] if p[2] is not None else p[1] for p in self._pending]
+        else:
+            scan = _concat_scans(self._lines)
+        self._k, self._lines, self._pending = 0, [], []
         out = self.tri.triangulate(self.method, scan.uv, scan.steps, scan.times)
         return scan, out.points, out.ok
 

@@ -181,7 +181,7 @@ class ScanMapper(LeafSystem):
             sensor, [], pixel_noise_px=0.2, fan_samples=200, seed=seed,
             blind_range_m=sensor.range_min,
         )  # fmt: skip
-        self.core = ScannerCore(sim, tri, sensor.steps[::stride])
+        self.core = ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
         name = plant.GetModelInstanceName(instance)
         self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
         # voxels the robot stands in now are its own (motion blur), not obstacles

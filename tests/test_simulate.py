@@ -103,3 +103,72 @@ def test_moving_sensor_stamps_each_line():
         p_W = s.p_C_true[rows] @ X.rotation().matrix().T + X.translation()
         assert np.allclose(p_W, s.p_W_true[rows], atol=1e-9)
         assert np.allclose(X.translation(), pose_at(s.line_times[k]).translation())
+
+
+def test_lines_at_once_match_line_by_line():
+    """Two routes to one sweep: every line alone, and all lines in one pass from their
+    own (different) poses give the same detections, line by line."""
+    from pydrake.geometry import Box, Sphere
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from scanner.files import default_sensor
+    from scanner.simulate import ScanSimulator
+    from uvms.scene_meshes import shape_to_mesh
+
+    s = default_sensor()
+    floor = shape_to_mesh(Box(6, 6, 0.02))
+    floor.translate([0, 0, 1.5])
+    ball = shape_to_mesh(Sphere(0.3))
+    ball.translate([0.2, 0.1, 1.0])
+    sim = ScanSimulator(s, [floor, ball], fan_samples=200, blind_range_m=0.5)
+    steps = s.steps[::30]
+    rng = np.random.default_rng(0)
+    poses = [
+        RigidTransform(RollPitchYaw(rng.normal(0, 0.05, 3)), rng.normal(0, 0.05, 3)) for _ in steps
+    ]
+    ref = [sim.line(int(st), X) for st, X in zip(steps, poses, strict=True)]
+    line, uv, p_C, p_W = sim.lines(steps, poses)
+    assert len(uv) == sum(len(r[0]) for r in ref) > 1000
+    np.testing.assert_array_equal(
+        line, np.concatenate([np.full(len(r[0]), k) for k, r in enumerate(ref)])
+    )
+    np.testing.assert_allclose(uv, np.concatenate([r[0] for r in ref]), atol=1e-8)
+    np.testing.assert_allclose(p_W, np.concatenate([r[2] for r in ref]), atol=1e-9)
+    scan = sim.scan_lines(steps, poses, np.arange(len(steps)) * 0.01)
+    np.testing.assert_allclose(scan.p_W_true, p_W)
+    assert np.std(scan.uv[:, 0] - scan.uv_true[:, 0]) == pytest.approx(0.2, rel=0.1)
+
+
+def test_scanner_core_batch_is_the_line_by_line_sweep():
+    from pydrake.geometry import Box
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from scanner.cone_table import CameraRayTable
+    from scanner.files import default_cone_table, default_sensor
+    from scanner.simulate import ScanSimulator
+    from scanner.system import ScannerCore
+    from scanner.triangulation import Triangulator
+    from uvms.scene_meshes import shape_to_mesh
+
+    s = default_sensor()
+    floor = shape_to_mesh(Box(6, 6, 0.02))
+    floor.translate([0, 0, 1.4])
+    tri = Triangulator(s, table=default_cone_table(s), rays=CameraRayTable.build(s))
+    out = []
+    for batch in (False, True):
+        sim = ScanSimulator(s, [floor], pixel_noise_px=0.0, fan_samples=150)
+        core = ScannerCore(sim, tri, s.steps[::60], batch=batch)
+        nav = RigidTransform([0.01, 0.0, 0.0])  # what the navigation says, 1 cm off
+        k, done = 0, None
+        while done is None:
+            X = RigidTransform(RollPitchYaw(0.0, 0.002 * k, 0.0), [0.003 * k, 0.0, 0.0])
+            done = core.image_line(0.01 * k, X, nav.multiply(X))
+            k += 1
+        out.append(done)
+    (a, pa, oka), (b, pb, okb) = out
+    np.testing.assert_array_equal(oka, okb)
+    np.testing.assert_allclose(pa[oka], pb[okb], atol=1e-9)
+    assert all(
+        Xa.IsExactlyEqualTo(Xb) for Xa, Xb in zip(a.X_WC, b.X_WC, strict=True)
+    )  # the navigation's poses recorded in both
+    assert not a.X_WC[1].IsExactlyEqualTo(RigidTransform(RollPitchYaw(0, 0.002, 0), [0.003, 0, 0]))
