@@ -9,7 +9,9 @@ starts empty; obstacles enter it only as the scanner sees them:
   at the end-effector's place 1 s ahead on the path (``planning.look_ahead``);
 - each sweep loses the robot's own points and the tank's (both known to the planner:
   ``perception.self_filter``), goes into the OctoMap (``perception.occupancy``), whose
-  occupied voxels become the planner's map (``perception.map_collision.VoxelMapChecker``);
+  occupied voxels, with the unknown ones just behind seen surfaces (``shadow_depth_m``:
+  an object does not end where its lit face does), become the planner's map
+  (``perception.map_collision.VoxelMapChecker``);
 - per way-point: inverse kinematics on the current map, RRT-Connect, Toppra, and the
   execution monitor (``planning.monitor``) re-checking the rest of the path at every map
   update, stopping and replanning when it is blocked;
@@ -69,7 +71,9 @@ class ObstacleScenario:
     gantry's base frame is in W; q_home: the start (8: m, m, rad x 6); pan_tilt_home: rad;
     time_step, control_period: s; waypoint_tolerance_m; settle_s: time allowed to get
     within the tolerance once a path has ended; max_replans: per way-point; plan_time_s:
-    RRT-Connect's time limit; map_resolution_m; collision_margin_m; max_time_s; replay."""
+    RRT-Connect's time limit; map_resolution_m; shadow_depth_m: how far behind a seen
+    surface unknown space counts as occupied for the planner (0: not at all);
+    collision_margin_m; max_time_s; replay."""
 
     waypoints_m: list[list[float]] = dataclasses.field(
         default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
@@ -90,6 +94,7 @@ class ObstacleScenario:
     max_replans: int = 5
     plan_time_s: float = 1.0
     map_resolution_m: float = 0.05
+    shadow_depth_m: float = 0.15
     collision_margin_m: float = 0.005
     max_time_s: float = 400.0
     replay: bool = True
@@ -160,7 +165,9 @@ class ScanMapper(LeafSystem):
     its own sensor pose), without the robot's and the tank's own points, go into the
     OctoMap; ``sweeps`` counts them and ``last_cloud`` keeps the last."""
 
-    def __init__(self, plant, scene_graph, sg_context, instance, resolution_m, seed=0):
+    def __init__(
+        self, plant, scene_graph, sg_context, instance, resolution_m, shadow_m=0.0, seed=0
+    ):
         from perception.occupancy import OccupancyMap
         from perception.self_filter import SelfFilter
         from scanner.cone_table import CameraRayTable
@@ -188,6 +195,7 @@ class ScanMapper(LeafSystem):
         self.robot_space = SelfFilter(scene_graph, sg_context, [name], padding_m=0.08)
         self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
         self.map = OccupancyMap(resolution_m)
+        self.shadow_m = float(shadow_m)
         camera = plant.GetFrameByName("scanner_camera", instance)
         self._body = camera.body().index()
         self._X_BC = camera.GetFixedPoseInBodyFrame()
@@ -231,8 +239,11 @@ class ScanMapper(LeafSystem):
         p_W = p_W[self.self_filter.keep(p_W, query=query)]
         p_W = p_W[self.tank_filter.keep(p_W, query=query)]
         self.timing_ms["filter"].append(1e3 * (time.perf_counter() - t1))
-        st = self.map.insert(p_W, X_WC.translation())
-        self.timing_ms["insert"].append(st.time_ms)
+        t2 = time.perf_counter()
+        self.map.insert(p_W, X_WC.translation())
+        if self.shadow_m > 0:
+            self.map.add_shadow(p_W, X_WC.translation(), self.shadow_m)
+        self.timing_ms["insert"].append(1e3 * (time.perf_counter() - t2))
         self.last_cloud = p_W
         self.sweeps += 1
         self.last_sweep_t = context.get_time()
@@ -365,7 +376,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     )
     sg_ctx0 = sg.CreateDefaultContext()
     mapper = builder.AddSystem(
-        ScanMapper(plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, seed=seed)
+        ScanMapper(
+            plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, sc.shadow_depth_m, seed=seed
+        )
     )
     builder.Connect(plant.get_body_poses_output_port(), mapper.GetInputPort("body_poses"))
     builder.Connect(sg.get_query_output_port(), mapper.GetInputPort("query"))
@@ -448,6 +461,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             if mapper.sweeps > sweeps_seen:  # a new map
                 sweeps_seen = mapper.sweeps
                 centres, sizes = mapper.map.occupied()
+                shadow = mapper.map.shadow()
+                centres = np.concatenate([centres, shadow])
+                sizes = np.concatenate([sizes, np.full(len(shadow), sc.map_resolution_m)])
                 mine = ~mapper.robot_space.keep(
                     centres, query=sg.get_query_output_port().Eval(sgctx)
                 )

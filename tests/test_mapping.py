@@ -164,3 +164,28 @@ def test_voxel_route_agrees_with_drakes_boxes():
         if grid.map_free(q):
             assert checker.CheckConfigCollisionFree(q) or not bare.CheckConfigCollisionFree(q)
     assert hits > 5  # the test saw map collisions
+
+
+def test_shadow_is_the_unknown_just_behind_a_seen_surface():
+    from perception.occupancy import OccupancyMap
+
+    m = OccupancyMap(0.05)
+    origin = np.zeros(3)
+    wall = np.array(
+        [[1.0, y, z] for y in np.arange(-0.2, 0.21, 0.05) for z in np.arange(-0.2, 0.21, 0.05)]
+    )
+    m.insert(wall, origin)
+    m.add_shadow(wall, origin, 0.15)
+    s = m.shadow()
+    assert len(s) > 0
+    assert np.all(s[:, 0] > 1.0) and np.all(s[:, 0] < 1.0 + 0.15 + 0.05)  # behind, not before
+    for p in s:  # unknown to the map
+        assert m.is_occupied(p) is None
+    # seen from the far side later, the row behind the wall at y = z = 0.025 is free:
+    # it leaves the shadow, the rest stays
+    m.insert(np.array([[1.03, 0.025, 0.025]]), np.array([2.0, 0.025, 0.025]))
+    left = {tuple(np.round(p, 3)) for p in m.shadow()}
+    before = {tuple(np.round(p, 3)) for p in s}
+    row = {p for p in before if abs(p[1] - 0.025) < 1e-6 and abs(p[2] - 0.025) < 1e-6}
+    assert row and not (row & left)
+    assert left == before - row

@@ -18,6 +18,7 @@ settle_s: 3.0
 max_replans: 5
 plan_time_s: 1.0
 map_resolution_m: 0.05
+shadow_depth_m: 0.15         # unknown space this far behind a seen surface counts as occupied
 collision_margin_m: 0.005
 max_time_s: 400.0
 replay: true
