@@ -148,6 +148,7 @@ class VoxelMapChecker:
         self.lower = np.asarray(lower, float)
         self.shape = np.ceil((np.asarray(upper, float) - self.lower) / self.cell).astype(int) + 1
         self.grid = np.zeros(self.shape, dtype=bool)
+        self.rejected = 0  # non-finite voxels in the last update (ignored)
         spacing = float(spacing_m or self.cell / 2)
         inspector = checker.model().scene_graph().model_inspector()
         self.bodies, self.points = [], []
@@ -211,18 +212,24 @@ class VoxelMapChecker:
         from all of its cells is far from all of these), which saves making one."""
         t0 = time.perf_counter()
         c = np.asarray(centres, float).reshape(-1, 3)
+        sz = np.asarray(sizes, float) if sizes is not None else np.full(len(c), self.cell)
+        good = np.all(np.isfinite(c), axis=1) & np.isfinite(sz) & (sz > 0)
+        self.rejected = int((~good).sum())  # non-finite voxels of the last update, ignored
+        c, sz = c[good], sz[good]
         grid = np.zeros(self.shape, dtype=bool)
         if len(c):
-            half = (
-                np.asarray(sizes, float) if sizes is not None else np.full(len(c), self.cell)
-            ) / 2
+            half = sz / 2
             half = half[:, None] + self.padding
             lo = np.floor((c - half - self.lower) / self.cell).astype(int)
             hi = np.floor((c + half - 1e-9 - self.lower) / self.cell).astype(int)
+            inside = np.all((hi >= 0) & (lo <= self.shape - 1), axis=1)  # others: off the grid
+            lo, hi = lo[inside], hi[inside]
             lo = np.clip(lo, 0, self.shape - 1)
             hi = np.clip(hi, 0, self.shape - 1)
             span = hi - lo
-            if np.all(span == span[0]):  # one size: shifted copies, vectorised
+            if len(span) == 0:
+                pass
+            elif np.all(span == span[0]):  # one size: shifted copies, vectorised
                 for dx in range(span[0, 0] + 1):
                     for dy in range(span[0, 1] + 1):
                         for dz in range(span[0, 2] + 1):

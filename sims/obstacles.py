@@ -470,6 +470,8 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 centres, sizes = centres[~mine], sizes[~mine]
                 model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
                 st = model.update_map(centres, sizes)
+                if model.map.rejected:
+                    monitor.note(t, "map_nan", f"{model.map.rejected} non-finite voxels ignored")
                 map_stats["voxels"].append(len(centres))
                 map_stats["update_ms"].append(st.time_ms)
                 monitor.on_map_update(t, q)

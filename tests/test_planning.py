@@ -60,6 +60,18 @@ def test_pruned_map_check_agrees_with_every_point(model):
     assert 0 < skipped < 300  # both outcomes were seen
 
 
+def test_a_map_update_with_nans_keeps_the_good_voxels(model):
+    v = _block((0.0, -0.3, -1.7), (0.3, 0.3, 0.3))
+    model.update_map(v)
+    grid = model.map.grid.copy()
+    bad = np.vstack([v, [[np.nan, 0.0, 0.0], [0.0, np.inf, -1.0]]])
+    model.update_map(bad)
+    np.testing.assert_array_equal(model.map.grid, grid)
+    assert model.map.rejected == 2 and model.map_monitor.rejected == 2
+    model.update_map(np.array([[50.0, 50.0, 50.0]]))  # far off the grid: nothing marked
+    assert not model.map.grid.any()
+
+
 def test_rrt_connect_goes_round_a_wall(model, two_goals):
     a, b = two_goals
     model.update_map(_block((0.0, -0.5, -1.65), (0.2, 1.6, 0.5)))
