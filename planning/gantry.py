@@ -88,6 +88,7 @@ class GantryPlanningModel:
             spacing_m=setup.cell_m,
         )
         self.map_monitor = self.map.with_padding(setup.monitor_padding_m)
+        self.map_bare = self.map.with_padding(0.0)  # the voxels themselves (whole cells)
         self._idx = np.array(
             [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
         )
@@ -115,12 +116,14 @@ class GantryPlanningModel:
         """The occupied voxels (centres (n,3) m, edges (n,) m) into both map grids."""
         st = self.map.update(centres, sizes)
         self.map_monitor.update(centres, sizes, clearance_from=self.map)
+        self.map_bare.update(centres, sizes, clearance_from=self.map)
         return st
 
-    def config_free(self, q8, monitor: bool = False) -> bool:
+    def config_free(self, q8, monitor: bool = False, bare: bool = False) -> bool:
         """Free of itself, the tank and the map grown by the planning padding (or the
-        monitor's, smaller), the pan-tilt at ``pan_tilt``."""
-        grid = self.map_monitor if monitor else self.map
+        monitor's, smaller; or none: the voxels' own cells), the pan-tilt at
+        ``pan_tilt``."""
+        grid = self.map_bare if bare else self.map_monitor if monitor else self.map
         return self.within_limits(q8) and grid.config_free(self.full(q8))
 
     def why_not_free(self, q8) -> str:

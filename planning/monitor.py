@@ -121,9 +121,10 @@ class ExecutionMonitor:
 
     def _repair_start(self, q_now, samples: int = 60):
         """A configuration free with the planning padding, reached from q_now by a straight
-        move free with the monitor's padding once ESCAPE (m, rad) away from q_now (the arm
-        may already be within the padding of something seen right next to it): random
-        ones 0.05-0.3 away first, then the way the arm came."""
+        move free with the monitor's padding once ESCAPE (m, rad) away from q_now and of
+        the bare voxels before (the arm may already be within the padding of something
+        seen right next to it): random ones 0.1-0.3 away first, then the way the arm
+        came."""
         m = self.model
         rng = np.random.default_rng(self.seed + 7919 * self._queries)
 
@@ -131,9 +132,8 @@ class ExecutionMonitor:
             d = np.linalg.norm(q - q_now)
             n = max(1, int(np.ceil(d / 0.02)))
             return all(
-                m.config_free(q_now + (q - q_now) * s, monitor=True)
+                m.config_free(q_now + (q - q_now) * s, monitor=s * d >= ESCAPE, bare=s * d < ESCAPE)
                 for s in np.linspace(0, 1, n + 1)
-                if s * d >= ESCAPE
             )
 
         for radius in (0.1, 0.2, 0.3):
@@ -143,7 +143,7 @@ class ExecutionMonitor:
                 if m.config_free(q) and reachable(q):
                     return q
         for q in reversed(self._travelled):
-            if m.config_free(q):
+            if m.config_free(q) and reachable(q):
                 return q
         return None
 
@@ -194,11 +194,17 @@ class ExecutionMonitor:
             return False
         rest = self.path.samples(t - self.t0)
         # the first ESCAPE of the rest is where the arm is now: if it is within the
-        # padding of what was just seen, stopping there helps nothing; moving on does
+        # padding of what was just seen, stopping there helps nothing; moving on does.
+        # That stretch only has to clear the bare voxels.
         near = np.linalg.norm(rest - np.asarray(q_now, float), axis=1) < ESCAPE
         lead = int(np.argmin(near)) if not near.all() else len(rest)
         blocked = next(
-            (q for q in rest[lead:] if not self.model.config_free(q, monitor=True)), None
+            (
+                q
+                for i, q in enumerate(rest)
+                if not self.model.config_free(q, monitor=i >= lead, bare=i < lead)
+            ),
+            None,
         )
         if blocked is None:
             return False
