@@ -126,14 +126,14 @@ class GantryPlanningModel:
         grid = self.map_bare if bare else self.map_monitor if monitor else self.map
         return self.within_limits(q8) and grid.config_free(self.full(q8))
 
-    def why_not_free(self, q8) -> str:
+    def why_not_free(self, q8, monitor: bool = False) -> str:
         """What a configuration is in collision with (for messages)."""
         if not self.within_limits(q8):
             return "outside the joint limits"
         q = self.full(q8)
         if not self.checker.CheckConfigCollisionFree(q):
             return "in collision with the robot itself or the tank"
-        if not self.map.map_free(q):
+        if not (self.map_monitor if monitor else self.map).map_free(q):
             return "in collision with the map"
         return "free"
 
@@ -151,7 +151,9 @@ class GantryPlanningModel:
         seed: int = 0,
     ) -> np.ndarray:
         """A collision-free configuration (8) with the end-effector at X_WE (within
-        tol_m, tol_rad), nearest q_seed of those found from q_seed and random restarts.
+        tol_m, tol_rad), nearest q_seed of those found from q_seed and random restarts;
+        free with the monitor's padding (a goal may lie closer to things than the
+        planner keeps paths: ``planning.monitor`` plans to beside it).
 
         Raises:
             PlanningError: no collision-free solution was found, with the reason.
@@ -183,8 +185,8 @@ class GantryPlanningModel:
                 reasons.append("IK did not converge")
                 continue
             q8 = self.planned(r.GetSolution(q))
-            if not self.config_free(q8):
-                reasons.append(self.why_not_free(q8))
+            if not self.config_free(q8, monitor=True):
+                reasons.append(self.why_not_free(q8, monitor=True))
                 continue
             d = float(np.linalg.norm(q8 - q_seed))
             if best is None or d < best[0]:

@@ -70,32 +70,36 @@ class ExecutionMonitor:
         """Plan q_now -> goal; on success the path starts after the planner's wall time.
         Returns that wall time (s), or None (holding, with the reason logged)."""
         t_wall = time.perf_counter()
-        r = plan(
-            self.model,
-            q_now,
-            self.goal,
-            time_limit_s=self.plan_time_s,
-            gantry_box=self.gantry_box,
-            seed=self.seed + self._queries,
-        )
-        self._queries += 1
-        if r.status == "invalid_start":
+        m = self.model
+        start, goal, head, tail = q_now, self.goal, [], []
+        if not m.config_free(q_now):
             # the arm is within the planning padding of something seen close by: start
             # from a free configuration next to it (as MoveIt's FixStartStateCollision
             # does), or back along the way it came
-            back = self._repair_start(q_now)
-            if back is not None:
-                r = plan(
-                    self.model,
-                    back,
-                    self.goal,
-                    time_limit_s=self.plan_time_s,
-                    gantry_box=self.gantry_box,
-                    seed=self.seed + self._queries,
-                )
-                self._queries += 1
-                if r.ok:
-                    r.path = np.vstack([q_now, r.path])
+            start = self._repair_start(q_now)
+            if start is None:
+                reason = f"start is {m.why_not_free(q_now)}, and no way out was found"
+                self.note(t, "invalid_start", reason)
+                self.hold(t, q_now, reason)
+                return None
+            head = [q_now]
+        if not m.config_free(self.goal):
+            # a goal close to something (within the planning padding, not the monitor's):
+            # plan to a free configuration beside it, then straight in
+            goal = self._repair_goal(self.goal)
+            if goal is None:
+                reason = f"goal is {m.why_not_free(self.goal)}, and no way in was found"
+                self.note(t, "invalid_goal", reason)
+                self.hold(t, q_now, reason)
+                return None
+            tail = [self.goal]
+        r = plan(
+            m, start, goal, time_limit_s=self.plan_time_s, gantry_box=self.gantry_box,
+            seed=self.seed + self._queries,
+        )  # fmt: skip
+        self._queries += 1
+        if r.ok:
+            r.path = np.vstack([*head, r.path, *tail])
         if not r.ok:
             self.note(t, "no_path" if r.status == "timeout" else r.status, r.reason)
             self.hold(t, q_now, r.reason)
@@ -147,6 +151,25 @@ class ExecutionMonitor:
                 return q
         return None
 
+    def _repair_goal(self, goal, samples: int = 60):
+        """A configuration free with the planning padding from which the straight move to
+        ``goal`` is free with the monitor's."""
+        m = self.model
+        rng = np.random.default_rng(self.seed + 104729 * self._queries + 1)
+        for radius in (0.1, 0.2, 0.3):
+            for _ in range(samples // 3):
+                d = rng.normal(size=8)
+                q = goal + radius * d / np.linalg.norm(d)
+                if not m.config_free(q):
+                    continue
+                n = max(1, int(np.ceil(radius / 0.02)))
+                if all(
+                    m.config_free(q + (goal - q) * s, monitor=True)
+                    for s in np.linspace(0, 1, n + 1)
+                ):
+                    return q
+        return None
+
     def go_to(self, t: float, q_now, q_goal, name: str = "") -> bool:
         """Start towards q_goal (8). False (and holding, the reason logged) when it is
         outside the limits, in collision or not reachable in time."""
@@ -157,8 +180,8 @@ class ExecutionMonitor:
             self.note(t, "unreachable", "goal outside the joint limits")
             self.hold(t, q_now, "goal outside the joint limits")
             return False
-        if not self.model.config_free(self.goal):
-            why = self.model.why_not_free(self.goal)
+        if not self.model.config_free(self.goal, monitor=True):
+            why = self.model.why_not_free(self.goal, monitor=True)
             self.note(t, "goal_in_collision", why)
             self.hold(t, q_now, f"goal {why}")
             return False
@@ -217,7 +240,7 @@ class ExecutionMonitor:
         self.total_replans += 1
         self.hold(t, q_now, "replanning")
         if not self.model.config_free(self.goal, monitor=True):
-            why = self.model.why_not_free(self.goal)
+            why = self.model.why_not_free(self.goal, monitor=True)
             self.note(t, "goal_in_collision", why)
             self.hold(t, q_now, f"goal {why}")
             return True

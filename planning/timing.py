@@ -4,7 +4,8 @@
 :class:`TimedPath`: the polyline is subdivided (every ``knot_step``, space units m and
 rad) and a cubic spline with continuous second derivatives through those knots, over the
 arc length, is the geometric path (it stays within about a centimetre of the polyline and
-is checked again, sample by sample, against the same collisions; where it is not free, the
+is checked again, sample by sample, with the monitor's padding, the guarantee an executed
+path has; where it is not free, the
 polyline's straight segments are timed one by one, from rest to rest); Toppra finds the
 fastest timing within the joint speed and acceleration limits (``planning.gantry.V_MAX``,
 ``A_MAX``). The Toppra plant is the planning model's (10 positions): the pan-tilt rides
@@ -96,7 +97,7 @@ def time_parameterize(
     for step in (knot_step, knot_step / 3):
         path = _spline(model, poly, step)
         ss = np.linspace(0.0, 1.0, max(50, int(40 * _length(poly))))
-        if all(model.config_free(model.planned(path.value(s).ravel())) for s in ss):
+        if all(model.config_free(model.planned(path.value(s).ravel()), monitor=True) for s in ss):
             try:
                 return TimedPath(model, [(path, _toppra(model, path, v_max, a_max))])
             except PlanningError:

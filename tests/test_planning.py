@@ -272,3 +272,20 @@ def test_obstacles_cli_refuses_bad_scenarios(tmp_path, capsys):
     assert main(["sim", "obstacles", "--out", str(tmp_path / "o"), "--scenario", str(bad)]) == 2
     assert "kind" in capsys.readouterr().err
     assert main(["sim", "obstacles", "--out", str(tmp_path / "o"), "--trials", "0"]) == 2
+
+
+def test_a_goal_within_the_planning_padding_is_reached_from_beside_it(model, two_goals):
+    from planning.monitor import ExecutionMonitor
+
+    a, b = two_goals
+    p = model.X_WE(b).translation()
+    for dx in np.arange(0.1, 0.5, 0.025):  # a block just near enough to the goal
+        model.update_map(_block(p + [dx, 0.0, 0.0], (0.2, 0.4, 0.4)))
+        if model.config_free(b, monitor=True) and not model.config_free(b):
+            break
+    else:
+        pytest.fail("no block placement between the two paddings")
+    mon = ExecutionMonitor(model, seed=3)
+    assert mon.go_to(0.0, a, b, "near"), mon.events
+    np.testing.assert_allclose(mon.path.q(mon.path.duration), b, atol=1e-9)
+    assert all(model.config_free(q, monitor=True) for q in mon.path.samples(0.0))
