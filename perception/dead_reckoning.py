@@ -7,12 +7,17 @@ a campaign, so the loop gets its error instead, built from the same sensor figur
 
 - attitude: the AHRS's slow Gauss-Markov errors in roll, pitch (``roll_pitch_drift_rad``)
   and yaw (``yaw_drift_rad``), correlation time ``drift_time_s``, plus a tenth of its white
-  noise (what survives the filter);
+  noise as a fast Gauss-Markov error (``smooth_s``: what survives a filter is smooth);
 - horizontal position: the velocity error integrated, the DVL's scale error (drawn once)
   times the true velocity, the yaw error turning the velocity, and its white noise; every
   fix (``fixes.rate_hz``, ``sigma_m``) pulls the error towards that fix's own error with
   gain ``fix_gain`` (a complementary filter);
-- depth: the pressure sensor's white noise, averaged over ``depth_average`` samples.
+- depth: the pressure sensor's white noise averaged over ``depth_average`` samples, as a
+  Gauss-Markov error of correlation time ``smooth_s`` (a filter's depth does not jitter
+  from one control step to the next).
+
+``use_fixes=False`` gives the odometry frame instead (REP 105's ``odom``): no fix ever
+moves it, so it drifts slowly but never jumps; what local work (a grasp) wants.
 
 Inputs ``body_poses``, ``body_velocities`` (the plant's). Output ``X_WB`` (AbstractValue of
 RigidTransform: the estimate of the vehicle's base frame). Updated every ``period`` s.
@@ -37,13 +42,14 @@ class DeadReckoning(LeafSystem):
         fix_gain: float = 0.1,
         depth_average: int = 10,
         seed: int = 0,
+        use_fixes: bool = True,
+        smooth_s: float = 2.0,
     ):
         super().__init__()
         self._i = base_body.index()
         self._cfg, self._dt = cfg, float(period)
-        self._gain = float(fix_gain)
+        self._gain = float(fix_gain) if use_fixes else 0.0
         self._rng = np.random.default_rng(seed)
-        self._seed = int(seed)
         self._scale = self._rng.normal(0.0, cfg.dvl.scale_sigma)
         self._depth_sigma = cfg.depth.sigma_m / np.sqrt(max(1, depth_average))
         self._poses = self.DeclareAbstractInputPort(
@@ -52,12 +58,14 @@ class DeadReckoning(LeafSystem):
         self._vels = self.DeclareAbstractInputPort(
             "body_velocities", plant.get_body_spatial_velocities_output_port().Allocate()
         )
-        # state: [attitude error rpy (3), horizontal position error (2), time to next fix]
+        self._smooth_s = float(smooth_s)
+        # state: [attitude error rpy (3), horizontal position error (2), time to next fix,
+        #         fast attitude error (3), depth error]
         a = cfg.attitude
         rpy0 = self._rng.normal(
             0.0, [a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad]
         )
-        self._x = self.DeclareDiscreteState(np.concatenate([rpy0, np.zeros(2), [0.0]]))
+        self._x = self.DeclareDiscreteState(np.concatenate([rpy0, np.zeros(2), [0.0], np.zeros(4)]))
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc
@@ -78,9 +86,15 @@ class DeadReckoning(LeafSystem):
         v_err += cfg.dvl.sigma_mps * rng.standard_normal(2)
         x[3:5] += v_err * dt
         x[5] -= dt
-        if cfg.fixes.rate_hz > 0 and x[5] <= 0:
+        if cfg.fixes.rate_hz > 0 and x[5] <= 0 and self._gain > 0:
             x[3:5] += self._gain * (cfg.fixes.sigma_m * rng.standard_normal(2) - x[3:5])
             x[5] += 1.0 / cfg.fixes.rate_hz
+        psi = np.exp(-dt / self._smooth_s)
+        fast = np.array(
+            [0.1 * a.roll_pitch_sigma_rad, 0.1 * a.roll_pitch_sigma_rad, 0.1 * a.yaw_sigma_rad,
+             self._depth_sigma]
+        )  # fmt: skip
+        x[6:10] = psi * x[6:10] + fast * np.sqrt(1 - psi**2) * rng.standard_normal(4)
         state.get_mutable_vector(self._x).SetFromVector(x)
         self.errors.append(
             (context.get_time(), float(np.linalg.norm(x[3:5])), float(np.linalg.norm(x[:3])))
@@ -89,11 +103,6 @@ class DeadReckoning(LeafSystem):
     def _calc(self, context, output):
         x = context.get_discrete_state(self._x).value()
         X_WB = self._poses.Eval(context)[self._i]
-        a = self._cfg.attitude
-        white = 0.1 * np.array([a.roll_pitch_sigma_rad, a.roll_pitch_sigma_rad, a.yaw_sigma_rad])
-        # the white parts are drawn per update, not per evaluation: seeded by the time
-        k = int(round(context.get_time() / self._dt))
-        w = np.random.default_rng([self._seed, k]).standard_normal(4)
-        rpy = RollPitchYaw(X_WB.rotation()).vector() + x[:3] + white * w[:3]
-        p = X_WB.translation() + np.array([x[3], x[4], self._depth_sigma * w[3]])
+        rpy = RollPitchYaw(X_WB.rotation()).vector() + x[:3] + x[6:9]
+        p = X_WB.translation() + np.array([x[3], x[4], x[9]])
         output.set_value(RigidTransform(RollPitchYaw(rpy), p))

@@ -19,9 +19,10 @@ closed loop in Drake:
   (the arm still, straight up on the heave thrusters, or the net buoyancy) and ends
   ``aborted`` at the surface, the reason in summary.json;
 - navigation (``navigation_noise``, on by default): the mission and the scanner's lines
-  know the vehicle only through its navigation estimate (``perception.dead_reckoning``:
-  AHRS drift, DVL dead reckoning, depth, the floor markers' fixes); the lines are imaged
-  from the true pose and placed in W with the estimate;
+  know the vehicle only through its navigation estimate (``perception.dead_reckoning`` in
+  its odometry frame: AHRS drift, DVL dead reckoning, depth; no position fixes, whose
+  jumps would move the world under a standing estimate); the lines are imaged from the
+  true pose and placed in W with the estimate;
 - control: the task-priority controller (``control.task_priority``: joint and velocity
   limits, manipulability; the end-effector pose; the preferred arm configuration; the
   vehicle's yaw and rest) gives the vehicle body-velocity and the joint-velocity
@@ -612,8 +613,13 @@ def _navigation(builder, plant, h, sc, seed):
         from perception.dead_reckoning import DeadReckoning
         from perception.navigation import load_navigation_config
 
+        # the odometry frame: the floor markers' fixes would move the estimate by
+        # millimetres every second while the arm hides the amphora and its last estimate
+        # stands (measured: 13-26 mm at the grasp with them, in 4 of 9 trials)
         nav = builder.AddSystem(
-            DeadReckoning(plant, h.base_body, load_navigation_config(), seed=seed + 17)
+            DeadReckoning(
+                plant, h.base_body, load_navigation_config(), seed=seed + 17, use_fixes=False
+            )
         )
         builder.Connect(
             plant.get_body_spatial_velocities_output_port(), nav.GetInputPort("body_velocities")
