@@ -44,6 +44,9 @@ DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
 FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
 KINDS = ("box", "cup", "sphere")
 JOINT_KI = 2.0  # 1/s: integral action on the joint errors
+WAYPOINT_CLEARANCE_M = 0.2  # random layouts: obstacles' footprints this far from way-points
+CUP_RADIUS_M = 0.07  # the cup mesh's radius at scale 1
+NO_PATH_TRIES = 3  # plans a way-point gets when RRT-Connect runs out of time
 
 
 @dataclasses.dataclass
@@ -418,14 +421,15 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     t_wall = time.perf_counter()
     t = 0.0
     k_goal = -1
+    tries = 1  # plans of the present way-point (RRT-Connect timeouts are retried)
     goal_t0 = 0.0
     arrived_t = None
     map_stats = {"voxels": [], "update_ms": []}
 
     def next_goal(t):
-        nonlocal k_goal, goal_t0, arrived_t
+        nonlocal k_goal, goal_t0, arrived_t, tries
         k_goal += 1
-        goal_t0, arrived_t = t, None
+        goal_t0, arrived_t, tries = t, None, 1
         if k_goal >= len(order):
             return
         w = order[k_goal]
@@ -524,6 +528,13 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                             f"{1e3 * err:.1f} mm, {ang:.2f} deg",
                         )
                         next_goal(t)
+                elif (
+                    monitor.status == "holding"
+                    and monitor.reason.startswith("no path")
+                    and tries < NO_PATH_TRIES
+                ):
+                    tries += 1  # RRT-Connect ran out of time: again, from where the arm is
+                    monitor.go_to(t, q, monitor.goal, monitor.goal_name)
                 elif monitor.status == "holding":
                     # no path, goal now in collision, or too many replans: the arm holds
                     # where it is and the run goes on to the next way-point
@@ -635,7 +646,9 @@ def _plot(path, trace, results, targets, order):
 def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
     """A copy with a random layout: one obstacle of each kind, in random order, on each
     leg between consecutive way-points (35-65 % along it, up to 0.1 m aside), random sizes
-    (box edges 0.3-0.55 m, 0.3-0.5 m high; sphere radius 0.12-0.2 m; cup scale 1.8-2.6)."""
+    (box edges 0.3-0.55 m, 0.3-0.5 m high; sphere radius 0.12-0.2 m; cup scale 1.8-2.6),
+    its footprint at least ``WAYPOINT_CLEARANCE_M`` from every way-point (between them,
+    not on them: the hand must fit there)."""
     t = dataclasses.replace(sc)
     w = np.array(sc.waypoints_m, float)
     kinds = list(rng.permutation(KINDS))
@@ -644,14 +657,20 @@ def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
         a, b = w[i, :2], w[(i + 1) % len(w), :2]
         d = b - a
         n = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
-        xy = a + rng.uniform(0.35, 0.65) * d + rng.uniform(-0.1, 0.1) * n
         kind = kinds[i % len(kinds)]
-        if kind == "box":
-            size = [*rng.uniform(0.3, 0.55, 2), rng.uniform(0.3, 0.5)]
-        elif kind == "sphere":
-            size = [rng.uniform(0.12, 0.2)]
-        else:
-            size = [rng.uniform(1.8, 2.6)]
+        for _ in range(100):
+            xy = a + rng.uniform(0.35, 0.65) * d + rng.uniform(-0.1, 0.1) * n
+            if kind == "box":
+                size = [*rng.uniform(0.3, 0.55, 2), rng.uniform(0.3, 0.5)]
+                reach = 0.5 * float(np.hypot(size[0], size[1]))
+            elif kind == "sphere":
+                size = [rng.uniform(0.12, 0.2)]
+                reach = size[0]
+            else:
+                size = [rng.uniform(1.8, 2.6)]
+                reach = CUP_RADIUS_M * size[0]
+            if np.min(np.linalg.norm(w[:, :2] - xy, axis=1)) - reach >= WAYPOINT_CLEARANCE_M:
+                break
         obstacles.append(Obstacle(str(kind), [float(v) for v in xy], [float(v) for v in size]))
     t.obstacles = obstacles
     t.replay = False

@@ -289,3 +289,19 @@ def test_a_goal_within_the_planning_padding_is_reached_from_beside_it(model, two
     assert mon.go_to(0.0, a, b, "near"), mon.events
     np.testing.assert_allclose(mon.path.q(mon.path.duration), b, atol=1e-9)
     assert all(model.config_free(q, monitor=True) for q in mon.path.samples(0.0))
+
+
+def test_random_layouts_stand_between_the_way_points_not_on_them():
+    from sims.obstacles import WAYPOINT_CLEARANCE_M, ObstacleScenario, random_layout
+
+    sc = ObstacleScenario()
+    w = np.array(sc.waypoints_m)[:, :2]
+    for k in range(50):
+        t = random_layout(sc, np.random.default_rng([7, k]))
+        assert sorted(o.kind for o in t.obstacles) == ["box", "cup", "sphere"]
+        for o in t.obstacles:
+            if o.kind == "box":
+                reach = 0.5 * np.hypot(*o.size_m[:2])
+            else:
+                reach = o.size_m[0] * (1.0 if o.kind == "sphere" else 0.07)
+            assert np.min(np.linalg.norm(w - o.xy_m, axis=1)) - reach >= WAYPOINT_CLEARANCE_M
