@@ -168,7 +168,9 @@ class ScanPerception(LeafSystem):
             sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
         )
         self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
-        sim = ScanSimulator(sensor, [], pixel_noise_px=0.2, fan_samples=200, seed=seed)
+        # 500 fan rays (3 mm apart at 1.5 m): with 200 the handle's bar was often hit by a
+        # single ray, which makes no pair, and the turn went unconfirmed (4 of 8 trials)
+        sim = ScanSimulator(sensor, [], pixel_noise_px=0.2, fan_samples=500, seed=seed)
         self.core = ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
         names = [plant.GetModelInstanceName(i) for i in robot_instances]
         self.self_filter = SelfFilter(scene_graph, sg_context, names, padding_m=0.03)
