@@ -168,8 +168,9 @@ class ScanPerception(LeafSystem):
             sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
         )
         self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
-        # 500 fan rays (3 mm apart at 1.5 m): with 200 the handle's bar was often hit by a
-        # single ray, which makes no pair, and the turn went unconfirmed (4 of 8 trials)
+        # 500 fan rays, 3 mm apart at 1.5 m, against the handle's thin bar (200 ran faster,
+        # RTF about 1 instead of 0.7, with as many unconfirmed turns in a short campaign:
+        # 4 of 8, against 5 of 16 with 500; kept at the setting the earlier campaigns had)
         sim = ScanSimulator(sensor, [], pixel_noise_px=0.2, fan_samples=500, seed=seed)
         self.core = ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
         names = [plant.GetModelInstanceName(i) for i in robot_instances]
