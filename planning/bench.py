@@ -44,9 +44,11 @@ def bench(queries: int = 30, voxels: int = 10_000, seed: int = 0, progress=None)
         tries += 1
         p = rng.uniform([-1.0, -0.9, -1.75], [1.0, 0.9, -1.55])
         try:
-            goals.append(model.ik(RigidTransform(p), q_seed, seed=tries, restarts=3))
+            q = model.ik(RigidTransform(p), q_seed, seed=tries, restarts=3)
         except PlanningError:
             continue
+        if model.config_free(q):  # IK accepts goals within the planning padding; not here
+            goals.append(q)
     t = time.perf_counter()
     n = 0
     for q in goals:
