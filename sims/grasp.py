@@ -616,9 +616,10 @@ def _navigation(builder, plant, h, sc, seed):
         from perception.dead_reckoning import DeadReckoning
         from perception.navigation import load_navigation_config
 
-        # the odometry frame: the floor markers' fixes would move the estimate by
-        # millimetres every second while the arm hides the amphora and its last estimate
-        # stands (measured: 13-26 mm at the grasp with them, in 4 of 9 trials)
+        # the odometry frame: the floor markers' fixes move the estimate by millimetres
+        # every second while the arm hides the amphora and its last estimate stands (with
+        # them 3 of 5 grasps were 13-26 mm off; without, in a later campaign, 5 of 11 were
+        # 12-184 mm off: no clear difference yet)
         nav = builder.AddSystem(
             DeadReckoning(
                 plant, h.base_body, load_navigation_config(), seed=seed + 17, use_fixes=False
