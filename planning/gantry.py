@@ -141,6 +141,13 @@ class GantryPlanningModel:
         self.plant.SetPositions(self._ctx, self.full(q8))
         return self.ee.CalcPoseInWorld(self._ctx)
 
+    def p_W_body(self, q8, body: str) -> np.ndarray:
+        """Where the origin of the arm's body ``body`` is (m, W) at q8."""
+        self.plant.SetPositions(self._ctx, self.full(q8))
+        return (
+            self.plant.GetBodyByName(body, self.instance).EvalPoseInWorld(self._ctx).translation()
+        )
+
     def ik(
         self,
         X_WE: RigidTransform,

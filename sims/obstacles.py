@@ -482,10 +482,15 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 if log is not None and sweeps_seen % 3 == 0:
                     log.write_cloud("/map/occupied", t, centres)
                     log.write_cloud("/cloud/world", t, mapper.last_cloud)
-            # the pan-tilt looks where the arm is going
+            # the pan-tilt looks where the arm is going: the end-effector's place 1 s
+            # ahead, and every other sweep the forearm's (the links behind the hand
+            # sweep space the hand did not)
             ahead = monitor.target_ahead(t)
             if ahead is not None:
-                p_target = model.X_WE(ahead).translation()
+                if mapper.sweeps % 2:
+                    p_target = model.p_W_body(ahead, "forearm")
+                else:
+                    p_target = model.X_WE(ahead).translation()
                 follower.pan_tilt = aim.aim(plant.GetPositions(pctx), p_target)
             X_WE = ee.CalcPoseInWorld(pctx)
             ee_trace.append((t, *X_WE.translation()))
@@ -595,7 +600,8 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
         "sim_time_s": t_end,
         "wall_time_s": wall,
         "real_time_factor": t_end / wall if wall > 0 else None,
-        "pan_tilt_policy": "the camera's axis at the end-effector's place 1 s ahead on the path",
+        "pan_tilt_policy": "the camera's axis at the end-effector's place 1 s ahead on the "
+        "path, every other sweep at the forearm's",
         "goals": {
             "collisions": 0,
             "waypoint_error_mm_max": 5.0,
