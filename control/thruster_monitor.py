@@ -15,7 +15,7 @@ Inputs: ``thrust_command`` (n, N) and ``thrust`` (n, N, the drives' feedback). O
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from uvms.thrusters import ThrusterSpec
+from uvms.thrusters import ThrusterSpec, speed_for_thrust
 
 
 class ThrusterMonitor(LeafSystem):
@@ -68,7 +68,6 @@ class ThrusterMonitor(LeafSystem):
         for j in np.flatnonzero(healthy & (count >= self._steps)):
             health[j] = 0.0
             self.detections.append((context.get_time(), self.names[j]))
-        f = self._cmd.Eval(context)
-        n_cmd = np.clip(np.sign(f) * np.sqrt(np.abs(f) / self._k), -self._n_max, self._n_max)
+        n_cmd = speed_for_thrust(self._cmd.Eval(context), self._k, self._n_max)
         speed = n_cmd + (speed - n_cmd) * self._decay
         state.get_mutable_vector(self._x).SetFromVector(np.concatenate([speed, count, health]))

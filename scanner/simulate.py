@@ -127,76 +127,26 @@ class ScanSimulator:
 
     def _lit(self, step: int, alpha: np.ndarray, X_WC: RigidTransform):
         """Lit points of the fan angles alpha at ``step``: p_C, p_W (n,3; NaN if none)."""
-        s = self.scanner
-        o, d, ok = s.laser_rays(step, alpha)
-        R, p = X_WC.rotation().matrix(), X_WC.translation()
-        o_W, d_W = o @ R.T + p, d @ R.T
-        t = np.full(len(alpha), np.nan)
-        if ok.any():
-            t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
-        if self.blind_range_m is not None:
-            t[t < self.blind_range_m] = np.nan  # too near to be detected
-        p_W = o_W + t[:, None] * d_W
-        p_C = o + t[:, None] * d
-        return p_C, p_W
+        n = len(alpha)
+        R = np.broadcast_to(X_WC.rotation().matrix(), (n, 3, 3))
+        return self._lit_many(
+            np.full(n, step), alpha, R, np.broadcast_to(X_WC.translation(), (n, 3))
+        )
 
     def _seen(self, p_C: np.ndarray, X_WC: RigidTransform):
         """Pixels of points p_C (n,3) and the mask of those the camera sees unoccluded."""
-        s = self.scanner
-        good = np.isfinite(p_C[:, 0])
-        uv = np.full((len(p_C), 2), np.nan)
-        seen = np.zeros(len(p_C), dtype=bool)
-        if not good.any():
-            return uv, seen
-        uv_g, ok, o, d = s.project_with_rays(p_C[good])
-        R, p = X_WC.rotation().matrix(), X_WC.translation()
-        t_hit = np.full(len(uv_g), np.nan)
-        if ok.any():
-            t_hit[ok] = _cast(self.scene, o[ok] @ R.T + p, d[ok] @ R.T)
-        t_point = np.linalg.norm(p_C[good] - o, axis=1)
-        with np.errstate(invalid="ignore"):
-            visible = ok & (t_hit >= t_point - OCCLUSION_TOLERANCE)
-        uv[good] = uv_g
-        seen[np.flatnonzero(good)[visible]] = True
-        return uv, seen
+        n = len(p_C)
+        R = np.broadcast_to(X_WC.rotation().matrix(), (n, 3, 3))
+        return self._seen_many(p_C, R, np.broadcast_to(X_WC.translation(), (n, 3)))
 
     def line(self, step: int, X_WC: RigidTransform):
         """One line: (uv_true (n,2), p_C (n,3), p_W (n,3)) at every image row it crosses."""
-        s = self.scanner
-        alpha = np.linspace(-s.fan_half_angle, s.fan_half_angle, self.fan_samples)
-        p_C, _ = self._lit(step, alpha, X_WC)
-        uv, seen = self._seen(p_C, X_WC)
-        # Pairs of neighbouring samples, both seen, on the same surface.
-        a0, a1 = alpha[:-1], alpha[1:]
-        gap = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
-        gap_f = np.where(np.isfinite(gap), gap, np.inf)
-        before = np.concatenate([[np.inf], gap_f[:-1]])
-        after = np.concatenate([gap_f[1:], [np.inf]])
-        jump = (gap_f > SURFACE_JUMP) & (gap_f > JUMP_RATIO * np.minimum(before, after))
-        pair = seen[:-1] & seen[1:] & np.isfinite(gap) & ~jump
-        idx = np.flatnonzero(pair)
-        v0, v1 = uv[idx, 1], uv[idx + 1, 1]
-        first = np.ceil(np.minimum(v0, v1))
-        count = (np.floor(np.maximum(v0, v1)) - first + 1).astype(int)
-        count[v0 == v1] = 0
-        count = np.maximum(count, 0)
-        if count.sum() == 0:
-            empty = np.zeros((0, 3))
-            return np.zeros((0, 2)), empty, empty
-        which = np.repeat(np.arange(len(idx)), count)
-        offset = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
-        rows = first[which] + offset
-        f = (rows - v0[which]) / (v1[which] - v0[which])
-        i = idx[which]
-        alpha_r = a0[i] + f * (a1[i] - a0[i])
-        p_C, p_W = self._lit(step, alpha_r, X_WC)
-        uv, seen = self._seen(p_C, X_WC)
-        return uv[seen], p_C[seen], p_W[seen]
+        _, uv, p_C, p_W = self.lines([step], [X_WC])
+        return uv, p_C, p_W
 
-    # --- many lines at once (the same light paths, one numpy pass) ----------------------
     def _lit_many(self, steps, alpha, R, p):
-        """``_lit`` for rays of their own steps (n,), fan angles (n,) and camera poses
-        (rotations R (n,3,3), positions p (n,3))."""
+        """Lit points (p_C, p_W (n,3); NaN if none) of rays of their own steps (n,), fan
+        angles (n,) and camera poses (rotations R (n,3,3), positions p (n,3))."""
         o, d, ok = self.scanner.laser_rays(steps, alpha)
         o_W = np.einsum("nij,nj->ni", R, o) + p
         d_W = np.einsum("nij,nj->ni", R, d)
@@ -204,11 +154,12 @@ class ScanSimulator:
         if ok.any():
             t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
         if self.blind_range_m is not None:
-            t[t < self.blind_range_m] = np.nan
+            t[t < self.blind_range_m] = np.nan  # too near to be detected
         return o + t[:, None] * d, o_W + t[:, None] * d_W
 
     def _seen_many(self, p_C, R, p):
-        """``_seen`` for points of their own camera poses."""
+        """Pixels of points p_C (n,3, each in its camera's frame, poses R, p) and the mask
+        of those their camera sees unoccluded."""
         good = np.isfinite(p_C[:, 0])
         uv = np.full((len(p_C), 2), np.nan)
         seen = np.zeros(len(p_C), dtype=bool)
@@ -229,9 +180,10 @@ class ScanSimulator:
         return uv, seen
 
     def lines(self, steps, poses: list[RigidTransform]):
-        """Many lines at once, line k at ``steps[k]`` from ``poses[k]``: the same light
-        paths as :meth:`line` for each (a test holds them equal), in one pass. Returns
-        (line index (n,), uv_true (n,2), p_C (n,3), p_W (n,3))."""
+        """Lines k at ``steps[k]`` from ``poses[k]``, in one pass: the fan's samples are
+        cast, pairs of seen neighbours on one surface (no depth jump between them, never
+        across two lines) are resampled at every image row they cross. Returns (line
+        index (n,), uv_true (n,2), p_C (n,3), p_W (n,3))."""
         s = self.scanner
         steps = np.asarray(steps, dtype=int)
         L, F = len(steps), self.fan_samples

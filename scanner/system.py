@@ -111,6 +111,39 @@ class ScannerCore:
         return scan, out.points, out.ok
 
 
+def sweep_core(
+    rate_hz: float = 6.0,
+    fan_samples: int = 500,
+    pixel_noise_px: float = 0.2,
+    blind_range_m: float | None = None,
+    seed: int = 0,
+) -> ScannerCore:
+    """The default sensor as a batched :class:`ScannerCore` sweeping at ``rate_hz``
+    (every n-th operating step, the smallest n that reaches it), cone-table
+    triangulation; the scene is empty until ``core.sim.set_meshes``."""
+    from scanner.cone_table import CameraRayTable
+    from scanner.files import default_cone_table, default_sensor
+
+    sensor = default_sensor()
+    stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= rate_hz)
+    tri = Triangulator(sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor))
+    sim = ScanSimulator(
+        sensor, [], pixel_noise_px=pixel_noise_px, fan_samples=fan_samples, seed=seed,
+        blind_range_m=blind_range_m,
+    )  # fmt: skip
+    return ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
+
+
+def lines_to_world(scan: Scan, points_C: np.ndarray, ok: np.ndarray) -> np.ndarray:
+    """The valid points (m, 3) of a finished sweep in W, each line through the pose
+    ``scan.X_WC`` gives it (the one it was imaged at, or the navigation's)."""
+    p_W = np.full_like(points_C, np.nan)
+    for k, X in enumerate(scan.X_WC):
+        m = (scan.line == k) & ok
+        p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
+    return p_W[ok]
+
+
 class ScannerSystem(LeafSystem):
     """See the module docstring. ``scene_meshes(context)`` gives the meshes in W."""
 

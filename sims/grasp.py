@@ -59,6 +59,7 @@ from control.tasks import (
     VelocityLimits,
 )
 from perception.grasp import HALF_TURN, grasp_poses
+from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
 from uvms.errors import ConfigError, SimulationError
@@ -154,25 +155,15 @@ class ScanPerception(LeafSystem):
     def __init__(self, plant, scene_graph, sg_context, X_BC, base_body, robot_instances, seed=0):
         from perception.objects import ObjectTracker
         from perception.self_filter import SelfFilter
-        from scanner.cone_table import CameraRayTable
-        from scanner.files import default_cone_table, default_sensor
-        from scanner.simulate import ScanSimulator
-        from scanner.system import ScannerCore
-        from scanner.triangulation import Triangulator
+        from scanner.system import sweep_core
         from uvms.scene_meshes import SceneMeshes
 
         super().__init__()
-        sensor = default_sensor()
-        stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= 6.0)
-        tri = Triangulator(
-            sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
-        )
         self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
         # 500 fan rays, 3 mm apart at 1.5 m, against the handle's thin bar (200 ran faster,
         # RTF about 1 instead of 0.7, with as many unconfirmed turns in a short campaign:
         # 4 of 8, against 5 of 16 with 500; kept at the setting the earlier campaigns had)
-        sim = ScanSimulator(sensor, [], pixel_noise_px=0.2, fan_samples=500, seed=seed)
-        self.core = ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
+        self.core = sweep_core(6.0, fan_samples=500, seed=seed)
         names = [plant.GetModelInstanceName(i) for i in robot_instances]
         self.self_filter = SelfFilter(scene_graph, sg_context, names, padding_m=0.03)
         self.tracker = ObjectTracker("amphora")
@@ -186,7 +177,8 @@ class ScanPerception(LeafSystem):
         self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._est = self.DeclareAbstractState(AbstractValue.Make(Estimate()))
         self.DeclareStateOutputPort("estimate", self._est)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / sensor.camera_fps, 0.0, self._line)
+        fps = self.core.sim.scanner.camera_fps
+        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / fps, 0.0, self._line)
         self.last_cloud = np.zeros((0, 3))
         self.update_ms = []
 
@@ -200,13 +192,7 @@ class ScanPerception(LeafSystem):
         if done is None:
             return
         t0 = time.perf_counter()
-        scan, points_C, ok = done
-        # each line to W through its own sensor pose (the one it was imaged at)
-        p_W = np.full_like(points_C, np.nan)
-        for k, X in enumerate(scan.X_WC):
-            m = (scan.line == k) & ok
-            p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
-        p_W = p_W[ok]
+        p_W = lines_to_world(*done)
         p_W = p_W[self.self_filter.keep(p_W, query=self._query.Eval(context))]
         self.last_cloud = p_W
         res = self.tracker.update(p_W)

@@ -36,6 +36,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
+from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
 from uvms.errors import ConfigError, SimulationError
@@ -173,25 +174,14 @@ class ScanMapper(LeafSystem):
     ):
         from perception.occupancy import OccupancyMap
         from perception.self_filter import SelfFilter
-        from scanner.cone_table import CameraRayTable
-        from scanner.files import default_cone_table, default_sensor
-        from scanner.simulate import ScanSimulator
-        from scanner.system import ScannerCore
-        from scanner.triangulation import Triangulator
+        from scanner.files import default_sensor
+        from scanner.system import sweep_core
         from uvms.scene_meshes import SceneMeshes
 
         super().__init__()
-        sensor = default_sensor()
-        stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= 6.0)
-        tri = Triangulator(
-            sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)
-        )
         self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
-        sim = ScanSimulator(
-            sensor, [], pixel_noise_px=0.2, fan_samples=200, seed=seed,
-            blind_range_m=sensor.range_min,
-        )  # fmt: skip
-        self.core = ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
+        sensor = default_sensor()
+        self.core = sweep_core(6.0, fan_samples=200, blind_range_m=sensor.range_min, seed=seed)
         name = plant.GetModelInstanceName(instance)
         self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
         # voxels the robot stands in now are its own (motion blur), not obstacles
@@ -230,13 +220,8 @@ class ScanMapper(LeafSystem):
             return
         self.timing_ms["scan"].append(1e3 * self._t_scan)
         self._t_scan = 0.0
-        scan, points_C, ok = done
         t1 = time.perf_counter()
-        p_W = np.full_like(points_C, np.nan)
-        for k, X in enumerate(scan.X_WC):
-            m = (scan.line == k) & ok
-            p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
-        p_W = p_W[ok]
+        p_W = lines_to_world(*done)
         query = self._query.Eval(context)
         p_W = p_W[self.self_filter.keep(p_W, meshes=self._robot_at_start)]
         p_W = p_W[self.self_filter.keep(p_W, query=query)]

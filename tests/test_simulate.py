@@ -106,8 +106,9 @@ def test_moving_sensor_stamps_each_line():
 
 
 def test_lines_at_once_match_line_by_line():
-    """Two routes to one sweep: every line alone, and all lines in one pass from their
-    own (different) poses give the same detections, line by line."""
+    """Every line alone and all lines in one pass from their own (different) poses give
+    the same detections, line by line: no pair, jump test or resampling crosses from one
+    line to the next, and each line keeps its own pose."""
     from pydrake.geometry import Box, Sphere
     from pydrake.math import RigidTransform, RollPitchYaw
 

@@ -81,6 +81,13 @@ def controllable(B: np.ndarray, available, dofs=(0, 1, 2, 5)) -> bool:
     return Bc.shape[1] > 0 and np.linalg.matrix_rank(Bc, tol=1e-6) == len(dofs)
 
 
+def speed_for_thrust(f, gain, max_speed) -> np.ndarray:
+    """Propeller speed (rad/s) giving thrust f (N) with f = gain n |n|, saturated at
+    max_speed (per thruster)."""
+    f = np.asarray(f, float)
+    return np.clip(np.sign(f) * np.sqrt(np.abs(f) / gain), -max_speed, max_speed)
+
+
 def allocation_matrix(specs: list[ThrusterSpec]) -> np.ndarray:
     """B (6 x n) with tau = B f; columns [d; p x d] (N per N, N m per N)."""
     return np.column_stack([np.concatenate([s.d_B, np.cross(s.p_BT, s.d_B)]) for s in specs])
@@ -185,9 +192,7 @@ class Thrusters(LeafSystem):
 
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
         """Propeller speed (rad/s) giving thrust f (N), saturated at max_speed."""
-        f = np.asarray(f, float)
-        n = np.sign(f) * np.sqrt(np.abs(f) / self._k)
-        return np.clip(n, -self._n_max, self._n_max)
+        return speed_for_thrust(f, self._k, self._n_max)
 
     def thrust_of_speed(self, n: np.ndarray) -> np.ndarray:
         return self._k * n * np.abs(n)
