@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
@@ -74,7 +74,9 @@ EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
 CLOSE_RANGE_M = 0.3  # m from the pre-grasp: the arm hides the amphora; the estimate stands
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
 SURFACE_Z_M, ABORT_RISE_MPS, ABORT_LIMIT_S = -0.5, 0.2, 60.0  # m (W), m/s, s
-INSPECT_RADIUS_M, INSPECT_RATE = 0.45, 0.08  # m, rad/s: going round an amphora to see its handle
+# going round an amphora to see its handle: the camera's optical axis on it from this
+# range (m), at this rate (rad/s)
+INSPECT_RANGE_M, INSPECT_RATE = 2.0, 0.1
 # regularisation of [u v w r] and the joints: the slow vehicle gives way to the arm
 VEHICLE_DAMPING = (0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4)
 
@@ -270,6 +272,7 @@ class GraspMission(LeafSystem):
         self.X_WO_used = None
         self._flip = None
         self._inspect_t0, self._inspect_phi0 = None, 0.0
+        self._inspect_geometry = None
         self._close = False
         self._ee_int = np.zeros(3)
         self._tps = {}
@@ -337,17 +340,36 @@ class GraspMission(LeafSystem):
             self._flip = bool(angle[1] < angle[0])
         return grasp_poses(self.model, self.X_WO_used, turned=self._flip)
 
-    def _inspection_pose(self, t):
-        """An end-effector pose 0.8 m above the amphora and INSPECT_RADIUS_M off its axis,
-        going round it at INSPECT_RATE rad/s from the side the vehicle came from, z down."""
+    def _inspection_pose(self, t, X_WB):
+        """An end-effector pose that puts the amphora on the scanner camera's optical axis,
+        INSPECT_RANGE_M away, with the arm as at the start and the vehicle level and facing
+        the amphora; its bearing goes round the amphora at INSPECT_RATE rad/s from the side
+        the vehicle came from. (The scanner looks forward and down, past the hand: with the
+        hand right above the amphora, the amphora is out of the camera's view.)"""
         p = self.X_WO_used.translation()
         if self._inspect_t0 is None:
-            self.kin.set_state(self.kin.X_WB, self.kin.q_arm)
-            d = self.kin.X_WE.translation() - p
+            d = X_WB.translation() - p
             self._inspect_t0, self._inspect_phi0 = t, float(np.arctan2(d[1], d[0]))
         phi = self._inspect_phi0 + INSPECT_RATE * (t - self._inspect_t0)
-        c = p + np.array([INSPECT_RADIUS_M * np.cos(phi), INSPECT_RADIUS_M * np.sin(phi), 0.8])
-        return RigidTransform(RollPitchYaw(np.pi, 0.0, -phi), c)
+        R = RotationMatrix.MakeZRotation(phi + np.pi)  # the vehicle's heading: at the amphora
+        X_VE, p_VT = self._inspection_geometry()
+        X_WV = RigidTransform(R, p - R.multiply(p_VT))
+        return X_WV.multiply(X_VE)
+
+    def _inspection_geometry(self):
+        """X_VE of the start arm, and the point p_VT (V: the vehicle, level) on the camera's
+        optical axis INSPECT_RANGE_M from the camera; computed once."""
+        if self._inspect_geometry is None:
+            ctx = self.plant.CreateDefaultContext()
+            for name, q in zip(("j1", "j2", "j3", "j4"), Q_START, strict=True):
+                self.plant.GetJointByName(name, self.h.arm).set_angle(ctx, q)
+            body = self.plant.GetBodyByName("base_link", self.h.vehicle)
+            self.plant.SetFreeBodyPose(ctx, body, RigidTransform())
+            X_VC = self.plant.GetFrameByName("scanner_camera", self.h.vehicle).CalcPoseInWorld(ctx)
+            X_VE = self.plant.GetFrameByName("end_effector", self.h.arm).CalcPoseInWorld(ctx)
+            axis = X_VC.rotation().matrix()[:, 2]
+            self._inspect_geometry = (X_VE, X_VC.translation() + INSPECT_RANGE_M * axis)
+        return self._inspect_geometry
 
     def _check_thrusters(self, t, context):
         """A newly failed thruster is logged; the mission goes on only while the thrusters
@@ -403,6 +425,7 @@ class GraspMission(LeafSystem):
                 self._prior = True
             if self._prior and est.X_WO is not None:
                 self.X_WO_used, self._prior, self._flip = est.X_WO, False, None
+                self._inspect_t0 = None  # go round the amphora itself from here
             # in the grasp stage the gripper hides the handle from the scanner: the last
             # good estimate stands (the move is a short straight one along the grasp z)
             # at close range the arm and gripper hide the amphora from the scanner too:
@@ -427,10 +450,11 @@ class GraspMission(LeafSystem):
                     self._yaw_ref = RollPitchYaw(X_WB.rotation()).yaw_angle()
                 g = self._grasp_for(X_WB, q_arm)
                 target = g.X_WG if self.state == "grasp" else g.X_WP
-                if self.state == "approach" and not self._prior and t - est.t <= STALE_S:
-                    # seen, but its handle not yet: look at it from around (the scanner
-                    # sees what lies below the end-effector)
-                    target = self._inspection_pose(t)
+                if self.state == "approach":
+                    # not seen yet, or seen but not its handle: look at it (or at the
+                    # search area's centre) from around, also while it is out of sight
+                    # (the inspection pose brings it back into the camera's view)
+                    target = self._inspection_pose(t, X_WB)
                 speed = 0.03 if self.state == "grasp" else 0.1
                 # integral action on the end-effector's position (a current pushes the
                 # vehicle, which follows its velocity reference only so well): the aim is
