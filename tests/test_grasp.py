@@ -88,3 +88,50 @@ def test_contact_count_sees_the_vehicle_on_the_floor():
         plant.SetFreeBodyPose(pctx, h.base_body, pose((-3.0, 0.0, z)))
         sim.AdvanceTo(0.05)
         assert bool(_robot_contacts(plant, pctx, robot)) == expect, z
+
+
+def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
+    """With the vehicle where the inspection pose puts it (the arm as at the start), the
+    scanner camera's optical axis passes through the amphora INSPECT_RANGE_M away, the
+    vehicle is level and faces it, and the bearing goes round at INSPECT_RATE."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    import sims.grasp as g
+
+    sc = load_scenario()
+    sc.perception, sc.replay = "truth", False
+    _, plant, h, mission, *_ = g.build(sc, 0, None)
+    ctx = plant.CreateDefaultContext()
+    for name, q in zip(("j1", "j2", "j3", "j4"), g.Q_START, strict=True):
+        plant.GetJointByName(name, h.arm).set_angle(ctx, q)
+    base = plant.GetBodyByName("base_link", h.vehicle)
+    cam = plant.GetFrameByName("scanner_camera", h.vehicle)
+    ee = plant.GetFrameByName("end_effector", h.arm)
+    p_amphora = np.array([1.3, -0.4, g.FLOOR_Z])
+    mission.X_WO_used = RigidTransform(RollPitchYaw(0, 0, 0.7), p_amphora)
+    X_WB0 = RigidTransform(RollPitchYaw(0, 0, 0.2), [-0.6, 0.3, -3.8])
+    bearings = []
+    for t in (10.0, 15.0):
+        X_WE = mission._inspection_pose(t, X_WB0)
+        # the vehicle pose that puts the start arm's hand at X_WE
+        plant.SetFreeBodyPose(ctx, base, RigidTransform())
+        X_VE = ee.CalcPoseInWorld(ctx)
+        X_WV = X_WE.multiply(X_VE.inverse())
+        rpy = RollPitchYaw(X_WV.rotation())
+        assert abs(rpy.roll_angle()) < 1e-9 and abs(rpy.pitch_angle()) < 1e-9
+        plant.SetFreeBodyPose(ctx, base, X_WV)
+        X_WC = cam.CalcPoseInWorld(ctx)
+        v = p_amphora - X_WC.translation()
+        axis = X_WC.rotation().matrix()[:, 2]
+        assert np.linalg.norm(v - (v @ axis) * axis) < 1e-6
+        assert abs(v @ axis - g.INSPECT_RANGE_M) < 1e-6
+        to_amphora = p_amphora[:2] - X_WV.translation()[:2]
+        heading = X_WV.rotation().matrix()[:2, 0]
+        assert heading @ to_amphora / np.linalg.norm(to_amphora) > 0.9  # facing it
+        bearings.append(np.arctan2(-to_amphora[1], -to_amphora[0]))
+    # the first call fixes the start bearing: where the vehicle was
+    d0 = X_WB0.translation()[:2] - p_amphora[:2]
+    turned = (bearings[1] - bearings[0] + np.pi) % (2 * np.pi) - np.pi
+    assert abs(turned - 5.0 * g.INSPECT_RATE) < 1e-9
+    start = (bearings[0] - np.arctan2(d0[1], d0[0]) + np.pi) % (2 * np.pi) - np.pi
+    assert abs(start) < np.radians(20)  # from the side it came (the camera looks a bit aside)
