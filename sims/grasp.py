@@ -9,7 +9,9 @@ closed loop in Drake:
   (``perception.self_filter``) and updates the amphora's tracker (``perception.objects``).
   ``perception: truth`` gives the mission the true pose instead (for fast tests);
 - the mission (:class:`GraspMission`, 10 Hz): a state machine, every transition logged:
-  ``approach`` (wait for a full pose while closing in on the pre-grasp), ``pre_grasp``
+  ``approach`` (look for the amphora, and for its handle, going round it with the amphora,
+  or the search area's centre before it is seen, on the scanner camera's axis 2 m away,
+  until perception has its full pose), ``pre_grasp``
   (the end-effector to the pre-grasp pose, 20 cm back along the grasp frame's -z),
   ``grasp`` (straight along z to the grasp pose), ``close`` (the jaw closes; a weld
   constraint end-effector/amphora switched on), ``hold``, ``surface``; then ``done`` or
