@@ -8,6 +8,17 @@ scipy's least squares estimates the viewport and every board pose together (with
 Jacobian's sparsity: each pose touches only its own corners). The first guesses are the
 design viewport and OpenCV's in-air ``solvePnP`` of each view.
 
+How well the data determine it (measured with exact corners plus 0.06 px of noise, the
+detector's RMS on rendered boards, 28 under-water views, the true intrinsics; 4 seeds):
+normal 0.015 deg RMS, distance 0.44 mm, thickness 0.34 mm. At first order a flat port only
+shifts the viewpoint along the axis, which the board poses absorb; the distance and the
+glass show only in the wide-angle rays, like the lens's radial distortion. With step 1's
+intrinsics instead of the true ones the distance is 1.07 mm RMS off. A joint bundle of
+steps 1 and 3 (intrinsics free) was tried: it left the thickness 4 mm RMS off; with the
+thickness measured it brought the synthetic distance error to 0.10-0.13 mm RMS, but on two
+rendered datasets it did worse than this step (0.34 and 0.54 mm against 0.15 and 0.29),
+the under-water corners' errors being structured, not independent, so it is not used.
+
 ``refractive_pnp`` is the same error with the viewport fixed: the pose of a pattern seen
 under water (used for the laser's projection planes and the arm's marker).
 """
