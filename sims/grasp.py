@@ -416,7 +416,14 @@ class GraspMission(LeafSystem):
         if self.state in ("approach", "pre_grasp", "grasp"):
             if est.X_WO is not None and not (np.all(np.isfinite(est.X_WO.translation()))):
                 est = Estimate()
-            if est.X_WO is not None and (est.pose_known or self.state == "approach"):
+            # from CLOSE_RANGE_M of the pre-grasp on, and in the grasp stage, the estimate
+            # stands as it was: the hand now covers the amphora's top and handle, and the
+            # fits on what is left of it walk (in a 50-trial campaign the true hand was up
+            # to 7 deg off at the grasp while the mission saw 0.3); the moves left are short
+            if est.X_WO is not None and (
+                self.state == "approach"
+                or (est.pose_known and self.state == "pre_grasp" and not self._close)
+            ):
                 self.X_WO_used = est.X_WO
             if self.X_WO_used is None and self.state == "approach":
                 # nothing seen yet: head for the pre-grasp of the prior (the search area's
