@@ -416,15 +416,21 @@ class GraspMission(LeafSystem):
         if self.state in ("approach", "pre_grasp", "grasp"):
             if est.X_WO is not None and not (np.all(np.isfinite(est.X_WO.translation()))):
                 est = Estimate()
-            # from CLOSE_RANGE_M of the pre-grasp on, and in the grasp stage, the estimate
-            # stands as it was: the hand now covers the amphora's top and handle, and the
-            # fits on what is left of it walk (in a 50-trial campaign the true hand was up
-            # to 7 deg off at the grasp while the mission saw 0.3); the moves left are short
-            if est.X_WO is not None and (
-                self.state == "approach"
-                or (est.pose_known and self.state == "pre_grasp" and not self._close)
+            # from CLOSE_RANGE_M of the pre-grasp on, and in the grasp stage, the hand covers
+            # the amphora's top and handle: the fits on what is left keep its position but
+            # their turn walks (50-trial campaigns: taking the whole fit, the true hand was
+            # up to 7 deg off at the grasp while the mission saw 0.3; freezing the whole
+            # pose, the angles held but the position went 3.7 mm further off). So there
+            # the rotation stands as it was and the position follows the fits.
+            close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
+            if (
+                est.X_WO is not None
+                and (self.state == "approach" or (est.pose_known and self.state == "pre_grasp"))
+                and not close
             ):
                 self.X_WO_used = est.X_WO
+            elif est.X_WO is not None and est.pose_known and close and self.X_WO_used is not None:
+                self.X_WO_used = RigidTransform(self.X_WO_used.rotation(), est.X_WO.translation())
             if self.X_WO_used is None and self.state == "approach":
                 # nothing seen yet: head for the pre-grasp of the prior (the search area's
                 # centre, the handle facing the vehicle) until the scanner sees it
