@@ -423,14 +423,13 @@ class GraspMission(LeafSystem):
             # pose, the angles held but the position went 3.7 mm further off). So there
             # the rotation stands as it was and the position follows the fits.
             close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
-            if (
-                est.X_WO is not None
-                and (self.state == "approach" or (est.pose_known and self.state == "pre_grasp"))
-                and not close
-            ):
-                self.X_WO_used = est.X_WO
-            elif est.X_WO is not None and est.pose_known and close and self.X_WO_used is not None:
-                self.X_WO_used = RigidTransform(self.X_WO_used.rotation(), est.X_WO.translation())
+            if est.X_WO is not None and (est.pose_known or self.state == "approach"):
+                if close and self.X_WO_used is not None:
+                    self.X_WO_used = RigidTransform(
+                        self.X_WO_used.rotation(), est.X_WO.translation()
+                    )
+                else:
+                    self.X_WO_used = est.X_WO
             if self.X_WO_used is None and self.state == "approach":
                 # nothing seen yet: head for the pre-grasp of the prior (the search area's
                 # centre, the handle facing the vehicle) until the scanner sees it
@@ -441,14 +440,13 @@ class GraspMission(LeafSystem):
             if self._prior and est.X_WO is not None:
                 self.X_WO_used, self._prior, self._flip = est.X_WO, False, None
                 self._inspect_t0 = None  # go round the amphora itself from here
-            # in the grasp stage the gripper hides the handle from the scanner: the last
-            # good estimate stands (the move is a short straight one along the grasp z)
-            # at close range the arm and gripper hide the amphora from the scanner too:
-            # within CLOSE_RANGE_M of the pre-grasp the last good estimate stands as well
+            # in the grasp stage, and within CLOSE_RANGE_M of the pre-grasp, the arm and
+            # gripper hide the amphora from the scanner: no new estimate does not stop the
+            # motion there (the last one stands)
             stale = self.state == "pre_grasp" and t - est.t > STALE_S and not self._close
             if stale and self.state == "pre_grasp" and t - est.t > 4 * STALE_S:
                 self._go(t, "approach", f"amphora lost for {t - est.t:.0f} s: re-acquiring")
-                stale = False  # in approach: head for the last estimate while searching
+                stale = False  # in approach: go round the last estimate while searching
             if self.X_WO_used is None or stale:
                 qref[5:9] = 0.0  # hold: no joint motion
             if self.X_WO_used is None:
