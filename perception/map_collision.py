@@ -248,6 +248,21 @@ class VoxelMapChecker:
             self._clearance[:] = np.iinfo(np.int32).max
         return GridStats(len(c), int(grid.sum()), 1e3 * (time.perf_counter() - t0))
 
+    def points_W(self, q: np.ndarray, bodies=None) -> np.ndarray:
+        """The robot's samples (n,3, m, W) at configuration q: of every robot body, or of
+        those whose names are in ``bodies``."""
+        return self.points_in(self.checker.UpdatePositions(np.asarray(q, float)), bodies)
+
+    def points_in(self, ctx, bodies=None) -> np.ndarray:
+        """As :meth:`points_W`, the robot placed by a plant context of the checker's."""
+        out = []
+        for i, b in enumerate(self.bodies):
+            if bodies is not None and b.name() not in bodies:
+                continue
+            X = self.plant.EvalBodyPoseInWorld(ctx, b).GetAsMatrix34()
+            out.append(self._p_B[self._slices[i]] @ X[:, :3].T + X[:, 3])
+        return np.concatenate(out) if out else np.zeros((0, 3))
+
     def map_free(self, q: np.ndarray) -> bool:
         """No robot sample in a (grown) occupied cell at configuration q. Bodies whose
         bounding sphere is farther from every occupied cell than its radius (the

@@ -8,8 +8,15 @@ plans again from there to the same goal, at most ``max_replans`` times per goal.
 planner's own wall time passes in simulated time too: the new path starts that much after
 the map update (the arm holds meanwhile), which is what ``replan latency`` measures.
 
+With a ``guard`` (``planning.unknown_space_guard``) the path is played at a speed factor
+(``rate``, 0..1) the guard sets every tick from what lies ahead, ramped over ``RAMP_S``:
+the arm brakes along its path before it would enter space nobody has seen, and goes on
+along it once the scanner has looked. The path's own clock (:meth:`path_time`) then runs
+behind the simulation's.
+
 Every decision is an event (``events``: dicts with t, event, goal and detail): planned,
-blocked, replanned, goal_in_collision, unreachable, no_path, gave_up, reached.
+blocked, replanned, goal_in_collision, unreachable, no_path, gave_up, reached; with a
+guard also waiting, creeping and resumed.
 Statuses of a goal: "planning", "moving", "holding" (stopped, with ``reason``), "arrived"
 (the path has ended; the caller checks the end-effector).
 """
@@ -23,6 +30,7 @@ from planning.rrt import plan
 from planning.timing import TimedPath, time_parameterize
 
 ESCAPE = 0.08  # m, rad: the stretch next to the arm a re-check and a start repair let be
+RAMP_S = 0.4  # s: the speed factor goes from 0 to 1 (or back) in this time at most
 
 
 class ExecutionMonitor:
@@ -33,8 +41,10 @@ class ExecutionMonitor:
         plan_time_s: float = 1.0,
         gantry_box=None,
         seed: int = 0,
+        guard=None,
     ):
         self.model = model
+        self.guard = guard
         self.max_replans = int(max_replans)
         self.plan_time_s = float(plan_time_s)
         self.gantry_box = gantry_box
@@ -45,6 +55,8 @@ class ExecutionMonitor:
         self.plans: list[tuple[float, np.ndarray]] = []  # (t s, the joint polyline (k, 8))
         self.path: TimedPath | None = None
         self.t0 = 0.0  # s: when the path starts
+        self.rate = 1.0  # the speed factor the path is played at
+        self._tau, self._t_tau = 0.0, 0.0  # path time (s) at simulation time _t_tau (s)
         self.q_hold = None
         self.goal = None
         self.goal_name = ""
@@ -113,6 +125,9 @@ class ExecutionMonitor:
             return None
         wall = time.perf_counter() - t_wall
         self.path, self.t0 = timed, t + wall
+        self._tau, self._t_tau = -wall, t
+        if self.guard is not None:
+            self.guard.reset()
         self.plans.append((t, r.path.copy()))
         self.status, self.reason = "moving", ""
         self.note(
@@ -193,29 +208,64 @@ class ExecutionMonitor:
         if self.path is None:
             q = self.q_hold if self.q_hold is not None else np.zeros(8)
             return q, np.zeros(8)
-        return self.path.q(t - self.t0), self.path.qd(t - self.t0)
+        tau = self.path_time(t)
+        return self.path.q(tau), self.path.qd(tau) * self.rate
+
+    def path_time(self, t: float) -> float:
+        """Where on the path (its own time, s) the reference is at simulation time t (s):
+        before the path starts (the planner's wall time) the clocks run together, then
+        the path's runs at ``rate``."""
+        dt = t - self._t_tau
+        if self._tau < 0:
+            return self._tau + dt
+        return self._tau + self.rate * dt
 
     def target_ahead(self, t: float, horizon_s: float = 1.0) -> np.ndarray | None:
         """The configuration horizon_s ahead on the path (the goal while holding)."""
         if self.path is None:
             return self.goal
-        return self.path.q(t - self.t0 + horizon_s)
+        return self.path.q(self.path_time(t) + horizon_s)
 
     def update(self, t: float, q_now) -> None:
-        """Call every control tick: notes the arm's progress and the path's end."""
+        """Call every control tick: notes the arm's progress and the path's end, and
+        (with a guard) sets the speed factor from what lies ahead."""
         if self.path is None:
             return
         if np.linalg.norm(q_now - self._travelled[-1]) > 0.02:
             self._travelled.append(np.array(q_now, float))
-        if t - self.t0 >= self.path.duration and self.status == "moving":
+        dt = t - self._t_tau
+        self._tau, self._t_tau = self.path_time(t), t
+        target = 1.0
+        if self.guard is not None and self.status == "moving":
+            before = self.guard.state
+            ahead = self.path.window(self._tau, self._tau + self.guard.horizon_s)
+            target = self.guard.speed(t, ahead, dt)
+            if self.guard.state != before:
+                self._note_guard(t)
+        if self._tau < 0:
+            self.rate = target  # the arm is at rest at the path's start
+        else:
+            step = dt / RAMP_S
+            self.rate = float(np.clip(target, self.rate - step, self.rate + step))
+        if self._tau >= self.path.duration and self.status == "moving":
             self.status = "arrived"
+
+    def _note_guard(self, t):
+        g = self.guard
+        if g.state == "waiting":
+            p = np.round(g.blocked_point, 2).tolist()
+            self.note(t, "waiting", f"unknown space ahead of the arm, about {p} m")
+        elif g.state == "creeping":
+            self.note(t, "creeping", f"waited {g.wait_s:.0f} s; on at {g.creep:.2f} of speed")
+        else:
+            self.note(t, "resumed", "the space ahead is known")
 
     def on_map_update(self, t: float, q_now) -> bool:
         """Re-check the rest of the path against the new map; on a collision stop and
         replan. Returns True when the path was blocked."""
         if self.path is None or self.status != "moving":
             return False
-        rest = self.path.samples(t - self.t0)
+        rest = self.path.samples(self.path_time(t))
         # the first ESCAPE of the rest is where the arm is now: if it is within the
         # padding of what was just seen, stopping there helps nothing; moving on does.
         # That stretch only has to clear the bare voxels.

@@ -50,6 +50,13 @@ class TimedPath:
         sd = s.EvalDerivative(tau, 1)[0, 0]
         return dpath.value(s.value(tau)[0, 0]).ravel()[self._i] * sd
 
+    def window(self, t_from: float, t_to: float, dt: float = 0.05) -> np.ndarray:
+        """Configurations (n, 8) at times t_from..t_to (s, clipped to the path), ``dt``
+        apart, both ends included."""
+        a, b = np.clip([t_from, t_to], 0.0, self.duration)
+        ts = np.linspace(a, b, max(2, int(np.ceil((b - a) / dt)) + 1))
+        return np.array([self.q(t) for t in ts])
+
     def samples(self, t_from: float, step: float = 0.04) -> np.ndarray:
         """Configurations (n, 8) from t_from to the end, about ``step`` apart in q."""
         ts = np.linspace(max(0.0, t_from), self.duration, 400)

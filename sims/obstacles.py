@@ -11,10 +11,13 @@ starts empty; obstacles enter it only as the scanner sees them:
   ``perception.self_filter``), goes into the OctoMap (``perception.occupancy``), whose
   occupied voxels, with the unknown ones just behind seen surfaces (``shadow_depth_m``:
   an object does not end where its lit face does), become the planner's map
-  (``perception.map_collision.VoxelMapChecker``);
+  (``perception.map_collision.VoxelMapChecker``); every ray, whatever it hit, and every
+  cell the robot fills mark the known space (``perception.known_space``);
 - per way-point: inverse kinematics on the current map, RRT-Connect, Toppra, and the
   execution monitor (``planning.monitor``) re-checking the rest of the path at every map
-  update, stopping and replanning when it is blocked;
+  update, stopping and replanning when it is blocked, and the unknown-space guard
+  (``planning.unknown_space_guard``) braking the arm along its path before a link would
+  enter space nobody has seen, the pan-tilt then pointed there, until it is seen;
 - the arm's joints follow the timed path through their PD actuators, with integral action
   on the joint errors (the arm's wet weight);
 - collisions are counted against the true geometry (robot against tank and obstacles,
@@ -77,7 +80,9 @@ class ObstacleScenario:
     within the tolerance once a path has ended; max_replans: per way-point; plan_time_s:
     RRT-Connect's time limit; map_resolution_m; shadow_depth_m: how far behind a seen
     surface unknown space counts as occupied for the planner (0: not at all);
-    collision_margin_m; max_time_s; replay."""
+    collision_margin_m; max_time_s; replay; guard_unknown: brake before unknown space
+    (``planning.unknown_space_guard``), guard_wait_s (s) and guard_creep (speed factor)
+    its patience and its speed after it."""
 
     waypoints_m: list[list[float]] = dataclasses.field(
         default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
@@ -102,6 +107,9 @@ class ObstacleScenario:
     collision_margin_m: float = 0.005
     max_time_s: float = 400.0
     replay: bool = True
+    guard_unknown: bool = True
+    guard_wait_s: float = 1.5
+    guard_creep: float = 0.3
 
     def validate(self, where: str) -> None:
         if len(self.waypoints_m) < 2 or any(len(w) != 3 for w in self.waypoints_m):
@@ -123,6 +131,8 @@ class ObstacleScenario:
                 raise ConfigError(f"{where}: field '{name}' must be positive")
         if self.cycles < 1:
             raise ConfigError(f"{where}: cycles must be at least 1")
+        if self.guard_wait_s < 0 or not 0 < self.guard_creep <= 1:
+            raise ConfigError(f"{where}: guard_wait_s must be >= 0 and guard_creep in (0, 1]")
 
 
 def load_scenario(path=None) -> ObstacleScenario:
@@ -162,16 +172,34 @@ def _add_obstacles(plant, obstacles) -> list:
     return names
 
 
+def laser_exit_C(sensor) -> np.ndarray:
+    """Where the laser leaves the scanner (m, in its camera frame C): the mean over the
+    operating steps of the centre ray's exit point on the laser viewport."""
+    o, _, ok = sensor.laser_rays(np.asarray(sensor.steps), np.zeros(len(sensor.steps)))
+    return np.mean(o[ok], axis=0)
+
+
 class ScanMapper(LeafSystem):
     """The pan-tilt scanner, line by line at the camera rate, and the occupancy map.
 
     Inputs ``body_poses``, ``query``. After each sweep: the points in W (each line through
     its own sensor pose), without the robot's and the tank's own points, go into the
-    OctoMap; ``sweeps`` counts them and ``last_cloud`` keeps the last."""
+    OctoMap; all of them, with their rays from the camera, into ``known`` (a
+    ``KnownSpace`` over the box ``known_box``: lower, upper, m, W); ``sweeps`` counts them
+    and ``last_cloud`` keeps the last."""
 
     def __init__(
-        self, plant, scene_graph, sg_context, instance, resolution_m, shadow_m=0.0, seed=0
+        self,
+        plant,
+        scene_graph,
+        sg_context,
+        instance,
+        resolution_m,
+        shadow_m=0.0,
+        seed=0,
+        known_box=((-2.4, -1.9, -2.2), (2.4, 1.9, 0.2)),
     ):
+        from perception.known_space import KnownSpace
         from perception.occupancy import OccupancyMap
         from perception.self_filter import SelfFilter
         from scanner.files import default_sensor
@@ -188,6 +216,8 @@ class ScanMapper(LeafSystem):
         self.robot_space = SelfFilter(scene_graph, sg_context, [name], padding_m=0.08)
         self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
         self.map = OccupancyMap(resolution_m)
+        self.known = KnownSpace(*known_box, cell_m=resolution_m)
+        self.p_CL = laser_exit_C(sensor)
         self.shadow_m = float(shadow_m)
         camera = plant.GetFrameByName("scanner_camera", instance)
         self._body = camera.body().index()
@@ -202,7 +232,7 @@ class ScanMapper(LeafSystem):
         self.sweeps = 0
         self.last_cloud = np.zeros((0, 3))
         self.last_sweep_t = -1.0
-        self.timing_ms = {"scan": [], "filter": [], "insert": []}
+        self.timing_ms = {"scan": [], "filter": [], "insert": [], "known": []}
         self._t_scan = 0.0
 
     def _line(self, context, state):
@@ -222,6 +252,14 @@ class ScanMapper(LeafSystem):
         self._t_scan = 0.0
         t1 = time.perf_counter()
         p_W = lines_to_world(*done)
+        scan, _, ok = done
+        # the light went from the laser's exit to the point, and from it to the camera
+        eyes = np.array([X.translation() for X in scan.X_WC])[scan.line[ok]]
+        lasers = np.array([X.multiply(self.p_CL) for X in scan.X_WC])[scan.line[ok]]
+        self.known.mark_rays(p_W, eyes)
+        self.known.mark_rays(p_W, lasers)
+        self.timing_ms["known"].append(1e3 * (time.perf_counter() - t1))
+        t1 = time.perf_counter()
         query = self._query.Eval(context)
         p_W = p_W[self.self_filter.keep(p_W, meshes=self._robot_at_start)]
         p_W = p_W[self.self_filter.keep(p_W, query=query)]
@@ -334,6 +372,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     from planning.gantry import GantryPlanningModel, GantrySetup, PlanningError
     from planning.look_ahead import PanTiltAim
     from planning.monitor import ExecutionMonitor
+    from planning.unknown_space_guard import UnknownSpaceGuard
     from uvms.log import McapLog
     from uvms.plant import GANTRY_JOINTS
 
@@ -345,13 +384,28 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
 
         meshcat = Meshcat()
     builder, plant, sg, h, X_WG, obstacle_names, vis = build(sc, seed, meshcat)
-    model = GantryPlanningModel(GantrySetup(X_WG, cell_m=sc.map_resolution_m))
+    setup = GantrySetup(X_WG, cell_m=sc.map_resolution_m)
+    model = GantryPlanningModel(setup)
+    sg_ctx0 = sg.CreateDefaultContext()
+    mapper = builder.AddSystem(
+        ScanMapper(
+            plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, sc.shadow_depth_m, seed=seed,
+            known_box=(setup.map_lower, setup.map_upper),
+        )
+    )  # fmt: skip
+    guard = None
+    if sc.guard_unknown:
+        guard = UnknownSpaceGuard(
+            model, mapper.known, wait_s=sc.guard_wait_s, creep=sc.guard_creep,
+            laser_C=mapper.p_CL,
+        )  # fmt: skip
     monitor = ExecutionMonitor(
         model,
         max_replans=sc.max_replans,
         plan_time_s=sc.plan_time_s,
         gantry_box=_gantry_box(sc, model),
         seed=seed,
+        guard=guard,
     )
     idx = [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
     nq = plant.num_positions()
@@ -361,12 +415,6 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     builder.Connect(plant.get_state_output_port(), follower.GetInputPort("gantry_state"))
     builder.Connect(
         follower.GetOutputPort("desired_state"), plant.get_desired_state_input_port(h.instance)
-    )
-    sg_ctx0 = sg.CreateDefaultContext()
-    mapper = builder.AddSystem(
-        ScanMapper(
-            plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, sc.shadow_depth_m, seed=seed
-        )
     )
     builder.Connect(plant.get_body_poses_output_port(), mapper.GetInputPort("body_poses"))
     builder.Connect(sg.get_query_output_port(), mapper.GetInputPort("query"))
@@ -446,6 +494,10 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             q = q_now()
             if not np.all(np.isfinite(q)):
                 raise SimulationError(f"the arm's state is not finite at t = {t:.2f} s")
+            # where the robot stands is known space (no obstacle can be there)
+            mapper.known.mark_points(
+                model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
+            )
             monitor.update(t, q)
             if mapper.sweeps > sweeps_seen:  # a new map
                 sweeps_seen = mapper.sweeps
@@ -467,11 +519,13 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 if log is not None and sweeps_seen % 3 == 0:
                     log.write_cloud("/map/occupied", t, centres)
                     log.write_cloud("/cloud/world", t, mapper.last_cloud)
-            # the pan-tilt looks where the arm is going: the end-effector's place 1 s
-            # ahead, and every other sweep the forearm's (the links behind the hand
-            # sweep space the hand did not)
+            # the pan-tilt looks where the arm is going: at the unknown space the guard
+            # waits for, else the end-effector's place 1 s ahead, and every other sweep
+            # the forearm's (the links behind the hand sweep space the hand did not)
             ahead = monitor.target_ahead(t)
-            if ahead is not None:
+            if guard is not None and guard.look_at is not None and monitor.path:
+                follower.pan_tilt = aim.aim(plant.GetPositions(pctx), guard.look_at)
+            elif ahead is not None:
                 if mapper.sweeps % 2:
                     p_target = model.p_W_body(ahead, "forearm")
                 else:
@@ -585,8 +639,20 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
         "sim_time_s": t_end,
         "wall_time_s": wall,
         "real_time_factor": t_end / wall if wall > 0 else None,
-        "pan_tilt_policy": "the camera's axis at the end-effector's place 1 s ahead on the "
-        "path, every other sweep at the forearm's",
+        "pan_tilt_policy": "the camera's axis at the unknown space the guard waits for, "
+        "else at the end-effector's place 1 s ahead on the path, every other sweep at the "
+        "forearm's",
+        "guard": None
+        if guard is None
+        else {
+            "waited_s": guard.waited_s,
+            "waits": sum(e["event"] == "waiting" for e in monitor.events),
+            "creeps": sum(e["event"] == "creeping" for e in monitor.events),
+            "known_fraction": mapper.known.known_fraction,
+            "known_ms_per_sweep_median": float(np.median(mapper.timing_ms["known"]))
+            if mapper.timing_ms["known"]
+            else None,
+        },
         "goals": {
             "collisions": 0,
             "waypoint_error_mm_max": 5.0,
