@@ -15,6 +15,7 @@ import dataclasses
 import time
 
 import numpy as np
+import open3d as o3d
 from pydrake.geometry import Box
 from pydrake.math import RigidTransform
 from pydrake.multibody.tree import BodyIndex
@@ -157,12 +158,13 @@ class VoxelMapChecker:
             if not checker.IsPartOfRobot(body):
                 continue
             pts = []
-            for gid in self.plant.GetCollisionGeometriesForBody(body):
+            for j, gid in enumerate(self.plant.GetCollisionGeometriesForBody(body)):
                 mesh = shape_to_mesh(inspector.GetShape(gid))
                 if mesh is None:
                     continue
                 mesh.transform(inspector.GetPoseInFrame(gid).GetAsMatrix4())
                 n = max(8, int(mesh.get_surface_area() / spacing**2))
+                o3d.utility.random.seed(1000 * i + j)  # the same samples in every run
                 surface = np.asarray(mesh.sample_points_uniformly(n).points)
                 inner = surface + (mesh.get_center() - surface) * 0.5  # halfway in
                 pts += [surface, inner, mesh.get_center()[None]]

@@ -201,7 +201,7 @@ class ScanMapper(LeafSystem):
     ):
         from perception.known_space import KnownSpace
         from perception.occupancy import OccupancyMap
-        from perception.self_filter import SelfFilter
+        from perception.self_filter import OwnVoxels, SelfFilter
         from scanner.files import default_sensor
         from scanner.system import sweep_core
         from uvms.scene_meshes import SceneMeshes
@@ -212,8 +212,10 @@ class ScanMapper(LeafSystem):
         self.core = sweep_core(6.0, fan_samples=200, blind_range_m=sensor.range_min, seed=seed)
         name = plant.GetModelInstanceName(instance)
         self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
-        # voxels the robot stands in now are its own (motion blur), not obstacles
-        self.robot_space = SelfFilter(scene_graph, sg_context, [name], padding_m=0.08)
+        # voxels that appear where the robot stands are its own (motion blur)
+        self.own_voxels = OwnVoxels(
+            SelfFilter(scene_graph, sg_context, [name], padding_m=0.08), resolution_m
+        )
         self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
         self.map = OccupancyMap(resolution_m)
         self.known = KnownSpace(*known_box, cell_m=resolution_m)
@@ -505,10 +507,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 shadow = mapper.map.shadow()
                 centres = np.concatenate([centres, shadow])
                 sizes = np.concatenate([sizes, np.full(len(shadow), sc.map_resolution_m)])
-                mine = ~mapper.robot_space.keep(
-                    centres, query=sg.get_query_output_port().Eval(sgctx)
-                )
-                centres, sizes = centres[~mine], sizes[~mine]
+                # voxels that appeared where the robot stands are its own (motion blur)
+                keep = mapper.own_voxels.split(centres, sg.get_query_output_port().Eval(sgctx))
+                centres, sizes = centres[keep], sizes[keep]
                 model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
                 st = model.update_map(centres, sizes)
                 if model.map.rejected:

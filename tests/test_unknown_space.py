@@ -113,8 +113,8 @@ def test_guard_stops_before_unknown_space_and_goes_on_once_it_is_seen(model):
     assert guard.speed(1.1, ahead, 0.05) == 0.25
     further = path.window(guard.horizon_s, 2 * guard.horizon_s)
     assert guard.speed(1.15, np.vstack([ahead[:1], further]), 0.05) == 0.0
-    # the whole stretch seen (every cell along it known): clear, full speed
-    for q in path.window(0.0, path.duration):
+    # the whole stretch seen (every cell the links cross along it known): clear
+    for q in np.vstack([ahead, further, path.window(0.0, path.duration, dt=0.01)]):
         known.mark_points(model.map.points_W(model.full(q)))
     assert guard.speed(1.2, ahead, 0.05) == 1.0 and guard.state == "clear"
 
@@ -139,7 +139,7 @@ def test_guard_does_not_wait_for_space_hidden_by_the_arm(model):
     u = np.cross(d, [1.0, 0.0, 0.0])
     u /= np.linalg.norm(u)
     v = np.cross(d, u)
-    wall = mid + g[:, :1] * u + g[:, 1:] * v
+    wall = np.vstack([mid + g[:, :1] * u + g[:, 1:] * v + k * 0.02 * d for k in (-2, 0, 2)])
     occluders = np.unique(known.cells(wall))
     assert len(guard.unknown_points(q, eyes, occluders)) == 0
     # nearer the camera than the blind range: not asked about
@@ -207,3 +207,29 @@ def test_monitor_speed_factor_brakes_along_the_path(model):
     assert np.ptp(qs[still], axis=0).max() < 1e-9
     assert np.abs(np.diff(rates)).max() <= dt / RAMP_S + 1e-9
     np.testing.assert_allclose(qs[-1], b, atol=1e-6)
+
+
+class _Ball:
+    """A stand-in self filter: the robot is a ball of radius 0.1 m at ``centre``."""
+
+    centre = np.zeros(3)
+
+    def keep(self, points, query=None):
+        return np.linalg.norm(np.asarray(points) - self.centre, axis=1) > 0.1
+
+
+def test_own_voxels_are_those_that_appear_where_the_robot_stands():
+    from perception.self_filter import OwnVoxels
+
+    robot = _Ball()
+    own = OwnVoxels(robot, 0.05)
+    box_top = np.array([[0.525, 0.025, 0.025]])  # seen before the robot comes near
+    blur = np.array([[0.025, 0.025, 0.025]])  # appears inside the robot
+    assert own.split(box_top, None).all()
+    both = np.vstack([box_top, blur])
+    np.testing.assert_array_equal(own.split(both, None), [True, False])
+    robot.centre = np.array([0.5, 0.0, 0.0])  # the robot comes down onto the box top
+    np.testing.assert_array_equal(own.split(both, None), [True, False])
+    # the blur freed, then occupied again with the robot away: an obstacle now
+    assert own.split(box_top, None).all()
+    np.testing.assert_array_equal(own.split(both, None), [True, True])
