@@ -12,16 +12,22 @@ a campaign, so the loop gets its error instead, built from the same sensor figur
   times the true velocity, the yaw error turning the velocity, and its white noise; every
   fix (``fixes.rate_hz``, ``sigma_m``) pulls the error towards that fix's own error with
   gain ``fix_gain`` (a complementary filter);
-- depth: the pressure sensor's white noise averaged over ``depth_average`` samples, as a
-  Gauss-Markov error of correlation time ``smooth_s`` (a filter's depth does not jitter
-  from one control step to the next).
+- depth: a complementary filter, as the horizontal position's: the DVL's vertical
+  velocity integrated (its noise and scale error), pulled towards each pressure reading
+  (white, ``depth.sigma_m``) with time constant ``depth_time_s``. Its error is then a
+  smooth Gauss-Markov one of standard deviation sqrt(sigma_p^2 dt / (2 T) + sigma_v^2 dt
+  T / 2): 0.9 mm with the Girona's sensors, 10 s and a 0.05 s period, where the pressure
+  sensor alone wanders by its centimetre. (An earlier model here took the pressure depth
+  alone, averaged over 10 samples, as a 2 s Gauss-Markov error of 3 mm: in a grasp it
+  moved the hand by up to 13 mm while the arm hid the amphora.)
 
 ``use_fixes=False`` gives the odometry frame instead (REP 105's ``odom``): no fix ever
 moves it, so it drifts slowly but never jumps; what local work (a grasp) wants.
 
 Inputs ``body_poses``, ``body_velocities`` (the plant's). Output ``X_WB`` (AbstractValue of
 RigidTransform: the estimate of the vehicle's base frame). Updated every ``period`` s.
-``errors`` keeps (t, position error m, attitude error rad) for the summary.
+``errors`` keeps (t, horizontal position error m, attitude error rad, depth error m) for
+the summary.
 """
 
 import numpy as np
@@ -40,7 +46,7 @@ class DeadReckoning(LeafSystem):
         cfg: NavigationConfig,
         period: float = 0.05,
         fix_gain: float = 0.1,
-        depth_average: int = 10,
+        depth_time_s: float = 10.0,
         seed: int = 0,
         use_fixes: bool = True,
         smooth_s: float = 2.0,
@@ -51,7 +57,7 @@ class DeadReckoning(LeafSystem):
         self._gain = float(fix_gain) if use_fixes else 0.0
         self._rng = np.random.default_rng(seed)
         self._scale = self._rng.normal(0.0, cfg.dvl.scale_sigma)
-        self._depth_sigma = cfg.depth.sigma_m / np.sqrt(max(1, depth_average))
+        self._depth_time_s = float(depth_time_s)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )
@@ -60,7 +66,7 @@ class DeadReckoning(LeafSystem):
         )
         self._smooth_s = float(smooth_s)
         # state: [attitude error rpy (3), horizontal position error (2), time to next fix,
-        #         fast attitude error (3), depth error]
+        #         fast attitude error (3), depth error (the complementary filter's)]
         a = cfg.attitude
         rpy0 = self._rng.normal(
             0.0, [a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad]
@@ -79,7 +85,8 @@ class DeadReckoning(LeafSystem):
         phi = np.exp(-dt / a.drift_time_s)
         sig = np.array([a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad])
         x[:3] = phi * x[:3] + sig * np.sqrt(1 - phi**2) * rng.standard_normal(3)
-        v_W = self._vels.Eval(context)[self._i].translational()[:2]
+        v3 = self._vels.Eval(context)[self._i].translational()
+        v_W = v3[:2]
         yaw_err = x[2]
         turn = np.array([[np.cos(yaw_err), -np.sin(yaw_err)], [np.sin(yaw_err), np.cos(yaw_err)]])
         v_err = (turn - np.eye(2)) @ v_W + self._scale * v_W
@@ -91,13 +98,20 @@ class DeadReckoning(LeafSystem):
             x[5] += 1.0 / cfg.fixes.rate_hz
         psi = np.exp(-dt / self._smooth_s)
         fast = np.array(
-            [0.1 * a.roll_pitch_sigma_rad, 0.1 * a.roll_pitch_sigma_rad, 0.1 * a.yaw_sigma_rad,
-             self._depth_sigma]
-        )  # fmt: skip
-        x[6:10] = psi * x[6:10] + fast * np.sqrt(1 - psi**2) * rng.standard_normal(4)
+            [0.1 * a.roll_pitch_sigma_rad, 0.1 * a.roll_pitch_sigma_rad, 0.1 * a.yaw_sigma_rad]
+        )
+        x[6:9] = psi * x[6:9] + fast * np.sqrt(1 - psi**2) * rng.standard_normal(3)
+        # depth: the DVL's vertical velocity integrated, pulled towards the pressure's
+        x[9] += (self._scale * v3[2] + cfg.dvl.sigma_mps * rng.standard_normal()) * dt
+        x[9] += (dt / self._depth_time_s) * (cfg.depth.sigma_m * rng.standard_normal() - x[9])
         state.get_mutable_vector(self._x).SetFromVector(x)
         self.errors.append(
-            (context.get_time(), float(np.linalg.norm(x[3:5])), float(np.linalg.norm(x[:3])))
+            (
+                context.get_time(),
+                float(np.linalg.norm(x[3:5])),
+                float(np.linalg.norm(x[:3])),
+                float(x[9]),
+            )
         )
 
     def _calc(self, context, output):

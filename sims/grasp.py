@@ -61,6 +61,7 @@ from control.tasks import (
     VelocityLimits,
 )
 from perception.grasp import HALF_TURN, grasp_poses
+from perception.resting_position import RestingPosition
 from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
@@ -276,6 +277,10 @@ class GraspMission(LeafSystem):
         self._inspect_t0, self._inspect_phi0 = None, 0.0
         self._inspect_geometry = None
         self._close = False
+        # the amphora rests until grasped: its position is the fits' running median, a
+        # fit far from it an outlier (``perception.resting_position``)
+        self.resting = RestingPosition()
+        self._fit_t = None
         self._ee_int = np.zeros(3)
         self._tps = {}
         self._prior = False
@@ -421,12 +426,17 @@ class GraspMission(LeafSystem):
             # their turn walks (50-trial campaigns: taking the whole fit, the true hand was
             # up to 7 deg off at the grasp while the mission saw 0.3; freezing the whole
             # pose, the angles held but the position went 3.7 mm further off). So there
-            # the rotation stands as it was and the position follows the fits.
+            # the rotation stands as it was and the position follows the fits (their
+            # running median, outliers out).
             close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
             if est.X_WO is not None and (est.pose_known or self.state == "approach"):
+                if est.t != self._fit_t:  # a new fit
+                    self._fit_t = est.t
+                    if not self.resting.add(est.X_WO.translation()):
+                        self.events.append((t, self.state, "amphora fit rejected: an outlier"))
                 if close and self.X_WO_used is not None:
                     self.X_WO_used = RigidTransform(
-                        self.X_WO_used.rotation(), est.X_WO.translation()
+                        self.X_WO_used.rotation(), self.resting.position
                     )
                 else:
                     self.X_WO_used = est.X_WO
@@ -923,6 +933,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "max_roll_pitch_deg": float(np.degrees(max_rp)),
         "vehicle_final_z_m": float(plant.EvalBodyPoseInWorld(pctx, h.base_body).translation()[2]),
         "estimate_error": _estimate_stats(est_err),
+        "amphora_fits_rejected": mission.resting.rejected,
         "collisions": collisions,
         "contacts": contact_log[:20],
         "abort_reason": mission.abort_reason or None,

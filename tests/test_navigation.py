@@ -279,3 +279,21 @@ def test_dead_reckoning_drifts_by_the_dvl_scale_error_and_fixes_bound_it():
     no_fix = dc.replace(cfg, fixes=dc.replace(cfg.fixes, rate_hz=0.0))
     dr, _, _ = _dead_reckoning(no_fix, 120.0, [0.2, 0.1, 0.0], 0)
     assert dr.errors[-1][1] > 0.05  # without them it wanders off (yaw error x distance)
+
+
+def test_dead_reckoning_depth_error_is_the_complementary_filters():
+    """The depth error of the DVL-plus-pressure filter against its closed form, standing
+    still: standard deviation sqrt(sigma_p^2 dt / (2 T) + sigma_v^2 dt T / 2), and smooth
+    (its step-to-step change far below the pressure sensor's noise)."""
+    from perception.navigation import load_navigation_config
+
+    cfg = load_navigation_config()
+    dt, T = 0.05, 10.0
+    expect = np.sqrt(cfg.depth.sigma_m**2 * dt / (2 * T) + cfg.dvl.sigma_mps**2 * dt * T / 2)
+    z = []
+    for seed in range(3):
+        dr, _, _ = _dead_reckoning(cfg, 700.0, [0.0, 0.0, 0.0], seed)
+        z.append(np.array([e[3] for e in dr.errors])[int(50 / dt) :])
+    assert max(np.abs(np.diff(zs)).max() for zs in z) < 0.2 * cfg.depth.sigma_m
+    z = np.concatenate(z)
+    assert 0.75 * expect < np.std(z) < 1.25 * expect, (np.std(z), expect)
