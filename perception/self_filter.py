@@ -6,13 +6,13 @@ The robot's geometry (the plant's collision shapes of the given model instances,
 ``padding_m`` of it, or inside it, is dropped (Open3D signed distance to the link meshes).
 The padding covers the scanner's noise and the links' motion during a sweep.
 
-:class:`OwnVoxels` does the same for the map's voxels, once: a voxel that first appears
-within the robot's (padded) space is its own (the blur of a moving link) for as long as it
-stays occupied, while a voxel the map held before the robot came near stays an obstacle.
-(Dropping every voxel near the robot at every update hid a box's top from the planner as
-the wrist came down onto it.)
-
-Units m, frame W. Not for: the map itself (``perception.occupancy``).
+:class:`OwnVoxels` does the same for the map's voxels: a voxel is the robot's own (the
+blur of a moving link) while it lies within the robot's padded space *and* it first
+appeared there. A voxel the map held before the robot came near stays an obstacle (hiding
+every voxel near the robot at every update hid a box's top from the planner as the wrist
+came down onto it), and so does a voxel that appeared near the robot once the robot has
+moved away from it (remembering such voxels as the robot's for good hid a box's face that
+was first seen as the creeping arm reached it).
 """
 
 import numpy as np
@@ -64,25 +64,27 @@ class SelfFilter:
 
 
 class OwnVoxels:
-    """Which occupied voxels are the robot's own: those that first appeared within
-    ``self_filter``'s padded robot. Call :meth:`split` at every map update."""
+    """Which occupied voxels are the robot's own: those within ``self_filter``'s padded
+    robot now that first appeared within it. Call :meth:`split` at every map update."""
 
     def __init__(self, self_filter: SelfFilter, cell_m: float):
         self.self_filter = self_filter
         self.cell = float(cell_m)
         self._seen: set = set()  # voxel keys occupied at the last update
-        self._own: set = set()  # of those, the robot's own
+        self._born_near: set = set()  # of those, the ones that appeared near the robot
 
     def split(self, centres: np.ndarray, query) -> np.ndarray:
         """Mask (n,) of the voxels (centres (n,3), m, W) that are obstacles, not the
         robot's own, the robot placed by a SceneGraph QueryObject."""
         c = np.asarray(centres, float).reshape(-1, 3)
         keys = [tuple(k) for k in np.floor(c / self.cell).astype(np.int64).tolist()]
-        new = np.array([k not in self._seen for k in keys], bool)
-        if new.any():
-            mine = ~self.self_filter.keep(c[new], query=query)
-            self._own |= {keys[i] for i, m in zip(np.flatnonzero(new), mine, strict=True) if m}
+        near = ~self.self_filter.keep(c, query=query) if len(c) else np.zeros(0, bool)
+        for k, n in zip(keys, near, strict=True):
+            if k not in self._seen and n:
+                self._born_near.add(k)
         now = set(keys)
-        self._own &= now  # freed voxels are forgotten: occupied again, they are new
+        self._born_near &= now  # freed voxels are forgotten: occupied again, they are new
         self._seen = now
-        return np.array([k not in self._own for k in keys], bool)
+        return np.array(
+            [not (n and k in self._born_near) for k, n in zip(keys, near, strict=True)], bool
+        )

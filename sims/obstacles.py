@@ -6,11 +6,13 @@ end-effector cyclically through three way-points (attitude held at roll, pitch, 
 starts empty; obstacles enter it only as the scanner sees them:
 
 - the scanner, ray-traced in the loop (about 6 sweeps/s), on the pan-tilt, which points it
-  at the end-effector's place 1 s ahead on the path (``planning.look_ahead``);
+  at the end-effector's place 1 s ahead on the path, every other sweep the forearm's, and
+  at the unknown space the guard waits for when it waits (``planning.look_ahead``);
 - each sweep loses the robot's own points and the tank's (both known to the planner:
   ``perception.self_filter``), goes into the OctoMap (``perception.occupancy``), whose
   occupied voxels, with the unknown ones just behind seen surfaces (``shadow_depth_m``:
-  an object does not end where its lit face does), become the planner's map
+  an object does not end where its lit face does), less those near the robot that
+  appeared there (``perception.self_filter.OwnVoxels``), become the planner's map
   (``perception.map_collision.VoxelMapChecker``); every ray, whatever it hit, and every
   cell the robot fills mark the known space (``perception.known_space``);
 - per way-point: inverse kinematics on the current map, RRT-Connect, Toppra, and the
@@ -212,7 +214,7 @@ class ScanMapper(LeafSystem):
         self.core = sweep_core(6.0, fan_samples=200, blind_range_m=sensor.range_min, seed=seed)
         name = plant.GetModelInstanceName(instance)
         self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
-        # voxels that appear where the robot stands are its own (motion blur)
+        # voxels near the robot that appeared there are its own (motion blur)
         self.own_voxels = OwnVoxels(
             SelfFilter(scene_graph, sg_context, [name], padding_m=0.08), resolution_m
         )
@@ -507,7 +509,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 shadow = mapper.map.shadow()
                 centres = np.concatenate([centres, shadow])
                 sizes = np.concatenate([sizes, np.full(len(shadow), sc.map_resolution_m)])
-                # voxels that appeared where the robot stands are its own (motion blur)
+                # voxels near the robot that appeared there are its own (motion blur)
                 keep = mapper.own_voxels.split(centres, sg.get_query_output_port().Eval(sgctx))
                 centres, sizes = centres[keep], sizes[keep]
                 model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]

@@ -229,7 +229,10 @@ def test_own_voxels_are_those_that_appear_where_the_robot_stands():
     both = np.vstack([box_top, blur])
     np.testing.assert_array_equal(own.split(both, None), [True, False])
     robot.centre = np.array([0.5, 0.0, 0.0])  # the robot comes down onto the box top
-    np.testing.assert_array_equal(own.split(both, None), [True, False])
-    # the blur freed, then occupied again with the robot away: an obstacle now
-    assert own.split(box_top, None).all()
+    # the box top stays an obstacle; the blur, the robot gone, is one too
     np.testing.assert_array_equal(own.split(both, None), [True, True])
+    face = np.array([[0.575, 0.025, 0.025]])  # first seen right beside the robot
+    three = np.vstack([both, face])
+    np.testing.assert_array_equal(own.split(three, None), [True, True, False])
+    robot.centre = np.array([-1.0, 0.0, 0.0])  # the robot moves off: the face is an obstacle
+    np.testing.assert_array_equal(own.split(three, None), [True, True, True])
