@@ -29,7 +29,8 @@ import numpy as np
 import osqp
 import scipy.linalg
 
-from control.osqp_tools import FixedPattern, QuietCStdout
+from control.osqp_tools import FixedPattern
+from control.osqp_tools import solve as osqp_solve
 from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
 
 
@@ -202,8 +203,7 @@ class VehicleMpc:
         else:
             self.solver.update(q=q, l=lo, u=hi)
         self._A_new = False
-        with QuietCStdout():
-            r = self.solver.solve(raise_error=False)
+        r = osqp_solve(self.solver)
         self.solves += 1
         ok = str(r.info.status) == "solved" and r.x is not None and np.all(np.isfinite(r.x))
         if ok:

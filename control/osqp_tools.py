@@ -1,7 +1,13 @@
 """What both OSQP users here (``control.task_priority``, ``control.mpc``) need: matrices
 with a fixed sparsity pattern, so that a problem made once is updated in place
-(``OSQP.update(Px=..., Ax=...)`` keeps the pattern), and a solve without OSQP 1.1's stray
-print.
+(``OSQP.update(Px=..., Ax=...)`` keeps the pattern), and a solve (:func:`solve`) without
+OSQP 1.1's stray print that passes a Ctrl-C on.
+
+OSQP catches SIGINT itself while it solves (it ends the solve with status "interrupted")
+and then puts Python's handler back: a Ctrl-C that lands in a solve never reaches Python.
+A controller solving at every step spends much of a run in OSQP, so ``uvms sim`` runs
+went on to the end after Ctrl-C now and then (a flaky test found it). :func:`solve`
+raises ``KeyboardInterrupt`` for that status.
 """
 
 import functools
@@ -56,3 +62,15 @@ class QuietCStdout:
         os.dup2(self._saved, 1)
         os.close(self._saved)
         return False
+
+
+def solve(solver):
+    """``solver.solve(raise_error=False)`` with fd 1 silenced; a solve interrupted by
+    SIGINT raises KeyboardInterrupt (OSQP swallowed the signal)."""
+    from osqp.ext_builtin import OSQP_SIGINT
+
+    with QuietCStdout():
+        r = solver.solve(raise_error=False)
+    if r.info.status_val == OSQP_SIGINT:
+        raise KeyboardInterrupt("interrupted during an OSQP solve")
+    return r

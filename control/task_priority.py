@@ -31,7 +31,8 @@ import numpy as np
 import osqp
 
 from control.kinematics import N_X
-from control.osqp_tools import QuietCStdout, dense_pattern
+from control.osqp_tools import dense_pattern
+from control.osqp_tools import solve as osqp_solve
 
 INF = 1e20
 VIOLATION_TOL = 1e-6
@@ -87,8 +88,7 @@ class _Level:
                 l=lo,
                 u=hi,
             )
-        with QuietCStdout():
-            r = self.solver.solve(raise_error=False)
+        r = osqp_solve(self.solver)
         return r.x, str(r.info.status)
 
 
