@@ -63,10 +63,13 @@ def test_short_station_keep_run_writes_outputs(tmp_path):
 def test_interrupted_run_leaves_a_valid_log(tmp_path):
     out = tmp_path / "int"
     env = dict(os.environ)
+    # a shell's background job inherits SIGINT ignored, and Python then keeps ignoring
+    # it: give the run the default disposition, as a terminal's foreground job has
     p = subprocess.Popen(
         [*UVMS, "sim", "station-keep", "--out", str(out), "--duration", "600", "--no-replay"],
         stderr=subprocess.PIPE,
         env=env,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     deadline = time.time() + 120
     while time.time() < deadline and not (out / "run.mcap").exists():
