@@ -116,8 +116,7 @@ class KnownSpace:
         if not u.any() or min_neighbours <= 0:
             return u
         p = np.asarray(points_W, float).reshape(-1, 3)[u]
-        k = np.floor((np.where(np.isfinite(p), p, self.lower - 1.0) - self.lower) / self.cell)
-        k = k.astype(np.int64)
+        k, _ = self._keys(np.where(np.isfinite(p), p, self.lower - 1.0))
         off = np.array([(i, j, m) for i in (-1, 0, 1) for j in (-1, 0, 1) for m in (-1, 0, 1)])
         off = off[np.any(off != 0, axis=1)]
         nb = (k[:, None, :] + off[None]).reshape(-1, 3)

@@ -221,6 +221,13 @@ class LaserScanner:
         d[~ok] = np.nan
         return o, d, ok
 
+    def laser_exit(self) -> np.ndarray:
+        """Where the laser leaves the housing (m, in C): the mean over the operating steps
+        of the centre ray's exit point on the laser viewport."""
+        steps = np.asarray(self.steps)
+        o, _, ok = self.laser_rays(steps, np.zeros(len(steps)))
+        return np.mean(o[ok], axis=0)
+
     # --- camera -----------------------------------------------------------------------
     def camera_rays(self, uv: np.ndarray):
         """The camera rays r(u, 2) in water of pixels uv (n,2). Returns (o, d, ok) as

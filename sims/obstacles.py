@@ -174,13 +174,6 @@ def _add_obstacles(plant, obstacles) -> list:
     return names
 
 
-def laser_exit_C(sensor) -> np.ndarray:
-    """Where the laser leaves the scanner (m, in its camera frame C): the mean over the
-    operating steps of the centre ray's exit point on the laser viewport."""
-    o, _, ok = sensor.laser_rays(np.asarray(sensor.steps), np.zeros(len(sensor.steps)))
-    return np.mean(o[ok], axis=0)
-
-
 class ScanMapper(LeafSystem):
     """The pan-tilt scanner, line by line at the camera rate, and the occupancy map.
 
@@ -221,7 +214,7 @@ class ScanMapper(LeafSystem):
         self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
         self.map = OccupancyMap(resolution_m)
         self.known = KnownSpace(*known_box, cell_m=resolution_m)
-        self.p_CL = laser_exit_C(sensor)
+        self.p_CL = sensor.laser_exit()
         self.shadow_m = float(shadow_m)
         camera = plant.GetFrameByName("scanner_camera", instance)
         self._body = camera.body().index()
@@ -526,7 +519,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             # waits for, else the end-effector's place 1 s ahead, and every other sweep
             # the forearm's (the links behind the hand sweep space the hand did not)
             ahead = monitor.target_ahead(t)
-            if guard is not None and guard.look_at is not None and monitor.path:
+            if guard is not None and guard.look_at is not None and monitor.path is not None:
                 follower.pan_tilt = aim.aim(plant.GetPositions(pctx), guard.look_at)
             elif ahead is not None:
                 if mapper.sweeps % 2:
