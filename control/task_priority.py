@@ -112,10 +112,11 @@ class TaskPriorityController:
         self.damping = np.broadcast_to(np.asarray(damping, float), (N_X,)).copy()
         self.backend = backend
         self._qp = [_Level() for _ in self.levels]
+        self._qp_measured = [_Level() for _ in self.levels]  # the second pass (``step``)
 
-    def _solve(self, k, P, q, A, lo, hi):
+    def _solve(self, k, P, q, A, lo, hi, qps):
         if self.backend == "osqp":
-            return self._qp[k].solve(P, q, A, lo, hi)
+            return qps[k].solve(P, q, A, lo, hi)
         import qpsolvers
 
         name = self.backend.split(":", 1)[1]
@@ -135,7 +136,52 @@ class TaskPriorityController:
         )
         return x, "solved" if x is not None else "failed"
 
-    def step(self, X_WB, q_arm) -> ControlOutput:
+    def _cascade(self, tasks, A_h, lo_h, hi_h, qps):
+        """The levels in order over the hard constraints (A_h, lo_h, hi_h); tasks: each
+        level's evaluated (J, e) pairs. Returns x, reasons, residuals, bad_input."""
+        x = np.zeros(N_X)  # satisfies every constraint task by construction (they allow rest)
+        reasons, residuals, bad_input = [], [], False
+        kept_J, kept_b = [], []
+        for k, (level, evaluated) in enumerate(zip(self.levels, tasks, strict=True)):
+            J = np.vstack([t[0] for t in evaluated])
+            e = np.concatenate([t[1] for t in evaluated])
+            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
+                names = ", ".join(t.name for t in level)
+                reasons.append(f"level {k + 1} ({names}): non-finite task (a NaN target?)")
+                residuals.append(np.nan)
+                bad_input = True
+                continue
+            P = J.T @ J + np.diag(self.damping)
+            q = -J.T @ e
+            A = np.vstack([A_h, *kept_J]) if kept_J else A_h
+            lo = np.concatenate([lo_h, *kept_b])
+            hi = np.concatenate([hi_h, *kept_b])
+            xk, status = self._solve(k, P, q, A, lo, hi, qps)
+            viol = _violation(A, lo, hi, xk)
+            if status != "solved" or viol > 10 * VIOLATION_TOL:
+                reasons.append(
+                    f"level {k + 1} ({', '.join(t.name for t in level)}): {status}, violation {viol:.1e}"
+                )
+                residuals.append(float(np.linalg.norm(J @ x - e)))
+                break  # this level and those below give way
+            x = xk
+            residuals.append(float(np.linalg.norm(J @ x - e)))
+            kept_J.append(J)
+            kept_b.append(J @ x)
+        return x, reasons, residuals, bad_input
+
+    def step(self, X_WB, q_arm, v_vehicle=None) -> ControlOutput:
+        """One control step at the vehicle pose X_WB and arm angles q_arm (4,) rad.
+
+        v_vehicle: the vehicle's measured [u, v, w, r] (m/s, rad/s; B), optional. The
+        vehicle follows its velocity reference only with a lag (its mass and the
+        current), and a kinematic controller that assumes it does leaves the arm to
+        catch the difference through the task errors alone. With v_vehicle, the cascade
+        is solved a second time with the vehicle's velocities fixed at the measured
+        ones (within the hard constraints), and the arm's rates come from that pass:
+        the arm makes up for the vehicle's actual motion, at every priority (as in
+        Simetti and Casalino's UVMS control). The vehicle's reference is the first
+        pass's. If the second pass fails, the first pass's arm rates stand."""
         t0 = time.perf_counter()
         reasons, residuals = [], []
         try:
@@ -145,38 +191,14 @@ class TaskPriorityController:
             lo_h = np.concatenate([b[1][0] for b in blocks]) if blocks else np.zeros(0)
             hi_h = np.concatenate([b[1][1] for b in blocks]) if blocks else np.zeros(0)
             lo_h, hi_h = np.clip(lo_h, -INF, INF), np.clip(hi_h, -INF, INF)
-            x = np.zeros(N_X)  # satisfies every constraint task by construction (they allow rest)
-            bad_input = False
-            kept_J, kept_b = [], []
-            for k, level in enumerate(self.levels):
-                tasks = [t.evaluate(self.kin) for t in level]
-                J = np.vstack([t[0] for t in tasks])
-                e = np.concatenate([t[1] for t in tasks])
-                if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
-                    names = ", ".join(t.name for t in level)
-                    reasons.append(f"level {k + 1} ({names}): non-finite task (a NaN target?)")
-                    residuals.append(np.nan)
-                    bad_input = True
-                    continue
-                P = J.T @ J + np.diag(self.damping)
-                q = -J.T @ e
-                A = np.vstack([A_h, *kept_J]) if kept_J else A_h
-                lo = np.concatenate([lo_h, *kept_b])
-                hi = np.concatenate([hi_h, *kept_b])
-                xk, status = self._solve(k, P, q, A, lo, hi)
-                viol = _violation(A, lo, hi, xk)
-                if status != "solved" or viol > 10 * VIOLATION_TOL:
-                    reasons.append(
-                        f"level {k + 1} ({', '.join(t.name for t in level)}): {status}, violation {viol:.1e}"
-                    )
-                    residuals.append(float(np.linalg.norm(J @ x - e)))
-                    break  # this level and those below give way
-                x = xk
-                residuals.append(float(np.linalg.norm(J @ x - e)))
-                kept_J.append(J)
-                kept_b.append(J @ x)
+            tasks = [[t.evaluate(self.kin) for t in level] for level in self.levels]
+            x, reasons, residuals, bad_input = self._cascade(tasks, A_h, lo_h, hi_h, self._qp)
             viol = _violation(A_h, lo_h, hi_h, x)
             hold = bad_input or not np.all(np.isfinite(x)) or viol > 10 * VIOLATION_TOL
+            if v_vehicle is not None and not hold and np.all(np.isfinite(v_vehicle)):
+                x_arm = self._arm_for_vehicle(tasks, A_h, lo_h, hi_h, np.asarray(v_vehicle, float))
+                if x_arm is not None:
+                    x = np.concatenate([x[:4], x_arm[4:]])
         except Exception as e:  # numerical trouble must not leave the loop
             reasons.append(f"controller failure: {e}")
             hold, viol = True, np.inf
@@ -188,3 +210,22 @@ class TaskPriorityController:
             x, v_B, x[4:].copy(), not reasons, hold, reasons, residuals, float(viol),
             1e3 * (time.perf_counter() - t0),
         )  # fmt: skip
+
+    def _arm_for_vehicle(self, tasks, A_h, lo_h, hi_h, v_vehicle):
+        """The cascade with the vehicle's velocities fixed at v_vehicle (4), or None when
+        its answer breaks a hard constraint (the arm's rows of them must hold)."""
+        fix = np.zeros((4, N_X))
+        fix[:, :4] = np.eye(4)
+        # the hard constraints' bounds on the vehicle's own rows (velocity limits) may not
+        # hold for a measured velocity: the arm's rows of them still apply
+        A = np.vstack([A_h, fix])
+        lo = np.concatenate([lo_h, v_vehicle])
+        hi = np.concatenate([hi_h, v_vehicle])
+        vehicle_only = ~np.any(A_h[:, 4:] != 0.0, axis=1)
+        lo[: len(lo_h)][vehicle_only] = -INF
+        hi[: len(hi_h)][vehicle_only] = INF
+        x, _, _, bad = self._cascade(tasks, A, lo, hi, self._qp_measured)
+        # a level that gives way leaves the answer of those above it, as in the first pass
+        if bad or _violation(A, lo, hi, x) > 10 * VIOLATION_TOL:
+            return None
+        return x

@@ -127,3 +127,38 @@ def test_closed_kinematic_loop_reaches_the_target():
     assert np.linalg.norm(kin.X_WE.translation() - T.translation()) < 1e-3
     R_err = T.rotation().inverse().multiply(kin.X_WE.rotation())
     assert np.degrees(R_err.ToAngleAxis().angle()) < 0.5
+
+
+def test_arm_makes_up_for_the_vehicles_measured_motion(kin):
+    """With the vehicle's measured velocity, the arm's rates come from the cascade with
+    the vehicle fixed at it: for a vehicle that follows its reference exactly they are
+    the plain step's; for one that lags (or is pushed) the end-effector's task is met
+    better than by the plain step's arm rates on the actual vehicle motion, and the arm
+    still keeps its hard constraints."""
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        X, q = _state(rng)
+        kin.set_state(X, q)
+        E = kin.X_WE
+        T = RigidTransform(
+            RotationMatrix(RollPitchYaw(*rng.uniform(-0.1, 0.1, 3))).multiply(E.rotation()),
+            E.translation() + rng.uniform(-0.1, 0.1, 3),
+        )
+        plain = default_controller(kin, T, 0.0).step(X, q)
+        same = default_controller(kin, T, 0.0).step(X, q, v_vehicle=plain.x[:4])
+        np.testing.assert_allclose(same.qd_ref, plain.qd_ref, atol=2e-4)
+        np.testing.assert_allclose(same.x[:4], plain.x[:4], atol=1e-9)
+        # the vehicle lags at half its reference and drifts sideways
+        v_meas = 0.5 * plain.x[:4] + np.array([0.0, 0.02, 0.0, 0.0])
+        comp = default_controller(kin, T, 0.0).step(X, q, v_vehicle=v_meas)
+        np.testing.assert_allclose(comp.x[:4], plain.x[:4], atol=1e-9)  # its reference stands
+        kin.set_state(X, q)
+        J, e = EndEffectorPose(T).evaluate(kin)
+        naive = np.linalg.norm(J @ np.concatenate([v_meas, plain.qd_ref]) - e)
+        better = np.linalg.norm(J @ np.concatenate([v_meas, comp.qd_ref]) - e)
+        assert better < naive - 1e-3
+        for c in (JointLimits(), VelocityLimits()):
+            A, (lo, hi) = c.evaluate(kin)
+            arm = ~np.any(A[:, :4] != 0, axis=1)
+            Ax = A[arm] @ np.concatenate([v_meas, comp.qd_ref])
+            assert np.all(Ax >= lo[arm] - 1e-5) and np.all(Ax <= hi[arm] + 1e-5)
