@@ -74,6 +74,9 @@ JAW_OPEN, JAW_CLOSED = 0.5, 0.05
 FLOOR_Z = -5.0  # the CIRS tank's floor (m, W)
 STALE_S = 3.0  # s without a new estimate before the mission holds
 EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
+# the integral acts only this close to the target (m): from 0.1 m on, the approach's own
+# error wound it up along the motion (the hand then overshot the grasp by 30 mm)
+EE_INTEGRAL_ZONE_M = 0.02
 CLOSE_RANGE_M = 0.3  # m from the pre-grasp: the arm hides the amphora; the estimate stands
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
 SURFACE_Z_M, ABORT_RISE_MPS, ABORT_LIMIT_S = -0.5, 0.2, 60.0  # m (W), m/s, s
@@ -90,7 +93,9 @@ class GraspScenario:
     start_yaw_rad: the vehicle's; current_mps: constant current in W; perception:
     "scanner" or "truth"; velocity_control: "mpc" or "pid"; time_step, mission_period:
     s; max_time_s: the mission's limit; position_tolerance_m, angle_tolerance_deg: at the
-    pre-grasp and grasp poses; settle_s: time within tolerance before moving on;
+    grasp pose (the pre-grasp's position tolerance is twice it); grasp_tolerance_m: the
+    tighter position tolerance the grasp first waits for, for up to grasp_patience_s
+    (then position_tolerance_m will do); settle_s: time within tolerance before moving on;
     surface_m: how far up the amphora is brought; replay: write replay.html;
     search_centre_xy_m: the mission's prior of where the amphora is (empty: its true
     place; the randomised trials give the area's centre)."""
@@ -106,6 +111,8 @@ class GraspScenario:
     mission_period: float = 0.1
     max_time_s: float = 120.0
     position_tolerance_m: float = 0.01
+    grasp_tolerance_m: float = 0.005
+    grasp_patience_s: float = 8.0
     angle_tolerance_deg: float = 3.0
     settle_s: float = 1.0
     surface_m: float = 1.0
@@ -123,7 +130,10 @@ class GraspScenario:
             raise ConfigError(f"{where}: field 'perception' must be 'scanner' or 'truth'")
         if self.velocity_control not in ("mpc", "pid"):
             raise ConfigError(f"{where}: field 'velocity_control' must be 'mpc' or 'pid'")
-        for name in ("time_step", "mission_period", "max_time_s", "position_tolerance_m"):
+        for name in (
+            "time_step", "mission_period", "max_time_s", "position_tolerance_m",
+            "grasp_tolerance_m", "settle_s",
+        ):  # fmt: skip
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{where}: field '{name}' must be positive")
         if len(self.amphora_xy_m) != 2 or len(self.start_xyz_m) != 3 or len(self.current_mps) != 3:
@@ -285,10 +295,12 @@ class GraspMission(LeafSystem):
         self._tps = {}
         self._prior = False
         self._z_surface0 = None
+        self._patience_out = False  # the grasp gave up on grasp_tolerance_m
 
     def _go(self, t, state, note=""):
         self.events.append((t, state, note))
         self.state, self.t_state, self.t_ok = state, t, None
+        self._patience_out = False
         self._ee_int = np.zeros(3)
 
     def _read(self, context):
@@ -302,6 +314,17 @@ class GraspMission(LeafSystem):
             ]
         )
         return X_WB, q_arm
+
+    def _vehicle_velocity(self) -> np.ndarray:
+        """The vehicle's measured [u, v, w, r] (m/s, rad/s; B): the DVL's velocity and
+        the gyro's yaw rate (their noise, about 1.5 mm/s and 0.01 deg/s, left out), from
+        the plant's state as ``_read`` set it."""
+        base = self.h.base_body
+        V_W = base.EvalSpatialVelocityInWorld(self._plant_ctx)
+        R_BW = base.EvalPoseInWorld(self._plant_ctx).rotation().inverse()
+        return np.concatenate(
+            [R_BW.multiply(V_W.translational()), [R_BW.multiply(V_W.rotational())[2]]]
+        )
 
     def _tp(self, X_WT, max_speed):
         """The controller for this speed, made once (its QPs then warm-start), aimed at X_WT."""
@@ -428,8 +451,13 @@ class GraspMission(LeafSystem):
             # pose, the angles held but the position went 3.7 mm further off). So there
             # the rotation stands as it was and the position follows the fits (their
             # running median, outliers out).
+            # There a fit counts whether or not it determined the turn about the axis: a
+            # tracking failure makes the tracker fit afresh, the hand hides the handle,
+            # and its fits, the turn not confirmed, were all ignored while their
+            # positions stayed within 2 mm (trial 3 of --seed 1: the hand closed 13.6 mm
+            # off on a median of older fits).
             close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
-            if est.X_WO is not None and (est.pose_known or self.state == "approach"):
+            if est.X_WO is not None and (est.pose_known or self.state == "approach" or close):
                 if est.t != self._fit_t:  # a new fit
                     self._fit_t = est.t
                     if not self.resting.add(est.X_WO.translation()):
@@ -484,13 +512,13 @@ class GraspMission(LeafSystem):
                 # shifted by the integrated error, within EE_INTEGRAL_MAX_M
                 self.kin.set_state(X_WB, q_arm)
                 e_p = target.translation() - self.kin.X_WE.translation()
-                if np.linalg.norm(e_p) < 0.1:
+                if np.linalg.norm(e_p) < EE_INTEGRAL_ZONE_M:
                     self._ee_int = np.clip(self._ee_int + e_p * sc.mission_period, -1, 1)
                 shift = np.clip(
                     EE_KI / EE_GAIN * self._ee_int, -EE_INTEGRAL_MAX_M, EE_INTEGRAL_MAX_M
                 )
                 aim = RigidTransform(target.rotation(), target.translation() + shift)
-                out = self._tp(aim, speed).step(X_WB, q_arm)
+                out = self._tp(aim, speed).step(X_WB, q_arm, self._vehicle_velocity())
                 vref, qd = out.v_B_ref, out.qd_ref
                 # integrate the joint references (the PD then builds the torque that holds
                 # the arm's wet weight), kept within 0.25 rad of the joints (no wind-up)
@@ -503,10 +531,19 @@ class GraspMission(LeafSystem):
                 ae = np.degrees(
                     target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()
                 )
-                within = (
-                    pe < sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
-                    and ae < sc.angle_tolerance_deg
-                )
+                # the grasp waits for grasp_tolerance_m first: the hand's error at the
+                # grasp adds to the estimate's, and the goal is 1 cm for both
+                tol = sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
+                if self.state == "grasp" and t - self.t_state < sc.grasp_patience_s:
+                    tol = sc.grasp_tolerance_m
+                elif self.state == "grasp" and not self._patience_out:
+                    self._patience_out = True
+                    self.events.append(
+                        (t, self.state, f"not within {1e3 * sc.grasp_tolerance_m:.0f} mm for "
+                         f"{sc.settle_s:.0f} s in {sc.grasp_patience_s:.0f} s: "
+                         f"{1e3 * tol:.0f} mm will do")
+                    )  # fmt: skip
+                within = pe < tol and ae < sc.angle_tolerance_deg
                 if self.state == "approach" and est.pose_known and t - est.t <= STALE_S:
                     self._go(t, "pre_grasp", "full amphora pose from perception")
                 elif self.state in ("pre_grasp", "grasp") and within:

@@ -135,3 +135,38 @@ def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
     assert abs(turned - 5.0 * g.INSPECT_RATE) < 1e-9
     start = (bearings[0] - np.arctan2(d0[1], d0[0]) + np.pi) % (2 * np.pi) - np.pi
     assert abs(start) < np.radians(20)  # from the side it came (the camera looks a bit aside)
+
+
+def test_fits_without_the_turn_still_place_the_amphora_close_to_the_grasp(monkeypatch):
+    """In the grasp stage the hand hides the handle, so fits come without the turn about
+    the amphora's axis (pose_known False). Their position still counts there (the
+    rotation stands as it was): fits that put the amphora 20 mm to the side (beyond the
+    outlier gate, but agreeing) move the hand there, which a mission ignoring them would
+    not (it would close within its 5 mm tolerance of the true handle)."""
+    from pydrake.math import RigidTransform
+
+    import sims.grasp as g
+
+    missions = []
+    init = g.GraspMission.__init__
+
+    def record(self, *a, **k):
+        init(self, *a, **k)
+        missions.append(self)
+
+    class Shifted(g.TruthPerception):
+        def _calc(self, context, output):
+            super()._calc(context, output)
+            est = output.get_value()
+            if missions and missions[0].state == "grasp":
+                X = RigidTransform(est.X_WO.rotation(), est.X_WO.translation() + [0, 0.02, 0])
+                output.set_value(Estimate(X, False, est.t, est.sweeps, ""))
+
+    monkeypatch.setattr(g.GraspMission, "__init__", record)
+    monkeypatch.setattr(g, "TruthPerception", Shifted)
+    sc = load_scenario()
+    sc.perception, sc.replay, sc.max_time_s, sc.surface_m = "truth", False, 60.0, 0.1
+    s = run(sc, seed=0)
+    assert any(e["state"] == "close" for e in s["events"]), s["events"]
+    assert 13.0 < s["ee_error_at_grasp_mm"] < 27.0
+    assert s["ee_error_at_grasp_estimated_mm"] < 10.0
