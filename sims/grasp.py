@@ -94,8 +94,8 @@ class GraspScenario:
     "scanner" or "truth"; velocity_control: "mpc" or "pid"; time_step, mission_period:
     s; max_time_s: the mission's limit; position_tolerance_m, angle_tolerance_deg: at the
     grasp pose (the pre-grasp's position tolerance is twice it); grasp_tolerance_m: the
-    tighter position tolerance the grasp first waits for, for up to grasp_patience_s
-    (then position_tolerance_m will do); settle_s: time within tolerance before moving on;
+    tighter position tolerance the grasp waits for, for up to grasp_patience_s from when
+    it first came within position_tolerance_m (which then will do); settle_s: time within tolerance before moving on;
     surface_m: how far up the amphora is brought; replay: write replay.html;
     search_centre_xy_m: the mission's prior of where the amphora is (empty: its true
     place; the randomised trials give the area's centre)."""
@@ -112,7 +112,7 @@ class GraspScenario:
     max_time_s: float = 120.0
     position_tolerance_m: float = 0.01
     grasp_tolerance_m: float = 0.005
-    grasp_patience_s: float = 8.0
+    grasp_patience_s: float = 5.0
     angle_tolerance_deg: float = 3.0
     settle_s: float = 1.0
     surface_m: float = 1.0
@@ -295,12 +295,14 @@ class GraspMission(LeafSystem):
         self._tps = {}
         self._prior = False
         self._z_surface0 = None
-        self._patience_out = False  # the grasp gave up on grasp_tolerance_m
+        # the grasp: when it first came within position_tolerance_m, and whether it then
+        # gave up on grasp_tolerance_m
+        self._t_near, self._patience_out = None, False
 
     def _go(self, t, state, note=""):
         self.events.append((t, state, note))
         self.state, self.t_state, self.t_ok = state, t, None
-        self._patience_out = False
+        self._patience_out, self._t_near = False, None
         self._ee_int = np.zeros(3)
 
     def _read(self, context):
@@ -534,14 +536,18 @@ class GraspMission(LeafSystem):
                 # the grasp waits for grasp_tolerance_m first: the hand's error at the
                 # grasp adds to the estimate's, and the goal is 1 cm for both
                 tol = sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
-                if self.state == "grasp" and t - self.t_state < sc.grasp_patience_s:
+                if self.state == "grasp" and self._t_near is None and pe < tol:
+                    self._t_near = t  # the patience runs from here
+                if self.state == "grasp" and (
+                    self._t_near is None or t - self._t_near < sc.grasp_patience_s
+                ):
                     tol = sc.grasp_tolerance_m
                 elif self.state == "grasp" and not self._patience_out:
                     self._patience_out = True
                     self.events.append(
                         (t, self.state, f"not within {1e3 * sc.grasp_tolerance_m:.0f} mm for "
-                         f"{sc.settle_s:.0f} s in {sc.grasp_patience_s:.0f} s: "
-                         f"{1e3 * tol:.0f} mm will do")
+                         f"{sc.settle_s:.0f} s in {sc.grasp_patience_s:.0f} s within "
+                         f"{1e3 * tol:.0f} mm: {1e3 * tol:.0f} mm will do")
                     )  # fmt: skip
                 within = pe < tol and ae < sc.angle_tolerance_deg
                 if self.state == "approach" and est.pose_known and t - est.t <= STALE_S:

@@ -10,8 +10,8 @@ time_step: 0.01
 mission_period: 0.1
 max_time_s: 120.0
 position_tolerance_m: 0.01   # at the grasp (twice it at the pre-grasp)
-grasp_tolerance_m: 0.005     # what the grasp waits for first, for up to grasp_patience_s
-grasp_patience_s: 8.0
+grasp_tolerance_m: 0.005     # what the grasp waits for, for up to grasp_patience_s
+grasp_patience_s: 5.0        # s from when it first came within position_tolerance_m
 angle_tolerance_deg: 3.0
 settle_s: 1.0
 surface_m: 1.0
