@@ -256,7 +256,14 @@ class ExecutionMonitor:
             p = np.round(g.blocked_point, 2).tolist()
             self.note(t, "waiting", f"unknown space ahead of the arm, about {p} m")
         elif g.state == "creeping":
-            self.note(t, "creeping", f"waited {g.wait_s:.0f} s; on at {g.creep:.2f} of speed")
+            self.note(
+                t, "creeping", f"into unknown cells the arm touches, at {g.creep:.2f} of speed"
+            )
+        elif g.state == "blocked":
+            p = np.round(g.blocked_point, 2).tolist()
+            self.note(
+                t, "blocked", f"unknown space ahead stays unknown, about {p} m: taken as occupied"
+            )
         else:
             self.note(t, "resumed", "the space ahead is known")
 

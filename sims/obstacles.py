@@ -83,8 +83,8 @@ class ObstacleScenario:
     RRT-Connect's time limit; map_resolution_m; shadow_depth_m: how far behind a seen
     surface unknown space counts as occupied for the planner (0: not at all);
     collision_margin_m; max_time_s; replay; guard_unknown: brake before unknown space
-    (``planning.unknown_space_guard``), guard_wait_s (s) and guard_creep (speed factor)
-    its patience and its speed after it."""
+    (``planning.unknown_space_guard``), guard_wait_s (s: looked at before it is taken as
+    occupied) and guard_creep (speed factor into unknown cells the arm touches)."""
 
     waypoints_m: list[list[float]] = dataclasses.field(
         default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
@@ -447,6 +447,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     ee_trace = []  # (t, x, y, z)
     collisions, in_collision, collision_log = 0, False, []
     sweeps_seen = 0
+    assumed_keys: set = set()  # voxels (keys at the map resolution) the guard gave up on
     status = "completed"
     t_wall = time.perf_counter()
     t = 0.0
@@ -496,7 +497,23 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
             )
             monitor.update(t, q)
-            if mapper.sweeps > sweeps_seen:  # a new map
+            assumed_now = np.zeros((0, 3))
+            if guard is not None and guard.state == "blocked":
+                # unknown space ahead that stays unknown: taken as occupied, except the
+                # cells the robot touches now (it would start in collision)
+                pts = guard.take_assumed()
+                if len(pts):
+                    r = sc.map_resolution_m
+                    keys = np.unique(np.floor(pts / r).astype(np.int64), axis=0)
+                    robot = model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
+                    d = np.linalg.norm((keys + 0.5)[:, None, :] * r - robot[None], axis=2)
+                    touching = d.min(axis=1) < 0.75 * r if len(robot) else np.zeros(len(keys), bool)
+                    assumed_keys |= set(map(tuple, keys[~touching].tolist()))
+                    assumed_now = pts
+                    if touching.all():
+                        guard.allow(pts)
+                        assumed_now = np.zeros((0, 3))
+            if mapper.sweeps > sweeps_seen or len(assumed_now):  # a new map
                 sweeps_seen = mapper.sweeps
                 centres, sizes = mapper.map.occupied()
                 shadow = mapper.map.shadow()
@@ -505,13 +522,27 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 # voxels near the robot that appeared there are its own (motion blur)
                 keep = mapper.own_voxels.split(centres, sg.get_query_output_port().Eval(sgctx))
                 centres, sizes = centres[keep], sizes[keep]
+                if assumed_keys:  # until the scanner sees them
+                    a = (np.array(sorted(assumed_keys), float) + 0.5) * sc.map_resolution_m
+                    still = mapper.known.unknown(a)
+                    assumed_keys = set(map(tuple, np.array(sorted(assumed_keys))[still].tolist()))
+                    centres = np.concatenate([centres, a[still]])
+                    sizes = np.concatenate([sizes, np.full(int(still.sum()), sc.map_resolution_m)])
                 model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
                 st = model.update_map(centres, sizes)
                 if model.map.rejected:
                     monitor.note(t, "map_nan", f"{model.map.rejected} non-finite voxels ignored")
                 map_stats["voxels"].append(len(centres))
                 map_stats["update_ms"].append(st.time_ms)
-                monitor.on_map_update(t, q)
+                blocked = monitor.on_map_update(t, q)
+                if len(assumed_now):
+                    monitor.note(
+                        t, "assumed_occupied",
+                        f"{len(assumed_keys)} unknown voxels taken as occupied "
+                        f"({'path blocked: replanning' if blocked else 'path not blocked'})",
+                    )  # fmt: skip
+                    if not blocked:  # they did not stop the path: creep through them
+                        guard.allow(assumed_now)
                 if log is not None and sweeps_seen % 3 == 0:
                     log.write_cloud("/map/occupied", t, centres)
                     log.write_cloud("/cloud/world", t, mapper.last_cloud)
@@ -644,6 +675,8 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             "waited_s": guard.waited_s,
             "waits": sum(e["event"] == "waiting" for e in monitor.events),
             "creeps": sum(e["event"] == "creeping" for e in monitor.events),
+            "blocks": guard.blocks,
+            "assumed_occupied": sum(e["event"] == "assumed_occupied" for e in monitor.events),
             "known_fraction": mapper.known.known_fraction,
             "known_ms_per_sweep_median": float(np.median(mapper.timing_ms["known"]))
             if mapper.timing_ms["known"]

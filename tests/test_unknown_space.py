@@ -97,29 +97,62 @@ def _straight_path(model):
 
 
 def test_guard_stops_before_unknown_space_and_goes_on_once_it_is_seen(model):
+    """It waits and looks; unknown space that stays unknown is handed over as occupied
+    (blocked, once); cells it is allowed into it creeps into; new unknown cells stop it
+    again; the stretch seen, it clears."""
     from planning.unknown_space_guard import UnknownSpaceGuard
 
     a, b, path = _straight_path(model)
     known = KnownSpace(LOWER, UPPER, 0.05)
     guard = UnknownSpaceGuard(model, known, wait_s=1.0, creep=0.25)
     ahead = path.window(0.0, guard.horizon_s)
-    # where the arm stands is known, the rest is not: it waits, then creeps
+    # where the arm stands is known, the rest is not: it waits (the space is in view)
     known.mark_points(model.map.points_W(model.full(a)))
     assert guard.speed(0.0, ahead, 0.05) == 0.0 and guard.state == "waiting"
     assert guard.look_at is not None and np.all(np.isfinite(guard.look_at))
-    assert guard.speed(0.5, ahead, 0.5) == 0.0
-    assert guard.speed(1.05, ahead, 0.55) == 0.25 and guard.state == "creeping"
-    # the same cells while creeping: creeps on; new unknown cells: waits again
-    assert guard.speed(1.1, ahead, 0.05) == 0.25
+    assert len(guard.take_assumed()) == 0  # nothing given up on yet
+    assert guard.speed(0.5, ahead, 0.5) == 0.0 and guard.state == "waiting"
+    # still unknown after wait_s: blocked, and every unknown sample ahead handed over once
+    assert guard.speed(1.05, ahead, 0.55) == 0.0 and guard.state == "blocked"
+    assumed = guard.take_assumed()
+    assert len(assumed) and known.unknown(assumed).all()
+    assert len(guard.take_assumed()) == 0
+    assert guard.speed(1.1, ahead, 0.05) == 0.0 and guard.state == "blocked"
+    # allowed into those cells (the robot touches them): creeps
+    guard.allow(assumed)
+    assert guard.speed(1.15, ahead, 0.05) == 0.25 and guard.state == "creeping"
+    # new unknown cells beyond them: waits again
     further = path.window(guard.horizon_s, 2 * guard.horizon_s)
-    assert guard.speed(1.15, np.vstack([ahead[:1], further]), 0.05) == 0.0
+    assert guard.speed(1.2, np.vstack([ahead[:1], further]), 0.05) == 0.0
+    assert guard.state == "waiting"
     # the whole stretch seen (every cell the links cross along it known): clear
     for q in np.vstack([ahead, further, path.window(0.0, path.duration, dt=0.01)]):
         known.mark_points(model.map.points_W(model.full(q)))
-    assert guard.speed(1.2, ahead, 0.05) == 1.0 and guard.state == "clear"
+    assert guard.speed(1.25, ahead, 0.05) == 1.0 and guard.state == "clear"
+    assert guard.blocks == 1
 
 
-def test_guard_does_not_wait_for_space_hidden_by_the_arm(model):
+def test_guard_never_goes_on_into_unknown_space_the_arm_hides(model):
+    """Unknown space the arm hides from the scanner is unknown all the same: the guard
+    waits on it (looking at it, from where the pan-tilt may see round the arm) and then
+    hands it over as occupied; it does not go on into it."""
+    from planning.unknown_space_guard import UnknownSpaceGuard
+
+    a, _, path = _straight_path(model)
+    known = KnownSpace(LOWER, UPPER, 0.05)
+    known.mark_points(model.map.points_W(model.full(a)))
+    guard = UnknownSpaceGuard(model, known, wait_s=1.0)
+    guard._hidden = lambda p, eye, occluders: np.ones(len(p), bool)  # the arm hides all
+    ahead = path.window(0.0, guard.horizon_s)
+    visible, hidden = guard.unknown_ahead(ahead)
+    assert len(visible) == 0 and len(hidden)
+    assert guard.speed(0.0, ahead, 0.05) == 0.0 and guard.state == "waiting"
+    assert np.allclose(guard.look_at, hidden.mean(axis=0))
+    assert guard.speed(1.05, ahead, 1.05) == 0.0 and guard.state == "blocked"
+    assert len(guard.take_assumed()) == len(hidden)
+
+
+def test_unknown_points_leave_out_space_hidden_by_the_arm(model):
     """The same unknown samples, asked about with and without the arm's cells between
     the camera and them: only visible ones count."""
     from planning.unknown_space_guard import UnknownSpaceGuard

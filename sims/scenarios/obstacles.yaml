@@ -23,5 +23,5 @@ collision_margin_m: 0.005
 max_time_s: 400.0
 replay: true
 guard_unknown: true          # brake before space the scanner has not seen (planning/unknown_space_guard.py)
-guard_wait_s: 1.5            # s waited on the same unknown cells before creeping on
-guard_creep: 0.3             # the path's speed factor while creeping
+guard_wait_s: 1.5            # s looking at the same unknown cells before they count as occupied
+guard_creep: 0.3             # the speed factor into unknown cells the arm touches
