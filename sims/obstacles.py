@@ -102,7 +102,7 @@ class ObstacleScenario:
     control_period: float = 0.05
     waypoint_tolerance_m: float = 0.005
     settle_s: float = 3.0
-    max_replans: int = 5
+    max_replans: int = 10
     plan_time_s: float = 1.0
     map_resolution_m: float = 0.05
     shadow_depth_m: float = 0.15

@@ -15,7 +15,7 @@ time_step: 0.01
 control_period: 0.05
 waypoint_tolerance_m: 0.005
 settle_s: 3.0
-max_replans: 5
+max_replans: 10
 plan_time_s: 1.0
 map_resolution_m: 0.05
 shadow_depth_m: 0.15         # unknown space this far behind a seen surface counts as occupied
