@@ -16,7 +16,8 @@ behind the simulation's.
 
 Every decision is an event (``events``: dicts with t, event, goal and detail): planned,
 blocked, replanned, goal_in_collision, unreachable, no_path, gave_up, reached; with a
-guard also waiting, creeping and resumed.
+guard also waiting, blocked (unknown space taken as occupied: the caller adds it to the
+map, and the re-check plans around it), creeping and resumed.
 Statuses of a goal: "planning", "moving", "holding" (stopped, with ``reason``), "arrived"
 (the path has ended; the caller checks the end-effector).
 """

@@ -50,8 +50,8 @@ OCCLUDING_BODIES = ("shoulder", "upper_arm", "forearm", "wrist1", "wrist2", "han
 class UnknownSpaceGuard:
     """model: the planning model (its ``map`` gives the robot's samples, its plant the
     camera); known: the known space, kept up to date by the caller; horizon_s: path time
-    looked ahead (s); wait_s: how long to wait on the same cells before creeping (s);
-    creep: the speed factor then; blind_m: the scanner's blind range (m); laser_C: where
+    looked ahead (s); wait_s: how long to wait on the same cells before taking them as
+    occupied (s); creep: the speed factor into cells it is allowed into; blind_m: the scanner's blind range (m); laser_C: where
     the laser leaves the scanner (m, in the camera frame)."""
 
     def __init__(
