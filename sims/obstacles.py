@@ -461,6 +461,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
         nonlocal k_goal, goal_t0, arrived_t, tries
         k_goal += 1
         goal_t0, arrived_t, tries = t, None, 1
+        assumed_keys.clear()  # a new goal looks afresh at what was taken as occupied
         if k_goal >= len(order):
             return
         w = order[k_goal]
@@ -525,9 +526,19 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 if assumed_keys:  # until the scanner sees them
                     a = (np.array(sorted(assumed_keys), float) + 0.5) * sc.map_resolution_m
                     still = mapper.known.unknown(a)
-                    assumed_keys = set(map(tuple, np.array(sorted(assumed_keys))[still].tolist()))
-                    centres = np.concatenate([centres, a[still]])
-                    sizes = np.concatenate([sizes, np.full(int(still.sum()), sc.map_resolution_m)])
+                    kept = set(map(tuple, np.array(sorted(assumed_keys))[still].tolist()))
+                    assumed_keys.intersection_update(kept)
+                    a = a[still]
+                    # none within the planner's padding of where the robot is now: the
+                    # arm must never start in collision with space it only assumed full
+                    # (a campaign lost every way-point of a run that way)
+                    robot = model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
+                    reach = setup.padding_m + sc.map_resolution_m
+                    if len(a) and len(robot):
+                        d = np.linalg.norm(a[:, None, :] - robot[None], axis=2).min(axis=1)
+                        a = a[d >= reach]
+                    centres = np.concatenate([centres, a])
+                    sizes = np.concatenate([sizes, np.full(len(a), sc.map_resolution_m)])
                 model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
                 st = model.update_map(centres, sizes)
                 if model.map.rejected:
