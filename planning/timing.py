@@ -118,21 +118,48 @@ def time_parameterize(
     return TimedPath(model, pieces, smooth=False)
 
 
-def _toppra(model, path, v_max, a_max):
+def _toppra(model, path, v_max, a_max, checks: int = 4):
+    """Toppra's s(t) along path within v_max and a_max. Toppra holds the limits at its
+    grid points only; between them the velocity and acceleration can overshoot (by up to
+    28 % in one path seen). So the result is sampled densely (:func:`_limit_ratios`) and,
+    while it overshoots, solved again with limits shrunk by the overshoot (``checks``
+    times at most)."""
     n = model.plant.num_positions()
-    vmax, amax = np.full(n, 10.0), np.full(n, 10.0)
-    vmax[model._idx[:8]], amax[model._idx[:8]] = v_max, a_max
+    scale_v, scale_a = np.ones(8), np.ones(8)
     options = CalcGridPointsOptions()
     options.max_err = 1e-3
     options.min_points = 100
     grid = Toppra.CalcGridPoints(path, options)
-    toppra = Toppra(path, model.plant, grid)
-    toppra.AddJointVelocityLimit(-vmax, vmax)
-    toppra.AddJointAccelerationLimit(-amax, amax)
-    s_of_t = toppra.SolvePathParameterization()
-    if s_of_t is None:
-        raise PlanningError("Toppra found no time parameterisation of the path")
+    for _ in range(checks):
+        vmax, amax = np.full(n, 10.0), np.full(n, 10.0)
+        vmax[model._idx[:8]], amax[model._idx[:8]] = v_max * scale_v, a_max * scale_a
+        toppra = Toppra(path, model.plant, grid)
+        toppra.AddJointVelocityLimit(-vmax, vmax)
+        toppra.AddJointAccelerationLimit(-amax, amax)
+        s_of_t = toppra.SolvePathParameterization()
+        if s_of_t is None:
+            raise PlanningError("Toppra found no time parameterisation of the path")
+        rv, ra = _limit_ratios(model, path, s_of_t, v_max, a_max)
+        if rv.max() <= 1.0 + 1e-3 and ra.max() <= 1.0 + 1e-3:
+            break
+        scale_v /= np.maximum(rv, 1.0)
+        scale_a /= np.maximum(ra, 1.0)
     return s_of_t
+
+
+def _limit_ratios(model, path, s_of_t, v_max, a_max, samples: int = 2000):
+    """Per joint (8,): the largest |qd| / v_max and |qdd| / a_max along s(t), sampled
+    at ``samples`` times (qd = p'(s) s', qdd = p''(s) s'^2 + p'(s) s'')."""
+    ts = np.linspace(0.0, float(s_of_t.end_time()), samples)
+    sv = s_of_t.vector_values(ts)[0]
+    sd = s_of_t.derivative(1).vector_values(ts)[0]
+    sdd = s_of_t.derivative(2).vector_values(ts)[0]
+    i = model._idx[:8]
+    d1 = path.derivative(1).vector_values(sv)[i]
+    d2 = path.derivative(2).vector_values(sv)[i]
+    qd = d1 * sd
+    qdd = d2 * sd**2 + d1 * sdd
+    return np.abs(qd).max(axis=1) / v_max, np.abs(qdd).max(axis=1) / a_max
 
 
 def _length(poly) -> float:

@@ -111,12 +111,13 @@ def test_toppra_path_within_limits_and_consistent(model, two_goals):
     QD = np.array([tp.qd(t) for t in ts])
     np.testing.assert_allclose(Q[0], a, atol=1e-9)
     np.testing.assert_allclose(Q[-1], b, atol=1e-9)
-    # Toppra holds the limits at its grid points; between them a few per cent more
+    # Toppra holds the limits at its grid points only; the re-solve (timing._toppra)
+    # makes them hold between them too (numerical differences: a few per mille more)
     ratio = np.abs(QD).max(axis=0) / V_MAX
-    assert ratio.max() <= 1.08, (ratio, tp.smooth)
+    assert ratio.max() <= 1.01, (ratio, tp.smooth)
     acc = np.gradient(QD, ts, axis=0)[3:-3]
     a_ratio = np.percentile(np.abs(acc), 99.5, axis=0) / A_MAX
-    assert a_ratio.max() <= 1.1, (a_ratio, np.abs(acc).max(axis=0) / A_MAX, tp.smooth)
+    assert a_ratio.max() <= 1.03, (a_ratio, np.abs(acc).max(axis=0) / A_MAX, tp.smooth)
     # two routes to the velocity: Toppra's, and differences of the positions
     fd = np.gradient(Q, ts, axis=0)[3:-3]
     np.testing.assert_allclose(fd, QD[3:-3], atol=0.01)
