@@ -532,7 +532,12 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                     # none within the planner's padding of where the robot is now: the
                     # arm must never start in collision with space it only assumed full
                     # (a campaign lost every way-point of a run that way)
-                    robot = model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
+                    # (nor of where it is going: the way-point's own space, unseen, would
+                    # make the goal "in collision"; it is guarded on the way in)
+                    pt = plant.GetPositions(pctx)[idx[8:]]
+                    robot = model.map.points_W(model.full(q, pt))
+                    if monitor.goal is not None:
+                        robot = np.vstack([robot, model.map.points_W(model.full(monitor.goal, pt))])
                     reach = setup.padding_m + sc.map_resolution_m
                     if len(a) and len(robot):
                         d = np.linalg.norm(a[:, None, :] - robot[None], axis=2).min(axis=1)
