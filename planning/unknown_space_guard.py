@@ -23,11 +23,10 @@ ramped, so the arm brakes along its path instead of stopping dead):
   until others appear, so that the scanner holds still and looks);
 - ``blocked``: 0, once it has waited ``wait_s`` on the same cells (visible or hidden:
   the arm moves, and it never enters either unknown). :meth:`take_assumed` then hands the
-  caller every unknown sample ahead, to
-  be taken as occupied (the caller adds their cells to the planner's map, and the
-  monitor plans again around them, as around any new obstacle). Cells the robot touches
-  now are not taken (the arm would start in collision): :meth:`allow` lets it creep into
-  those at ``creep`` of its speed.
+  caller every unknown sample ahead, to be taken as occupied (the caller adds their cells
+  to the planner's map, and the monitor plans again around them, as around any new
+  obstacle). Cells the robot touches now are not taken (the arm would start in
+  collision): :meth:`allow` lets it creep into those at ``creep`` of its speed.
 
 (The first version crept on into unknown space after the wait, and went on at full speed
 when the arm hid it: in a 20-layout campaign the hand went down beside a box, into the
@@ -51,8 +50,9 @@ class UnknownSpaceGuard:
     """model: the planning model (its ``map`` gives the robot's samples, its plant the
     camera); known: the known space, kept up to date by the caller; horizon_s: path time
     looked ahead (s); wait_s: how long to wait on the same cells before taking them as
-    occupied (s); creep: the speed factor into cells it is allowed into; blind_m: the scanner's blind range (m); laser_C: where
-    the laser leaves the scanner (m, in the camera frame)."""
+    occupied (s); creep: the speed factor into cells it is allowed into; blind_m: the
+    scanner's blind range (m); laser_C: where the laser leaves the scanner (m, in the
+    camera frame)."""
 
     def __init__(
         self,
@@ -84,22 +84,16 @@ class UnknownSpaceGuard:
         self.waited_s = 0.0  # total time spent not clear
         self.blocks = 0  # how often it gave up on unknown space ahead
 
-    def unknown_points(self, q8, eyes=None, occluders=None) -> np.ndarray:
+    def unknown_points(self, q8, eyes=None) -> np.ndarray:
         """The guarded links' samples (n,3, m, W) at q8 (pan-tilt at the model's) that lie
-        in unknown space the scanner could see: beyond the blind range of its camera
-        (``eyes``: the camera's and the laser exit's positions, m, W; at q8 when None),
-        and with lines of sight from both that cross none of the cells ``occluders``
-        (sorted flat cells of the known space)."""
+        in a region of unknown space beyond the blind range of the camera (``eyes``: the
+        camera's and the laser exit's positions, m, W; at q8 when None)."""
         ctx = self.model.checker.UpdatePositions(self.model.full(q8))
         p = self.model.map.points_in(ctx, self.bodies)
         if eyes is None:
             eyes = self._eyes(ctx)
         p = p[np.linalg.norm(p - eyes[0], axis=1) >= self.blind_m]
-        p = p[self.known.unknown_region(p)]
-        if occluders is not None and len(p):
-            for eye in eyes:
-                p = p[~self._hidden(p, eye, occluders)]
-        return p
+        return p[self.known.unknown_region(p)]
 
     def _eyes(self, ctx) -> np.ndarray:
         """The camera's and the laser exit's positions (2,3, m, W)."""
@@ -154,11 +148,10 @@ class UnknownSpaceGuard:
         self.blocked_point = pts.mean(axis=0)
         if self.state == "blocked":
             return 0.0
-        cells = cells_all
-        if self._since is None or not cells <= self._waited:
+        if self._since is None or not cells_all <= self._waited:
             if self.state != "waiting":
                 self._since = t
-            self._waited |= cells
+            self._waited |= cells_all
             # where to look: the unknown space in view, else the hidden one (from
             # elsewhere the pan-tilt may see round the arm)
             self.look_at = (visible if len(visible) else hidden).mean(axis=0)

@@ -95,7 +95,8 @@ class GraspScenario:
     s; max_time_s: the mission's limit; position_tolerance_m, angle_tolerance_deg: at the
     grasp pose (the pre-grasp's position tolerance is twice it); grasp_tolerance_m: the
     tighter position tolerance the grasp waits for, for up to grasp_patience_s from when
-    it first came within position_tolerance_m (which then will do); settle_s: time within tolerance before moving on;
+    it first came within position_tolerance_m (which then will do); settle_s: time
+    within tolerance before moving on;
     surface_m: how far up the amphora is brought; replay: write replay.html;
     search_centre_xy_m: the mission's prior of where the amphora is (empty: its true
     place; the randomised trials give the area's centre)."""
@@ -136,6 +137,8 @@ class GraspScenario:
         ):  # fmt: skip
             if getattr(self, name) <= 0:
                 raise ConfigError(f"{where}: field '{name}' must be positive")
+        if self.grasp_patience_s < 0:
+            raise ConfigError(f"{where}: field 'grasp_patience_s' must be >= 0")
         if len(self.amphora_xy_m) != 2 or len(self.start_xyz_m) != 3 or len(self.current_mps) != 3:
             raise ConfigError(
                 f"{where}: amphora_xy_m needs 2 numbers, start_xyz_m and current_mps 3"
@@ -536,19 +539,18 @@ class GraspMission(LeafSystem):
                 # the grasp waits for grasp_tolerance_m first: the hand's error at the
                 # grasp adds to the estimate's, and the goal is 1 cm for both
                 tol = sc.position_tolerance_m * (2 if self.state != "grasp" else 1)
-                if self.state == "grasp" and self._t_near is None and pe < tol:
-                    self._t_near = t  # the patience runs from here
-                if self.state == "grasp" and (
-                    self._t_near is None or t - self._t_near < sc.grasp_patience_s
-                ):
-                    tol = sc.grasp_tolerance_m
-                elif self.state == "grasp" and not self._patience_out:
-                    self._patience_out = True
-                    self.events.append(
-                        (t, self.state, f"not within {1e3 * sc.grasp_tolerance_m:.0f} mm for "
-                         f"{sc.settle_s:.0f} s in {sc.grasp_patience_s:.0f} s within "
-                         f"{1e3 * tol:.0f} mm: {1e3 * tol:.0f} mm will do")
-                    )  # fmt: skip
+                if self.state == "grasp":
+                    if self._t_near is None and pe < tol:
+                        self._t_near = t  # the patience runs from here
+                    if self._t_near is None or t - self._t_near < sc.grasp_patience_s:
+                        tol = sc.grasp_tolerance_m
+                    elif not self._patience_out:
+                        self._patience_out = True
+                        self.events.append(
+                            (t, self.state, f"not within {1e3 * sc.grasp_tolerance_m:.0f} mm "
+                             f"for {sc.settle_s:.0f} s in {sc.grasp_patience_s:.0f} s within "
+                             f"{1e3 * tol:.0f} mm: {1e3 * tol:.0f} mm will do")
+                        )  # fmt: skip
                 within = pe < tol and ae < sc.angle_tolerance_deg
                 if self.state == "approach" and est.pose_known and t - est.t <= STALE_S:
                     self._go(t, "pre_grasp", "full amphora pose from perception")

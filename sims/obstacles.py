@@ -494,9 +494,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
             if not np.all(np.isfinite(q)):
                 raise SimulationError(f"the arm's state is not finite at t = {t:.2f} s")
             # where the robot stands is known space (no obstacle can be there)
-            mapper.known.mark_points(
-                model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
-            )
+            pan_tilt = plant.GetPositions(pctx)[idx[8:]]
+            robot_now = model.map.points_W(model.full(q, pan_tilt))  # m, W
+            mapper.known.mark_points(robot_now)
             monitor.update(t, q)
             assumed_now = np.zeros((0, 3))
             if guard is not None and guard.state == "blocked":
@@ -506,9 +506,10 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 if len(pts):
                     r = sc.map_resolution_m
                     keys = np.unique(np.floor(pts / r).astype(np.int64), axis=0)
-                    robot = model.map.points_W(model.full(q, plant.GetPositions(pctx)[idx[8:]]))
-                    d = np.linalg.norm((keys + 0.5)[:, None, :] * r - robot[None], axis=2)
-                    touching = d.min(axis=1) < 0.75 * r if len(robot) else np.zeros(len(keys), bool)
+                    d = np.linalg.norm((keys + 0.5)[:, None, :] * r - robot_now[None], axis=2)
+                    touching = (
+                        d.min(axis=1) < 0.75 * r if len(robot_now) else np.zeros(len(keys), bool)
+                    )
                     assumed_keys |= set(map(tuple, keys[~touching].tolist()))
                     assumed_now = pts
                     if touching.all():
@@ -524,27 +525,27 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                 keep = mapper.own_voxels.split(centres, sg.get_query_output_port().Eval(sgctx))
                 centres, sizes = centres[keep], sizes[keep]
                 if assumed_keys:  # until the scanner sees them
-                    a = (np.array(sorted(assumed_keys), float) + 0.5) * sc.map_resolution_m
+                    keys = np.array(sorted(assumed_keys))
+                    a = (keys + 0.5) * sc.map_resolution_m
                     still = mapper.known.unknown(a)
-                    kept = set(map(tuple, np.array(sorted(assumed_keys))[still].tolist()))
-                    assumed_keys.intersection_update(kept)
+                    assumed_keys.intersection_update(map(tuple, keys[still].tolist()))
                     a = a[still]
                     # none within the planner's padding of where the robot is now: the
                     # arm must never start in collision with space it only assumed full
                     # (a campaign lost every way-point of a run that way)
                     # (nor of where it is going: the way-point's own space, unseen, would
                     # make the goal "in collision"; it is guarded on the way in)
-                    pt = plant.GetPositions(pctx)[idx[8:]]
-                    robot = model.map.points_W(model.full(q, pt))
+                    robot = robot_now
                     if monitor.goal is not None:
-                        robot = np.vstack([robot, model.map.points_W(model.full(monitor.goal, pt))])
+                        goal = model.map.points_W(model.full(monitor.goal, pan_tilt))
+                        robot = np.vstack([robot, goal])
                     reach = setup.padding_m + sc.map_resolution_m
                     if len(a) and len(robot):
                         d = np.linalg.norm(a[:, None, :] - robot[None], axis=2).min(axis=1)
                         a = a[d >= reach]
                     centres = np.concatenate([centres, a])
                     sizes = np.concatenate([sizes, np.full(len(a), sc.map_resolution_m)])
-                model.pan_tilt = plant.GetPositions(pctx)[idx[8:]]
+                model.pan_tilt = pan_tilt
                 st = model.update_map(centres, sizes)
                 if model.map.rejected:
                     monitor.note(t, "map_nan", f"{model.map.rejected} non-finite voxels ignored")

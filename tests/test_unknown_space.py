@@ -152,9 +152,10 @@ def test_guard_never_goes_on_into_unknown_space_the_arm_hides(model):
     assert len(guard.take_assumed()) == len(hidden)
 
 
-def test_unknown_points_leave_out_space_hidden_by_the_arm(model):
-    """The same unknown samples, asked about with and without the arm's cells between
-    the camera and them: only visible ones count."""
+def test_space_behind_the_arms_cells_is_hidden(model):
+    """The same unknown samples, seen past no cells and past a wall of the arm's cells
+    between the camera and them: hidden only behind the wall. Samples nearer the camera
+    than the blind range are not asked about."""
     from planning.unknown_space_guard import UnknownSpaceGuard
 
     a, _, path = _straight_path(model)
@@ -162,8 +163,10 @@ def test_unknown_points_leave_out_space_hidden_by_the_arm(model):
     guard = UnknownSpaceGuard(model, known)
     q = path.window(0.0, 1.0)[-1]
     eyes = guard._eyes(model.checker.UpdatePositions(model.full(a)))
-    seen = guard.unknown_points(q, eyes, np.zeros(0, np.int64))
+    seen = guard.unknown_points(q, eyes)
     assert len(seen)
+    for eye in eyes:
+        assert not guard._hidden(seen, eye, np.zeros(0, np.int64)).any()
     # a wall of "arm" cells across every line of sight
     mid = 0.5 * (eyes[0] + seen.mean(axis=0))
     g = np.mgrid[-1:1.01:0.025, -1:1.01:0.025].reshape(2, -1).T
@@ -174,10 +177,10 @@ def test_unknown_points_leave_out_space_hidden_by_the_arm(model):
     v = np.cross(d, u)
     wall = np.vstack([mid + g[:, :1] * u + g[:, 1:] * v + k * 0.02 * d for k in (-2, 0, 2)])
     occluders = np.unique(known.cells(wall))
-    assert len(guard.unknown_points(q, eyes, occluders)) == 0
+    assert guard._hidden(seen, eyes[0], occluders).all()
     # nearer the camera than the blind range: not asked about
     guard.blind_m = 10.0
-    assert len(guard.unknown_points(q, eyes, np.zeros(0, np.int64))) == 0
+    assert len(guard.unknown_points(q, eyes)) == 0
 
 
 class _Guard:
