@@ -14,12 +14,19 @@ the arm brakes along its path before it would enter space nobody has seen, and g
 along it once the scanner has looked. The path's own clock (:meth:`path_time`) then runs
 behind the simulation's.
 
+A goal found in collision with the map is not given up at once: a voxel seen there may
+be a passing one (noise the next sweeps clear, or a shadow). The arm holds for
+``goal_wait_s`` ("goal_blocked": :meth:`target_ahead` is the goal, so the pan-tilt looks
+there), the goal is checked at every map update, and the arm goes on as soon as it is
+free; after that time the goal is given up ("holding").
+
 Every decision is an event (``events``: dicts with t, event, goal and detail): planned,
-blocked, replanned, goal_in_collision, unreachable, no_path, gave_up, reached; with a
-guard also waiting, blocked (unknown space taken as occupied: the caller adds it to the
-map, and the re-check plans around it), creeping and resumed.
-Statuses of a goal: "planning", "moving", "holding" (stopped, with ``reason``), "arrived"
-(the path has ended; the caller checks the end-effector).
+blocked, replanned, goal_in_collision, goal_free, unreachable, no_path, gave_up, reached;
+with a guard also waiting, blocked (unknown space taken as occupied: the caller adds it
+to the map, and the re-check plans around it), creeping and resumed.
+Statuses of a goal: "planning", "moving", "goal_blocked" (holding while the goal is
+looked at again), "holding" (stopped, with ``reason``), "arrived" (the path has ended;
+the caller checks the end-effector).
 """
 
 import time
@@ -43,8 +50,13 @@ class ExecutionMonitor:
         gantry_box=None,
         seed: int = 0,
         guard=None,
+        goal_wait_s: float = 0.0,
     ):
+        if not goal_wait_s >= 0:
+            raise ValueError(f"goal_wait_s must be >= 0 s, got {goal_wait_s}")
         self.model = model
+        self.goal_wait_s = float(goal_wait_s)
+        self._goal_blocked_t = 0.0  # s: when the goal was found in collision
         self.guard = guard
         self.max_replans = int(max_replans)
         self.plan_time_s = float(plan_time_s)
@@ -197,12 +209,19 @@ class ExecutionMonitor:
             self.hold(t, q_now, "goal outside the joint limits")
             return False
         if not self.model.config_free(self.goal, monitor=True):
-            why = self.model.why_not_free(self.goal, monitor=True)
-            self.note(t, "goal_in_collision", why)
-            self.hold(t, q_now, f"goal {why}")
-            return False
+            self._goal_in_collision(t, q_now)
+            return self.status == "goal_blocked"
         self.status = "planning"
         return self._plan_from(t, q_now) is not None
+
+    def _goal_in_collision(self, t, q_now):
+        """The goal collides with the map: hold, and look again for goal_wait_s."""
+        why = self.model.why_not_free(self.goal, monitor=True)
+        wait = f": holding {self.goal_wait_s:.1f} s while the scanner looks again"
+        self.note(t, "goal_in_collision", why + (wait if self.goal_wait_s > 0 else ""))
+        self.hold(t, q_now, f"goal {why}")
+        if self.goal_wait_s > 0:
+            self.status, self._goal_blocked_t = "goal_blocked", t
 
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The arm's reference now: q (8) and qd (8)."""
@@ -228,8 +247,13 @@ class ExecutionMonitor:
         return self.path.q(self.path_time(t) + horizon_s)
 
     def update(self, t: float, q_now) -> None:
-        """Call every control tick: notes the arm's progress and the path's end, and
-        (with a guard) sets the speed factor from what lies ahead."""
+        """Call every control tick: notes the arm's progress and the path's end, (with a
+        guard) sets the speed factor from what lies ahead, and gives up a goal that has
+        stayed in collision for goal_wait_s."""
+        if self.status == "goal_blocked" and t - self._goal_blocked_t >= self.goal_wait_s:
+            stayed = f"the goal stayed {self.reason[5:]} for {self.goal_wait_s:.1f} s"
+            self.note(t, "gave_up", stayed)
+            self.status = "holding"
         if self.path is None:
             return
         if np.linalg.norm(q_now - self._travelled[-1]) > 0.02:
@@ -270,7 +294,16 @@ class ExecutionMonitor:
 
     def on_map_update(self, t: float, q_now) -> bool:
         """Re-check the rest of the path against the new map; on a collision stop and
-        replan. Returns True when the path was blocked."""
+        replan; while the goal is blocked, check it again and go on once it is free.
+        Returns True when the path was blocked (or a new one started)."""
+        if self.status == "goal_blocked":
+            if not self.model.config_free(self.goal, monitor=True):
+                return False
+            waited = t - self._goal_blocked_t
+            self.note(t, "goal_free", f"the goal is free again after {waited:.2f} s")
+            self.status = "planning"
+            self._plan_from(t, q_now)
+            return True
         if self.path is None or self.status != "moving":
             return False
         rest = self.path.samples(self.path_time(t))
@@ -298,9 +331,7 @@ class ExecutionMonitor:
         self.total_replans += 1
         self.hold(t, q_now, "replanning")
         if not self.model.config_free(self.goal, monitor=True):
-            why = self.model.why_not_free(self.goal, monitor=True)
-            self.note(t, "goal_in_collision", why)
-            self.hold(t, q_now, f"goal {why}")
+            self._goal_in_collision(t, q_now)
             return True
         wall = self._plan_from(t, q_now)
         if wall is not None:

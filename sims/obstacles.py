@@ -84,7 +84,9 @@ class ObstacleScenario:
     surface unknown space counts as occupied for the planner (0: not at all);
     collision_margin_m; max_time_s; replay; guard_unknown: brake before unknown space
     (``planning.unknown_space_guard``), guard_wait_s (s: looked at before it is taken as
-    occupied) and guard_creep (speed factor into unknown cells the arm touches)."""
+    occupied) and guard_creep (speed factor into unknown cells the arm touches);
+    goal_wait_s: how long (s) a way-point found in collision with the map is looked at
+    again before it is given up (``planning.monitor``)."""
 
     waypoints_m: list[list[float]] = dataclasses.field(
         default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
@@ -112,6 +114,7 @@ class ObstacleScenario:
     guard_unknown: bool = True
     guard_wait_s: float = 1.5
     guard_creep: float = 0.3
+    goal_wait_s: float = 3.0
 
     def validate(self, where: str) -> None:
         if len(self.waypoints_m) < 2 or any(len(w) != 3 for w in self.waypoints_m):
@@ -135,6 +138,8 @@ class ObstacleScenario:
             raise ConfigError(f"{where}: cycles must be at least 1")
         if self.guard_wait_s < 0 or not 0 < self.guard_creep <= 1:
             raise ConfigError(f"{where}: guard_wait_s must be >= 0 and guard_creep in (0, 1]")
+        if not self.goal_wait_s >= 0:
+            raise ConfigError(f"{where}: goal_wait_s must be >= 0 s, got {self.goal_wait_s}")
 
 
 def load_scenario(path=None) -> ObstacleScenario:
@@ -403,6 +408,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
         gantry_box=_gantry_box(sc, model),
         seed=seed,
         guard=guard,
+        goal_wait_s=sc.goal_wait_s,
     )
     idx = [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
     nq = plant.num_positions()

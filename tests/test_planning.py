@@ -179,6 +179,50 @@ def test_monitor_holds_when_the_goal_becomes_occupied(model, two_goals):
     assert np.all(qd == 0)
 
 
+def test_monitor_waits_for_a_goal_blocked_by_a_passing_voxel(model, two_goals):
+    """A goal in collision is looked at again for goal_wait_s: when the voxel goes, the
+    arm goes on to the same goal; when it stays, the goal is given up after that time."""
+    from planning.monitor import ExecutionMonitor
+
+    a, b = two_goals
+    model.update_map(np.zeros((0, 3)))
+    mon = ExecutionMonitor(model, seed=2, goal_wait_s=2.0)
+    assert mon.go_to(0.0, a, b, "wp")
+    t = mon.t0 + 0.2
+    q_now, _ = mon.reference(t)
+    mon.update(t, q_now)
+    model.update_map(_block(model.X_WE(b).translation(), (0.3, 0.3, 0.3)))
+    assert mon.on_map_update(t, q_now)
+    assert mon.status == "goal_blocked" and mon.events[-1]["event"] == "goal_in_collision"
+    np.testing.assert_allclose(mon.target_ahead(t), b)  # the pan-tilt looks at the goal
+    mon.update(t + 1.0, q_now)
+    assert mon.on_map_update(t + 1.0, q_now) is False  # still there: still waiting
+    assert mon.status == "goal_blocked"
+    q_hold, qd = mon.reference(t + 1.0)
+    np.testing.assert_allclose(q_hold, q_now)
+    assert np.all(qd == 0)
+    model.update_map(np.zeros((0, 3)))  # the voxel was a passing one
+    assert mon.on_map_update(t + 1.5, q_now)
+    assert mon.status == "moving" and "goal_free" in [e["event"] for e in mon.events]
+    np.testing.assert_allclose(mon.path.q(0.0), q_now, atol=1e-9)
+    np.testing.assert_allclose(mon.path.q(mon.path.duration), b, atol=1e-9)
+    # a goal that stays in collision is given up after goal_wait_s, not before
+    model.update_map(_block(model.X_WE(b).translation(), (0.3, 0.3, 0.3)))
+    t2 = mon.t0 + 0.1
+    q_now, _ = mon.reference(t2)
+    mon.update(t2, q_now)
+    assert mon.on_map_update(t2, q_now) and mon.status == "goal_blocked"
+    mon.update(t2 + 1.9, q_now)
+    assert mon.status == "goal_blocked"
+    mon.update(t2 + 2.01, q_now)
+    assert mon.status == "holding" and "goal" in mon.reason
+    assert mon.events[-1]["event"] == "gave_up"
+    # and a goal in collision from the start waits as well
+    mon2 = ExecutionMonitor(model, seed=2, goal_wait_s=2.0)
+    assert mon2.go_to(0.0, a, b, "wp") and mon2.status == "goal_blocked"
+    assert ExecutionMonitor(model, seed=2).go_to(0.0, a, b, "wp") is False
+
+
 def test_pan_tilt_puts_the_target_on_the_camera_axis(model):
     from planning.look_ahead import PanTiltAim
 

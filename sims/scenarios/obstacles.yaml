@@ -25,3 +25,4 @@ replay: true
 guard_unknown: true          # brake before space the scanner has not seen (planning/unknown_space_guard.py)
 guard_wait_s: 1.5            # s looking at the same unknown cells before they count as occupied
 guard_creep: 0.3             # the speed factor into unknown cells the arm touches
+goal_wait_s: 3.0             # s a way-point found in collision with the map is looked at again before it is given up
