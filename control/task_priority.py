@@ -173,16 +173,22 @@ class TaskPriorityController:
     def step(self, X_WB, q_arm, v_vehicle=None) -> ControlOutput:
         """One control step at the vehicle pose X_WB and arm angles q_arm (4,) rad.
 
-        v_vehicle: the vehicle's measured [u, v, w, r] (m/s, rad/s; B), optional. The
-        vehicle follows its velocity reference only with a lag (its mass and the
-        current), and a kinematic controller that assumes it does leaves the arm to
-        catch the difference through the task errors alone. With v_vehicle, the cascade
-        is solved a second time with the vehicle's velocities fixed at the measured
-        ones (within the hard constraints), and the arm's rates come from that pass:
-        the arm makes up for the vehicle's actual motion, at every priority (as in
-        Simetti and Casalino's UVMS control). The vehicle's reference is the first
-        pass's. If the second pass fails, the first pass's arm rates stand."""
+        v_vehicle: the vehicle's measured velocity, optional: [u, v, w, r] or the whole
+        body twist [u, v, w, p, q, r] (m/s, rad/s; B). The vehicle follows its velocity
+        reference only with a lag (its mass and the current), and a kinematic
+        controller that assumes it does leaves the arm to catch the difference through
+        the task errors alone. With v_vehicle, the cascade is solved a second time with
+        the vehicle's velocities fixed at the measured ones (within the hard
+        constraints), and the arm's rates come from that pass: the arm makes up for the
+        vehicle's actual motion, at every priority (as in Simetti and Casalino's UVMS
+        control). Measured roll and pitch rates, which no reference sets (the vehicle
+        rocks on its restoring moment, lightly damped), count there too: each task's
+        wanted rate is less what they already do to it (``passive_jacobian``). The
+        vehicle's reference is the first pass's. If the second pass fails, the first
+        pass's arm rates stand."""
         t0 = time.perf_counter()
+        if v_vehicle is not None and np.shape(v_vehicle) not in ((4,), (6,)):
+            raise ValueError(f"v_vehicle must have 4 or 6 values, got {np.shape(v_vehicle)}")
         reasons, residuals = [], []
         try:
             self.kin.set_state(X_WB, q_arm)
@@ -196,7 +202,17 @@ class TaskPriorityController:
             viol = _violation(A_h, lo_h, hi_h, x)
             hold = bad_input or not np.all(np.isfinite(x)) or viol > 10 * VIOLATION_TOL
             if v_vehicle is not None and not hold and np.all(np.isfinite(v_vehicle)):
-                x_arm = self._arm_for_vehicle(tasks, A_h, lo_h, hi_h, np.asarray(v_vehicle, float))
+                v = np.asarray(v_vehicle, float)
+                if len(v) == 6:  # the roll and pitch rates' share of every task's rate
+                    pq, v = v[3:5], v[[0, 1, 2, 5]]
+                    tasks = [
+                        [
+                            self._less_passive(task, J_e, pq)
+                            for task, J_e in zip(lv, ev, strict=True)
+                        ]
+                        for lv, ev in zip(self.levels, tasks, strict=True)
+                    ]
+                x_arm = self._arm_for_vehicle(tasks, A_h, lo_h, hi_h, v)
                 if x_arm is not None:
                     x = np.concatenate([x[:4], x_arm[4:]])
         except Exception as e:  # numerical trouble must not leave the loop
@@ -210,6 +226,13 @@ class TaskPriorityController:
             x, v_B, x[4:].copy(), not reasons, hold, reasons, residuals, float(viol),
             1e3 * (time.perf_counter() - t0),
         )  # fmt: skip
+
+    def _less_passive(self, task, J_e, pq):
+        """(J, e) of an evaluated task with e less what the rates pq (2, rad/s) do."""
+        if not hasattr(task, "passive_jacobian"):
+            return J_e
+        J, e = J_e
+        return J, e - task.passive_jacobian(self.kin) @ pq
 
     def _arm_for_vehicle(self, tasks, A_h, lo_h, hi_h, v_vehicle):
         """The cascade with the vehicle's velocities fixed at v_vehicle (4), or None when

@@ -3,7 +3,8 @@ over the controlled velocities x (``control.kinematics``: [u, v, w, r, q1'..q4']
 manner of pink and mink.
 
 An equality task asks J x = e (``kind = "eq"``): e is the wanted rate of the task
-variable (a gain times its error, saturated). An inequality task asks lo <= A x <= hi
+variable (a gain times its error, saturated). A task that the vehicle's roll and pitch
+rates move (they are not in x) says by how much with ``passive_jacobian(kin)``. An inequality task asks lo <= A x <= hi
 (``kind = "ineq"``). ``evaluate(kin)`` returns (J or A, e or (lo, hi)) for the current
 state of a :class:`control.kinematics.UvmsKinematics`. SI units; angles in rad.
 
@@ -26,13 +27,22 @@ def _saturate(e: np.ndarray, limit: float) -> np.ndarray:
 @dataclasses.dataclass
 class EndEffectorPose:
     """E to the target X_WT: rotation error (axis-angle, W) then position error (W).
-    gain: 1/s; max_speed: m/s; max_rate: rad/s. ``position_only`` drops the rotation."""
+    gain: 1/s; max_speed: m/s; max_rate: rad/s. ``position_only`` drops the rotation.
+
+    min_rotation_gain (rad/s of the hand per rad/s of yaw and joints, 0: off): the wanted
+    rotation rate is left out along the directions the yaw and the joints turn the hand
+    less than this (the Jacobian's rotation rows' small singular values). A 4-joint arm
+    on a vehicle that cannot roll turns the hand in only two directions well; the third
+    comes only from the vehicle's small roll and pitch tilting the axes, and asking for
+    it there swung the vehicle and the wrist against each other at a few deg/s, without
+    ever fixing the error."""
 
     X_WT: RigidTransform
     gain: float = 1.0
     max_speed: float = 0.1
     max_rate: float = 0.3
     position_only: bool = False
+    min_rotation_gain: float = 0.0
     kind: str = "eq"
     name: str = "end_effector"
 
@@ -47,15 +57,22 @@ class EndEffectorPose:
     def evaluate(self, kin):
         e = self.error(kin)
         J = kin.jacobian()
-        rate = np.concatenate(
-            [
-                _saturate(self.gain * e[:3], self.max_rate),
-                _saturate(self.gain * e[3:], self.max_speed),
-            ]
-        )
+        w = _saturate(self.gain * e[:3], self.max_rate)
+        if self.min_rotation_gain > 0:
+            U, S, _ = np.linalg.svd(J[:3, 3:])  # over r and the joints (rad/s each)
+            weak = U[:, self.min_rotation_gain > S]
+            w = w - weak @ (weak.T @ w)
+        rate = np.concatenate([w, _saturate(self.gain * e[3:], self.max_speed)])
         if self.position_only:
             return J[3:], rate[3:]
         return J, rate
+
+    def passive_jacobian(self, kin) -> np.ndarray:
+        """The task's rows (6, or 3 with ``position_only``) over the vehicle's roll and
+        pitch rates [p, q] (rad/s, B), which no controller sets: the end-effector moves
+        with them all the same (``control.task_priority`` makes up for measured ones)."""
+        J = kin.jacobian_full()[:, 3:5]
+        return J[3:] if self.position_only else J
 
 
 @dataclasses.dataclass
@@ -92,16 +109,18 @@ class VehicleYaw:
 
 @dataclasses.dataclass
 class VehicleStill:
-    """The vehicle's controlled velocities to zero (the arm does the work); weightless
-    preference for a low level."""
+    """The vehicle's controlled velocities ``dofs`` (indices into [u, v, w, r]) to zero:
+    the arm does the work. Low in the hierarchy a weightless preference; just below the
+    hand's task, the vehicle holds station and the arm makes the fine motion."""
 
+    dofs: tuple = (0, 1, 2, 3)
     kind: str = "eq"
     name: str = "vehicle_still"
 
     def evaluate(self, kin):
-        J = np.zeros((4, N_X))
-        J[:, :4] = np.eye(4)
-        return J, np.zeros(4)
+        J = np.zeros((len(self.dofs), N_X))
+        J[np.arange(len(self.dofs)), list(self.dofs)] = 1.0
+        return J, np.zeros(len(self.dofs))
 
 
 @dataclasses.dataclass

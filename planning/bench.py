@@ -1,6 +1,6 @@
-"""``uvms bench planning``: RRT-Connect on the gantry with a map of about 10 000 voxels.
+"""``uvms bench planning``: RRT-Connect on the gantry with a map of at least 10 000 voxels.
 
-The map: occupied voxels of random boxes in the way-points' region (about
+The map: occupied voxels of whole random boxes in the way-points' region (at least
 ``voxels``, 5 cm); queries: between random collision-free end-effector way-points of
 the obstacle scenario's kind (level, 0.25-0.45 m above the floor), each through IK.
 Reports the plan time (RRT-Connect alone, with the simplification, and the whole query)
@@ -14,14 +14,14 @@ from pydrake.math import RigidTransform
 
 
 def _voxels(rng, n, cell, box_lo, box_hi):
-    out, total = [], 0
-    while total < n:
+    """At least n distinct occupied cells (centres, m) of whole random boxes (overlaps
+    counted once)."""
+    keys = np.zeros((0, 3), np.int64)
+    while len(keys) < n:
         c0 = rng.uniform(box_lo, box_hi)
         s = rng.uniform(0.15, 0.35, 3)
         g = np.mgrid[0 : s[0] : cell, 0 : s[1] : cell, 0 : s[2] : cell].reshape(3, -1).T + c0
-        out.append(g)
-        total += len(g)
-    keys = np.unique(np.floor(np.concatenate(out) / cell).astype(np.int64), axis=0)[:n]
+        keys = np.unique(np.vstack([keys, np.floor(g / cell).astype(np.int64)]), axis=0)
     return (keys + 0.5) * cell
 
 

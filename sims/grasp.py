@@ -27,14 +27,15 @@ closed loop in Drake:
   true pose and placed in W with the estimate;
 - control: the task-priority controller (``control.task_priority``: joint and velocity
   limits, manipulability; the end-effector pose; the preferred arm configuration; the
-  vehicle's yaw and rest) gives the vehicle body-velocity and the joint-velocity
-  references; the vehicle's velocity controller (MPC, or PID) turns the first into thrusts;
+  vehicle's yaw and rest, which in the grasp stage come before the arm's configuration)
+  gives the vehicle body-velocity and the joint-velocity references, the arm's from a
+  second pass with the vehicle's measured velocity; the vehicle's velocity controller (MPC, or PID) turns the first into thrusts;
   the arm's joint PD tracks the integrated joint references.
 
 Outputs: ``run.mcap`` (frames, the amphora's estimate and truth, clouds, mission states,
 commands), ``replay.html``, ``summary.json`` (``success``, ``time_to_grasp_s``,
-``ee_error_at_grasp_mm``, ``ee_error_at_grasp_deg``, ``max_roll_pitch_deg``,
-``collisions``, ``real_time_factor``; with ``--trials``, ``success_rate`` and the
+``ee_error_at_grasp_mm``, ``ee_error_at_grasp_deg``, ``max_roll_pitch_deg`` (and per
+state), ``collisions``, ``real_time_factor``; with ``--trials``, ``success_rate`` and the
 distributions).
 """
 
@@ -77,6 +78,9 @@ EE_GAIN, EE_KI, EE_INTEGRAL_MAX_M = 0.4, 0.1, 0.05  # 1/s, 1/s^2, m
 # the integral acts only this close to the target (m): from 0.1 m on, the approach's own
 # error wound it up along the motion (the hand then overshot the grasp by 30 mm)
 EE_INTEGRAL_ZONE_M = 0.02
+# the hand's rotation is asked for only where the yaw and joints turn it at least this
+# much (rad/s per rad/s; control.tasks.EndEffectorPose)
+EE_MIN_ROTATION_GAIN = 0.2
 CLOSE_RANGE_M = 0.3  # m from the pre-grasp: the arm hides the amphora; the estimate stands
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
 SURFACE_Z_M, ABORT_RISE_MPS, ABORT_LIMIT_S = -0.5, 0.2, 60.0  # m (W), m/s, s
@@ -296,6 +300,8 @@ class GraspMission(LeafSystem):
         self._fit_t = None
         self._ee_int = np.zeros(3)
         self._tps = {}
+        self._q_pref = np.array(Q_START, float)  # rad: the arm's preferred configuration
+        self._ref_state = None  # the state _set_references last ran in
         self._prior = False
         self._z_surface0 = None
         # the grasp: when it first came within position_tolerance_m, and whether it then
@@ -321,25 +327,53 @@ class GraspMission(LeafSystem):
         return X_WB, q_arm
 
     def _vehicle_velocity(self) -> np.ndarray:
-        """The vehicle's measured [u, v, w, r] (m/s, rad/s; B): the DVL's velocity and
-        the gyro's yaw rate (their noise, about 1.5 mm/s and 0.01 deg/s, left out), from
-        the plant's state as ``_read`` set it."""
+        """The vehicle's measured body twist [u, v, w, p, q, r] (m/s, rad/s; B): the
+        DVL's velocity and the gyro's rates (their noise, about 1.5 mm/s and 0.01 deg/s,
+        left out), from the plant's state as ``_read`` set it."""
         base = self.h.base_body
         V_W = base.EvalSpatialVelocityInWorld(self._plant_ctx)
         R_BW = base.EvalPoseInWorld(self._plant_ctx).rotation().inverse()
-        return np.concatenate(
-            [R_BW.multiply(V_W.translational()), [R_BW.multiply(V_W.rotational())[2]]]
-        )
+        return np.concatenate([R_BW.multiply(V_W.translational()), R_BW.multiply(V_W.rotational())])
 
-    def _tp(self, X_WT, max_speed):
-        """The controller for this speed, made once (its QPs then warm-start), aimed at X_WT."""
-        if max_speed not in self._tps:
-            self._tps[max_speed] = self._make_tp(X_WT, max_speed)
-        tp = self._tps[max_speed]
+    def _set_references(self, yaw, q_pref):
+        """From this state on, every controller's vehicle yaw reference (rad, W) and,
+        when given, the arm's preferred configuration (4, rad); the controllers made
+        later start from them too."""
+        self._yaw_ref, self._ref_state = yaw, self.state
+        if q_pref is not None:
+            self._q_pref = np.array(q_pref, float)
+        for tp in self._tps.values():
+            for task in (t for level in tp.levels for t in level):
+                if isinstance(task, VehicleYaw):
+                    task.yaw_ref = yaw
+                elif isinstance(task, ArmConfiguration):
+                    task.q_pref = self._q_pref.copy()
+
+    def _tp(self, X_WT, max_speed, fine=False):
+        """The controller for this speed (and for the fine motion of the grasp stage or
+        not), made once (its QPs then warm-start), aimed at X_WT."""
+        key = (max_speed, fine)
+        if key not in self._tps:
+            self._tps[key] = self._make_tp(X_WT, max_speed, fine)
+        tp = self._tps[key]
         tp.levels[0][0].X_WT = X_WT
         return tp
 
-    def _make_tp(self, X_WT, max_speed):
+    def _make_tp(self, X_WT, max_speed, fine):
+        """The hierarchy: the hand's pose; then the arm's preferred configuration; then
+        the vehicle's yaw and rest. For the fine motion (``fine``) the vehicle's surge,
+        sway and yaw rest comes right after the hand, above the arm's configuration:
+        the arm's preference otherwise turns the vehicle round the hand (the null space
+        of the hand's task), and the arm then chases what the current and the vehicle's
+        lag make of that. Heave stays free: the vehicle takes its share of the descent."""
+        hand = EndEffectorPose(
+            X_WT, gain=EE_GAIN, max_speed=max_speed, min_rotation_gain=EE_MIN_ROTATION_GAIN
+        )
+        arm = ArmConfiguration(self._q_pref.copy())
+        if fine:
+            levels = [[hand], [VehicleYaw(self._yaw_ref), VehicleStill(dofs=(0, 1, 3))], [arm]]
+        else:
+            levels = [[hand], [arm], [VehicleYaw(self._yaw_ref), VehicleStill()]]
         return TaskPriorityController(
             self.kin,
             [
@@ -348,11 +382,7 @@ class GraspMission(LeafSystem):
                 Manipulability(),
                 VehicleDepthLimits(FLOOR_Z + 0.8, -0.5),
             ],
-            [
-                [EndEffectorPose(X_WT, gain=EE_GAIN, max_speed=max_speed)],
-                [ArmConfiguration(np.array(Q_START))],
-                [VehicleYaw(self._yaw_ref), VehicleStill()],
-            ],
+            levels,
             damping=VEHICLE_DAMPING,
         )
 
@@ -503,7 +533,19 @@ class GraspMission(LeafSystem):
             else:
                 self.hold_reason = ""
                 if not hasattr(self, "_yaw_ref"):
-                    self._yaw_ref = RollPitchYaw(X_WB.rotation()).yaw_angle()
+                    self._set_references(RollPitchYaw(X_WB.rotation()).yaw_angle(), None)
+                elif self.state in ("pre_grasp", "grasp") and self._ref_state != self.state:
+                    # the vehicle keeps the yaw it has when it first sees the amphora,
+                    # and from the pre-grasp on the one it has there (the approach's turns
+                    # round the amphora leave it tens of degrees off the first). From the
+                    # grasp on, the arm's preferred configuration is the one it has there:
+                    # the start's wrist roll, half a radian off, drove the vehicle round
+                    # the hand (the null space of the hand's task) through the fine motion
+                    # at 1-2 deg/s, and the arm chased the hand's error that made
+                    self._set_references(
+                        RollPitchYaw(X_WB.rotation()).yaw_angle(),
+                        q_arm if self.state == "grasp" else None,
+                    )
                 g = self._grasp_for(X_WB, q_arm)
                 target = g.X_WG if self.state == "grasp" else g.X_WP
                 if self.state == "approach":
@@ -523,7 +565,8 @@ class GraspMission(LeafSystem):
                     EE_KI / EE_GAIN * self._ee_int, -EE_INTEGRAL_MAX_M, EE_INTEGRAL_MAX_M
                 )
                 aim = RigidTransform(target.rotation(), target.translation() + shift)
-                out = self._tp(aim, speed).step(X_WB, q_arm, self._vehicle_velocity())
+                tp = self._tp(aim, speed, fine=self.state == "grasp")
+                out = tp.step(X_WB, q_arm, self._vehicle_velocity())
                 vref, qd = out.v_B_ref, out.qd_ref
                 # integrate the joint references (the PD then builds the torque that holds
                 # the arm's wet weight), kept within 0.25 rad of the joints (no wind-up)
@@ -848,6 +891,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         vis.StartRecording()
     t_wall = time.perf_counter()
     max_rp, z0, welded, true_grasp = 0.0, None, False, None
+    rp_by_state = {}  # state -> its largest roll or pitch (rad)
     est_err = []  # (t, state, mm, deg, pose_known) of the amphora's estimate
     ee = plant.GetFrameByName("end_effector", h.arm)
     grasp_frame = plant.GetFrameByName("grasp", body_O.model_instance())
@@ -907,7 +951,9 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 contact_log.append({"t": t, "bodies": sorted(touching)})
             in_contact = bool(touching)
             rpy = RollPitchYaw(X_WB.rotation())
-            max_rp = max(max_rp, abs(rpy.roll_angle()), abs(rpy.pitch_angle()))
+            rp_now = max(abs(rpy.roll_angle()), abs(rpy.pitch_angle()))
+            max_rp = max(max_rp, rp_now)
+            rp_by_state[mission.state] = max(rp_by_state.get(mission.state, 0.0), rp_now)
             if not np.all(np.isfinite(X_WB.translation())):
                 raise SimulationError(f"vehicle state is not finite at t = {t:.2f} s")
             if log is not None:
@@ -976,6 +1022,7 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
         "ee_error_at_grasp_estimated_mm": 1e3 * g[1] if g else None,
         "amphora_lifted_m": lifted,
         "max_roll_pitch_deg": float(np.degrees(max_rp)),
+        "max_roll_pitch_deg_by_state": {k: float(np.degrees(v)) for k, v in rp_by_state.items()},
         "vehicle_final_z_m": float(plant.EvalBodyPoseInWorld(pctx, h.base_body).translation()[2]),
         "estimate_error": _estimate_stats(est_err),
         "amphora_fits_rejected": mission.resting.rejected,

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from control.bench import Q_PREFERRED, _trajectory, default_controller
@@ -162,3 +163,84 @@ def test_arm_makes_up_for_the_vehicles_measured_motion(kin):
             arm = ~np.any(A[:, :4] != 0, axis=1)
             Ax = A[arm] @ np.concatenate([v_meas, comp.qd_ref])
             assert np.all(Ax >= lo[arm] - 1e-5) and np.all(Ax <= hi[arm] + 1e-5)
+
+
+def test_arm_makes_up_for_the_measured_roll_and_pitch_rates(kin):
+    """Roll and pitch are not controlled, but the gyro measures their rates: with the
+    whole measured twist the arm's rates cancel what those rates do to the end-effector
+    (its task is met better, with the actual motion, than with [u, v, w, r] alone),
+    zero rates give the four-value answer, and a twist of the wrong size is refused."""
+    rng = np.random.default_rng(11)
+    for _ in range(4):
+        X, q = _state(rng)
+        kin.set_state(X, q)
+        E = kin.X_WE
+        T = RigidTransform(E.rotation(), E.translation() + rng.uniform(-0.01, 0.01, 3))
+        plain = default_controller(kin, T, 0.0).step(X, q)
+        v4 = plain.x[:4]
+        v6 = np.array([v4[0], v4[1], v4[2], 0.0, 0.0, v4[3]])
+        four = default_controller(kin, T, 0.0).step(X, q, v_vehicle=v4)
+        six = default_controller(kin, T, 0.0).step(X, q, v_vehicle=v6)
+        np.testing.assert_allclose(six.qd_ref, four.qd_ref, atol=1e-6)
+        v6[3:5] = rng.uniform(-0.02, 0.02, 2)  # the vehicle rocks
+        rocked = default_controller(kin, T, 0.0).step(X, q, v_vehicle=v6)
+        np.testing.assert_allclose(rocked.x[:4], plain.x[:4], atol=1e-9)  # its reference
+        kin.set_state(X, q)
+        task = EndEffectorPose(T)
+        J, e = task.evaluate(kin)
+        Jf = kin.jacobian_full()
+        np.testing.assert_allclose(task.passive_jacobian(kin), Jf[:, 3:5])
+
+        def miss(qd, Jf=Jf, v6=v6, e=e):  # the task's rate error, the whole actual motion
+            return np.linalg.norm(Jf @ np.concatenate([v6, qd]) - e)
+
+        # the best any arm rates do (least squares, the vehicle as measured): the
+        # cascade's are that, within its damping
+        best, *_ = np.linalg.lstsq(Jf[:, 6:], e - Jf[:, :6] @ v6, rcond=None)
+        assert miss(rocked.qd_ref) < miss(best) * 1.05 + 1e-4
+        assert miss(rocked.qd_ref) < 0.7 * miss(four.qd_ref)
+    with pytest.raises(ValueError, match="4 or 6"):
+        default_controller(kin, T, 0.0).step(X, q, v_vehicle=np.zeros(5))
+
+
+def test_hand_rotation_is_not_asked_where_the_arm_cannot_turn_it(kin):
+    """With min_rotation_gain, the wanted rotation keeps its part along the directions
+    the yaw and joints turn the hand well and loses the rest: the filtered rate is the
+    plain one projected off the small singular directions of the rotation rows (an
+    independent SVD here; the threshold put between the two smallest), and a target
+    turned about the weakest direction alone then changes (almost) nothing of what the
+    controller does for the hand at rest, where the plain task swings the vehicle and
+    joints for it."""
+    rng = np.random.default_rng(8)
+    for _ in range(4):
+        X, q = _state(rng)
+        kin.set_state(X, q)
+        E = kin.X_WE
+        U, S, _ = np.linalg.svd(kin.jacobian()[:3, 3:])
+        gain = float(np.sqrt(S[-1] * S[-2]))
+        weak = U[:, -1:]
+        R = RotationMatrix(RollPitchYaw(*rng.uniform(-0.05, 0.05, 3)))
+        T = RigidTransform(R.multiply(E.rotation()), E.translation())
+        _, plain = EndEffectorPose(T).evaluate(kin)
+        _, kept = EndEffectorPose(T, min_rotation_gain=gain).evaluate(kin)
+        np.testing.assert_allclose(kept[:3], plain[:3] - weak @ (weak.T @ plain[:3]), atol=1e-12)
+        np.testing.assert_allclose(kept[3:], plain[3:])
+        # turned about the weakest direction only
+        T = RigidTransform(
+            RotationMatrix(AngleAxis(0.03, U[:, -1])).multiply(E.rotation()), E.translation()
+        )
+        rest = default_controller(kin, E, 0.0).step(X, q).x  # nothing asked of the hand
+        swing = default_controller(kin, T, 0.0).step(X, q).x - rest
+        c = default_controller(kin, T, 0.0)
+        c.levels[0][0].min_rotation_gain = gain
+        calm = c.step(X, q).x - rest
+        assert np.linalg.norm(calm) < 0.1 * np.linalg.norm(swing), (S, calm, swing)
+
+
+def test_vehicle_still_on_chosen_axes():
+    from control.tasks import VehicleStill
+
+    J, e = VehicleStill(dofs=(0, 1, 3)).evaluate(None)
+    assert J.shape == (3, 8) and np.all(e == 0)
+    np.testing.assert_array_equal(J[:, :4], np.eye(4)[[0, 1, 3]])
+    assert np.all(J[:, 4:] == 0)
