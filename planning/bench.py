@@ -25,15 +25,12 @@ def _voxels(rng, n, cell, box_lo, box_hi):
     return (keys + 0.5) * cell
 
 
-def bench(queries: int = 30, voxels: int = 10_000, seed: int = 0, progress=None) -> dict:
-    from planning.gantry import GantryPlanningModel, GantrySetup, PlanningError
+def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
+    """One random map and its queries: (voxels, grid update ms, per-query lists, checks/s)."""
+    from planning.gantry import PlanningError
     from planning.rrt import path_free, plan
-    from sims.obstacles import ObstacleScenario, _gantry_box
+    from sims.obstacles import _gantry_box
 
-    rng = np.random.default_rng(seed)
-    sc = ObstacleScenario()
-    X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
-    model = GantryPlanningModel(GantrySetup(X_WG))
     # obstacles in a wide band around the way-points, above the floor (-2.0 m)
     v = _voxels(rng, voxels, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
     st = model.update_map(v)
@@ -58,32 +55,67 @@ def bench(queries: int = 30, voxels: int = 10_000, seed: int = 0, progress=None)
         model.config_free(goals[0])
         n += 1
     checks = n / (time.perf_counter() - t)
-    rrt, total, simp, ok, checked = [], [], [], 0, 0
+    out = {"rrt": [], "simp": [], "total": [], "ok": 0, "checked": 0, "queries": len(goals) - 1}
     box = _gantry_box(sc, model)
     for k in range(len(goals) - 1):
         r = plan(model, goals[k], goals[k + 1], time_limit_s=1.0, gantry_box=box, seed=seed)
         if r.ok:
-            ok += 1
-            rrt.append(r.rrt_ms)
-            simp.append(r.simplify_ms)
-            total.append(r.plan_ms)
-            checked += path_free(model, r.path, step=0.02, monitor=True)
+            out["ok"] += 1
+            out["rrt"].append(r.rrt_ms)
+            out["simp"].append(r.simplify_ms)
+            out["total"].append(r.plan_ms)
+            out["checked"] += path_free(model, r.path, step=0.02, monitor=True)
         if progress:
-            progress(f"query {k + 1}/{len(goals) - 1}: {r.status} {r.plan_ms:.0f} ms")
+            progress(f"{label} query {k + 1}/{len(goals) - 1}: {r.status} {r.plan_ms:.0f} ms")
+    return len(v), st.time_ms, out, checks
+
+
+def bench(
+    queries: int = 30, voxels: int = 10_000, seed: int = 0, maps: int = 3, progress=None
+) -> dict:
+    """``maps`` random maps of at least ``voxels`` voxels, ``queries`` queries on each;
+    the figures pool every map's queries (one map's clutter alone moves the median by
+    an order of magnitude: 8 to 200 ms seen), and ``per_map`` gives each map's."""
+    from planning.gantry import GantryPlanningModel, GantrySetup
+    from sims.obstacles import ObstacleScenario
+
+    if maps < 1 or queries < 1:
+        raise ValueError(f"maps and queries must be at least 1, got {maps} and {queries}")
+    sc = ObstacleScenario()
+    X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
+    model = GantryPlanningModel(GantrySetup(X_WG))
 
     def stats(a):
         return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))} if a else None
 
+    pooled = {"rrt": [], "simp": [], "total": [], "ok": 0, "checked": 0, "queries": 0}
+    per_map, n_voxels, update_ms, rates = [], [], [], []
+    for m in range(maps):
+        rng = np.random.default_rng([seed, m])
+        nv, ms, out, checks = _one_map(
+            model, sc, rng, queries, voxels, seed, progress, f"map {m + 1}/{maps}"
+        )
+        for key in pooled:
+            pooled[key] += out[key]
+        n_voxels.append(nv)
+        update_ms.append(ms)
+        rates.append(checks)
+        per_map.append(
+            {"map_voxels": nv, "solved": out["ok"], "queries": out["queries"],
+             "rrt_connect_ms": stats(out["rrt"])}
+        )  # fmt: skip
     return {
         "benchmark": "planning",
-        "map_voxels": int(len(v)),
-        "grid_update_ms": st.time_ms,
-        "queries": len(goals) - 1,
-        "solved": ok,
-        "paths_free_on_recheck": int(checked),
-        "rrt_connect_ms": stats(rrt),
-        "simplify_ms": stats(simp),
-        "query_ms": stats(total),
-        "state_checks_per_s": checks,
+        "maps": maps,
+        "map_voxels": int(min(n_voxels)),
+        "grid_update_ms": float(np.median(update_ms)),
+        "queries": pooled["queries"],
+        "solved": pooled["ok"],
+        "paths_free_on_recheck": int(pooled["checked"]),
+        "rrt_connect_ms": stats(pooled["rrt"]),
+        "simplify_ms": stats(pooled["simp"]),
+        "query_ms": stats(pooled["total"]),
+        "state_checks_per_s": float(np.median(rates)),
+        "per_map": per_map,
         "goals": {"rrt_connect_ms_median": 200.0},
     }

@@ -350,3 +350,15 @@ def test_random_layouts_stand_between_the_way_points_not_on_them():
             else:
                 reach = o.size_m[0] * (1.0 if o.kind == "sphere" else 0.07)
             assert np.min(np.linalg.norm(w - o.xy_m, axis=1)) - reach >= WAYPOINT_CLEARANCE_M
+
+
+def test_bench_maps_have_at_least_the_voxels_asked_all_distinct():
+    from planning.bench import _voxels, bench
+
+    rng = np.random.default_rng(0)
+    v = _voxels(rng, 3000, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
+    keys = np.floor(v / 0.05).astype(int)
+    assert len(v) >= 3000 and len(np.unique(keys, axis=0)) == len(v)
+    np.testing.assert_allclose((keys + 0.5) * 0.05, v)  # cell centres
+    with pytest.raises(ValueError, match="maps"):
+        bench(maps=0)

@@ -277,15 +277,21 @@ def _sim_obstacles(args) -> int:
 def _bench_planning(args) -> int:
     from planning.bench import bench
 
-    r = bench(queries=args.queries, voxels=args.voxels, seed=args.seed, progress=_say)
+    if args.maps < 1 or args.queries < 1:
+        print("uvms bench planning: --maps and --queries must be at least 1", file=sys.stderr)
+        return 2
+    r = bench(
+        queries=args.queries, voxels=args.voxels, seed=args.seed, maps=args.maps, progress=_say
+    )
     if args.json:
         print(json.dumps(r, indent=2))
     else:
         print(
             f"RRT-Connect {r['rrt_connect_ms']['median']:.0f} ms median (goal 200), "
             f"p95 {r['rrt_connect_ms']['p95']:.0f} ms; whole query "
-            f"{r['query_ms']['median']:.0f} ms; {r['solved']}/{r['queries']} solved with "
-            f"{r['map_voxels']} voxels; {r['state_checks_per_s']:.0f} checks/s"
+            f"{r['query_ms']['median']:.0f} ms; {r['solved']}/{r['queries']} solved on "
+            f"{r['maps']} maps of at least {r['map_voxels']} voxels; "
+            f"{r['state_checks_per_s']:.0f} checks/s"
         )
     return 0
 
@@ -616,15 +622,17 @@ def parser() -> argparse.ArgumentParser:
     bmp.set_defaults(func=_bench_mpc)
     bpl = benches.add_parser(
         "planning",
-        help="RRT-Connect plan time on the gantry with a 10 000-voxel map",
+        help="RRT-Connect plan time on the gantry with 10 000-voxel maps",
         description="Random level end-effector way-points (through IK) among random boxes "
-        "making about --voxels occupied 5 cm voxels: RRT-Connect, simplification and "
-        "whole-query times (median, p95), solved queries, state checks per second.",
+        "making at least --voxels occupied 5 cm voxels, on --maps maps: RRT-Connect, "
+        "simplification and whole-query times (median, p95, all maps' queries pooled, "
+        "and each map's), solved queries, state checks per second.",
     )
     bpl.add_argument("--json", action="store_true", help="print JSON")
     bpl.add_argument("--queries", type=int, default=30)
     bpl.add_argument("--voxels", type=int, default=10_000)
     bpl.add_argument("--seed", type=int, default=0)
+    bpl.add_argument("--maps", type=int, default=3, help="random maps (queries on each)")
     bpl.set_defaults(func=_bench_planning)
     bt = benches.add_parser(
         "triangulation",
