@@ -55,10 +55,12 @@ def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
         model.config_free(goals[0])
         n += 1
     checks = n / (time.perf_counter() - t)
-    out = {"rrt": [], "simp": [], "total": [], "ok": 0, "checked": 0, "queries": len(goals) - 1}
+    out = {"rrt": [], "simp": [], "total": [], "any": [], "ok": 0, "checked": 0}
+    out["queries"] = len(goals) - 1
     box = _gantry_box(sc, model)
     for k in range(len(goals) - 1):
         r = plan(model, goals[k], goals[k + 1], time_limit_s=1.0, gantry_box=box, seed=seed)
+        out["any"].append(r.rrt_ms if r.ok else r.plan_ms)  # a failure counts its time
         if r.ok:
             out["ok"] += 1
             out["rrt"].append(r.rrt_ms)
@@ -75,7 +77,10 @@ def bench(
 ) -> dict:
     """``maps`` random maps of at least ``voxels`` voxels, ``queries`` queries on each;
     the figures pool every map's queries (one map's clutter alone moves the median by
-    an order of magnitude: 8 to 200 ms seen), and ``per_map`` gives each map's."""
+    an order of magnitude: 8 to 200 ms seen), and ``per_map`` gives each map's.
+    ``rrt_connect_ms`` is over the solved queries; ``rrt_connect_ms_all_queries`` counts
+    an unsolved one at the time it took to fail (the 1 s limit, or less for a start or
+    goal in collision)."""
     from planning.gantry import GantryPlanningModel, GantrySetup
     from sims.obstacles import ObstacleScenario
 
@@ -88,7 +93,7 @@ def bench(
     def stats(a):
         return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))} if a else None
 
-    pooled = {"rrt": [], "simp": [], "total": [], "ok": 0, "checked": 0, "queries": 0}
+    pooled = {"rrt": [], "simp": [], "total": [], "any": [], "ok": 0, "checked": 0, "queries": 0}
     per_map, n_voxels, update_ms, rates = [], [], [], []
     for m in range(maps):
         rng = np.random.default_rng([seed, m])
@@ -113,6 +118,7 @@ def bench(
         "solved": pooled["ok"],
         "paths_free_on_recheck": int(pooled["checked"]),
         "rrt_connect_ms": stats(pooled["rrt"]),
+        "rrt_connect_ms_all_queries": stats(pooled["any"]),
         "simplify_ms": stats(pooled["simp"]),
         "query_ms": stats(pooled["total"]),
         "state_checks_per_s": float(np.median(rates)),
