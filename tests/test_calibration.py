@@ -141,6 +141,35 @@ def test_noisy_small_dataset_calibrates(noisy):
     assert e["camera_viewport_normal_deg"] < 0.3 and e["laser_viewport_normal_deg"] < 0.3
     assert abs(e["camera_viewport_distance_mm"]) < 6 and abs(e["laser_viewport_distance_mm"]) < 6
     assert e["laser_position_mm"] < 5
+    # the viewports' 1-sigma from the data are reported, positive and finite
+    for step in ("camera_viewport", "laser_viewport"):
+        sigma = report["steps"][step]["sigma"]
+        assert sigma and all(np.isfinite(v) and v > 0 for v in sigma.values()), sigma
+
+
+def test_standard_errors_match_the_spread_of_repeated_fits():
+    """The 1-sigma from one fit's Jacobian and residuals agree with the spread of the
+    estimates over many noisy repeats of a nonlinear fit (y = a exp(-b x) + c)."""
+    from scipy.optimize import least_squares
+
+    from scanner.calibration.camera_viewport import standard_errors
+
+    rng = np.random.default_rng(3)
+    x = np.linspace(0.0, 4.0, 60)
+    truth = np.array([2.0, 0.8, 0.3])
+
+    def model(p):
+        return p[0] * np.exp(-p[1] * x) + p[2]
+
+    est, sig = [], []
+    for _ in range(300):
+        y = model(truth) + rng.normal(0.0, 0.05, len(x))
+        sol = least_squares(lambda p, y=y: model(p) - y, [1.0, 1.0, 0.0])
+        est.append(sol.x)
+        sig.append(standard_errors(sol, 3, len(x)))
+    spread, predicted = np.std(est, axis=0), np.mean(sig, axis=0)
+    np.testing.assert_allclose(predicted, spread, rtol=0.15)
+    assert np.isnan(standard_errors(sol, 3, 3)).all()  # no degrees of freedom left
 
 
 def test_chain_writes_its_outputs_and_the_cones_triangulate(noisy):

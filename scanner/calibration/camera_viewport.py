@@ -61,6 +61,21 @@ def _pose_from(x6) -> tuple[np.ndarray, np.ndarray]:
     return Rotation.from_rotvec(x6[:3]).as_matrix(), x6[3:]
 
 
+def standard_errors(sol, k: int, observations: int) -> np.ndarray:
+    """1-sigma of the first k unknowns of a scipy ``least_squares`` solution, marginal
+    over the others: sqrt(diag((J^T J)^-1) s^2), s^2 the residuals' variance on
+    ``observations`` independent rows (a perpendicular offset from a ray is 2 numbers in
+    3, a distance along a known ray 1). The spread the data allow if their errors were
+    independent; structured errors (the under-water corners' are) leave more."""
+    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+    dof = observations - J.shape[1]
+    if dof <= 0:
+        return np.full(k, np.nan)
+    s2 = 2.0 * sol.cost / dof
+    cov = np.linalg.pinv(J.T @ J) * s2
+    return np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
+
+
 @dataclasses.dataclass
 class ViewportResult:
     viewport: FlatViewport
@@ -69,6 +84,7 @@ class ViewportResult:
     poses: list  # X_CO per used view
     used: list
     rejected: list
+    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma (standard_errors)
 
 
 def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> ViewportResult:
@@ -122,8 +138,14 @@ def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> Vi
         R, t = _pose_from(sol.x[4 + 6 * k : 10 + 6 * k])
         poses.append(RigidTransform(RotationMatrix(R), t))
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=2))))
+    se = standard_errors(sol, 4, 2 * V * n)
+    sigma = {
+        "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
+        "distance_mm": float(se[2] * 1e3),
+        "glass_thickness_mm": float(se[3] * 1e3),
+    }
     return ViewportResult(
-        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected
+        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected, sigma
     )
 
 

@@ -29,6 +29,7 @@ from scanner.calibration.camera_viewport import (
     VIEWPORT_LOWER,
     VIEWPORT_UPPER,
     refractive_pnp,
+    standard_errors,
     tilt_normal,
 )
 from scanner.triangulation import nearest_on_camera_ray
@@ -45,6 +46,7 @@ class LaserViewportResult:
     used: list
     rejected: list
     points: int
+    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma (standard_errors)
 
 
 def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
@@ -139,6 +141,11 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
     m = with_viewport(sol.x)
     state["alpha"] = solve_alpha(m, step, oc, dc, state["alpha"], iterations=8)
     r = residual(sol.x).reshape(-1, 3)
+    se = standard_errors(sol, 3, len(star))  # each offset lies along its camera ray
+    sigma = {
+        "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
+        "distance_mm": float(se[2] * 1e3),
+    }
     return LaserViewportResult(
         m.laser_viewport,
         float(np.sqrt(np.mean(np.sum(r**2, axis=1)))),
@@ -147,4 +154,5 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
         [v.path.name for v, _ in found],
         rejected,
         len(star),
+        sigma,
     )

@@ -8,8 +8,10 @@ Writes, only when every step has succeeded (a failed calibration leaves no resul
 
 - ``calibration.yaml``: the calibrated sensor (camera part in ROS camera_info naming);
 - ``cones.npz``: its cone table;
-- ``report.json``: each step's residuals and what it used or rejected, and, when the
-  dataset has ground truth, the error of every recovered parameter under ``errors``;
+- ``report.json``: each step's residuals and what it used or rejected, the viewports'
+  1-sigma from the data (``sigma``: what their residuals allow, if independent; with
+  step 1's intrinsics taken as exact), and, when the dataset has ground truth, the error
+  of every recovered parameter under ``errors``;
 - ``residuals.png``: the residuals of every step.
 
 Errors of the laser pose are given after aligning the mirror's zero angle with the truth's
@@ -197,6 +199,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
             "camera_viewport": {
                 "ray_offset_rms_mm": cvp.rms_m * 1e3,
                 "per_view_rms_mm": [r * 1e3 for r in cvp.per_view_rms_m],
+                "sigma": cvp.sigma,
                 "used": cvp.used,
                 "rejected": cvp.rejected,
             },
@@ -205,6 +208,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "before_mm": lvp.rms_before_m * 1e3,
                 "plane_pnp_rms_mm": [r * 1e3 for r in lvp.plane_rms_m],
                 "points": lvp.points,
+                "sigma": lvp.sigma,
                 "glass_thickness": "design value (not observable, see laser_viewport.py)",
             },
             "cones": {
