@@ -203,6 +203,9 @@ class ScanPerception(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / fps, 0.0, self._line)
         self.last_cloud = np.zeros((0, 3))
         self.update_ms = []
+        # off once the amphora is held: a held, moving amphora is re-acquired from scratch
+        # every sweep (RANSAC, 0.26 s each: a third of a run's wall time) for nothing
+        self.tracking = True
 
     def _line(self, context, state):
         if self.core.at_sweep_start:
@@ -217,8 +220,12 @@ class ScanPerception(LeafSystem):
         p_W = lines_to_world(*done)
         p_W = p_W[self.self_filter.keep(p_W, query=self._query.Eval(context))]
         self.last_cloud = p_W
-        res = self.tracker.update(p_W)
         prev = context.get_abstract_state(int(self._est)).get_value()
+        if not self.tracking:  # the amphora is held: its estimate stands, the lines go on
+            est = dataclasses.replace(prev, sweeps=prev.sweeps + 1, reason="held")
+            state.get_mutable_abstract_state(int(self._est)).set_value(est)
+            return
+        res = self.tracker.update(p_W)
         est = Estimate(
             res.estimate.X_WO if res.found else prev.X_WO,
             bool(res.pose_known) if res.found else prev.pose_known,
@@ -925,6 +932,8 @@ def run(sc: GraspScenario, seed: int, out=None, progress=None) -> dict:
                 plant.SetConstraintActiveStatus(pctx, weld, True)
                 plant.SetConstraintActiveStatus(pctx, rest, False)
                 welded = True
+                if isinstance(perc, ScanPerception):
+                    perc.tracking = False
                 z0 = plant.EvalBodyPoseInWorld(pctx, body_O).translation()[2]
             X_WB = plant.EvalBodyPoseInWorld(pctx, h.base_body)
             est_now = perc.GetOutputPort("estimate").Eval(perc.GetMyContextFromRoot(ctx))
