@@ -8,8 +8,16 @@ scipy's least squares estimates the viewport and every board pose together (with
 Jacobian's sparsity: each pose touches only its own corners). The first guesses are the
 design viewport and OpenCV's in-air ``solvePnP`` of each view.
 
-How well the data determine it (measured with exact corners plus 0.06 px of noise, the
-detector's RMS on rendered boards, 28 under-water views, the true intrinsics; 4 seeds):
+What the data determine, from the Jacobian at the solution (``sigma`` in the report;
+rendered dataset of ``make-dataset --seed 3``, 0.039 mm ray-offset RMS): the normal to
+0.02 deg, but the distance and the glass thickness together not at all (1-sigma 11 mm
+and 66 mm: a flat port's distance and thickness trade off along an almost flat valley);
+with the thickness known, the distance to 0.49 mm. The solve stops at its 300
+evaluations on that valley (``solver`` in the report), so the distance and thickness it
+returns are the design values moved part of the way (there 0.15 and 0.06 mm off the
+truth, from 0.33 and 0.24 mm): their small errors are the design's tolerance, not a
+measurement. Earlier, with exact corners plus 0.06 px of noise, the detector's RMS on
+rendered boards, 28 under-water views, the true intrinsics; 4 seeds:
 normal 0.015 deg RMS, distance 0.44 mm, thickness 0.34 mm. At first order a flat port only
 shifts the viewpoint along the axis, which the board poses absorb; the distance and the
 glass show only in the wide-angle rays, like the lens's radial distortion. With step 1's
@@ -85,6 +93,7 @@ class ViewportResult:
     used: list
     rejected: list
     sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma (standard_errors)
+    solver: dict = dataclasses.field(default_factory=dict)  # converged, evaluations, message
 
 
 def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> ViewportResult:
@@ -145,8 +154,16 @@ def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> Vi
         "glass_thickness_mm": float(se[3] * 1e3),
     }
     return ViewportResult(
-        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected, sigma
-    )
+        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected, sigma,
+        solver_report(sol),
+    )  # fmt: skip
+
+
+def solver_report(sol) -> dict:
+    """Whether a scipy least_squares run converged (status > 0), its evaluations and
+    message: a run stopped by max_nfev leaves the unknowns the data hardly move where
+    they started (the design values)."""
+    return {"converged": bool(sol.status > 0), "evaluations": int(sol.nfev), "message": sol.message}
 
 
 def refractive_pnp(corners_px, obj_O, camera, viewport: FlatViewport):

@@ -200,6 +200,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "ray_offset_rms_mm": cvp.rms_m * 1e3,
                 "per_view_rms_mm": [r * 1e3 for r in cvp.per_view_rms_m],
                 "sigma": cvp.sigma,
+                "solver": cvp.solver,
                 "used": cvp.used,
                 "rejected": cvp.rejected,
             },
