@@ -41,6 +41,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import CalibrationError, find_corners
+from scanner.calibration.camera_viewport import solver_report, standard_errors
 from scanner.optics import normalize
 
 MIN_PLANE_VIEWS = 4
@@ -98,6 +99,8 @@ class LaserAirResult:
     plane_rms_px: list
     used: list
     rejected: list
+    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma of the joint refinement
+    solver: dict = dataclasses.field(default_factory=dict)  # converged, evaluations, message
 
 
 def plane_points(views, board, camera):
@@ -226,7 +229,7 @@ def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
     before = _sheet_residuals(model, pts[body], steps[body])
     # 6. Refinement.
     model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends, delta_prior=nominal.delta)
-    model, rms_sheet, rms_end = refine_jointly(
+    model, rms_sheet, rms_end, info = refine_jointly(
         model, [X for X, *_ in planes], extras, board, camera, steps, ends, view_of, nominal.delta
     )
     return LaserAirResult(
@@ -241,6 +244,8 @@ def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
         plane_rms,
         used,
         rejected,
+        info["sigma"],
+        info["solver"],
     )
 
 
@@ -405,4 +410,16 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
     pts = points(sol.x)
     r1 = _sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
-    return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
+    # the residuals are in their sigmas: the 1-sigma of the laser's pose from the data
+    se = standard_errors(sol, 13, len(sol.fun))
+    info = {
+        "sigma": {
+            "laser_position_mm": float(np.linalg.norm(se[3:6]) * 1e3),
+            "laser_rotation_deg": float(np.degrees(np.linalg.norm(se[:3]))),
+            "rho_rel": float(se[11]),
+            "delta_mm": float(se[12] * 1e3),
+        },
+        "solver": solver_report(sol),
+    }
+    rms_end = float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
+    return m, float(np.sqrt(np.mean(r1**2))), rms_end, info

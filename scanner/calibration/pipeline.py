@@ -193,6 +193,8 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "sheet_rms_before_refinement_mm": la.sheet_rms_before_m * 1e3,
                 "line_end_rms_mm": la.rms_end_m * 1e3,
                 "plane_pnp_rms_px": la.plane_rms_px,
+                "sigma": la.sigma,
+                "solver": la.solver,
                 "used": la.used,
                 "rejected": la.rejected,
             },
