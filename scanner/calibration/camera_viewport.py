@@ -8,15 +8,14 @@ scipy's least squares estimates the viewport and every board pose together (with
 Jacobian's sparsity: each pose touches only its own corners). The first guesses are the
 design viewport and OpenCV's in-air ``solvePnP`` of each view.
 
-What the data determine, from the Jacobian at the solution (``sigma`` in the report;
+What the data determine (``sigma`` in the report, from the Jacobian at the solution;
 rendered dataset of ``make-dataset --seed 3``, 0.039 mm ray-offset RMS): the normal to
-0.02 deg, but the distance and the glass thickness together not at all (1-sigma 11 mm
-and 66 mm: a flat port's distance and thickness trade off along an almost flat valley);
-with the thickness known, the distance to 0.49 mm. The solve stops at its 300
-evaluations on that valley (``solver`` in the report), so the distance and thickness it
-returns are the design values moved part of the way (there 0.15 and 0.06 mm off the
-truth, from 0.33 and 0.24 mm): their small errors are the design's tolerance, not a
-measurement. Earlier, with exact corners plus 0.06 px of noise, the detector's RMS on
+0.02 deg; the glass thickness not at all (1-sigma 66 mm: started 1 mm off, the solve
+leaves it 1 mm off, at the same cost to a micrometre); the distance given the thickness
+(1-sigma 0.49 mm; started 1 mm off, it comes back), but it follows the thickness's error
+at about 0.16 mm per mm (hence 11 mm with both free). The thickness returned is the design
+value, and its small error in the report is the design's tolerance, not a measurement.
+Earlier, with exact corners plus 0.06 px of noise, the detector's RMS on
 rendered boards, 28 under-water views, the true intrinsics; 4 seeds:
 normal 0.015 deg RMS, distance 0.44 mm, thickness 0.34 mm. At first order a flat port only
 shifts the viewpoint along the axis, which the board poses absorb; the distance and the
