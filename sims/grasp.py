@@ -29,8 +29,9 @@ closed loop in Drake:
   limits, manipulability; the end-effector pose; the preferred arm configuration; the
   vehicle's yaw and rest, which in the grasp stage come before the arm's configuration)
   gives the vehicle body-velocity and the joint-velocity references, the arm's from a
-  second pass with the vehicle's measured velocity; the vehicle's velocity controller (MPC, or PID) turns the first into thrusts;
-  the arm's joint PD tracks the integrated joint references.
+  second pass with the vehicle's measured velocity; the vehicle's velocity controller
+  (MPC, or PID) turns the first into thrusts; the arm's joint PD tracks the integrated
+  joint references.
 
 Outputs: ``run.mcap`` (frames, the amphora's estimate and truth, clouds, mission states,
 commands), ``replay.html``, ``summary.json`` (``success``, ``time_to_grasp_s``,
@@ -541,7 +542,7 @@ class GraspMission(LeafSystem):
                 self.hold_reason = ""
                 if not hasattr(self, "_yaw_ref"):
                     self._set_references(RollPitchYaw(X_WB.rotation()).yaw_angle(), None)
-                elif self.state in ("pre_grasp", "grasp") and self._ref_state != self.state:
+                elif self._ref_state != self.state:
                     # the vehicle keeps the yaw it has when it first sees the amphora,
                     # and from the pre-grasp on the one it has there (the approach's turns
                     # round the amphora leave it tens of degrees off the first). From the
@@ -549,10 +550,9 @@ class GraspMission(LeafSystem):
                     # the start's wrist roll, half a radian off, drove the vehicle round
                     # the hand (the null space of the hand's task) through the fine motion
                     # at 1-2 deg/s, and the arm chased the hand's error that made
-                    self._set_references(
-                        RollPitchYaw(X_WB.rotation()).yaw_angle(),
-                        q_arm if self.state == "grasp" else None,
-                    )
+                    # (back in the approach, re-acquiring: the start's configuration)
+                    q_pref = {"grasp": q_arm, "approach": Q_START}.get(self.state)
+                    self._set_references(RollPitchYaw(X_WB.rotation()).yaw_angle(), q_pref)
                 g = self._grasp_for(X_WB, q_arm)
                 target = g.X_WG if self.state == "grasp" else g.X_WP
                 if self.state == "approach":
