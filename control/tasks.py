@@ -4,9 +4,10 @@ manner of pink and mink.
 
 An equality task asks J x = e (``kind = "eq"``): e is the wanted rate of the task
 variable (a gain times its error, saturated). A task that the vehicle's roll and pitch
-rates move (they are not in x) says by how much with ``passive_jacobian(kin)``. An inequality task asks lo <= A x <= hi
-(``kind = "ineq"``). ``evaluate(kin)`` returns (J or A, e or (lo, hi)) for the current
-state of a :class:`control.kinematics.UvmsKinematics`. SI units; angles in rad.
+rates move (they are not in x) says by how much with ``passive_jacobian(kin)``. An
+inequality task asks lo <= A x <= hi (``kind = "ineq"``). ``evaluate(kin)`` returns
+(J or A, e or (lo, hi)) for the current state of a
+:class:`control.kinematics.UvmsKinematics`. SI units; angles in rad.
 
 Not for: solving the hierarchy (``control.task_priority``).
 """

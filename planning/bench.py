@@ -12,6 +12,8 @@ import time
 import numpy as np
 from pydrake.math import RigidTransform
 
+from uvms.errors import ConfigError
+
 
 def _voxels(rng, n, cell, box_lo, box_hi):
     """At least n distinct occupied cells (centres, m) of whole random boxes (overlaps
@@ -85,7 +87,7 @@ def bench(
     from sims.obstacles import ObstacleScenario
 
     if maps < 1 or queries < 1:
-        raise ValueError(f"maps and queries must be at least 1, got {maps} and {queries}")
+        raise ConfigError(f"--maps and --queries must be at least 1, got {maps} and {queries}")
     sc = ObstacleScenario()
     X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
     model = GantryPlanningModel(GantrySetup(X_WG))

@@ -36,6 +36,7 @@ import numpy as np
 from planning.gantry import GantryPlanningModel, PlanningError
 from planning.rrt import plan
 from planning.timing import TimedPath, time_parameterize
+from uvms.errors import ConfigError
 
 ESCAPE = 0.08  # m, rad: the stretch next to the arm a re-check and a start repair let be
 RAMP_S = 0.4  # s: the speed factor goes from 0 to 1 (or back) in this time at most
@@ -53,10 +54,11 @@ class ExecutionMonitor:
         goal_wait_s: float = 0.0,
     ):
         if not goal_wait_s >= 0:
-            raise ValueError(f"goal_wait_s must be >= 0 s, got {goal_wait_s}")
+            raise ConfigError(f"goal_wait_s must be >= 0 s, got {goal_wait_s}")
         self.model = model
         self.goal_wait_s = float(goal_wait_s)
         self._goal_blocked_t = 0.0  # s: when the goal was found in collision
+        self._goal_why = ""  # what it collided with
         self.guard = guard
         self.max_replans = int(max_replans)
         self.plan_time_s = float(plan_time_s)
@@ -216,7 +218,7 @@ class ExecutionMonitor:
 
     def _goal_in_collision(self, t, q_now):
         """The goal collides with the map: hold, and look again for goal_wait_s."""
-        why = self.model.why_not_free(self.goal, monitor=True)
+        why = self._goal_why = self.model.why_not_free(self.goal, monitor=True)
         wait = f": holding {self.goal_wait_s:.1f} s while the scanner looks again"
         self.note(t, "goal_in_collision", why + (wait if self.goal_wait_s > 0 else ""))
         self.hold(t, q_now, f"goal {why}")
@@ -251,7 +253,7 @@ class ExecutionMonitor:
         guard) sets the speed factor from what lies ahead, and gives up a goal that has
         stayed in collision for goal_wait_s."""
         if self.status == "goal_blocked" and t - self._goal_blocked_t >= self.goal_wait_s:
-            stayed = f"the goal stayed {self.reason[5:]} for {self.goal_wait_s:.1f} s"
+            stayed = f"the goal stayed {self._goal_why} for {self.goal_wait_s:.1f} s"
             self.note(t, "gave_up", stayed)
             self.status = "holding"
         if self.path is None:

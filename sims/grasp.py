@@ -540,9 +540,7 @@ class GraspMission(LeafSystem):
                 self.hold_reason = "stale"  # hold still (zero references) until it is back
             else:
                 self.hold_reason = ""
-                if not hasattr(self, "_yaw_ref"):
-                    self._set_references(RollPitchYaw(X_WB.rotation()).yaw_angle(), None)
-                elif self._ref_state != self.state:
+                if self._ref_state != self.state:
                     # the vehicle keeps the yaw it has when it first sees the amphora,
                     # and from the pre-grasp on the one it has there (the approach's turns
                     # round the amphora leave it tens of degrees off the first). From the
@@ -550,7 +548,7 @@ class GraspMission(LeafSystem):
                     # the start's wrist roll, half a radian off, drove the vehicle round
                     # the hand (the null space of the hand's task) through the fine motion
                     # at 1-2 deg/s, and the arm chased the hand's error that made
-                    # (back in the approach, re-acquiring: the start's configuration)
+                    # (in the approach, at first and when re-acquiring: the start's)
                     q_pref = {"grasp": q_arm, "approach": Q_START}.get(self.state)
                     self._set_references(RollPitchYaw(X_WB.rotation()).yaw_angle(), q_pref)
                 g = self._grasp_for(X_WB, q_arm)

@@ -96,15 +96,20 @@ def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport
     tv = ds.truth().camera_viewport
     vp = clean_viewport.viewport
     assert np.degrees(np.arccos(min(1.0, vp.normal @ tv.normal))) < 0.15
+    # the glass holds here because the solve starts at the design value, which the true
+    # sensor's perturbs by 0.3 mm (1 sigma): the views do not determine it
+    # (camera_viewport.py); the bound checks the solve does not walk it off
     assert abs(vp.thickness - tv.thickness) < 0.4e-3  # small set; the full one: 0.06 mm
 
 
 @pytest.mark.xfail(
     strict=True,
-    reason="open: the camera viewport's distance is ill-conditioned against the corner "
-    "detector's bias under water (about 0.06 px): several mm off on this small noise-free "
-    "set, even started from the truth. Better corners (model-based refinement) "
-    "or more, wider views are the next step.",
+    reason="open (issue 4): several mm off on this small noise-free set, even started "
+    "from the truth. Under-water chessboards do not determine the glass thickness, and "
+    "the distance follows the thickness's error (0.16 mm per mm), so the corner "
+    "detector's bias under water (about 0.06 px) moves both along that valley; see "
+    "scanner/calibration/camera_viewport.py. A measured glass or a target with depth "
+    "is the next step.",
 )
 def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
     _, ds = clean

@@ -10,6 +10,7 @@ from pydrake.math import RigidTransform
 
 from planning.gantry import A_MAX, V_MAX, GantryPlanningModel, GantrySetup
 from planning.rrt import path_free, plan
+from uvms.errors import ConfigError
 
 BASE = RigidTransform([-1.925, -1.385, -0.2])
 CELL = 0.05
@@ -360,5 +361,5 @@ def test_bench_maps_have_at_least_the_voxels_asked_all_distinct():
     keys = np.floor(v / 0.05).astype(int)
     assert len(v) >= 3000 and len(np.unique(keys, axis=0)) == len(v)
     np.testing.assert_allclose((keys + 0.5) * 0.05, v)  # cell centres
-    with pytest.raises(ValueError, match="maps"):
+    with pytest.raises(ConfigError, match="maps"):
         bench(maps=0)

@@ -277,9 +277,6 @@ def _sim_obstacles(args) -> int:
 def _bench_planning(args) -> int:
     from planning.bench import bench
 
-    if args.maps < 1 or args.queries < 1:
-        print("uvms bench planning: --maps and --queries must be at least 1", file=sys.stderr)
-        return 2
     r = bench(
         queries=args.queries, voxels=args.voxels, seed=args.seed, maps=args.maps, progress=_say
     )
