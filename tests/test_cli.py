@@ -4,6 +4,7 @@ three outputs; an interrupted run still leaves a valid log."""
 import contextlib
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -71,10 +72,14 @@ def test_interrupted_run_leaves_a_valid_log(tmp_path):
         env=env,
         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "run.mcap").exists():
-        time.sleep(0.2)
-    time.sleep(4.0)
+    # interrupt once the simulation runs (its first progress line), not while it is still
+    # being built: a fresh checkout's first run builds for longer than any fixed wait
+    deadline, seen = time.time() + 180, b""
+    while time.time() < deadline and b"simulated" not in seen and p.poll() is None:
+        if select.select([p.stderr], [], [], 0.5)[0]:
+            seen += os.read(p.stderr.fileno(), 4096)
+    assert b"simulated" in seen, seen[-500:]
+    time.sleep(1.0)
     p.send_signal(signal.SIGINT)
     p.wait(timeout=60)
     s = summarize(out / "run.mcap")
