@@ -63,7 +63,7 @@ from control.tasks import (
     VelocityLimits,
 )
 from perception.grasp import HALF_TURN, grasp_poses
-from perception.resting_position import RestingPosition
+from perception.resting_pose import RestingPose
 from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from uvms.config import load_yaml
@@ -302,9 +302,9 @@ class GraspMission(LeafSystem):
         self._inspect_t0, self._inspect_phi0 = None, 0.0
         self._inspect_geometry = None
         self._close = False
-        # the amphora rests until grasped: its position is the fits' running median, a
-        # fit far from it an outlier (``perception.resting_position``)
-        self.resting = RestingPosition()
+        # the amphora rests until grasped: its pose is the fits' running median and mean,
+        # a fit far from it an outlier (``perception.resting_pose``)
+        self.resting = RestingPose()
         self._fit_t = None
         self._ee_int = np.zeros(3)
         self._tps = {}
@@ -499,16 +499,22 @@ class GraspMission(LeafSystem):
             # and its fits, the turn not confirmed, were all ignored while their
             # positions stayed within 2 mm (trial 3 of --seed 1: the hand closed 13.6 mm
             # off on a median of older fits).
+            # Elsewhere, with the pose known, the mission takes the fits' resting pose: the
+            # last fit before the amphora left the view, on the part still in it, was
+            # 2.4 deg and 12.7 mm off and stood for 20 s (trial 15 of --seed 1000: the
+            # hand closed 15 mm from the handle). Before the pose is known, the last fit.
             close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
             if est.X_WO is not None and (est.pose_known or self.state == "approach" or close):
                 if est.t != self._fit_t:  # a new fit
                     self._fit_t = est.t
-                    if not self.resting.add(est.X_WO.translation()):
+                    if not self.resting.add(est.X_WO, rotation_known=est.pose_known and not close):
                         self.events.append((t, self.state, "amphora fit rejected: an outlier"))
                 if close and self.X_WO_used is not None:
                     self.X_WO_used = RigidTransform(
                         self.X_WO_used.rotation(), self.resting.position
                     )
+                elif est.pose_known:
+                    self.X_WO_used = self.resting.pose
                 else:
                     self.X_WO_used = est.X_WO
             if self.X_WO_used is None and self.state == "approach":

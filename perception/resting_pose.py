@@ -1,0 +1,139 @@
+"""The pose of an object at rest from a stream of pose fits: the running median of their
+positions and the mean of their rotations, with the fits far from either rejected as
+outliers.
+
+An object lying on the seabed does not move, but the fits of its pose do: each sweep
+sees a different part of it, and close to a grasp the hand hides most of it. Now and
+then one fit lands centimetres off, most often the last one before the object leaves
+the view or the hand covers it, and then it stands for the rest of the grasp:
+
+- a 50-trial grasp campaign: one fit 28 mm off; the fits before it had agreed within
+  2 mm, and the hand closed 27 mm from the handle;
+- another (trial 15 of ``--seed 1000``): the fits agreed with the truth within 1.5 mm
+  and 0.4 deg for 6 s; the last one, on the part of the amphora still in view, was
+  12.7 mm and 2.4 deg off (tilted). The tilt alone moved the handle by about 12 mm, and
+  the hand closed 15 mm from it.
+
+:class:`RestingPose` keeps the last ``window`` accepted fits. Its position is their
+median; its rotation is the mean (chordal, projected on SO(3)) of those whose rotation
+is known (a fit may leave it out: the turn about a symmetry axis not yet determined, or
+a hand hiding the parts that fix it), else the last such mean. Once it holds
+``min_fits`` fits, a fit farther than ``outlier_m`` from the position, or, with its
+rotation known and ``min_fits`` known rotations held, turned more than ``outlier_deg``
+from the rotation, is rejected and counted. The window is short so that the pose
+follows the slow drift of the navigation frame the fits are expressed in. Should
+``min_fits`` rejected fits in a row agree with one another (the earlier ones were the
+wrong ones, or the object was moved), they replace the window.
+
+Units m, deg; the fits' frame (W).
+"""
+
+import collections
+
+import numpy as np
+from pydrake.math import RigidTransform, RotationMatrix
+
+from uvms.errors import ConfigError
+
+
+def mean_rotation(Rs) -> RotationMatrix:
+    """The chordal L2 mean of rotation matrices (3x3 each): their sum projected on SO(3)."""
+    U, _, Vt = np.linalg.svd(np.sum(np.asarray(Rs, float), axis=0))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return RotationMatrix(U @ D @ Vt)
+
+
+def _angle_deg(R: np.ndarray, R0: RotationMatrix) -> float:
+    c = (np.trace(R0.matrix().T @ R) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+class RestingPose:
+    """window: fits kept; outlier_m: rejection distance (m); outlier_deg: rejection angle
+    (deg); min_fits: fits needed before any is rejected."""
+
+    def __init__(
+        self,
+        window: int = 5,
+        outlier_m: float = 0.015,
+        outlier_deg: float = 1.0,
+        min_fits: int = 3,
+    ):
+        if window < 1 or outlier_m <= 0 or outlier_deg <= 0 or not 1 <= min_fits <= window:
+            raise ConfigError(
+                "resting pose: need window >= min_fits >= 1, outlier_m > 0, outlier_deg > 0"
+            )
+        # (position (3,), rotation (3, 3), rotation known)
+        self._fits: collections.deque = collections.deque(maxlen=int(window))
+        self.outlier_m = float(outlier_m)
+        self.outlier_deg = float(outlier_deg)
+        self.min_fits = int(min_fits)
+        self.rejected = 0
+        self._outliers: list = []  # the rejected fits since the last accepted one
+        self._R_known: RotationMatrix | None = None  # the last mean of known rotations
+
+    def _off(self, p, R, known, fits) -> bool:
+        """Whether a fit lies off the given fits (position, or rotation when known)."""
+        pos = np.array([f[0] for f in fits])
+        if np.linalg.norm(p - np.median(pos, axis=0)) > self.outlier_m:
+            return True
+        Rk = [f[1] for f in fits if f[2]]
+        return (
+            known
+            and len(Rk) >= self.min_fits
+            and _angle_deg(R, mean_rotation(Rk)) > self.outlier_deg
+        )
+
+    def add(self, X: RigidTransform, rotation_known: bool = True) -> bool:
+        """Offer a fitted pose X_WO; rotation_known: whether its rotation counts (tested
+        and averaged) or only its position. True when it was accepted."""
+        p = np.asarray(X.translation(), float).reshape(3)
+        R = X.rotation().matrix()
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
+            self.rejected += 1
+            return False
+        fit = (p, R, bool(rotation_known))
+        if len(self._fits) >= self.min_fits and self._off(p, R, fit[2], self._fits):
+            self.rejected += 1
+            self._outliers.append(fit)
+            run = self._outliers[-self.min_fits :]
+            if len(run) == self.min_fits and not any(self._off(*f, run) for f in run):
+                self._fits.clear()
+                self._fits.extend(run)
+                self._outliers = []
+                self._remember_rotation()
+            return False
+        self._fits.append(fit)
+        self._outliers = []
+        self._remember_rotation()
+        return True
+
+    def _remember_rotation(self) -> None:
+        Rk = [f[1] for f in self._fits if f[2]]
+        if Rk:
+            self._R_known = mean_rotation(Rk)
+
+    @property
+    def position(self) -> np.ndarray | None:
+        """The median of the accepted fits' positions (3,), None before the first."""
+        if not self._fits:
+            return None
+        return np.median(np.array([f[0] for f in self._fits]), axis=0)
+
+    @property
+    def rotation(self) -> RotationMatrix | None:
+        """The mean of the known rotations in the window, else the last such mean, else
+        the last accepted fit's rotation; None before the first fit."""
+        if self._R_known is not None:
+            return self._R_known
+        return RotationMatrix(self._fits[-1][1]) if self._fits else None
+
+    @property
+    def pose(self) -> RigidTransform | None:
+        """X_WO from :attr:`rotation` and :attr:`position`; None before the first fit."""
+        if not self._fits:
+            return None
+        return RigidTransform(self.rotation, self.position)
+
+    def __len__(self) -> int:
+        return len(self._fits)

@@ -1,0 +1,108 @@
+"""The resting object's pose: the median of its fits' positions and the mean of their
+rotations, an outlier rejected (off in position, or turned), and a consistent run of
+"outliers" taken as the truth."""
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from scipy.spatial.transform import Rotation
+
+from perception.resting_pose import RestingPose, mean_rotation
+from uvms.errors import ConfigError
+
+
+def _at(p, rpy=(0.0, 0.0, 0.0)):
+    return RigidTransform(RollPitchYaw(*rpy), np.asarray(p, float))
+
+
+def _deg(Ra: RotationMatrix, Rb: RotationMatrix) -> float:
+    return float(np.degrees(Ra.inverse().multiply(Rb).ToAngleAxis().angle()))
+
+
+def test_an_outlier_fit_is_rejected_and_the_median_stands():
+    rng = np.random.default_rng(0)
+    truth = np.array([1.0, 0.5, -4.8])
+    f = RestingPose(window=5, outlier_m=0.015, min_fits=3)
+    assert f.position is None and f.pose is None
+    for _ in range(6):
+        assert f.add(_at(truth + rng.normal(0, 0.002, 3)))
+    # the bad fit of the campaign: 28 mm off
+    assert not f.add(_at(truth + [0.023, -0.009, -0.013]))
+    assert f.rejected == 1
+    assert np.linalg.norm(f.position - truth) < 0.004
+    # the median follows a slow drift of the frame
+    for k in range(10):
+        assert f.add(_at(truth + [0.001 * k, 0.0, 0.0]))
+    assert abs(f.position[0] - truth[0] - 0.007) < 0.0015
+    assert not f.add(_at([np.nan, 0.0, 0.0]))
+
+
+def test_a_turned_fit_is_rejected_though_its_position_is_near():
+    """Trial 15 of --seed 1000: the last fit in view, 12.7 mm (inside the position gate)
+    and 2.4 deg off; the rotation is the mean of the fits before it."""
+    rng = np.random.default_rng(1)
+    R_true = RollPitchYaw(0.0, 0.0, 0.7)
+    truth = np.array([1.2, -0.4, -4.9])
+    f = RestingPose(window=5, outlier_m=0.015, outlier_deg=1.0, min_fits=3)
+    for _ in range(5):
+        rpy = R_true.vector() + np.radians(rng.normal(0, 0.2, 3))
+        assert f.add(_at(truth + rng.normal(0, 0.001, 3), rpy))
+    assert _deg(f.rotation, R_true.ToRotationMatrix()) < 0.3
+    bad = _at(truth + [0.0104, 0.0072, 0.0015], R_true.vector() + np.radians([-2.25, -0.83, 0]))
+    assert not f.add(bad)
+    assert f.rejected == 1
+    assert _deg(f.pose.rotation(), R_true.ToRotationMatrix()) < 0.3
+    assert np.linalg.norm(f.pose.translation() - truth) < 0.002
+    # the same fit with its rotation not counted (the hand hides the handle): only its
+    # position is tested, it is accepted, and its rotation is left out of the mean
+    assert f.add(bad, rotation_known=False)
+    assert _deg(f.rotation, R_true.ToRotationMatrix()) < 0.3
+
+
+def test_fits_without_a_known_rotation_leave_the_last_mean_standing():
+    f = RestingPose(window=3, min_fits=2)
+    R0 = RollPitchYaw(0.01, -0.02, 1.0)
+    for _ in range(3):
+        f.add(_at([0, 0, 0], R0.vector()))
+    for k in range(5):  # the window fills with fits whose turn walks
+        assert f.add(_at([0.001 * k, 0, 0], (0.0, 0.0, 1.0 + 0.05 * k)), rotation_known=False)
+    assert _deg(f.rotation, R0.ToRotationMatrix()) < 1e-9
+    # before any known rotation, the last fit's
+    g = RestingPose()
+    g.add(_at([0, 0, 0], (0, 0, 0.3)), rotation_known=False)
+    assert _deg(g.rotation, RollPitchYaw(0, 0, 0.3).ToRotationMatrix()) < 1e-9
+
+
+def test_mean_rotation_against_the_rotation_of_a_symmetric_spread():
+    """Rotations spread symmetrically about R0 (R0 exp(+w), R0 exp(-w)) average to R0."""
+    rng = np.random.default_rng(2)
+    R0 = RotationMatrix(RollPitchYaw(*rng.uniform(-1, 1, 3)))
+    Rs = []
+    for _ in range(4):
+        w = rng.normal(0, 0.05, 3)
+        for sign in (1, -1):
+            Rs.append(R0.matrix() @ Rotation.from_rotvec(sign * w).as_matrix())
+    assert _deg(mean_rotation(Rs), R0) < 1e-6
+    assert _deg(mean_rotation(Rs[:1]), RotationMatrix(Rs[0])) < 1e-6  # one is its own mean
+    assert abs(np.linalg.det(mean_rotation(Rs).matrix()) - 1.0) < 1e-12
+
+
+def test_a_consistent_run_of_outliers_replaces_the_window():
+    f = RestingPose(window=5, outlier_m=0.015, min_fits=3)
+    for _ in range(3):
+        f.add(_at(np.zeros(3)))
+    moved = np.array([0.05, 0.0, 0.0])
+    assert not f.add(_at(moved)) and not f.add(_at(moved + 0.001))
+    assert np.linalg.norm(f.position) < 1e-12  # two agreeing ones are not enough
+    assert not f.add(_at(moved - 0.001))  # the third: the window is theirs
+    np.testing.assert_allclose(f.position, moved, atol=0.0015)
+    assert f.add(_at(moved))
+    # the same for a turn: three agreeing turned fits take over the rotation
+    turned = (0.0, 0.0, np.radians(5.0))
+    for _ in range(3):
+        assert not f.add(_at(moved, turned))
+    assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 1e-6
+    with pytest.raises(ConfigError):
+        RestingPose(window=2, min_fits=3)
+    with pytest.raises(ConfigError):
+        RestingPose(outlier_deg=0.0)
