@@ -10,8 +10,8 @@ current (measured, or estimated) as the water's twist, discretised with a zero-o
 QP over the horizon (N steps of dt): variables x_1..x_N (nu, 6 each) and f_0..f_{N-1}
 (thrusts, n each), equality dynamics x_{k+1} = Ad x_k + Bd f_k + cd, box constraints
 |f| <= f_max (thruster saturation: the allocation is inside the MPC); cost
-sum |x_k - nu_ref|_Q^2 + |f_k|_R^2 + |f_k - f_{k-1}|_S^2, plus a penalty on the roll and
-pitch moments the thrusts make. Fixed sparsity (every block entry stored), warm start,
+sum |x_k - nu_ref|_Q^2 + |f_k|_R^2 + |f_k - f_{k-1}|_S^2, plus a penalty (off by default)
+on the roll and pitch moments the thrusts make. Fixed sparsity (every block entry stored), warm start,
 polish, and the answer's constraint violation checked: when the solve fails the last good
 command is held (and the failure counted).
 
@@ -41,14 +41,20 @@ class MpcConfig:
     relinearize_every: solves between linearisations; degraded_rp_weight,
     degraded_moment_weight: the roll/pitch-rate and moment weights once a thruster is lost
     (tried on a lost heave thruster in the grasp: 0/0 let the pitch swing +-12 deg, 5/1e-3
-    +-6 deg, 50/0 +-4 deg)."""
+    +-6 deg, 50/0 +-4 deg).
+
+    The pitch rate's weight (50) with no moment penalty makes the heave thrusters damp the
+    vehicle's pitch: on its restoring moment alone the Girona 500 with the arm rocks with
+    a 3.6 s period at a damping ratio of about 0.02, and in the grasp that rocking swung
+    the hand +-7 mm fore and aft (trial 24 of ``uvms sim grasp --trials 25 --seed 1000``:
+    11.6 mm at the grasp with q 5 and a moment weight of 1e-2, 1.0 mm with these)."""
 
     horizon: int = 20
     dt: float = 0.1
-    q: tuple = (400.0, 400.0, 400.0, 5.0, 5.0, 200.0)
+    q: tuple = (400.0, 400.0, 400.0, 5.0, 50.0, 200.0)
     r: float = 1e-4
     s: float = 1e-3
-    moment_weight: float = 1e-2
+    moment_weight: float = 0.0
     relinearize_every: int = 10
     degraded_rp_weight: float = 50.0
     degraded_moment_weight: float = 0.0
