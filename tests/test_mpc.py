@@ -77,6 +77,20 @@ def test_mpc_respects_saturation_and_tracks(params):
     assert mpc.failures == 0
 
 
+def test_mpc_damps_the_pitch_with_the_heave_thrusters():
+    """The vehicle rocks in pitch on its restoring moment, hardly damped by the hull: the
+    MPC's thrusts oppose a pitch rate with a moment several times the hull's own linear
+    damping, and keep the heave force they give at rest."""
+    p = lumped_vehicle(with_arm=True)
+    at_rest = VehicleMpc(p, MpcConfig()).solve(np.zeros(6), np.zeros(6))
+    for q in (0.01, -0.01):  # rad/s: the grasp's rocking, 6 mrad at a 3.6 s period
+        f = VehicleMpc(p, MpcConfig()).solve(np.array([0, 0, 0, 0, q, 0.0]), np.zeros(6))
+        moment = p.B_f[4] @ f
+        assert moment * q < 0
+        assert abs(moment) > 3 * p.D_lin[4, 4] * abs(q)
+        assert abs(p.B_f[2] @ f - p.B_f[2] @ at_rest) < 1.0  # N
+
+
 def test_mpc_beats_pid_under_current_in_one_short_run():
     """A shortened bench: surge and sway steps, 0.2 m/s current."""
     from sims.mpc_bench import bench
