@@ -23,7 +23,8 @@ rotation known and ``min_fits`` known rotations held, turned more than ``outlier
 from the rotation, is rejected and counted. The window is short so that the pose
 follows the slow drift of the navigation frame the fits are expressed in. Should
 ``min_fits`` rejected fits in a row agree with one another (the earlier ones were the
-wrong ones, or the object was moved), they replace the window.
+wrong ones, or the object was moved), they replace the window, unless the caller says
+that they may not.
 
 Units m, deg; the fits' frame (W).
 """
@@ -84,9 +85,13 @@ class RestingPose:
             and _angle_deg(R, mean_rotation(Rk)) > self.outlier_deg
         )
 
-    def add(self, X: RigidTransform, rotation_known: bool = True) -> bool:
+    def add(self, X: RigidTransform, rotation_known: bool = True, may_replace: bool = True) -> bool:
         """Offer a fitted pose X_WO; rotation_known: whether its rotation counts (tested
-        and averaged) or only its position. True when it was accepted."""
+        and averaged) or only its position; may_replace: whether a consistent run of
+        outliers ending with this fit may replace the window (not where the fits are known
+        to be poor and the object to stay: three agreeing fits on a hand over the
+        amphora, 60 mm and 18 deg off, took the window there). True when it was
+        accepted."""
         p = np.asarray(X.translation(), float).reshape(3)
         R = X.rotation().matrix()
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
@@ -97,7 +102,11 @@ class RestingPose:
             self.rejected += 1
             self._outliers.append(fit)
             run = self._outliers[-self.min_fits :]
-            if len(run) == self.min_fits and not any(self._off(*f, run) for f in run):
+            if (
+                may_replace
+                and len(run) == self.min_fits
+                and not any(self._off(*f, run) for f in run)
+            ):
                 self._fits.clear()
                 self._fits.extend(run)
                 self._outliers = []

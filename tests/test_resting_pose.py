@@ -102,6 +102,10 @@ def test_a_consistent_run_of_outliers_replaces_the_window():
     for _ in range(3):
         assert not f.add(_at(moved, turned))
     assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 1e-6
+    # where the caller forbids it, no run takes the window over, however long
+    for _ in range(6):
+        assert not f.add(_at(moved + [0.06, 0, 0], turned), may_replace=False)
+    np.testing.assert_allclose(f.position, moved, atol=1e-12)
     with pytest.raises(ConfigError):
         RestingPose(window=2, min_fits=3)
     with pytest.raises(ConfigError):
