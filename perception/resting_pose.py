@@ -23,8 +23,16 @@ rotation known and ``min_fits`` known rotations held, turned more than ``outlier
 from the rotation, is rejected and counted. The window is short so that the pose
 follows the slow drift of the navigation frame the fits are expressed in. Should
 ``min_fits`` rejected fits in a row agree with one another (the earlier ones were the
-wrong ones, or the object was moved), they replace the window, unless the caller says
-that they may not.
+wrong ones, or the object was moved), they replace the window.
+
+For an object symmetric about an axis (``axis_O``, in O), every fit's axis is also tested,
+known rotation or not: one tilted more than ``outlier_tilt_deg`` from the window's mean
+axis is rejected, and a run with such a fit in it must be ``TILT_RUN`` times as long to
+replace the window (an object at rest keeps its tilt; a window filled by wrong fits at
+the start must not stay for ever). Near the grasp (trial 3 of ``--seed 1``) three fits on the hand over the
+amphora, 60-80 mm off but 12-19 deg tilted, agreed well enough to take the window over
+and the hand closed 73 mm off; the fits on the amphora itself there, their turn walking
+by degrees, stayed within 2.6 deg of its tilt.
 
 Units m, deg; the fits' frame (W).
 """
@@ -35,6 +43,8 @@ import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 
 from uvms.errors import ConfigError
+
+TILT_RUN = 4
 
 
 def mean_rotation(Rs) -> RotationMatrix:
@@ -51,7 +61,8 @@ def _angle_deg(R: np.ndarray, R0: RotationMatrix) -> float:
 
 class RestingPose:
     """window: fits kept; outlier_m: rejection distance (m); outlier_deg: rejection angle
-    (deg); min_fits: fits needed before any is rejected."""
+    (deg); min_fits: fits needed before any is rejected; axis_O: the object's symmetry
+    axis in O (3,) or None; outlier_tilt_deg: rejection tilt of that axis (deg)."""
 
     def __init__(
         self,
@@ -59,11 +70,25 @@ class RestingPose:
         outlier_m: float = 0.015,
         outlier_deg: float = 1.0,
         min_fits: int = 3,
+        axis_O=None,
+        outlier_tilt_deg: float = 4.0,
     ):
-        if window < 1 or outlier_m <= 0 or outlier_deg <= 0 or not 1 <= min_fits <= window:
+        if (
+            window < 1
+            or outlier_m <= 0
+            or outlier_deg <= 0
+            or outlier_tilt_deg <= 0
+            or not 1 <= min_fits <= window
+        ):
             raise ConfigError(
-                "resting pose: need window >= min_fits >= 1, outlier_m > 0, outlier_deg > 0"
+                "resting pose: need window >= min_fits >= 1 and positive outlier_m, "
+                "outlier_deg and outlier_tilt_deg"
             )
+        self.axis_O = None
+        if axis_O is not None:
+            a = np.asarray(axis_O, float).reshape(3)
+            self.axis_O = a / np.linalg.norm(a)
+        self.outlier_tilt_deg = float(outlier_tilt_deg)
         # (position (3,), rotation (3, 3), rotation known)
         self._fits: collections.deque = collections.deque(maxlen=int(window))
         self.outlier_m = float(outlier_m)
@@ -73,8 +98,16 @@ class RestingPose:
         self._outliers: list = []  # the rejected fits since the last accepted one
         self._R_known: RotationMatrix | None = None  # the last mean of known rotations
 
+    def _tilted(self, R, fits) -> bool:
+        """Whether a fit's symmetry axis is tilted from the fits' mean axis (with axis_O)."""
+        if self.axis_O is None:
+            return False
+        a = np.sum([f[1] @ self.axis_O for f in fits], axis=0)
+        c = (R @ self.axis_O) @ a / np.linalg.norm(a)
+        return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))) > self.outlier_tilt_deg
+
     def _off(self, p, R, known, fits) -> bool:
-        """Whether a fit lies off the given fits (position, or rotation when known)."""
+        """Whether a fit lies off the given fits: position, or rotation when known."""
         pos = np.array([f[0] for f in fits])
         if np.linalg.norm(p - np.median(pos, axis=0)) > self.outlier_m:
             return True
@@ -85,27 +118,28 @@ class RestingPose:
             and _angle_deg(R, mean_rotation(Rk)) > self.outlier_deg
         )
 
-    def add(self, X: RigidTransform, rotation_known: bool = True, may_replace: bool = True) -> bool:
+    def add(self, X: RigidTransform, rotation_known: bool = True) -> bool:
         """Offer a fitted pose X_WO; rotation_known: whether its rotation counts (tested
-        and averaged) or only its position; may_replace: whether a consistent run of
-        outliers ending with this fit may replace the window (not where the fits are known
-        to be poor and the object to stay: three agreeing fits on a hand over the
-        amphora, 60 mm and 18 deg off, took the window there). True when it was
-        accepted."""
+        and averaged) or only its position and, with ``axis_O``, its axis's tilt. True
+        when it was accepted."""
         p = np.asarray(X.translation(), float).reshape(3)
         R = X.rotation().matrix()
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             self.rejected += 1
             return False
         fit = (p, R, bool(rotation_known))
-        if len(self._fits) >= self.min_fits and self._off(p, R, fit[2], self._fits):
+        full = len(self._fits) >= self.min_fits
+        tilted = full and self._tilted(R, self._fits)
+        if tilted or (full and self._off(p, R, fit[2], self._fits)):
             self.rejected += 1
-            self._outliers.append(fit)
-            run = self._outliers[-self.min_fits :]
-            if (
-                may_replace
-                and len(run) == self.min_fits
-                and not any(self._off(*f, run) for f in run)
+            self._outliers.append((fit, tilted))
+            # a run with a tilted fit in it must be TILT_RUN times as long
+            n = self.min_fits
+            if any(t for _, t in self._outliers[-n:]):
+                n *= TILT_RUN
+            run = [f for f, _ in self._outliers[-n:]]
+            if len(run) == n and not any(
+                self._off(*f, run) or self._tilted(f[1], run) for f in run
             ):
                 self._fits.clear()
                 self._fits.extend(run)

@@ -307,7 +307,7 @@ class GraspMission(LeafSystem):
         # the hand over the amphora the fits' positions scatter by +-10 mm (trial 3 of
         # --seed 1), and the median of 5 closed the hand 10 mm from the handle; the
         # navigation frame drifts by about 0.3 mm/s, so the median lags it by under 0.5 mm
-        self.resting = RestingPose(window=15)
+        self.resting = RestingPose(window=15, axis_O=self.model.symmetry_axis)
         self._fit_t = None
         self._ee_int = np.zeros(3)
         self._tps = {}
@@ -506,14 +506,14 @@ class GraspMission(LeafSystem):
             # last fit before the amphora left the view, on the part still in it, was
             # 2.4 deg and 12.7 mm off and stood for 20 s (trial 15 of --seed 1000: the
             # hand closed 15 mm from the handle). Before the pose is known, the last fit.
-            # Close, no run of outliers takes the window over (trial 3 of --seed 1: three
-            # agreeing fits on the hand, 60 mm and 18 deg off, did, and it closed 73 mm off).
+            # Every fit's tilt is tested too (trial 3 of --seed 1: three agreeing fits on the
+            # hand, 60 mm and 18 deg off, took the window over; it closed 73 mm off).
             close = self.state == "grasp" or (self.state == "pre_grasp" and self._close)
             if est.X_WO is not None and (est.pose_known or self.state == "approach" or close):
                 if est.t != self._fit_t:  # a new fit
                     self._fit_t = est.t
                     known = est.pose_known and not close
-                    if not self.resting.add(est.X_WO, rotation_known=known, may_replace=not close):
+                    if not self.resting.add(est.X_WO, rotation_known=known):
                         self.events.append((t, self.state, "amphora fit rejected: an outlier"))
                 if close and self.X_WO_used is not None:
                     self.X_WO_used = RigidTransform(

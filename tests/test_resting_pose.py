@@ -102,11 +102,44 @@ def test_a_consistent_run_of_outliers_replaces_the_window():
     for _ in range(3):
         assert not f.add(_at(moved, turned))
     assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 1e-6
-    # where the caller forbids it, no run takes the window over, however long
-    for _ in range(6):
-        assert not f.add(_at(moved + [0.06, 0, 0], turned), may_replace=False)
-    np.testing.assert_allclose(f.position, moved, atol=1e-12)
     with pytest.raises(ConfigError):
         RestingPose(window=2, min_fits=3)
     with pytest.raises(ConfigError):
         RestingPose(outlier_deg=0.0)
+
+
+def test_an_axis_tilted_fit_is_rejected_even_without_its_rotation():
+    """A symmetric object's axis is tested on every fit: fits whose turn about the axis
+    walks are kept; a run of agreeing fits on something else (trial 3 of --seed 1: the
+    hand, 60 mm off and 12-19 deg tilted) never takes the window over, while an untilted
+    run 20 mm aside does."""
+    f = RestingPose(window=5, min_fits=3, axis_O=[0, 0, 1], outlier_tilt_deg=4.0)
+    R0 = RollPitchYaw(0.0, 0.0, 0.4)
+    for _ in range(5):
+        assert f.add(_at([0, 0, 0], R0.vector()))
+    for k in range(5):  # the turn about z walks, the tilt stays: kept
+        assert f.add(
+            _at([0.001, 0, 0], (0.0, 0.0, 0.4 + np.radians(2.0 * k))), rotation_known=False
+        )
+    for k in range(8):
+        tilt = np.radians(12.0 + k)
+        assert not f.add(_at([0.06, 0.0, 0.0], (0.0, tilt, 0.4)), rotation_known=False)
+    assert np.linalg.norm(f.position) < 0.002
+    for _ in range(3):
+        assert not f.add(_at([0.0, 0.02, 0.0], R0.vector()), rotation_known=False)
+    np.testing.assert_allclose(f.position, [0.0, 0.02, 0.0], atol=1e-9)
+    # a window that was wrong from the start does not stay for ever: four times the run
+    h = RestingPose(window=5, min_fits=3, axis_O=[0, 0, 1])
+    for _ in range(3):
+        h.add(_at([0, 0, 0], (0.0, 0.3, 0.4)))  # wrong tilt first
+    results = [h.add(_at([0.0, 0.0, 0.0], R0.vector())) for _ in range(12)]
+    assert not any(results[:11]) and np.degrees(np.arccos(h.rotation.matrix()[2, 2])) < 0.01
+    # without the axis, the tilted run is only a run of position outliers: it takes over
+    g = RestingPose(window=5, min_fits=3)
+    for _ in range(5):
+        g.add(_at([0, 0, 0], R0.vector()))
+    for _ in range(3):
+        g.add(_at([0.06, 0.0, 0.0], (0.0, 0.25, 0.4)), rotation_known=False)
+    assert g.position[0] > 0.05
+    with pytest.raises(ConfigError):
+        RestingPose(outlier_tilt_deg=-1.0)
