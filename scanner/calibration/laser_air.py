@@ -323,8 +323,6 @@ MAX_JOINT_POINTS = 40000
 
 def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, delta_prior, seed=0):
     """Laser, mirror and plane poses together (see the module docstring, item 6)."""
-    from scipy.sparse import lil_matrix
-
     obj = board.corners_O()
     K, D = camera.camera_matrix, camera.distortion_coefficients
     V = len(poses)
@@ -381,25 +379,15 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
         prior = [(x[12] - delta_prior) / DELTA_PRIOR_M]
         return np.concatenate([r1, r2, *rc, prior])
 
-    n1, n2 = int(body.sum()), int((~body).sum()) * 3
-    nc = len(obj) * 2
-    S = lil_matrix((n1 + n2 + V * nc + 1, 13 + 6 * V), dtype=int)
-    S[:, :13] = 1
-    b_idx = np.flatnonzero(body)
-    e_idx = np.flatnonzero(~body)
-    for k in range(V):
-        cols = slice(13 + 6 * k, 19 + 6 * k)
-        rows1 = np.flatnonzero(view_of[b_idx] == k)
-        rows2 = n1 + (3 * np.flatnonzero(view_of[e_idx] == k)[:, None] + np.arange(3)).ravel()
-        for r in (rows1, rows2):
-            if len(r):
-                S[r, cols] = 1
-        S[n1 + n2 + k * nc : n1 + n2 + (k + 1) * nc, cols] = 1
     x0 = np.concatenate([np.zeros(12), [model.delta], *x_views])
+    # Exact trust-region steps on the dense Jacobian. Given the Jacobian's sparsity,
+    # scipy takes inexact LSMR steps, and those stopped at the 100-evaluation limit
+    # unconverged (36 plane poses: laser position 1.12 mm off); exact steps converge in a
+    # few evaluations (there: 4, in 19 s; 1.01 mm off, against a 1-sigma of 0.29 mm).
     sol = least_squares(
         residual,
         x0,
-        jac_sparsity=S,
+        tr_solver="exact",
         x_scale="jac",
         xtol=1e-12,
         ftol=1e-12,
