@@ -11,9 +11,9 @@ QP over the horizon (N steps of dt): variables x_1..x_N (nu, 6 each) and f_0..f_
 (thrusts, n each), equality dynamics x_{k+1} = Ad x_k + Bd f_k + cd, box constraints
 |f| <= f_max (thruster saturation: the allocation is inside the MPC); cost
 sum |x_k - nu_ref|_Q^2 + |f_k|_R^2 + |f_k - f_{k-1}|_S^2, plus a penalty (off by default)
-on the roll and pitch moments the thrusts make. Fixed sparsity (every block entry stored), warm start,
-polish, and the answer's constraint violation checked: when the solve fails the last good
-command is held (and the failure counted).
+on the roll and pitch moments the thrusts make. Fixed sparsity (every block entry
+stored), warm start, polish, and the answer's constraint violation checked: when the
+solve fails the last good command is held (and the failure counted).
 
 :class:`VelocityPid`: PI-D per controlled axis (u, v, w, r) plus the net-buoyancy
 feed-forward, through the least-squares allocator with uniform saturation scaling
