@@ -13,7 +13,12 @@ hydrodynamics) and gives, for a state (X_WB, arm joint angles):
 - ``jacobian()``: J (6, 8) with [w_WE_W; v_WE_W] = J x (Drake's
   ``CalcJacobianSpatialVelocity`` over the plant's velocities, the floating base's columns
   mapped from body-frame to world-frame velocities);
-- ``jacobian_full()``: J (6, 10) over [u, v, w, p, q, r, q1'..q4'].
+- ``jacobian_full()``: J (6, 10) over [u, v, w, p, q, r, q1'..q4'];
+- ``arm_jacobian()``: (Jw, Jv), each (3, 4): the hand's angular and linear velocity in W
+  per arm joint rate (for a revolute joint, Jw's column is its axis in W).
+
+Drake's spatial Jacobian is computed once per state (``set_state``, ``set_arm``): the
+tasks of one control step share it.
 
 Not for: the controller (``control.task_priority``), the dynamics (``uvms.plant``).
 """
@@ -53,6 +58,7 @@ class UvmsKinematics:
         self._w_cols = np.arange(w0, w0 + 3)  # Drake's base velocities: [w_W; v_W]
         self._v_cols = np.arange(w0 + 3, w0 + 6)
         self.q_arm = np.zeros(4)
+        self._J_W = None  # Drake's spatial Jacobian at the current state, once computed
 
     def set_state(self, X_WB: RigidTransform, q_arm) -> None:
         """The vehicle pose X_WB and the arm's joint angles (4,) rad."""
@@ -64,25 +70,38 @@ class UvmsKinematics:
         q[self.q_index] = q_arm
         self.plant.SetPositions(self.context, q)
         self.q_arm = q_arm
+        self._J_W = None
 
     def set_arm(self, q_arm) -> None:
         """Only the arm's joint angles (4,) rad (the vehicle stays where it is)."""
         for j, qi in zip(self.joints, q_arm, strict=True):
             j.set_angle(self.context, float(qi))
         self.q_arm = np.asarray(q_arm, float).reshape(4)
+        self._J_W = None
+
+    def _spatial_jacobian(self) -> np.ndarray:
+        """Drake's [w_WE_W; v_WE_W] (6, nv) per the plant's velocities, cached per state."""
+        if self._J_W is None:
+            p = self.plant
+            self._J_W = p.CalcJacobianSpatialVelocity(
+                self.context,
+                JacobianWrtVariable.kV,
+                self.ee,
+                np.zeros(3),
+                p.world_frame(),
+                p.world_frame(),
+            )
+        return self._J_W
+
+    def arm_jacobian(self) -> tuple[np.ndarray, np.ndarray]:
+        """(Jw, Jv), each (3, 4): the hand's angular (rad/s) and linear (m/s) velocity in W
+        per arm joint rate (rad/s)."""
+        J = self._spatial_jacobian()[:, self.v_index]
+        return J[:3], J[3:]
 
     def arm_position_jacobian(self) -> np.ndarray:
         """Jp (3, 4): the end-effector's linear velocity in W per arm joint rate."""
-        p = self.plant
-        J = p.CalcJacobianTranslationalVelocity(
-            self.context,
-            JacobianWrtVariable.kV,
-            self.ee,
-            np.zeros(3),
-            p.world_frame(),
-            p.world_frame(),
-        )
-        return J[:, self.v_index]
+        return self.arm_jacobian()[1]
 
     @property
     def X_WB(self) -> RigidTransform:
@@ -94,15 +113,7 @@ class UvmsKinematics:
 
     def jacobian_full(self) -> np.ndarray:
         """J (6, 10): [w_WE_W; v_WE_W] per [u, v, w, p, q, r, q1'..q4']."""
-        p = self.plant
-        J = p.CalcJacobianSpatialVelocity(
-            self.context,
-            JacobianWrtVariable.kV,
-            self.ee,
-            np.zeros(3),
-            p.world_frame(),
-            p.world_frame(),
-        )
+        J = self._spatial_jacobian()
         R = self.X_WB.rotation().matrix()
         out = np.empty((6, 10))
         out[:, 0:3] = J[:, self._v_cols] @ R  # body linear velocity -> world

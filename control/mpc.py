@@ -31,6 +31,7 @@ import scipy.linalg
 
 from control.osqp_tools import FixedPattern
 from control.osqp_tools import solve as osqp_solve
+from control.osqp_tools import update as osqp_update
 from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
 
 
@@ -146,7 +147,7 @@ class VehicleMpc:
             mw = self.cfg.degraded_moment_weight
         self._P = self._cost(q, mw)
         if self.solver is not None:
-            self.solver.update(Px=self._Ppat.values(self._P))
+            osqp_update(self.solver, Px=self._Ppat.values(self._P))
         return controllable(self.p.B_f, available)
 
     def _linearize(self, nu, nu_c):
@@ -205,13 +206,13 @@ class VehicleMpc:
                 max_iter=4000,
             )
         elif self._A_new:
-            self.solver.update(q=q, l=lo, u=hi, Ax=self._Apat.values(A))
+            osqp_update(self.solver, q=q, l=lo, u=hi, Ax=self._Apat.values(A))
         else:
-            self.solver.update(q=q, l=lo, u=hi)
+            osqp_update(self.solver, q=q, l=lo, u=hi)
         self._A_new = False
         r = osqp_solve(self.solver)
         self.solves += 1
-        ok = str(r.info.status) == "solved" and r.x is not None and np.all(np.isfinite(r.x))
+        ok = r.status == "solved" and r.x is not None and np.all(np.isfinite(r.x))
         if ok:
             z = r.x
             viol = max(0.0, np.max(A @ z - hi), np.max(lo - A @ z))

@@ -1,7 +1,13 @@
 """What both OSQP users here (``control.task_priority``, ``control.mpc``) need: matrices
 with a fixed sparsity pattern, so that a problem made once is updated in place
-(``OSQP.update(Px=..., Ax=...)`` keeps the pattern), and a solve (:func:`solve`) without
-OSQP 1.1's stray print that passes a Ctrl-C on.
+(:func:`update`, which keeps the pattern), and a solve (:func:`solve`) without OSQP 1.1's
+stray print that passes a Ctrl-C on.
+
+Both go to the compiled solver (``OSQP._solver``, osqp 1.1 as pinned in
+constraints.txt) rather than through the Python wrapper's ``update`` and ``solve``: the
+wrapper's bookkeeping (its derivative cache, an info namespace built attribute by
+attribute) cost about 40 us per call, a tenth of a task-priority step with three
+levels. The answers are the wrapper's (tests/test_task_priority.py compares them).
 
 OSQP catches SIGINT itself while it solves (it ends the solve with status "interrupted")
 and then puts Python's handler back: a Ctrl-C that lands in a solve never reaches Python.
@@ -10,6 +16,7 @@ went on to the end after Ctrl-C now and then (a flaky test found it). :func:`sol
 raises ``KeyboardInterrupt`` for that status.
 """
 
+import dataclasses
 import functools
 import os
 import sys
@@ -64,13 +71,36 @@ class QuietCStdout:
         return False
 
 
-def solve(solver):
-    """``solver.solve(raise_error=False)`` with fd 1 silenced; a solve interrupted by
-    SIGINT raises KeyboardInterrupt (OSQP swallowed the signal)."""
+@dataclasses.dataclass
+class Result:
+    """x: the primal solution (a copy); status: OSQP's status text ("solved", ...);
+    status_val: its code; iterations."""
+
+    x: np.ndarray
+    status: str
+    status_val: int
+    iterations: int
+
+
+def update(solver, *, Px=None, Ax=None, q=None, l=None, u=None):
+    """``solver.update(...)`` on the compiled solver: new values of P and A in their
+    patterns' order, and of q, l, u (bounds within +-OSQP_INFTY)."""
+    raw = solver._solver
+    if q is not None or l is not None or u is not None:
+        raw.update_data_vec(q=q, l=l, u=u)
+    if Px is not None or Ax is not None:
+        raw.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+
+
+def solve(solver) -> Result:
+    """``solver.solve(raise_error=False)`` on the compiled solver with fd 1 silenced; a
+    solve interrupted by SIGINT raises KeyboardInterrupt (OSQP swallowed the signal)."""
     from osqp.ext_builtin import OSQP_SIGINT
 
+    raw = solver._solver
     with QuietCStdout():
-        r = solver.solve(raise_error=False)
-    if r.info.status_val == OSQP_SIGINT:
+        raw.solve()
+    info = raw.info
+    if info.status_val == OSQP_SIGINT:
         raise KeyboardInterrupt("interrupted during an OSQP solve")
-    return r
+    return Result(raw.solution.x, str(info.status), int(info.status_val), int(info.iter))

@@ -33,6 +33,7 @@ import osqp
 from control.kinematics import N_X
 from control.osqp_tools import dense_pattern
 from control.osqp_tools import solve as osqp_solve
+from control.osqp_tools import update as osqp_update
 
 INF = 1e20
 VIOLATION_TOL = 1e-6
@@ -81,7 +82,8 @@ class _Level:
                 max_iter=10000,
             )
         else:
-            self.solver.update(
+            osqp_update(
+                self.solver,
                 Px=dense_pattern(P.shape, upper=True).values(P),
                 Ax=dense_pattern(A.shape).values(A),
                 q=q,
@@ -89,14 +91,16 @@ class _Level:
                 u=hi,
             )
         r = osqp_solve(self.solver)
-        return r.x, str(r.info.status)
+        return r.x, r.status
 
 
 def _violation(A, lo, hi, x) -> float:
-    if x is None or not np.all(np.isfinite(x)):
+    if x is None or not np.isfinite(x).all():
         return np.inf
+    if len(lo) == 0:
+        return 0.0
     Ax = A @ x
-    return float(max(0.0, np.max(Ax - hi, initial=0.0), np.max(lo - Ax, initial=0.0)))
+    return max(0.0, float((Ax - hi).max()), float((lo - Ax).max()))
 
 
 class TaskPriorityController:
@@ -110,6 +114,7 @@ class TaskPriorityController:
         self.constraints = list(constraints)
         self.levels = [list(level) for level in levels]
         self.damping = np.broadcast_to(np.asarray(damping, float), (N_X,)).copy()
+        self._D = np.diag(self.damping)
         self.backend = backend
         self._qp = [_Level() for _ in self.levels]
         self._qp_measured = [_Level() for _ in self.levels]  # the second pass (``step``)
@@ -145,13 +150,13 @@ class TaskPriorityController:
         for k, (level, evaluated) in enumerate(zip(self.levels, tasks, strict=True)):
             J = np.vstack([t[0] for t in evaluated])
             e = np.concatenate([t[1] for t in evaluated])
-            if not (np.all(np.isfinite(J)) and np.all(np.isfinite(e))):
+            if not (np.isfinite(J).all() and np.isfinite(e).all()):
                 names = ", ".join(t.name for t in level)
                 reasons.append(f"level {k + 1} ({names}): non-finite task (a NaN target?)")
                 residuals.append(np.nan)
                 bad_input = True
                 continue
-            P = J.T @ J + np.diag(self.damping)
+            P = J.T @ J + self._D
             q = -J.T @ e
             A = np.vstack([A_h, *kept_J]) if kept_J else A_h
             lo = np.concatenate([lo_h, *kept_b])

@@ -157,12 +157,20 @@ class VelocityLimits:
         return np.eye(N_X), (-lim, lim)
 
 
+_K, _I = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
+_FIRST = np.where(_K <= _I, _K, _I)  # dJp/dq_k's column i = z_FIRST x c_SECOND
+_SECOND = np.where(_K <= _I, _I, _K)
+
+
 @dataclasses.dataclass
 class Manipulability:
     """Keep the arm's manipulability m = sqrt(det(Jp Jp^T)) (Jp: the end-effector's
     position Jacobian over the four joints) at least ``minimum``: grad(m) q' >=
-    gain (minimum - m), the gradient by forward differences (step ``h`` rad; m does not
-    depend on the vehicle's pose)."""
+    gain (minimum - m). m does not depend on the vehicle's pose.
+
+    The gradient is exact, from the one Jacobian of the step (:func:`gradient`); within
+    ``h`` of a singular arm (m below ``h``, where sqrt has no finite slope) it falls back
+    to forward differences of step ``h`` rad."""
 
     minimum: float = 0.02
     gain: float = 1.0
@@ -175,9 +183,27 @@ class Manipulability:
         Jp = kin.arm_position_jacobian()
         return float(np.sqrt(max(np.linalg.det(Jp @ Jp.T), 0.0)))
 
-    def evaluate(self, kin):
+    @staticmethod
+    def gradient(kin) -> np.ndarray:
+        """dm/dq (4,) 1/rad, for a serial chain of revolute joints (j1 to j4, in order).
+
+        With z_k the axis of joint k and c_i = z_i x (p_E - o_i) Jp's column i (both in
+        W, the columns of Drake's spatial Jacobian): dc_i/dq_k = z_k x c_i for k <= i
+        (the chain beyond k turns about z_k) and z_i x c_k for k > i (only the hand
+        moves). Then dm/dq_k = m tr(M^-1 Jp dJp/dq_k^T), M = Jp Jp^T (the manipulability
+        Jacobian of Haviland and Corke, IEEE T-RO 2021; Yoshikawa 1985)."""
+        Jw, Jv = kin.arm_jacobian()
+        M = Jv @ Jv.T
+        m = float(np.sqrt(max(np.linalg.det(M), 0.0)))
+        W = np.linalg.solve(M, Jv)  # M^-1 Jp (3, 4)
+        a, b = Jw[:, _FIRST], Jv[:, _SECOND]  # (3, k, i)
+        dJ = np.stack(  # a x b, written out: np.cross costs 30 us here
+            [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+        )
+        return m * np.einsum("ji,jki->k", W, dJ)
+
+    def _finite_difference_gradient(self, kin, m) -> np.ndarray:
         q = kin.q_arm.copy()
-        m = self.value(kin)
         grad = np.zeros(4)
         for i in range(4):
             d = np.zeros(4)
@@ -185,6 +211,11 @@ class Manipulability:
             kin.set_arm(q + d)
             grad[i] = (self.value(kin) - m) / self.h
         kin.set_arm(q)
+        return grad
+
+    def evaluate(self, kin):
+        m = self.value(kin)
+        grad = self.gradient(kin) if m > self.h else self._finite_difference_gradient(kin, m)
         A = np.zeros((1, N_X))
         A[0, 4:] = grad
         return A, (np.array([self.gain * (self.minimum - m)]), np.array([np.inf]))

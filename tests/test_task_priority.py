@@ -8,7 +8,13 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from control.bench import Q_PREFERRED, _trajectory, default_controller
 from control.kinematics import UvmsKinematics
 from control.task_priority import TaskPriorityController
-from control.tasks import ArmConfiguration, EndEffectorPose, JointLimits, VelocityLimits
+from control.tasks import (
+    ArmConfiguration,
+    EndEffectorPose,
+    JointLimits,
+    Manipulability,
+    VelocityLimits,
+)
 
 
 @pytest.fixture(scope="module")
@@ -244,3 +250,63 @@ def test_vehicle_still_on_chosen_axes():
     assert J.shape == (3, 8) and np.all(e == 0)
     np.testing.assert_array_equal(J[:, :4], np.eye(4)[[0, 1, 3]])
     assert np.all(J[:, 4:] == 0)
+
+
+def test_manipulability_gradient_against_central_differences(kin):
+    """The exact gradient (one Jacobian) against central differences of m itself, at
+    random arm and vehicle states; a wrong column rule (z_k x c_i for every k, say) or a
+    missing factor of m is off by far more than 1e-7."""
+    rng = np.random.default_rng(5)
+    h = 1e-6
+    for _ in range(10):
+        q = rng.uniform(kin.q_lower + 0.1, kin.q_upper - 0.1)
+        X = RigidTransform(RollPitchYaw(*rng.uniform(-0.3, 0.3, 3)), rng.uniform(-2, 2, 3))
+        kin.set_state(X, q)
+        m = Manipulability.value(kin)
+        if m < 1e-3:
+            continue
+        g = Manipulability.gradient(kin)
+        fd = np.zeros(4)
+        for i in range(4):
+            d = np.zeros(4)
+            d[i] = h
+            kin.set_arm(q + d)
+            up = Manipulability.value(kin)
+            kin.set_arm(q - d)
+            fd[i] = (up - Manipulability.value(kin)) / (2 * h)
+        kin.set_arm(q)
+        np.testing.assert_allclose(g, fd, atol=1e-7 + 1e-5 * np.abs(fd).max())
+        # the task's row is the gradient (m well above the difference step)
+        A, _ = Manipulability().evaluate(kin)
+        np.testing.assert_allclose(A[0, 4:], g, rtol=0, atol=0)
+
+
+def test_the_compiled_solver_route_gives_the_wrappers_answers():
+    """osqp_tools' update and solve on the compiled solver against the osqp wrapper's own
+    update and solve, on random QPs updated in place: the same x and status."""
+    import osqp
+
+    from control.osqp_tools import dense_pattern, solve, update
+
+    rng = np.random.default_rng(8)
+    n, m = 6, 9
+    Ppat, Apat = dense_pattern((n, n), upper=True), dense_pattern((m, n))
+    solvers, G = [], rng.normal(size=(n, n))
+    for _ in range(2):
+        s = osqp.OSQP()
+        s.setup(
+            P=Ppat.csc(G @ G.T + np.eye(n)), q=np.zeros(n), A=Apat.csc(np.ones((m, n))),
+            l=-np.ones(m), u=np.ones(m), verbose=False, eps_abs=1e-8, eps_rel=1e-8,
+        )  # fmt: skip
+        solvers.append(s)
+    for _ in range(5):
+        G = rng.normal(size=(n, n))
+        P, A = G @ G.T + np.eye(n), rng.normal(size=(m, n))
+        q, lo = rng.normal(size=n), -rng.uniform(0.1, 1.0, m)
+        hi = lo + rng.uniform(0.0, 2.0, m)
+        kw = dict(Px=Ppat.values(P), Ax=Apat.values(A), q=q, l=lo, u=hi)
+        update(solvers[0], **kw)
+        solvers[1].update(**kw)
+        ours, theirs = solve(solvers[0]), solvers[1].solve(raise_error=False)
+        assert ours.status == str(theirs.info.status) == "solved"
+        np.testing.assert_array_equal(ours.x, theirs.x)
