@@ -30,7 +30,9 @@ import time
 import numpy as np
 import open3d as o3d
 from pydrake.math import RigidTransform, RotationMatrix
+from scipy.spatial.transform import Rotation
 
+from perception.distance_grid import SurfaceDistanceGrid
 from perception.object_models import ObjectModel
 
 AXIAL_HYPOTHESES = 12  # starts about the vertical, every 30 degrees
@@ -59,6 +61,7 @@ class RegistrationConfig:
     axis_margin: float = 0.15
     axis_separation_deg: float = 6.0
     max_support_gap_m: float = 0.06
+    turn_grid_m: float = 0.003
 
 
 @dataclasses.dataclass
@@ -124,6 +127,13 @@ class ModelMatcher:
         self._base_z = float(np.asarray(model.mesh.vertices)[:, 2].min())
         self._surface = o3d.t.geometry.RaycastingScene()  # point-to-surface distances
         self._surface.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(model.mesh))
+        # the wide turn search's distances (``_yaw_costs``), made once per process
+        self._grid = None
+        if model.symmetry_axis is not None:
+            h = self.cfg.turn_grid_m
+            self._grid = SurfaceDistanceGrid.of_mesh(
+                model.mesh, h, self.cfg.icp_distances[1] + 2 * h
+            )
 
     # --- stages -------------------------------------------------------------------------
     def _refine(self, source, T_OW: np.ndarray, distances=None, lock_axis=False) -> np.ndarray:
@@ -345,7 +355,17 @@ class ModelMatcher:
         )
 
     def _yaw_costs(self, source, T_OW: np.ndarray, angles, dmax=None) -> np.ndarray:
-        return np.array([self._score(source, self._rotate(T_OW, a), dmax)[2] for a in angles])
+        """The cost (``_score``'s third value) of T_OW turned by each of ``angles`` (rad)
+        about the axis. The wide search's costs (dmax the coarse ICP distance) come from
+        the model's distance grid, all turns in one lookup; the fine ones (dmax None: the
+        finest ICP distance) from exact distances."""
+        if dmax is None or self._grid is None:
+            return np.array([self._score(source, self._rotate(T_OW, a), dmax)[2] for a in angles])
+        p = np.asarray(source.points) @ T_OW[:3, :3].T + T_OW[:3, 3]
+        R = Rotation.from_rotvec(np.outer(angles, self.model.symmetry_axis)).as_matrix()
+        d2 = self._grid.squared(np.einsum("aij,nj->ani", R, p).reshape(-1, 3))
+        d2 = np.minimum(d2.reshape(len(angles), len(p)), dmax**2)
+        return np.sqrt(d2.mean(axis=1))
 
     def _unique_minimum(self, angles, costs) -> bool:
         """True when every angle more than ``axis_separation_deg`` from the best has a

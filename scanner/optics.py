@@ -51,14 +51,18 @@ def refract(d: np.ndarray, normal: np.ndarray, n1: float, n2: float):
     Returns (t, ok): transmitted unit directions (NaN where total internal reflection
     happens) and the mask of rays that were transmitted.
     """
-    m = np.broadcast_to(normal, d.shape)
-    cos_d = np.sum(d * m, axis=-1, keepdims=True)
-    m = np.where(cos_d > 0, -m, m)  # face the incoming ray
+    normal = np.asarray(normal, float)
+    if normal.ndim == 1:  # one plane for every ray: a matrix-vector product
+        cos_d = (d @ normal)[:, None]
+    else:
+        cos_d = np.sum(d * normal, axis=-1, keepdims=True)
+    sign = np.where(cos_d > 0, -1.0, 1.0)  # the normal faces the incoming ray
     cos_i = np.abs(cos_d)
     eta = n1 / n2
     k = 1.0 - eta**2 * (1.0 - cos_i**2)
     ok = k[:, 0] >= 0.0
-    t = eta * d + (eta * cos_i - np.sqrt(np.where(k >= 0, k, np.nan))) * m
+    with np.errstate(invalid="ignore"):
+        t = eta * d + (sign * (eta * cos_i - np.sqrt(k))) * normal
     return t, ok
 
 
@@ -128,19 +132,16 @@ class FlatViewport:
         ``derivative``, also its derivative with respect to sin_air (m)."""
         k_g = self.n_air / self.n_glass
         k_w = self.n_air / self.n_water
-        c_a = 1.0 - sin_air**2
-        c_g = 1.0 - (k_g * sin_air) ** 2
-        c_w = 1.0 - (k_w * sin_air) ** 2
+        s2 = sin_air * sin_air
+        q_a = np.sqrt(1.0 - s2)  # cos of the ray's angle in air, glass, water
+        q_g = np.sqrt(1.0 - (k_g * k_g) * s2)
+        q_w = np.sqrt(1.0 - (k_w * k_w) * s2)
         water = depth - self.distance - self.thickness
-        r = (
-            self.distance * sin_air / np.sqrt(c_a)
-            + self.thickness * k_g * sin_air / np.sqrt(c_g)
-            + water * k_w * sin_air / np.sqrt(c_w)
-        )
+        a, g, w = self.distance / q_a, self.thickness * k_g / q_g, water * k_w / q_w
+        r = (a + g + w) * sin_air
         if not derivative:
             return r
-        dr = self.distance / c_a**1.5 + self.thickness * k_g / c_g**1.5 + water * k_w / c_w**1.5
-        return r, dr
+        return r, a / (q_a * q_a) + g / (q_g * q_g) + w / (q_w * q_w)
 
     def from_water(self, p_water: np.ndarray, iterations: int = 60):
         """The exact inverse of ``to_water`` for points: the unit direction (n,3), from the
@@ -162,20 +163,29 @@ class FlatViewport:
         e_r = np.where(r[:, None] > 1e-15, radial / np.maximum(r, 1e-300)[:, None], 0.0)
         # Bracket sin(angle in air) in [0, s_hi]: the ray must not be totally reflected.
         s_max = min(1.0, self.n_water / self.n_air, self.n_glass / self.n_air) * (1 - 1e-12)
+        zz = np.where(ok, z, self.distance + self.thickness + 1.0)
+        # First guess: the ray straight through the water part alone (the glass and the
+        # air inside add a few cm at most), bent back into air by Snell's law; Newton's
+        # steps then take 3 to 5 iterations, each on the points not yet converged.
+        water = zz - self.distance - self.thickness
+        s = np.clip(r / np.hypot(r, water) * self.n_water / self.n_air, 0.0, s_max)
         lo = np.zeros_like(r)
         hi = np.full_like(r, s_max)
-        s = np.clip(r / np.sqrt(r**2 + z**2), 0.0, s_max)  # straight-line guess
-        zz = np.where(ok, z, self.distance + self.thickness + 1.0)
+        todo = np.flatnonzero(ok)
         for _ in range(iterations):
-            f, df = self.radial_offset(s, zz, derivative=True)
-            f = f - r
-            if np.max(np.abs(np.where(ok, f, 0.0)), initial=0.0) < 1e-13:  # m
+            if len(todo) == 0:
                 break
-            lo = np.where(f < 0, s, lo)
-            hi = np.where(f >= 0, s, hi)
-            step = s - f / df
-            bad = ~np.isfinite(step) | (step < lo) | (step > hi)
-            s = np.where(bad, 0.5 * (lo + hi), step)
+            st, rt = s[todo], r[todo]
+            f, df = self.radial_offset(st, zz[todo], derivative=True)
+            f = f - rt
+            done = np.abs(f) < 1e-13  # m
+            lo_t = np.where(f < 0, st, lo[todo])
+            hi_t = np.where(f >= 0, st, hi[todo])
+            step = st - f / df
+            bad = ~np.isfinite(step) | (step < lo_t) | (step > hi_t)
+            s[todo] = np.where(done, st, np.where(bad, 0.5 * (lo_t + hi_t), step))
+            lo[todo], hi[todo] = lo_t, hi_t
+            todo = todo[~done]
         c = np.sqrt(1.0 - s**2)
         d = c[:, None] * self.normal + s[:, None] * e_r
         d[~ok] = np.nan

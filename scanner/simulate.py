@@ -87,6 +87,34 @@ def _cast(scene, o_W: np.ndarray, d_W: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(t), t, np.nan)
 
 
+class _LinePoses:
+    """The camera poses of rays imaged on several lines: R (L,3,3) and p (L,3) per line
+    (C in W), ``line`` (n,) the line of each ray."""
+
+    def __init__(self, R: np.ndarray, p: np.ndarray, line: np.ndarray):
+        self.R, self.p, self.line = R, p, np.asarray(line, int)
+
+    def subset(self, sel) -> _LinePoses:
+        return _LinePoses(self.R, self.p, self.line[sel])
+
+    def rotate(self, v: np.ndarray) -> np.ndarray:
+        """R_WC v (n,3) of each ray's line. Rays of a sweep come line by line: one small
+        product per line, not a (n,3,3) gather (a tenth of a sweep's imaging time)."""
+        line = self.line
+        if len(line) and np.all(line[1:] >= line[:-1]):
+            out = np.empty_like(v)
+            bounds = np.searchsorted(line, np.arange(len(self.R) + 1))
+            for k in np.flatnonzero(np.diff(bounds)):
+                a, b = bounds[k], bounds[k + 1]
+                out[a:b] = v[a:b] @ self.R[k].T
+            return out
+        return np.einsum("nij,nj->ni", self.R[line], v)
+
+    def to_world(self, v: np.ndarray) -> np.ndarray:
+        """Points v (n,3, each in its line's C) in W."""
+        return self.rotate(v) + self.p[self.line]
+
+
 class ScanSimulator:
     """Sweeps a :class:`scanner.sensor.LaserScanner` over a mesh scene.
 
@@ -125,31 +153,43 @@ class ScanSimulator:
         """Replace the scene (legacy Open3D meshes in W), e.g. when objects have moved."""
         self.scene = mesh_scene(meshes)
 
+    @staticmethod
+    def _one_pose(X_WC: RigidTransform, n: int) -> _LinePoses:
+        return _LinePoses(X_WC.rotation().matrix()[None], X_WC.translation()[None], np.zeros(n))
+
     def _lit(self, step: int, alpha: np.ndarray, X_WC: RigidTransform):
         """Lit points of the fan angles alpha at ``step``: p_C, p_W (n,3; NaN if none)."""
         n = len(alpha)
-        R = np.broadcast_to(X_WC.rotation().matrix(), (n, 3, 3))
-        return self._lit_many(
-            np.full(n, step), alpha, R, np.broadcast_to(X_WC.translation(), (n, 3))
-        )
+        return self._lit_many(np.full(n, step), alpha, self._one_pose(X_WC, n))
 
     def _seen(self, p_C: np.ndarray, X_WC: RigidTransform):
         """Pixels of points p_C (n,3) and the mask of those the camera sees unoccluded."""
-        n = len(p_C)
-        R = np.broadcast_to(X_WC.rotation().matrix(), (n, 3, 3))
-        return self._seen_many(p_C, R, np.broadcast_to(X_WC.translation(), (n, 3)))
+        return self._seen_many(p_C, self._one_pose(X_WC, len(p_C)))
 
     def line(self, step: int, X_WC: RigidTransform):
         """One line: (uv_true (n,2), p_C (n,3), p_W (n,3)) at every image row it crosses."""
         _, uv, p_C, p_W = self.lines([step], [X_WC])
         return uv, p_C, p_W
 
-    def _lit_many(self, steps, alpha, R, p):
+    def _fan_rays(self, steps: np.ndarray, alpha: np.ndarray):
+        """``scanner.laser_rays`` of every step's fan samples (the same for every sweep of
+        the same steps: kept for the last steps asked, they cost as much as a ray cast)."""
+        key = (self.scanner, steps.tobytes(), alpha.tobytes())
+        last = getattr(self, "_fan_key", None)
+        if last is None or last[0] is not key[0] or last[1:] != key[1:]:
+            self._fan = self.scanner.laser_rays(
+                np.repeat(steps, len(alpha)), np.tile(alpha, len(steps))
+            )
+            self._fan_key = key
+        return self._fan
+
+    def _lit_many(self, steps, alpha, poses: _LinePoses, rays=None):
         """Lit points (p_C, p_W (n,3); NaN if none) of rays of their own steps (n,), fan
-        angles (n,) and camera poses (rotations R (n,3,3), positions p (n,3))."""
-        o, d, ok = self.scanner.laser_rays(steps, alpha)
-        o_W = np.einsum("nij,nj->ni", R, o) + p
-        d_W = np.einsum("nij,nj->ni", R, d)
+        angles (n,) and camera poses (``poses``, one per ray); ``rays``: their
+        ``scanner.laser_rays`` if already known."""
+        o, d, ok = self.scanner.laser_rays(steps, alpha) if rays is None else rays
+        o_W = poses.to_world(o)
+        d_W = poses.rotate(d)
         t = np.full(len(alpha), np.nan)
         if ok.any():
             t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
@@ -157,8 +197,8 @@ class ScanSimulator:
             t[t < self.blind_range_m] = np.nan  # too near to be detected
         return o + t[:, None] * d, o_W + t[:, None] * d_W
 
-    def _seen_many(self, p_C, R, p):
-        """Pixels of points p_C (n,3, each in its camera's frame, poses R, p) and the mask
+    def _seen_many(self, p_C, poses: _LinePoses):
+        """Pixels of points p_C (n,3, each in its camera's frame, ``poses``) and the mask
         of those their camera sees unoccluded."""
         good = np.isfinite(p_C[:, 0])
         uv = np.full((len(p_C), 2), np.nan)
@@ -166,12 +206,10 @@ class ScanSimulator:
         if not good.any():
             return uv, seen
         uv_g, ok, o, d = self.scanner.project_with_rays(p_C[good])
-        Rg, pg = R[good], p[good]
         t_hit = np.full(len(uv_g), np.nan)
         if ok.any():
-            o_W = np.einsum("nij,nj->ni", Rg[ok], o[ok]) + pg[ok]
-            d_W = np.einsum("nij,nj->ni", Rg[ok], d[ok])
-            t_hit[ok] = _cast(self.scene, o_W, d_W)
+            seen_by = poses.subset(np.flatnonzero(good)[ok])
+            t_hit[ok] = _cast(self.scene, seen_by.to_world(o[ok]), seen_by.rotate(d[ok]))
         t_point = np.linalg.norm(p_C[good] - o, axis=1)
         with np.errstate(invalid="ignore"):
             visible = ok & (t_hit >= t_point - OCCLUSION_TOLERANCE)
@@ -192,8 +230,9 @@ class ScanSimulator:
         alpha = np.linspace(-s.fan_half_angle, s.fan_half_angle, F)
         li = np.repeat(np.arange(L), F)
         al = np.tile(alpha, L)
-        p_C, _ = self._lit_many(steps[li], al, R_all[li], p_all[li])
-        uv, seen = self._seen_many(p_C, R_all[li], p_all[li])
+        fan = _LinePoses(R_all, p_all, li)
+        p_C, _ = self._lit_many(steps[li], al, fan, rays=self._fan_rays(steps, alpha))
+        uv, seen = self._seen_many(p_C, fan)
         same = li[:-1] == li[1:]  # neighbours within one line
         gap = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
         gap_f = np.where(np.isfinite(gap) & same, gap, np.inf)
@@ -217,8 +256,9 @@ class ScanSimulator:
         i = idx[which]
         alpha_r = al[i] + f * (al[i + 1] - al[i])
         line_r = li[i]
-        p_C, p_W = self._lit_many(steps[line_r], alpha_r, R_all[line_r], p_all[line_r])
-        uv, seen = self._seen_many(p_C, R_all[line_r], p_all[line_r])
+        per_row = _LinePoses(R_all, p_all, line_r)
+        p_C, p_W = self._lit_many(steps[line_r], alpha_r, per_row)
+        uv, seen = self._seen_many(p_C, per_row)
         return line_r[seen], uv[seen], p_C[seen], p_W[seen]
 
     def scan_lines(self, steps, poses: list[RigidTransform], times) -> Scan:

@@ -137,11 +137,12 @@ def sweep_core(
 def lines_to_world(scan: Scan, points_C: np.ndarray, ok: np.ndarray) -> np.ndarray:
     """The valid points (m, 3) of a finished sweep in W, each line through the pose
     ``scan.X_WC`` gives it (the one it was imaged at, or the navigation's)."""
-    p_W = np.full_like(points_C, np.nan)
-    for k, X in enumerate(scan.X_WC):
-        m = (scan.line == k) & ok
-        p_W[m] = points_C[m] @ X.rotation().matrix().T + X.translation()
-    return p_W[ok]
+    if len(scan.X_WC) == 0:
+        return np.zeros((0, 3))
+    R = np.array([X.rotation().matrix() for X in scan.X_WC])
+    t = np.array([X.translation() for X in scan.X_WC])
+    line = scan.line[ok]
+    return np.einsum("nij,nj->ni", R[line], points_C[ok]) + t[line]
 
 
 class ScannerSystem(LeafSystem):

@@ -157,10 +157,17 @@ def load_scenario(path=None) -> GraspScenario:
     return sc
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class Estimate:
     """What the mission knows of the amphora: X_WO (None: nothing yet), pose_known, the
-    time of the sweep it came from (s), the number of sweeps so far, and why not found."""
+    time of the sweep it came from (s), the number of sweeps so far, and why not found.
+
+    Immutable (a new one per sweep, ``dataclasses.replace``): Drake copies an abstract
+    state at every event of its system (a line: 225 a second), and a copy of an
+    immutable value is the value itself, not a 50 us deep copy."""
+
+    def __deepcopy__(self, memo):
+        return self
 
     X_WO: RigidTransform | None = None
     pose_known: bool = False
