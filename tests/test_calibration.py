@@ -82,6 +82,46 @@ def test_step2_laser_in_air_noise_free(clean):
     assert e["mirror_axis_deg"] < 0.02
 
 
+def test_step2_joint_refinement_recovers_the_principal_point(clean):
+    """Steps 1 and 2 as one bundle adjustment: started from a camera whose principal point
+    is (1.0, -0.7) px off (step 1's was 0.9 px off on a full dataset), the laser lines
+    and the chessboards bring it back, and the laser with it; with the camera held, the
+    laser takes the error (1.4 mm)."""
+    import dataclasses
+
+    from scanner.calibration.laser_air import calibrate_laser_in_air
+    from scanner.calibration.pipeline import parameter_errors
+
+    _, ds = clean
+    truth = ds.truth()
+    off = dataclasses.replace(truth.camera, cx=truth.camera.cx + 1.0, cy=truth.camera.cy - 0.7)
+    planes = ds.select("air", "plane")
+    held = calibrate_laser_in_air(planes, ds.board, off, ds.nominal)
+    joint = calibrate_laser_in_air(
+        planes, ds.board, off, ds.nominal, camera_views=ds.select("air", "camera")
+    )
+    assert held.camera is off and not held.camera_change
+
+    def errors(la):
+        m = dataclasses.replace(
+            truth,
+            camera=la.camera,
+            X_CL=la.X_CL,
+            X_CM=la.X_CM,
+            rho=la.rho,
+            delta=la.delta,
+            fan_half_angle=la.fan_half_angle,
+        )
+        return parameter_errors(m, truth)
+
+    e_held, e_joint = errors(held), errors(joint)
+    assert e_held["laser_position_mm"] > 0.8  # the premise: the offset matters
+    assert abs(e_joint["cx_px"]) < 0.2 and abs(e_joint["cy_px"]) < 0.2
+    assert e_joint["laser_position_mm"] < 0.5
+    assert abs(joint.camera_change["cx_px"] + 1.0) < 0.2  # reported as moved
+    assert joint.sigma["cx_px"] > 0
+
+
 @pytest.fixture(scope="module")
 def clean_viewport(clean):
     from scanner.calibration.camera_viewport import calibrate_camera_viewport
@@ -102,16 +142,13 @@ def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport
     assert abs(vp.thickness - tv.thickness) < 0.4e-3  # small set; the full one: 0.06 mm
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="open (issue 4): several mm off on this small noise-free set, even started "
-    "from the truth. Under-water chessboards do not determine the glass thickness, and "
-    "the distance follows the thickness's error (0.16 mm per mm), so the corner "
-    "detector's bias under water (about 0.06 px) moves both along that valley; see "
-    "scanner/calibration/camera_viewport.py. A measured glass or a target with depth "
-    "is the next step.",
-)
 def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
+    """Under-water chessboards do not determine the glass thickness (its 1-sigma is tens
+    of mm), and the distance follows the thickness's error at about 0.16 mm per mm
+    (camera_viewport.py): with the glass held near its design value (0.26 mm off on this
+    set), the distance lands within 0.2 mm on noise-free views. It did not while a third
+    of the under-water boards were cut by the image's edge and lost (several mm off):
+    the dataset now keeps every board in view."""
     _, ds = clean
     tv = ds.truth().camera_viewport
     assert abs(clean_viewport.viewport.distance - tv.distance) < 0.2e-3

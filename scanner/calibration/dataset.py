@@ -118,6 +118,46 @@ def _board_pose(board, rng, dist_range, tilt_deg, spread=0.0) -> RigidTransform:
     return RigidTransform(R, centre - R.matrix() @ half)
 
 
+def _board_in_view(sensor, board, X_CO: RigidTransform, margin_px: float = 5.0) -> bool:
+    """True when the inner corners and half a square around them (sampled along the
+    edges, for the lens' distortion) project inside the image, ``margin_px`` from its
+    borders: what the corner detector needs."""
+    s = board.square
+    t = np.linspace(0.0, 1.0, 9)
+    x0, x1, y0, y1 = -0.5 * s, (board.cols - 0.5) * s, -0.5 * s, (board.rows - 0.5) * s
+    edge = np.concatenate(
+        [
+            np.column_stack([x0 + t * (x1 - x0), np.full_like(t, y0)]),
+            np.column_stack([x0 + t * (x1 - x0), np.full_like(t, y1)]),
+            np.column_stack([np.full_like(t, x0), y0 + t * (y1 - y0)]),
+            np.column_stack([np.full_like(t, x1), y0 + t * (y1 - y0)]),
+        ]
+    )
+    p_C = X_CO.multiply(np.column_stack([edge, np.zeros(len(edge))]).T).T
+    uv, ok = sensor.project(p_C)
+    cam = sensor.camera
+    inside = (
+        (uv[:, 0] >= margin_px)
+        & (uv[:, 0] <= cam.image_width - 1 - margin_px)
+        & (uv[:, 1] >= margin_px)
+        & (uv[:, 1] <= cam.image_height - 1 - margin_px)
+    )
+    return bool(np.all(ok & inside))
+
+
+def _board_pose_in_view(sensor, board, rng, dist_range, tilt_deg, spread=0.0) -> RigidTransform:
+    """:func:`_board_pose` drawn again until the whole pattern is in the image, as a
+    person taking calibration views keeps it (a board cut by the image's edge is not
+    found by the detector: a quarter of the views were lost that way)."""
+    for _ in range(200):
+        X = _board_pose(board, rng, dist_range, tilt_deg, spread)
+        if _board_in_view(sensor, board, X):
+            return X
+    raise ConfigError(
+        f"no board pose at {dist_range} m, tilt {tilt_deg} deg, keeps the pattern in view"
+    )
+
+
 def _plane_mesh(X_CO: RigidTransform, size=1.6):
     import open3d as o3d
 
@@ -172,7 +212,9 @@ def make_scanner_dataset(
         rays = pixel_rays(sensor, 2)
         for k in range(spec.camera_views):
             # The field of view is narrower in water: keep the whole board in the image.
-            X = _board_pose(board, rng, (0.5, 1.1), 35, spread=0.17 if medium == "air" else 0.08)
+            X = _board_pose_in_view(
+                sensor, board, rng, (0.5, 1.1), 35, spread=0.17 if medium == "air" else 0.08
+            )
             img = render_board(sensor, board, X, rng, rays=rays, **noise)
             name = f"{medium}/board_{k:03d}.png"
             cv2.imwrite(str(out / name), img)
@@ -189,7 +231,7 @@ def make_scanner_dataset(
             poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
             t += 5.0
         for k in range(spec.plane_views):
-            X = _board_pose(board, rng, (0.7, 1.3), 25)
+            X = _board_pose_in_view(sensor, board, rng, (0.7, 1.3), 25)
             img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
             name = f"{medium}/plane_{k:03d}.png"
             cv2.imwrite(str(out / name), img)

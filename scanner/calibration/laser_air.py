@@ -17,7 +17,12 @@
    and every end point's distance to its modelled end ray; then the same jointly with
    every projection plane's pose, its chessboard corners' reprojection errors added (a
    bundle adjustment: the corners alone place a plane to about 0.1 px, the laser lines
-   across it place it better).
+   across it place it better). Given step 1's chessboard-only views as well, the camera's
+   intrinsics are refined in the same adjustment, with those views' poses: steps 1 and 2
+   as one. The laser lines constrain the lens where the chessboards leave it loose:
+   step 1's principal point and distortion, off together within their 1-sigma of about
+   0.3 px, moved the laser 0.6 to 1.2 mm (the laser's position follows them at about
+   1 mm per 0.9 px); jointly 0.3 to 0.55 mm, the principal point 0.15 px.
 
 Near-degeneracy: over a sweep of +-10 deg the mirror offset delta and the axis' offset
 along the mirror normal change the light almost alike (only the ~1.5 % curvature of cos
@@ -42,6 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import CalibrationError, find_corners
 from scanner.calibration.camera_viewport import solver_report, standard_errors
+from scanner.camera import PinholeCamera
 from scanner.optics import normalize
 
 MIN_PLANE_VIEWS = 4
@@ -101,6 +107,8 @@ class LaserAirResult:
     rejected: list
     sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma of the joint refinement
     solver: dict = dataclasses.field(default_factory=dict)  # converged, evaluations, message
+    camera: PinholeCamera | None = None  # the camera after the joint refinement
+    camera_change: dict = dataclasses.field(default_factory=dict)  # refined minus step 1
 
 
 def plane_points(views, board, camera):
@@ -121,11 +129,15 @@ def plane_points(views, board, camera):
         out.append(
             (RigidTransform(RotationMatrix(R), t), s[:, None] * d, v.laser["step"], v.laser["end"])
         )
-        extras.append((c, d))
+        extras.append((c, d, uv))
     return out, rms, [v.path.name for v, _ in found], rejected, extras
 
 
-def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
+def calibrate_laser_in_air(views, board, camera, nominal, camera_views=None) -> LaserAirResult:
+    """Step 2 on the plane views, from the in-air ``camera`` (step 1's). ``camera_views``:
+    step 1's chessboard-only views; given, the final refinement is a bundle adjustment
+    of steps 1 and 2 together, the camera's intrinsics free (see the module docstring),
+    and the result's ``camera`` is the refined one."""
     planes, plane_rms, used, rejected, extras = plane_points(views, board, camera)
     if len(planes) < MIN_PLANE_VIEWS:
         raise CalibrationError(f"in-air laser: {len(planes)} plane views, need {MIN_PLANE_VIEWS}")
@@ -229,8 +241,20 @@ def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
     before = _sheet_residuals(model, pts[body], steps[body])
     # 6. Refinement.
     model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends, delta_prior=nominal.delta)
+    board_views = None
+    if camera_views is not None:
+        board_views = [c for _, c in find_corners(camera_views, board, "in-air camera")[0]]
     model, rms_sheet, rms_end, info = refine_jointly(
-        model, [X for X, *_ in planes], extras, board, camera, steps, ends, view_of, nominal.delta
+        model,
+        [X for X, *_ in planes],
+        extras,
+        board,
+        camera,
+        steps,
+        ends,
+        view_of,
+        nominal.delta,
+        board_views=board_views,
     )
     return LaserAirResult(
         model.X_CL,
@@ -246,6 +270,8 @@ def calibrate_laser_in_air(views, board, camera, nominal) -> LaserAirResult:
         rejected,
         info["sigma"],
         info["solver"],
+        info["camera"],
+        info.get("camera_change", {}),
     )
 
 
@@ -321,20 +347,72 @@ SHEET_SIGMA_M = 1e-4  # a laser point's distance to its sheet at 0.2 px, 1 sigma
 MAX_JOINT_POINTS = 40000
 
 
-def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, delta_prior, seed=0):
-    """Laser, mirror and plane poses together (see the module docstring, item 6)."""
-    obj = board.corners_O()
+INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+N_LASER = 13  # the laser model's unknowns (``refine_in_air``'s)
+
+
+def _camera_of(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
+    """``camera`` with its intrinsics moved by c (9): fx, fy relative; cx, cy px; the
+    distortion coefficients absolute."""
+    return dataclasses.replace(
+        camera,
+        fx=camera.fx * (1 + c[0]),
+        fy=camera.fy * (1 + c[1]),
+        cx=camera.cx + c[2],
+        cy=camera.cy + c[3],
+        k1=camera.k1 + c[4],
+        k2=camera.k2 + c[5],
+        p1=camera.p1 + c[6],
+        p2=camera.p2 + c[7],
+        k3=camera.k3 + c[8],
+    )
+
+
+def _pose_vector(corners, obj, camera) -> np.ndarray:
     K, D = camera.camera_matrix, camera.distortion_coefficients
-    V = len(poses)
-    rays = np.concatenate([d for _, d in extras])
+    _, r, t = cv2.solvePnP(obj, corners, K, D, flags=cv2.SOLVEPNP_ITERATIVE)
+    return np.concatenate([r.ravel(), t.ravel()])
+
+
+def refine_jointly(
+    model,
+    poses,
+    extras,
+    board,
+    camera,
+    steps,
+    ends,
+    view_of,
+    delta_prior,
+    seed=0,
+    board_views=None,
+):
+    """Laser, mirror and plane poses together (see the module docstring, item 6).
+
+    ``board_views``: the corners (54,2) of step 1's chessboard-only views; given, the
+    camera's intrinsics are unknowns too, with those views' poses: steps 1 and 2 as one
+    bundle adjustment. The laser lines then inform the camera as well: a sheet of light
+    meets a plane in a straight line, which the lens' distortion and principal point bend
+    and move, and every plane pose's line must come from one mirror and laser. (Step 1's
+    principal point alone was 0.9 px off on one dataset, which put the laser 1.2 mm off;
+    jointly, 0.15 px and 0.55 mm.) Returns (model, sheet RMS, end RMS, info) with
+    info["camera"] the camera used at the end (``camera`` itself when not refined)."""
+    obj = board.corners_O()
+    free_camera = board_views is not None
+    board_views = board_views or []
+    V, N = len(poses), len(board_views)
+    rays = np.concatenate([d for _, d, _ in extras])
+    uv = np.concatenate([u for _, _, u in extras])
     keep = np.ones(len(rays), dtype=bool)
     body = ends == 0
     if body.sum() > MAX_JOINT_POINTS:
         rng = np.random.default_rng(seed)
         drop = rng.choice(np.flatnonzero(body), body.sum() - MAX_JOINT_POINTS, replace=False)
         keep[drop] = False
-    rays, steps, ends, view_of = rays[keep], steps[keep], ends[keep], view_of[keep]
+    rays, uv = rays[keep], uv[keep]
+    steps, ends, view_of = steps[keep], ends[keep], view_of[keep]
     body = ends == 0
+    members = [np.flatnonzero(view_of == k) for k in range(V)]
     R0, p0 = model.X_CL.rotation().matrix(), model.X_CL.translation()
     M0, pm0 = model.X_CM.rotation().matrix(), model.X_CM.translation()
     x_views = []
@@ -344,6 +422,9 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
                 [Rotation.from_matrix(X.rotation().matrix()).as_rotvec(), X.translation()]
             )
         )
+    x_boards = [_pose_vector(c, obj, camera) for c in board_views]
+    n_cam = len(INTRINSICS) if free_camera else 0
+    first_view = N_LASER + n_cam
 
     def unpack(x):
         R_L = Rotation.from_rotvec(x[:3]).as_matrix() @ R0
@@ -357,29 +438,36 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
             delta=x[12],
         )
 
-    def points(x):
-        out = np.empty((len(rays), 3))
-        for k in range(V):
-            v = x[13 + 6 * k : 19 + 6 * k]
+    def camera_at(x):
+        return _camera_of(camera, x[N_LASER:first_view]) if free_camera else camera
+
+    def points(x, d):
+        out = np.empty((len(d), 3))
+        for k, m in enumerate(members):
+            v = x[first_view + 6 * k : first_view + 6 + 6 * k]
             n = Rotation.from_rotvec(v[:3]).as_matrix()[:, 2]
-            m = view_of == k
-            out[m] = ((n @ v[3:]) / (rays[m] @ n))[:, None] * rays[m]
+            out[m] = ((n @ v[3:]) / (d[m] @ n))[:, None] * d[m]
+        return out
+
+    def corner_residuals(x, cam):
+        K, D = cam.camera_matrix, cam.distortion_coefficients
+        seen = [(c, first_view + 6 * k) for k, (c, _, _) in enumerate(extras)]
+        seen += [(c, first_view + 6 * V + 6 * k) for k, c in enumerate(board_views)]
+        out = []
+        for c, i in seen:
+            proj, _ = cv2.projectPoints(obj, x[i : i + 3], x[i + 3 : i + 6], K, D)
+            out.append(((proj[:, 0] - c) / CORNER_SIGMA_PX).ravel())
         return out
 
     def residual(x):
-        m = unpack(x)
-        pts = points(x)
+        m, cam = unpack(x), camera_at(x)
+        pts = points(x, cam.rays(uv) if free_camera else rays)
         r1 = _sheet_residuals(m, pts[body], steps[body]) / SHEET_SIGMA_M
         r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * 0.3 / SHEET_SIGMA_M
-        rc = []
-        for k, (c, _) in enumerate(extras):
-            v = x[13 + 6 * k : 19 + 6 * k]
-            proj, _ = cv2.projectPoints(obj, v[:3], v[3:], K, D)
-            rc.append(((proj[:, 0] - c) / CORNER_SIGMA_PX).ravel())
         prior = [(x[12] - delta_prior) / DELTA_PRIOR_M]
-        return np.concatenate([r1, r2, *rc, prior])
+        return np.concatenate([r1, r2, *corner_residuals(x, cam), prior])
 
-    x0 = np.concatenate([np.zeros(12), [model.delta], *x_views])
+    x0 = np.concatenate([np.zeros(12), [model.delta], np.zeros(n_cam), *x_views, *x_boards])
     # Exact trust-region steps on the dense Jacobian. Given the Jacobian's sparsity,
     # scipy takes inexact LSMR steps, and those stopped at the 100-evaluation limit
     # unconverged (36 plane poses: laser position 1.12 mm off); exact steps converge in a
@@ -394,12 +482,12 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
         gtol=1e-12,
         max_nfev=100,
     )
-    m = unpack(sol.x)
-    pts = points(sol.x)
+    m, cam = unpack(sol.x), camera_at(sol.x)
+    pts = points(sol.x, cam.rays(uv) if free_camera else rays)
     r1 = _sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
     # the residuals are in their sigmas: the 1-sigma of the laser's pose from the data
-    se = standard_errors(sol, 13, len(sol.fun))
+    se = standard_errors(sol, first_view, len(sol.fun))
     info = {
         "sigma": {
             "laser_position_mm": float(np.linalg.norm(se[3:6]) * 1e3),
@@ -408,6 +496,24 @@ def refine_jointly(model, poses, extras, board, camera, steps, ends, view_of, de
             "delta_mm": float(se[12] * 1e3),
         },
         "solver": solver_report(sol),
+        "camera": cam,
     }
+    if free_camera:
+        c = se[N_LASER:first_view]
+        info["sigma"].update(
+            {
+                "fx_rel": float(c[0]),
+                "fy_rel": float(c[1]),
+                "cx_px": float(c[2]),
+                "cy_px": float(c[3]),
+            }
+        )
+        info["camera_change"] = {
+            "fx_rel": cam.fx / camera.fx - 1,
+            "fy_rel": cam.fy / camera.fy - 1,
+            "cx_px": cam.cx - camera.cx,
+            "cy_px": cam.cy - camera.cy,
+            "board_views": N,
+        }
     rms_end = float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
     return m, float(np.sqrt(np.mean(r1**2))), rms_end, info

@@ -137,22 +137,31 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     cam = calibrate_camera_in_air(ds.select("air", "camera") + ds.select("air", "plane"), ds.board)
     _say(progress, f"    reprojection RMS {cam.rms_px:.3f} px over {len(cam.used)} views")
     _say(progress, "2/5 in-air laser and mirror")
-    la = calibrate_laser_in_air(ds.select("air", "plane"), ds.board, cam.camera, ds.nominal)
+    la = calibrate_laser_in_air(
+        ds.select("air", "plane"),
+        ds.board,
+        cam.camera,
+        ds.nominal,
+        camera_views=ds.select("air", "camera"),
+    )
+    camera = la.camera  # refined with the laser lines (steps 1 and 2 jointly)
     _say(
         progress,
-        f"    sheet RMS {la.rms_sheet_m * 1e3:.3f} mm, line ends {la.rms_end_m * 1e3:.3f} mm",
+        f"    sheet RMS {la.rms_sheet_m * 1e3:.3f} mm, line ends {la.rms_end_m * 1e3:.3f} mm; "
+        f"principal point moved by ({la.camera_change['cx_px']:+.2f}, "
+        f"{la.camera_change['cy_px']:+.2f}) px",
     )
     _say(progress, "3/5 camera viewport")
     cvp = calibrate_camera_viewport(
         ds.select("water", "camera") + ds.select("water", "plane"),
         ds.board,
-        cam.camera,
+        camera,
         ds.nominal.camera_viewport,
     )
     _say(progress, f"    ray offset RMS {cvp.rms_m * 1e3:.3f} mm")
     model = dataclasses.replace(
         ds.nominal,
-        camera=cam.camera,
+        camera=camera,
         camera_viewport=cvp.viewport,
         X_CL=la.X_CL,
         fan_half_angle=la.fan_half_angle,
@@ -195,6 +204,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "plane_pnp_rms_px": la.plane_rms_px,
                 "sigma": la.sigma,
                 "solver": la.solver,
+                "camera_change": la.camera_change,
                 "used": la.used,
                 "rejected": la.rejected,
             },
