@@ -87,6 +87,12 @@ def _cast(scene, o_W: np.ndarray, d_W: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(t), t, np.nan)
 
 
+def _blocked(scene, o_W: np.ndarray, s_W: np.ndarray) -> np.ndarray:
+    """Whether anything in ``scene`` lies on the segments from o_W to o_W + s_W (n,3)."""
+    rays = np.concatenate([o_W, s_W], axis=1).astype(np.float32)
+    return scene.test_occlusions(o3d.core.Tensor(rays), tfar=1.0).numpy()
+
+
 class _LinePoses:
     """The camera poses of rays imaged on several lines: R (L,3,3) and p (L,3) per line
     (C in W), ``line`` (n,) the line of each ray."""
@@ -206,13 +212,15 @@ class ScanSimulator:
         if not good.any():
             return uv, seen
         uv_g, ok, o, d = self.scanner.project_with_rays(p_C[good])
-        t_hit = np.full(len(uv_g), np.nan)
+        visible = ok.copy()
         if ok.any():
+            # the water path from the viewport to the point, short of it by the tolerance:
+            # blocked or not (an any-hit test, twice as fast as the first hit's distance)
             seen_by = poses.subset(np.flatnonzero(good)[ok])
-            t_hit[ok] = _cast(self.scene, seen_by.to_world(o[ok]), seen_by.rotate(d[ok]))
-        t_point = np.linalg.norm(p_C[good] - o, axis=1)
-        with np.errstate(invalid="ignore"):
-            visible = ok & (t_hit >= t_point - OCCLUSION_TOLERANCE)
+            span = np.linalg.norm(p_C[good][ok] - o[ok], axis=1) - OCCLUSION_TOLERANCE
+            visible[ok] = ~_blocked(
+                self.scene, seen_by.to_world(o[ok]), seen_by.rotate(d[ok]) * span[:, None]
+            )
         uv[good] = uv_g
         seen[np.flatnonzero(good)[visible]] = True
         return uv, seen
