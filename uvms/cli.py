@@ -483,7 +483,7 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--out", required=True, help="dataset folder")
     md.add_argument("--seed", type=int, default=0)
     md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
-    md.add_argument("--planes", type=int, default=12, help="projection-plane poses per medium")
+    md.add_argument("--planes", type=int, default=24, help="projection-plane poses per medium")
     md.add_argument("--steps", type=int, default=21, help="mirror steps imaged per plane")
     md.add_argument("--system", choices=["auv", "gantry"], default="auv", help="(arm) which robot")
     md.add_argument("--poses", type=int, default=30, help="(arm) marker poses")

@@ -176,7 +176,7 @@ class DatasetSpec:
     noise in the images (off: only 8-bit quantisation, for noise-free checks)."""
 
     camera_views: int = 16
-    plane_views: int = 12
+    plane_views: int = 24  # the laser position's 1-sigma: 0.55 mm with 12, 0.44 mm with 24
     laser_steps: int = 21
     water_index: float = 1.3401
     laser_noise_px: float = LASER_NOISE_PX
