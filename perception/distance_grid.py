@@ -53,7 +53,7 @@ class SurfaceDistanceGrid:
         if not (spacing > 0 and margin > spacing):
             raise ValueError(f"distance grid: spacing {spacing} m, margin {margin} m")
         v = np.asarray(mesh.vertices, float)
-        self.h = float(spacing)
+        self.h, self.margin = float(spacing), float(margin)
         self.lo = v.min(axis=0) - margin
         self.shape = tuple(np.ceil((v.max(axis=0) + margin - self.lo) / self.h).astype(int) + 1)
         scene = o3d.t.geometry.RaycastingScene()
@@ -85,7 +85,8 @@ class SurfaceDistanceGrid:
         try:
             offset = np.load(path)
             grid = cls.__new__(cls)
-            grid.h, grid.lo = float(spacing), v.min(axis=0) - margin
+            grid.h, grid.margin = float(spacing), float(margin)
+            grid.lo = v.min(axis=0) - margin
             grid.shape = offset.shape[:3]
             grid._set(offset)
         except (OSError, ValueError):

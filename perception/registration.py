@@ -359,7 +359,8 @@ class ModelMatcher:
         about the axis. The wide search's costs (dmax the coarse ICP distance) come from
         the model's distance grid, all turns in one lookup; the fine ones (dmax None: the
         finest ICP distance) from exact distances."""
-        if dmax is None or self._grid is None:
+        if dmax is None or self._grid is None or dmax > self._grid.margin - self._grid.h:
+            # (beyond the grid it reads infinity: a truncation as wide as that needs exact)
             return np.array([self._score(source, self._rotate(T_OW, a), dmax)[2] for a in angles])
         p = np.asarray(source.points) @ T_OW[:3, :3].T + T_OW[:3, 3]
         R = Rotation.from_rotvec(np.outer(angles, self.model.symmetry_axis)).as_matrix()

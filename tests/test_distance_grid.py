@@ -107,3 +107,17 @@ def test_the_grid_is_kept_on_disk_and_a_bad_file_made_again(tmp_path, monkeypatc
     again = SurfaceDistanceGrid.of_mesh(box, 0.005, 0.02)
     np.testing.assert_array_equal(again.squared(p), made.squared(p))
     assert np.load(path).shape == (*made.shape, 3)  # and written again, whole
+
+
+def test_a_truncation_wider_than_the_grid_uses_exact_distances(amphora):
+    """Beyond its margin the grid reads infinity; a cost truncated wider than that would
+    read the truncation for points nearer than it: such a search is done exactly."""
+    matcher = ModelMatcher(amphora)
+    rng = np.random.default_rng(6)
+    p, _ = _surface_points(amphora.mesh, 3000, rng)
+    source = _cloud(p + rng.normal(0, 0.02, p.shape), matcher.cfg)
+    T = np.eye(4)
+    angles = np.radians([0.0, 40.0, 170.0])
+    wide = 0.08  # the global stage's ICP distance, beyond the grid's 36 mm
+    exact = np.array([matcher._score(source, matcher._rotate(T, a), wide)[2] for a in angles])
+    np.testing.assert_allclose(matcher._yaw_costs(source, T, angles, wide), exact, rtol=1e-12)
