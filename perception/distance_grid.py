@@ -49,22 +49,25 @@ class SurfaceDistanceGrid:
     """mesh: a legacy Open3D triangle mesh in O (m); spacing h (m); margin (m) around its
     bounding box. ``squared(p_O)`` (n,3) -> (n,) m^2."""
 
-    def __init__(self, mesh, spacing: float = 0.003, margin: float = 0.036):
+    def __init__(self, mesh, spacing: float = 0.003, margin: float = 0.036, offset=None):
+        """``offset``: the node offsets (shape + (3,), m) as made before (read from disk);
+        None: made here."""
         if not (spacing > 0 and margin > spacing):
             raise ValueError(f"distance grid: spacing {spacing} m, margin {margin} m")
         v = np.asarray(mesh.vertices, float)
         self.h, self.margin = float(spacing), float(margin)
         self.lo = v.min(axis=0) - margin
         self.shape = tuple(np.ceil((v.max(axis=0) + margin - self.lo) / self.h).astype(int) + 1)
-        scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-        axes = [self.lo[k] + self.h * np.arange(self.shape[k]) for k in range(3)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        closest = scene.compute_closest_points(o3d.core.Tensor(grid.astype(np.float32)))
-        offset = grid - closest["points"].numpy().astype(float)  # node minus closest point
-        self._set(offset.reshape(*self.shape, 3).astype(np.float32))
-
-    def _set(self, offset: np.ndarray) -> None:
+        if offset is None:
+            scene = o3d.t.geometry.RaycastingScene()
+            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+            axes = [self.lo[k] + self.h * np.arange(self.shape[k]) for k in range(3)]
+            grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+            closest = scene.compute_closest_points(o3d.core.Tensor(grid.astype(np.float32)))
+            offset = (grid - closest["points"].numpy().astype(float)).reshape(*self.shape, 3)
+        elif offset.shape != (*self.shape, 3):
+            raise ValueError(f"distance grid of shape {offset.shape[:3]}, not {self.shape}")
+        offset = np.asarray(offset, np.float32)  # as kept on disk: made and read alike
         self.offset = [np.ascontiguousarray(offset[..., k]) for k in range(3)]
         self.d2 = np.sum(offset.astype(float) ** 2, axis=-1).astype(np.float32)
 
@@ -81,14 +84,8 @@ class SurfaceDistanceGrid:
         if digest in _CACHE:
             return _CACHE[digest]
         path = cache_dir() / f"distance_grid_{digest}.npy"
-        grid = None
         try:
-            offset = np.load(path)
-            grid = cls.__new__(cls)
-            grid.h, grid.margin = float(spacing), float(margin)
-            grid.lo = v.min(axis=0) - margin
-            grid.shape = offset.shape[:3]
-            grid._set(offset)
+            grid = cls(mesh, spacing, margin, offset=np.load(path))
         except (OSError, ValueError):
             grid = cls(mesh, spacing, margin)
             try:

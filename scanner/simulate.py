@@ -154,6 +154,7 @@ class ScanSimulator:
         self.fan_samples = int(fan_samples)
         self.blind_range_m = blind_range_m
         self.rng = np.random.default_rng(seed)
+        self._fan_key, self._fan = None, None  # the last sweep's fan rays (``_fan_rays``)
 
     def set_meshes(self, meshes: list) -> None:
         """Replace the scene (legacy Open3D meshes in W), e.g. when objects have moved."""
@@ -181,7 +182,7 @@ class ScanSimulator:
         """``scanner.laser_rays`` of every step's fan samples (the same for every sweep of
         the same steps: kept for the last steps asked, they cost as much as a ray cast)."""
         key = (self.scanner, steps.tobytes(), alpha.tobytes())
-        last = getattr(self, "_fan_key", None)
+        last = self._fan_key
         if last is None or last[0] is not key[0] or last[1:] != key[1:]:
             self._fan = self.scanner.laser_rays(
                 np.repeat(steps, len(alpha)), np.tile(alpha, len(steps))

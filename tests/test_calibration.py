@@ -58,8 +58,6 @@ def test_step1_camera_noise_free(clean):
 
 
 def test_step2_laser_in_air_noise_free(clean):
-    import dataclasses
-
     from scanner.calibration.laser_air import calibrate_laser_in_air
     from scanner.calibration.pipeline import parameter_errors
 
@@ -67,15 +65,7 @@ def test_step2_laser_in_air_noise_free(clean):
     truth = ds.truth()
     la = calibrate_laser_in_air(ds.select("air", "plane"), ds.board, truth.camera, ds.nominal)
     assert la.rms_sheet_m < 5e-5
-    m = dataclasses.replace(
-        truth,
-        X_CL=la.X_CL,
-        X_CM=la.X_CM,
-        rho=la.rho,
-        delta=la.delta,
-        fan_half_angle=la.fan_half_angle,
-    )
-    e = parameter_errors(m, truth)
+    e = parameter_errors(la.applied_to(truth), truth)
     assert abs(e["rho_rel"]) < 2e-4
     assert e["laser_position_mm"] < 0.5
     assert e["laser_rotation_deg"] < 0.03
@@ -89,6 +79,7 @@ def test_step2_joint_refinement_recovers_the_principal_point(clean):
     laser takes the error (1.4 mm)."""
     import dataclasses
 
+    from scanner.calibration.camera_air import find_corners
     from scanner.calibration.laser_air import calibrate_laser_in_air
     from scanner.calibration.pipeline import parameter_errors
 
@@ -97,24 +88,11 @@ def test_step2_joint_refinement_recovers_the_principal_point(clean):
     off = dataclasses.replace(truth.camera, cx=truth.camera.cx + 1.0, cy=truth.camera.cy - 0.7)
     planes = ds.select("air", "plane")
     held = calibrate_laser_in_air(planes, ds.board, off, ds.nominal)
-    joint = calibrate_laser_in_air(
-        planes, ds.board, off, ds.nominal, camera_views=ds.select("air", "camera")
-    )
+    corners = [c for _, c in find_corners(ds.select("air", "camera"), ds.board, "test")[0]]
+    joint = calibrate_laser_in_air(planes, ds.board, off, ds.nominal, board_corners=corners)
     assert held.camera is off and not held.camera_change
-
-    def errors(la):
-        m = dataclasses.replace(
-            truth,
-            camera=la.camera,
-            X_CL=la.X_CL,
-            X_CM=la.X_CM,
-            rho=la.rho,
-            delta=la.delta,
-            fan_half_angle=la.fan_half_angle,
-        )
-        return parameter_errors(m, truth)
-
-    e_held, e_joint = errors(held), errors(joint)
+    e_held = parameter_errors(held.applied_to(truth), truth)
+    e_joint = parameter_errors(joint.applied_to(truth), truth)
     assert e_held["laser_position_mm"] > 0.8  # the premise: the offset matters
     assert abs(e_joint["cx_px"]) < 0.2 and abs(e_joint["cy_px"]) < 0.2
     assert e_joint["laser_position_mm"] < 0.5

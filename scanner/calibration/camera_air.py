@@ -33,6 +33,12 @@ class CameraResult:
     per_view_rms_px: list
     used: list
     rejected: list
+    corners: list = dataclasses.field(default_factory=list)  # (n,2) px per used view
+
+    def corners_of(self, views) -> list:
+        """The corners step 1 found in those of ``views`` it used (by file name)."""
+        names = {v.path.name for v in views}
+        return [c for n, c in zip(self.used, self.corners, strict=True) if n in names]
 
 
 def find_corners(views, board: Chessboard, what: str):
@@ -85,4 +91,6 @@ def calibrate_camera_in_air(views, board: Chessboard) -> CameraResult:
         per_view.append(float(np.sqrt(np.mean(np.sum((proj[:, 0] - c) ** 2, axis=1)))))
     k1, k2, p1, p2, k3 = D.ravel()[:5]
     cam = PinholeCamera(w, h, K[0, 0], K[1, 1], K[0, 2], K[1, 2], k1, k2, k3, p1, p2)
-    return CameraResult(cam, float(rms), per_view, [v.path.name for v, _ in found], rejected)
+    return CameraResult(
+        cam, float(rms), per_view, [v.path.name for v, _ in found], rejected, [c for _, c in found]
+    )

@@ -110,6 +110,19 @@ class LaserAirResult:
     camera: PinholeCamera | None = None  # the camera after the joint refinement
     camera_change: dict = dataclasses.field(default_factory=dict)  # refined minus step 1
 
+    def applied_to(self, sensor, **changes):
+        """``sensor`` (a LaserScanner) with this step's camera, laser and mirror."""
+        return dataclasses.replace(
+            sensor,
+            camera=self.camera,
+            X_CL=self.X_CL,
+            fan_half_angle=self.fan_half_angle,
+            X_CM=self.X_CM,
+            rho=self.rho,
+            delta=self.delta,
+            **changes,
+        )
+
 
 def plane_points(views, board, camera):
     """Per plane view: (X_CO, points (n,3), steps (n,), end (n,)) in the in-air camera."""
@@ -133,11 +146,12 @@ def plane_points(views, board, camera):
     return out, rms, [v.path.name for v, _ in found], rejected, extras
 
 
-def calibrate_laser_in_air(views, board, camera, nominal, camera_views=None) -> LaserAirResult:
-    """Step 2 on the plane views, from the in-air ``camera`` (step 1's). ``camera_views``:
-    step 1's chessboard-only views; given, the final refinement is a bundle adjustment
-    of steps 1 and 2 together, the camera's intrinsics free (see the module docstring),
-    and the result's ``camera`` is the refined one."""
+def calibrate_laser_in_air(views, board, camera, nominal, board_corners=None) -> LaserAirResult:
+    """Step 2 on the plane views, from the in-air ``camera`` (step 1's). ``board_corners``:
+    the corners (n,2, px) of step 1's chessboard-only views
+    (``CameraResult.corners_of``); given, the final refinement is a bundle adjustment of
+    steps 1 and 2 together, the camera's intrinsics free (see the module docstring), and
+    the result's ``camera`` is the refined one."""
     planes, plane_rms, used, rejected, extras = plane_points(views, board, camera)
     if len(planes) < MIN_PLANE_VIEWS:
         raise CalibrationError(f"in-air laser: {len(planes)} plane views, need {MIN_PLANE_VIEWS}")
@@ -241,9 +255,6 @@ def calibrate_laser_in_air(views, board, camera, nominal, camera_views=None) -> 
     before = _sheet_residuals(model, pts[body], steps[body])
     # 6. Refinement.
     model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends, delta_prior=nominal.delta)
-    board_views = None
-    if camera_views is not None:
-        board_views = [c for _, c in find_corners(camera_views, board, "in-air camera")[0]]
     model, rms_sheet, rms_end, info = refine_jointly(
         model,
         [X for X, *_ in planes],
@@ -254,7 +265,7 @@ def calibrate_laser_in_air(views, board, camera, nominal, camera_views=None) -> 
         ends,
         view_of,
         nominal.delta,
-        board_views=board_views,
+        board_views=board_corners,
     )
     return LaserAirResult(
         model.X_CL,

@@ -142,7 +142,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         ds.board,
         cam.camera,
         ds.nominal,
-        camera_views=ds.select("air", "camera"),
+        board_corners=cam.corners_of(ds.select("air", "camera")),
     )
     camera = la.camera  # refined with the laser lines (steps 1 and 2 jointly)
     _say(
@@ -159,16 +159,8 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         ds.nominal.camera_viewport,
     )
     _say(progress, f"    ray offset RMS {cvp.rms_m * 1e3:.3f} mm")
-    model = dataclasses.replace(
-        ds.nominal,
-        camera=camera,
-        camera_viewport=cvp.viewport,
-        X_CL=la.X_CL,
-        fan_half_angle=la.fan_half_angle,
-        X_CM=la.X_CM,
-        rho=la.rho,
-        delta=la.delta,
-        name=f"{ds.nominal.name}_calibrated",
+    model = la.applied_to(
+        ds.nominal, camera_viewport=cvp.viewport, name=f"{ds.nominal.name}_calibrated"
     )
     _say(progress, "4/5 laser viewport")
     lvp = calibrate_laser_viewport(
