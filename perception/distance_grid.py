@@ -7,7 +7,9 @@ scores a cloud of some 150 points under 50 turns per update; Open3D's exact quer
 closed-loop grasp's wall time. :class:`SurfaceDistanceGrid` samples the model once, in its
 frame O, on a regular grid of spacing ``h`` over its bounding box grown by ``margin``:
 at every node the vector to the closest surface point and its squared length. A lookup
-interpolates them trilinearly (``scipy.ndimage.map_coordinates``), all poses at once.
+interpolates them trilinearly, in a compiled kernel (``numba``) that also turns the cloud
+through all the poses and sums the truncated cost of each, with no temporaries
+(:meth:`SurfaceDistanceGrid.truncated_rms`).
 
 - Near the surface (the interpolated squared distance below h^2) the vector is
   interpolated: on a flat piece of surface it is linear in the position, so trilinear
@@ -32,9 +34,9 @@ import hashlib
 import os
 from pathlib import Path
 
+import numba
 import numpy as np
 import open3d as o3d
-from scipy.ndimage import map_coordinates
 
 _CACHE: dict = {}
 _FORMAT = 1  # of the files on disk
@@ -102,12 +104,72 @@ class SurfaceDistanceGrid:
     def squared(self, p_O: np.ndarray) -> np.ndarray:
         """Squared distance (n,) m^2 of points p_O (n,3, m, in O) to the surface; inf
         outside the grid."""
-        g = ((np.asarray(p_O, float) - self.lo) / self.h).T
-        d2 = map_coordinates(self.d2, g, order=1, mode="constant", cval=np.inf).astype(float)
-        d2[np.isnan(d2)] = np.inf  # inf * 0 at the grid's last nodes
-        near = np.flatnonzero(d2 < self.h**2)
-        if len(near):
-            gn = g[:, near]
-            v = [map_coordinates(c, gn, order=1, mode="nearest") for c in self.offset]
-            d2[near] = v[0].astype(float) ** 2 + v[1].astype(float) ** 2 + v[2].astype(float) ** 2
-        return d2
+        p = np.ascontiguousarray(p_O, float).reshape(-1, 3)
+        out = np.empty(len(p))
+        _squared_kernel(self.d2, *self.offset, self.lo, self.h, p, out)
+        return out
+
+    def truncated_rms(self, p_O: np.ndarray, R: np.ndarray, dmax: float) -> np.ndarray:
+        """For each rotation R[a] (A,3,3) about O's origin, the RMS (m) over the points
+        p_O (n,3, m, in O) turned by it of their distance to the surface truncated at
+        ``dmax`` (m; at most ``margin``, beyond which the grid reads infinity): (A,)."""
+        if not 0 < dmax <= self.margin:
+            raise ValueError(f"distance grid: truncation {dmax} m beyond its {self.margin} m")
+        p = np.ascontiguousarray(p_O, float).reshape(-1, 3)
+        out = np.empty(len(R))
+        if len(p) == 0:
+            out[:] = np.nan
+            return out
+        R = np.ascontiguousarray(R, float).reshape(-1, 3, 3)
+        _turned_kernel(self.d2, *self.offset, self.lo, self.h, p, R, dmax * dmax, out)
+        return out
+
+
+@numba.njit(cache=True, inline="always")
+def _trilinear(a, i, j, k, fx, fy, fz):
+    """The grid a (float32) trilinearly at cell (i, j, k) + (fx, fy, fz)."""
+    gx, gy, gz = 1.0 - fx, 1.0 - fy, 1.0 - fz
+    c0 = (a[i, j, k] * gz + a[i, j, k + 1] * fz) * gy + (
+        a[i, j + 1, k] * gz + a[i, j + 1, k + 1] * fz
+    ) * fy
+    c1 = (a[i + 1, j, k] * gz + a[i + 1, j, k + 1] * fz) * gy + (
+        a[i + 1, j + 1, k] * gz + a[i + 1, j + 1, k + 1] * fz
+    ) * fy
+    return c0 * gx + c1 * fx
+
+
+@numba.njit(cache=True, inline="always")
+def _squared_at(d2, ox, oy, oz, lo, h, x, y, z):
+    """The squared distance (m^2) at one point (m, in O): the offset's near the surface
+    (below h^2), the squared distance's farther out, inf outside the grid."""
+    gx, gy, gz = (x - lo[0]) / h, (y - lo[1]) / h, (z - lo[2]) / h
+    nx, ny, nz = d2.shape
+    if not (0.0 <= gx <= nx - 1 and 0.0 <= gy <= ny - 1 and 0.0 <= gz <= nz - 1):
+        return np.inf
+    i, j, k = min(int(gx), nx - 2), min(int(gy), ny - 2), min(int(gz), nz - 2)
+    fx, fy, fz = gx - i, gy - j, gz - k
+    v = _trilinear(d2, i, j, k, fx, fy, fz)
+    if v < h * h:
+        a = _trilinear(ox, i, j, k, fx, fy, fz)
+        b = _trilinear(oy, i, j, k, fx, fy, fz)
+        c = _trilinear(oz, i, j, k, fx, fy, fz)
+        v = a * a + b * b + c * c
+    return v
+
+
+@numba.njit(cache=True)
+def _squared_kernel(d2, ox, oy, oz, lo, h, p, out):
+    for n in range(p.shape[0]):
+        out[n] = _squared_at(d2, ox, oy, oz, lo, h, p[n, 0], p[n, 1], p[n, 2])
+
+
+@numba.njit(cache=True)
+def _turned_kernel(d2, ox, oy, oz, lo, h, p, R, dmax2, out):
+    for a in range(R.shape[0]):
+        total = 0.0
+        for n in range(p.shape[0]):
+            x = R[a, 0, 0] * p[n, 0] + R[a, 0, 1] * p[n, 1] + R[a, 0, 2] * p[n, 2]
+            y = R[a, 1, 0] * p[n, 0] + R[a, 1, 1] * p[n, 1] + R[a, 1, 2] * p[n, 2]
+            z = R[a, 2, 0] * p[n, 0] + R[a, 2, 1] * p[n, 1] + R[a, 2, 2] * p[n, 2]
+            total += min(_squared_at(d2, ox, oy, oz, lo, h, x, y, z), dmax2)
+        out[a] = np.sqrt(total / p.shape[0])

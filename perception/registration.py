@@ -364,9 +364,7 @@ class ModelMatcher:
             return np.array([self._score(source, self._rotate(T_OW, a), dmax)[2] for a in angles])
         p = np.asarray(source.points) @ T_OW[:3, :3].T + T_OW[:3, 3]
         R = Rotation.from_rotvec(np.outer(angles, self.model.symmetry_axis)).as_matrix()
-        d2 = self._grid.squared(np.einsum("aij,nj->ani", R, p).reshape(-1, 3))
-        d2 = np.minimum(d2.reshape(len(angles), len(p)), dmax**2)
-        return np.sqrt(d2.mean(axis=1))
+        return self._grid.truncated_rms(p, R, dmax)
 
     def _unique_minimum(self, angles, costs) -> bool:
         """True when every angle more than ``axis_separation_deg`` from the best has a

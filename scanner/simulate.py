@@ -31,6 +31,7 @@ import numpy as np
 import open3d as o3d
 from pydrake.math import RigidTransform
 
+from scanner.light_paths import laser_rays_in_world, project_in_world
 from uvms.errors import ConfigError
 
 OCCLUSION_TOLERANCE = 1e-3  # m: a camera ray may hit the scene this much before the point
@@ -81,44 +82,31 @@ def load_mesh(path: str, X_WO: RigidTransform | None = None) -> o3d.geometry.Tri
     return mesh
 
 
-def _cast(scene, o_W: np.ndarray, d_W: np.ndarray) -> np.ndarray:
-    rays = np.concatenate([o_W, d_W], axis=1).astype(np.float32)
+def _cast(scene, rays: np.ndarray) -> np.ndarray:
+    """First-hit distances (n,) of rays (n,6: origin and unit direction, m, in W); NaN for
+    a miss."""
+    rays = np.ascontiguousarray(rays, dtype=np.float32)
     t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(float)
     return np.where(np.isfinite(t), t, np.nan)
 
 
-def _blocked(scene, o_W: np.ndarray, s_W: np.ndarray) -> np.ndarray:
-    """Whether anything in ``scene`` lies on the segments from o_W to o_W + s_W (n,3)."""
-    rays = np.concatenate([o_W, s_W], axis=1).astype(np.float32)
-    return scene.test_occlusions(o3d.core.Tensor(rays), tfar=1.0).numpy()
+def _blocked(scene, segments: np.ndarray) -> np.ndarray:
+    """Whether anything in ``scene`` lies on the segments (n,6: start and path, m, in W,
+    float32)."""
+    return scene.test_occlusions(o3d.core.Tensor(segments), tfar=1.0).numpy()
 
 
+@dataclasses.dataclass
 class _LinePoses:
     """The camera poses of rays imaged on several lines: R (L,3,3) and p (L,3) per line
     (C in W), ``line`` (n,) the line of each ray."""
 
-    def __init__(self, R: np.ndarray, p: np.ndarray, line: np.ndarray):
-        self.R, self.p, self.line = R, p, np.asarray(line, int)
+    R: np.ndarray
+    p: np.ndarray
+    line: np.ndarray
 
     def subset(self, sel) -> _LinePoses:
         return _LinePoses(self.R, self.p, self.line[sel])
-
-    def rotate(self, v: np.ndarray) -> np.ndarray:
-        """R_WC v (n,3) of each ray's line. Rays of a sweep come line by line: one small
-        product per line, not a (n,3,3) gather (a tenth of a sweep's imaging time)."""
-        line = self.line
-        if len(line) and np.all(line[1:] >= line[:-1]):
-            out = np.empty_like(v)
-            bounds = np.searchsorted(line, np.arange(len(self.R) + 1))
-            for k in np.flatnonzero(np.diff(bounds)):
-                a, b = bounds[k], bounds[k + 1]
-                out[a:b] = v[a:b] @ self.R[k].T
-            return out
-        return np.einsum("nij,nj->ni", self.R[line], v)
-
-    def to_world(self, v: np.ndarray) -> np.ndarray:
-        """Points v (n,3, each in its line's C) in W."""
-        return self.rotate(v) + self.p[self.line]
 
 
 class ScanSimulator:
@@ -154,7 +142,6 @@ class ScanSimulator:
         self.fan_samples = int(fan_samples)
         self.blind_range_m = blind_range_m
         self.rng = np.random.default_rng(seed)
-        self._fan_key, self._fan = None, None  # the last sweep's fan rays (``_fan_rays``)
 
     def set_meshes(self, meshes: list) -> None:
         """Replace the scene (legacy Open3D meshes in W), e.g. when objects have moved."""
@@ -162,7 +149,9 @@ class ScanSimulator:
 
     @staticmethod
     def _one_pose(X_WC: RigidTransform, n: int) -> _LinePoses:
-        return _LinePoses(X_WC.rotation().matrix()[None], X_WC.translation()[None], np.zeros(n))
+        return _LinePoses(
+            X_WC.rotation().matrix()[None], X_WC.translation()[None], np.zeros(n, int)
+        )
 
     def _lit(self, step: int, alpha: np.ndarray, X_WC: RigidTransform):
         """Lit points of the fan angles alpha at ``step``: p_C, p_W (n,3; NaN if none)."""
@@ -178,52 +167,34 @@ class ScanSimulator:
         _, uv, p_C, p_W = self.lines([step], [X_WC])
         return uv, p_C, p_W
 
-    def _fan_rays(self, steps: np.ndarray, alpha: np.ndarray):
-        """``scanner.laser_rays`` of every step's fan samples (the same for every sweep of
-        the same steps: kept for the last steps asked, they cost as much as a ray cast)."""
-        key = (self.scanner, steps.tobytes(), alpha.tobytes())
-        last = self._fan_key
-        if last is None or last[0] is not key[0] or last[1:] != key[1:]:
-            self._fan = self.scanner.laser_rays(
-                np.repeat(steps, len(alpha)), np.tile(alpha, len(steps))
-            )
-            self._fan_key = key
-        return self._fan
-
-    def _lit_many(self, steps, alpha, poses: _LinePoses, rays=None):
+    def _lit_many(self, steps, alpha, poses: _LinePoses):
         """Lit points (p_C, p_W (n,3); NaN if none) of rays of their own steps (n,), fan
-        angles (n,) and camera poses (``poses``, one per ray); ``rays``: their
-        ``scanner.laser_rays`` if already known."""
-        o, d, ok = self.scanner.laser_rays(steps, alpha) if rays is None else rays
-        o_W = poses.to_world(o)
-        d_W = poses.rotate(d)
+        angles (n,) and camera poses (``poses``, one per ray)."""
+        o, d, ok, o_W, d_W = laser_rays_in_world(
+            self.scanner, steps, alpha, poses.line, poses.R, poses.p
+        )
         t = np.full(len(alpha), np.nan)
-        if ok.any():
-            t[ok] = _cast(self.scene, o_W[ok], d_W[ok])
+        if ok.all():
+            t = _cast(self.scene, np.concatenate([o_W, d_W], axis=1))
+        elif ok.any():
+            t[ok] = _cast(self.scene, np.concatenate([o_W[ok], d_W[ok]], axis=1))
         if self.blind_range_m is not None:
             t[t < self.blind_range_m] = np.nan  # too near to be detected
         return o + t[:, None] * d, o_W + t[:, None] * d_W
 
     def _seen_many(self, p_C, poses: _LinePoses):
         """Pixels of points p_C (n,3, each in its camera's frame, ``poses``) and the mask
-        of those their camera sees unoccluded."""
-        good = np.isfinite(p_C[:, 0])
-        uv = np.full((len(p_C), 2), np.nan)
-        seen = np.zeros(len(p_C), dtype=bool)
-        if not good.any():
-            return uv, seen
-        uv_g, ok, o, d = self.scanner.project_with_rays(p_C[good])
-        visible = ok.copy()
-        if ok.any():
-            # the water path from the viewport to the point, short of it by the tolerance:
-            # blocked or not (an any-hit test, twice as fast as the first hit's distance)
-            seen_by = poses.subset(np.flatnonzero(good)[ok])
-            span = np.linalg.norm(p_C[good][ok] - o[ok], axis=1) - OCCLUSION_TOLERANCE
-            visible[ok] = ~_blocked(
-                self.scene, seen_by.to_world(o[ok]), seen_by.rotate(d[ok]) * span[:, None]
-            )
-        uv[good] = uv_g
-        seen[np.flatnonzero(good)[visible]] = True
+        of those their camera sees unoccluded: nothing in the scene on their water path
+        from the viewport, short of them by ``OCCLUSION_TOLERANCE`` (an any-hit test, twice
+        as fast as the first hit's distance)."""
+        uv, ok, seg_W = project_in_world(
+            self.scanner, p_C, poses.line, poses.R, poses.p, OCCLUSION_TOLERANCE
+        )
+        seen = ok.copy()
+        if ok.all():
+            seen = ~_blocked(self.scene, seg_W)
+        elif ok.any():
+            seen[ok] = ~_blocked(self.scene, seg_W[ok])
         return uv, seen
 
     def lines(self, steps, poses: list[RigidTransform]):
@@ -240,7 +211,7 @@ class ScanSimulator:
         li = np.repeat(np.arange(L), F)
         al = np.tile(alpha, L)
         fan = _LinePoses(R_all, p_all, li)
-        p_C, _ = self._lit_many(steps[li], al, fan, rays=self._fan_rays(steps, alpha))
+        p_C, _ = self._lit_many(steps[li], al, fan)
         uv, seen = self._seen_many(p_C, fan)
         same = li[:-1] == li[1:]  # neighbours within one line
         gap = np.linalg.norm(p_C[1:] - p_C[:-1], axis=1)
@@ -268,6 +239,8 @@ class ScanSimulator:
         per_row = _LinePoses(R_all, p_all, line_r)
         p_C, p_W = self._lit_many(steps[line_r], alpha_r, per_row)
         uv, seen = self._seen_many(p_C, per_row)
+        if seen.all():
+            return line_r, uv, p_C, p_W
         return line_r[seen], uv[seen], p_C[seen], p_W[seen]
 
     def scan_lines(self, steps, poses: list[RigidTransform], times) -> Scan:

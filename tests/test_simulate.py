@@ -173,23 +173,3 @@ def test_scanner_core_batch_is_the_line_by_line_sweep():
         Xa.IsExactlyEqualTo(Xb) for Xa, Xb in zip(a.X_WC, b.X_WC, strict=True)
     )  # the navigation's poses recorded in both
     assert not a.X_WC[1].IsExactlyEqualTo(RigidTransform(RollPitchYaw(0, 0.002, 0), [0.003, 0, 0]))
-
-
-def test_line_poses_rotate_by_line_as_a_gather_would():
-    """The scanner's per-line rotations (rays grouped line by line, one product per line)
-    against the general (n,3,3) gather, on sorted lines with gaps and on shuffled ones."""
-    from scipy.spatial.transform import Rotation
-
-    from scanner.simulate import _LinePoses
-
-    rng = np.random.default_rng(4)
-    R = Rotation.random(6, random_state=5).as_matrix()
-    p = rng.normal(size=(6, 3))
-    line = np.sort(rng.choice([0, 2, 3, 5], 200))  # lines 1 and 4 have no rays
-    v = rng.normal(size=(200, 3))
-    expected = np.einsum("nij,nj->ni", R[line], v) + p[line]
-    np.testing.assert_allclose(_LinePoses(R, p, line).to_world(v), expected, atol=1e-12)
-    shuffled = rng.permutation(200)
-    np.testing.assert_allclose(
-        _LinePoses(R, p, line[shuffled]).to_world(v[shuffled]), expected[shuffled], atol=1e-12
-    )

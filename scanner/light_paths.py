@@ -1,0 +1,244 @@
+"""Compiled light paths of the scanner, ray by ray: the scan simulator's inner loop (numba).
+
+Two kernels, each one pass over its rays with no array temporaries:
+
+- :func:`laser_rays_in_world`: the laser's rays r(alpha, 3) in water, each at its own
+  mirror step (``LaserScanner.laser_rays``: the fan direction from the laser, the mirror's
+  reflection, both refractions of the laser viewport), in C and, through the camera pose
+  of each ray's line, in W;
+- :func:`project_in_world`: the exact refractive projection of points in water to pixels
+  (``LaserScanner.project_with_rays``: the safeguarded Newton solve of the flat port's
+  inverse, the lens distortion, the image bounds), and the water segment in W from the
+  camera viewport to each point, for the occlusion test.
+
+Each follows the numpy model of ``scanner.sensor`` and ``scanner.optics`` step for step;
+those stay the reference (and serve the calibration), and tests/test_light_paths.py holds
+the two routes together to 1e-12 on random rays, steps and poses. Through numpy, one sweep
+spent most of its time making and reading temporaries between the steps.
+
+Frames: C the camera (the sensor's frame), W the world; metres, radians.
+
+Not for: casting rays into the scene (``scanner.simulate``, Open3D) or triangulation.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+
+@numba.njit(cache=True, inline="always")
+def _refract(dx, dy, dz, mx, my, mz, n1, n2):
+    """``optics.refract`` of one unit direction d at the unit normal m (either way):
+    (ok, tx, ty, tz)."""
+    cos_d = dx * mx + dy * my + dz * mz
+    sign = -1.0 if cos_d > 0 else 1.0
+    cos_i = abs(cos_d)
+    eta = n1 / n2
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    if not k >= 0.0:
+        return False, np.nan, np.nan, np.nan
+    c = sign * (eta * cos_i - np.sqrt(k))
+    return True, eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
+
+
+@numba.njit(cache=True, inline="always")
+def _plane_parameter(ox, oy, oz, dx, dy, dz, mx, my, mz, offset):
+    """``optics.intersect_plane`` of one ray: s where o + s d meets m.p = offset (NaN when
+    parallel or behind)."""
+    denom = dx * mx + dy * my + dz * mz
+    if not abs(denom) > 1e-12:
+        return np.nan
+    s = (offset - (ox * mx + oy * my + oz * mz)) / denom
+    return s if s >= 0 else np.nan
+
+
+@numba.njit(cache=True, inline="always")
+def _to_water(ox, oy, oz, dx, dy, dz, port):
+    """``FlatViewport.to_water`` of one ray from inside the housing; ``port`` = (normal
+    (3), distance, thickness, n_air, n_glass, n_water). Returns (ok, point on the outer
+    face (3), unit direction in water (3))."""
+    mx, my, mz = port[0], port[1], port[2]
+    distance, thickness = port[3], port[4]
+    n_air, n_glass, n_water = port[5], port[6], port[7]
+    bad = (False, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan)
+    if not dx * mx + dy * my + dz * mz > 0:
+        return bad
+    s0 = _plane_parameter(ox, oy, oz, dx, dy, dz, mx, my, mz, distance)
+    if not np.isfinite(s0):
+        return bad
+    p0x, p0y, p0z = ox + s0 * dx, oy + s0 * dy, oz + s0 * dz
+    ok1, gx, gy, gz = _refract(dx, dy, dz, mx, my, mz, n_air, n_glass)
+    if not ok1:
+        return bad
+    s1 = _plane_parameter(p0x, p0y, p0z, gx, gy, gz, mx, my, mz, distance + thickness)
+    if not np.isfinite(s1):
+        return bad
+    ok2, wx, wy, wz = _refract(gx, gy, gz, mx, my, mz, n_glass, n_water)
+    if not ok2:
+        return bad
+    return True, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz, wx, wy, wz
+
+
+@numba.njit(cache=True)
+def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, delta, port,
+                  o_C, d_C, ok, o_W, d_W):  # fmt: skip
+    for i in range(alpha.shape[0]):
+        ok[i] = False
+        for j in range(3):
+            o_C[i, j] = d_C[i, j] = o_W[i, j] = d_W[i, j] = np.nan
+        # the fan ray r(alpha, 0) = R_CL [sin alpha, 0, cos alpha] from the laser
+        sa, ca = np.sin(alpha[i]), np.cos(alpha[i])
+        ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
+        ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
+        az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
+        # the mirror n.p = c at this step: n = R_CM Rx(rho step) z
+        st, ct = np.sin(rho * steps[i]), np.cos(rho * steps[i])
+        nx = -R_CM[0, 1] * st + R_CM[0, 2] * ct
+        ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
+        nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
+        c = nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
+        s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / (ax * nx + ay * ny + az * nz)
+        if not (s > 0 and np.isfinite(s)):
+            continue
+        dn = ax * nx + ay * ny + az * nz
+        good, px, py, pz, wx, wy, wz = _to_water(
+            p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
+            ax - 2 * dn * nx, ay - 2 * dn * ny, az - 2 * dn * nz, port,
+        )  # fmt: skip
+        if not good:
+            continue
+        ok[i] = True
+        o_C[i, 0], o_C[i, 1], o_C[i, 2] = px, py, pz
+        d_C[i, 0], d_C[i, 1], d_C[i, 2] = wx, wy, wz
+        k = line[i]
+        for j in range(3):
+            o_W[i, j] = R_WC[k, j, 0] * px + R_WC[k, j, 1] * py + R_WC[k, j, 2] * pz + p_WC[k, j]
+            d_W[i, j] = R_WC[k, j, 0] * wx + R_WC[k, j, 1] * wy + R_WC[k, j, 2] * wz
+
+
+@numba.njit(cache=True, inline="always")
+def _radial_offset(s, depth, port):
+    """``FlatViewport.radial_offset`` with its derivative, for one ray (m, m)."""
+    distance, thickness = port[3], port[4]
+    n_air, n_glass, n_water = port[5], port[6], port[7]
+    k_g, k_w = n_air / n_glass, n_air / n_water
+    s2 = s * s
+    q_a = np.sqrt(1.0 - s2)
+    q_g = np.sqrt(1.0 - (k_g * k_g) * s2)
+    q_w = np.sqrt(1.0 - (k_w * k_w) * s2)
+    a = distance / q_a
+    g = thickness * k_g / q_g
+    w = (depth - distance - thickness) * k_w / q_w
+    return (a + g + w) * s, a / (q_a * q_a) + g / (q_g * q_g) + w / (q_w * q_w)
+
+
+@numba.njit(cache=True)
+def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv, ok, seg_W):
+    mx, my, mz = port[0], port[1], port[2]
+    distance, thickness = port[3], port[4]
+    n_air, n_glass, n_water = port[5], port[6], port[7]
+    fx, fy, cx, cy, k1, k2, k3, p1, p2, width, height = (
+        lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6], lens[7], lens[8],
+        lens[9], lens[10],
+    )  # fmt: skip
+    s_max = min(1.0, n_water / n_air, n_glass / n_air) * (1 - 1e-12)
+    for i in range(p_C.shape[0]):
+        ok[i] = False
+        uv[i, 0] = uv[i, 1] = np.nan
+        for j in range(6):
+            seg_W[i, j] = np.nan
+        px, py, pz = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+        # from_water: the air ray's sine s, in the plane of the port's axis and the point
+        z = px * mx + py * my + pz * mz
+        if not z > distance + thickness:
+            continue
+        rx, ry, rz = px - z * mx, py - z * my, pz - z * mz
+        r = np.sqrt(rx * rx + ry * ry + rz * rz)
+        if r > 1e-15:
+            ex, ey, ez = rx / r, ry / r, rz / r
+        else:
+            ex = ey = ez = 0.0
+        water = z - distance - thickness
+        s = min(max(r / np.hypot(r, water) * n_water / n_air, 0.0), s_max)
+        lo, hi = 0.0, s_max
+        for _ in range(iterations):
+            f, df = _radial_offset(s, z, port)
+            f -= r
+            if abs(f) < 1e-13:  # m
+                break
+            if f < 0:
+                lo = s
+            else:
+                hi = s
+            step = s - f / df
+            s = 0.5 * (lo + hi) if not (np.isfinite(step) and lo <= step <= hi) else step
+        c = np.sqrt(1.0 - s * s)
+        dx, dy, dz = c * mx + s * ex, c * my + s * ey, c * mz + s * ez
+        if not dz > 1e-9:
+            continue
+        # the lens: OpenCV's plumb_bob distortion, then the pixel (camera.pixels_of_normalized)
+        x, y = dx / dz, dy / dz
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        u, v = fx * xd + cx, fy * yd + cy
+        if not (-0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5):
+            continue
+        # the camera's water ray towards the point, from the camera's centre (to_water)
+        good, ox, oy, oz, wx, wy, wz = _to_water(0.0, 0.0, 0.0, dx, dy, dz, port)
+        if not good:
+            continue
+        ok[i] = True
+        uv[i, 0], uv[i, 1] = u, v
+        span = np.sqrt((px - ox) ** 2 + (py - oy) ** 2 + (pz - oz) ** 2) - tolerance
+        k = line[i]
+        for j in range(3):
+            seg_W[i, j] = R_WC[k, j, 0] * ox + R_WC[k, j, 1] * oy + R_WC[k, j, 2] * oz + p_WC[k, j]
+            seg_W[i, 3 + j] = span * (R_WC[k, j, 0] * wx + R_WC[k, j, 1] * wy + R_WC[k, j, 2] * wz)
+
+
+def _port(v) -> np.ndarray:
+    return np.array([*v.normal, v.distance, v.thickness, v.n_air, v.n_glass, v.n_water])
+
+
+def laser_rays_in_world(scanner, steps, alpha, line, R_WC, p_WC):
+    """The laser rays of mirror ``steps`` (n,) and fan angles ``alpha`` (n,, rad) of
+    ``scanner`` (a ``LaserScanner``), ray i seen from the camera pose (R_WC[line[i]],
+    p_WC[line[i]]) (R_WC (L,3,3), p_WC (L,3), m). Returns (o_C, d_C, ok, o_W, d_W): the
+    rays' points on the laser viewport's outer face (m) and unit directions in water, in C
+    and in W, and the mask of rays that leave the housing (NaN elsewhere)."""
+    n = len(alpha)
+    o_C, d_C, o_W, d_W = (np.empty((n, 3)) for _ in range(4))
+    ok = np.empty(n, dtype=np.bool_)
+    R_CL, R_CM = scanner.X_CL.rotation().matrix(), scanner.X_CM.rotation().matrix()
+    _laser_kernel(
+        np.asarray(steps, float), np.asarray(alpha, float), np.asarray(line, np.int64),
+        np.ascontiguousarray(R_WC, float), np.ascontiguousarray(p_WC, float),
+        R_CL, scanner.X_CL.translation(), R_CM, scanner.X_CM.translation(),
+        float(scanner.rho), float(scanner.delta), _port(scanner.laser_viewport),
+        o_C, d_C, ok, o_W, d_W,
+    )  # fmt: skip
+    return o_C, d_C, ok, o_W, d_W
+
+
+def project_in_world(scanner, p_C, line, R_WC, p_WC, tolerance=0.0, iterations=60):
+    """The exact pixels of points in water p_C (n,3, m, in C of their line's camera pose
+    (R_WC[line[i]], p_WC[line[i]])) and, for an occlusion test, the camera's water path to
+    each in W: from the camera viewport's outer face to ``tolerance`` (m) short of the
+    point. Returns (uv (n,2), ok (n,), seg_W (n,6): origin and path, float32, Open3D's
+    ray layout); ok as ``LaserScanner.project_with_rays`` gives it, NaN elsewhere."""
+    n = len(p_C)
+    uv = np.empty((n, 2))
+    ok = np.empty(n, dtype=np.bool_)
+    seg_W = np.empty((n, 6))
+    cam = scanner.camera
+    lens = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.k3, cam.p1, cam.p2,
+                     cam.image_width, cam.image_height], float)  # fmt: skip
+    _project_kernel(
+        np.ascontiguousarray(p_C, float), np.asarray(line, np.int64),
+        np.ascontiguousarray(R_WC, float), np.ascontiguousarray(p_WC, float),
+        _port(scanner.camera_viewport), int(iterations), lens, float(tolerance), uv, ok, seg_W,
+    )  # fmt: skip
+    return uv, ok, seg_W.astype(np.float32)
