@@ -19,6 +19,7 @@ from uvms.hydrodynamics import (
     fold_added_mass,
     rigid_body_matrix,
     shift_spatial_matrix,
+    twists_in_body,
 )
 from uvms.plant import HydroRegistry, finish_hydrodynamics, make_plant
 
@@ -271,3 +272,22 @@ def test_cross_rows_matches_numpy():
     rng = np.random.default_rng(7)
     a, b = rng.normal(size=(5, 3)), rng.normal(size=(5, 3))
     assert np.allclose(cross_rows(a, b), np.cross(a, b))
+
+
+def test_twists_in_body_are_drakes_velocities_expressed_in_each_body():
+    """Fossen's nu = [v_B; w_B] of several bodies at once, against each body's Drake
+    velocity re-expressed in B by its own RotationMatrix."""
+    from pydrake.multibody.math import SpatialVelocity
+
+    rng = np.random.default_rng(3)
+    Xs = [
+        RigidTransform(RollPitchYaw(*rng.uniform(-3, 3, 3)), rng.normal(size=3)) for _ in range(5)
+    ]
+    Vs = [SpatialVelocity(w=rng.normal(size=3), v=rng.normal(size=3)) for _ in range(5)]
+    nu = twists_in_body(
+        np.array([X.rotation().matrix() for X in Xs]), np.array([V.get_coeffs() for V in Vs])
+    )
+    for k, (X, V) in enumerate(zip(Xs, Vs, strict=True)):
+        R_BW = X.rotation().inverse()
+        np.testing.assert_allclose(nu[k, :3], R_BW.multiply(V.translational()), atol=1e-14)
+        np.testing.assert_allclose(nu[k, 3:], R_BW.multiply(V.rotational()), atol=1e-14)

@@ -239,10 +239,13 @@ class HydroModel:
         return tau
 
 
-def twist_in_body(X_WB: RigidTransform, V_WB: SpatialVelocity) -> np.ndarray:
-    """Fossen's nu = [v_WBo_B; w_WB_B] from Drake's pose and spatial velocity in W."""
-    R_BW = X_WB.rotation().matrix().T
-    return np.concatenate([R_BW @ V_WB.translational(), R_BW @ V_WB.rotational()])
+def twists_in_body(R_WB: np.ndarray, V_WB: np.ndarray) -> np.ndarray:
+    """Fossen's nu = [v_WBo_B; w_WB_B] (n,6; m/s, rad/s) of n bodies from their
+    orientations R_WB (n,3,3) and Drake's spatial velocities in W as coefficients
+    [w_WB_W; v_WBo_W] (n,6, ``SpatialVelocity.get_coeffs``)."""
+    w = np.einsum("nji,nj->ni", R_WB, V_WB[:, :3])
+    v = np.einsum("nji,nj->ni", R_WB, V_WB[:, 3:])
+    return np.concatenate([v, w], axis=1)
 
 
 class HydrodynamicForces(LeafSystem):
@@ -292,14 +295,13 @@ class HydrodynamicForces(LeafSystem):
     def model(self) -> HydroModel:
         return self._model
 
-    def _twists(self, context) -> tuple[list, np.ndarray]:
+    def _twists(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """The bodies' orientations R_WB (n,3,3) and twists nu (n,6, in B)."""
         X = self._poses.Eval(context)
         V = self._velocities.Eval(context)
-        poses = [X[i] for i in self._indices]
-        nu = np.array(
-            [twist_in_body(X_WB, V[i]) for X_WB, i in zip(poses, self._indices, strict=True)]
-        )
-        return poses, nu
+        R_WB = np.array([X[i].rotation().matrix() for i in self._indices])
+        nu = twists_in_body(R_WB, np.array([V[i].get_coeffs() for i in self._indices]))
+        return R_WB, nu
 
     def _update(self, context, discrete_state):
         _, nu = self._twists(context)
@@ -308,11 +310,10 @@ class HydrodynamicForces(LeafSystem):
         discrete_state.get_mutable_vector().SetFromVector(np.concatenate([nu.ravel(), [1.0]]))
 
     def _calc_forces(self, context, output):
-        poses, nu = self._twists(context)
+        R_WB, nu = self._twists(context)
         x = context.get_discrete_state_vector().value()
         nu_prev = x[:-1].reshape(-1, 6) if x[-1] > 0.5 else nu
         c = self._current.Eval(context)
-        R_WB = np.array([X.rotation().matrix() for X in poses])
         tau = self._model.wrenches(R_WB, nu, (nu - nu_prev) / self._dt, c[:3], c[3:])
         f_W = np.einsum("nij,nj->ni", R_WB, tau[:, :3])
         t_W = np.einsum("nij,nj->ni", R_WB, tau[:, 3:])
