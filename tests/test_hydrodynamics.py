@@ -291,3 +291,26 @@ def test_twists_in_body_are_drakes_velocities_expressed_in_each_body():
         R_BW = X.rotation().inverse()
         np.testing.assert_allclose(nu[k, :3], R_BW.multiply(V.translational()), atol=1e-14)
         np.testing.assert_allclose(nu[k, 3:], R_BW.multiply(V.rotational()), atol=1e-14)
+
+
+def test_compiled_wrenches_agree_with_the_numpy_model_on_random_states():
+    """The simulation's compiled wrenches against ``HydroModel.wrenches`` term for term:
+    several bodies with off-centre buoyancy, random orientations, twists, accelerations and
+    a current with its rate."""
+    from scipy.spatial.transform import Rotation
+
+    bodies = [
+        HydroBody("a", derive([Cylinder(0.1, 1.0, (0.0, 0.01, 0.02), (1, 0, 0), 30.0)])),
+        HydroBody("b", derive([Cylinder(0.05, 0.4, (0.1, 0, -0.03), (0, 1, 0), 6.0)])),
+        HydroBody("c", derive([Cylinder(0.2, 0.6, (0, -0.02, 0.0), (0, 0, 1), 40.0)])),
+    ]
+    model = HydroModel(bodies, rho=1025.0)
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        R = Rotation.random(3, random_state=rng).as_matrix()
+        nu, nu_dot = rng.normal(size=(3, 6)), rng.normal(size=(3, 6))
+        v_c, a_c = rng.normal(0, 0.3, 3), rng.normal(0, 0.1, 3)
+        ref = model.wrenches(R, nu, nu_dot, v_c, a_c)
+        np.testing.assert_allclose(
+            model.wrenches_compiled(R, nu, nu_dot, v_c, a_c), ref, rtol=1e-12, atol=1e-9
+        )

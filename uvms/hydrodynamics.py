@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -238,6 +239,71 @@ class HydroModel:
         tau[:, 3:] += cross_rows(self.p_cb, f_b) + cross_rows(self.p_cg, f_fold)
         return tau
 
+    def wrenches_compiled(self, R_WB, nu, nu_dot, v_c_W, a_c_W) -> np.ndarray:
+        """:meth:`wrenches` through a compiled kernel, body by body: the same wrenches (to
+        rounding) at a fiftieth of the time, for the simulation's every step (float
+        arguments only; :meth:`wrenches` is the reference, held to it by a test)."""
+        tau = np.empty((len(nu), 6))
+        _wrench_kernel(
+            self.M_rem, self.M_fold, self.M_A, self.D_l, self.D_q, self.buoyancy,
+            self.fold_weight, self.p_cb, self.p_cg, np.ascontiguousarray(R_WB, float),
+            np.ascontiguousarray(nu, float), np.ascontiguousarray(nu_dot, float),
+            np.asarray(v_c_W, float), np.asarray(a_c_W, float), tau,
+        )  # fmt: skip
+        return tau
+
+
+@numba.njit(cache=True)
+def _wrench_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
+                   R_WB, nu, nu_dot, v_c_W, a_c_W, tau):  # fmt: skip
+    """``HydroModel.wrenches`` body by body, without temporaries; tau (n,6) out, in B."""
+    nc = np.empty(6)  # nu_c_dot
+    nr = np.empty(6)  # nu_r
+    for b in range(nu.shape[0]):
+        R = R_WB[b]
+        vc = np.empty(3)  # v_c_B = R^T v_c_W
+        ac = np.empty(3)  # R^T a_c_W
+        for i in range(3):
+            vc[i] = R[0, i] * v_c_W[0] + R[1, i] * v_c_W[1] + R[2, i] * v_c_W[2]
+            ac[i] = R[0, i] * a_c_W[0] + R[1, i] * a_c_W[1] + R[2, i] * a_c_W[2]
+        w0, w1, w2 = nu[b, 3], nu[b, 4], nu[b, 5]
+        nc[0] = -(w1 * vc[2] - w2 * vc[1]) + ac[0]
+        nc[1] = -(w2 * vc[0] - w0 * vc[2]) + ac[1]
+        nc[2] = -(w0 * vc[1] - w1 * vc[0]) + ac[2]
+        nc[3] = nc[4] = nc[5] = 0.0
+        for i in range(6):
+            nr[i] = nu[b, i] - (vc[i] if i < 3 else 0.0)
+        for i in range(6):
+            t = 0.0
+            for j in range(6):
+                t += -M_rem[b, i, j] * (nu_dot[b, j] - nc[j]) + M_fold[b, i, j] * nc[j]
+            tau[b, i] = t - (D_l[b, i] + D_q[b, i] * abs(nr[i])) * nr[i]
+        # - C_A(nu_r) nu_r + C_fold(nu) nu, each [-a x w; -a x v - b x w] (_coriolis_times)
+        for M, x, sign in ((M_A, nr, -1.0), (M_fold, nu[b], 1.0)):
+            a = np.zeros(3)
+            c = np.zeros(3)
+            for i in range(3):
+                for j in range(6):
+                    a[i] += M[b, i, j] * x[j]
+                    c[i] += M[b, 3 + i, j] * x[j]
+            vx, vy, vz, wx, wy, wz = x[0], x[1], x[2], x[3], x[4], x[5]
+            tau[b, 0] -= sign * (a[1] * wz - a[2] * wy)
+            tau[b, 1] -= sign * (a[2] * wx - a[0] * wz)
+            tau[b, 2] -= sign * (a[0] * wy - a[1] * wx)
+            tau[b, 3] -= sign * (a[1] * vz - a[2] * vy + c[1] * wz - c[2] * wy)
+            tau[b, 4] -= sign * (a[2] * vx - a[0] * vz + c[2] * wx - c[0] * wz)
+            tau[b, 5] -= sign * (a[0] * vy - a[1] * vx + c[0] * wy - c[1] * wx)
+        # buoyancy and the cancelled folded weight, along world up in B (R's third row)
+        ux, uy, uz = R[2, 0], R[2, 1], R[2, 2]
+        fb, ff = buoyancy[b], fold_weight[b]
+        tau[b, 0] += (fb + ff) * ux
+        tau[b, 1] += (fb + ff) * uy
+        tau[b, 2] += (fb + ff) * uz
+        cb, cg = p_cb[b], p_cg[b]
+        tau[b, 3] += fb * (cb[1] * uz - cb[2] * uy) + ff * (cg[1] * uz - cg[2] * uy)
+        tau[b, 4] += fb * (cb[2] * ux - cb[0] * uz) + ff * (cg[2] * ux - cg[0] * uz)
+        tau[b, 5] += fb * (cb[0] * uy - cb[1] * ux) + ff * (cg[0] * uy - cg[1] * ux)
+
 
 def twists_in_body(R_WB: np.ndarray, V_WB: np.ndarray) -> np.ndarray:
     """Fossen's nu = [v_WBo_B; w_WB_B] (n,6; m/s, rad/s) of n bodies from their
@@ -314,7 +380,7 @@ class HydrodynamicForces(LeafSystem):
         x = context.get_discrete_state_vector().value()
         nu_prev = x[:-1].reshape(-1, 6) if x[-1] > 0.5 else nu
         c = self._current.Eval(context)
-        tau = self._model.wrenches(R_WB, nu, (nu - nu_prev) / self._dt, c[:3], c[3:])
+        tau = self._model.wrenches_compiled(R_WB, nu, (nu - nu_prev) / self._dt, c[:3], c[3:])
         f_W = np.einsum("nij,nj->ni", R_WB, tau[:, :3])
         t_W = np.einsum("nij,nj->ni", R_WB, tau[:, 3:])
         for F, fw, tw in zip(self._forces, f_W, t_W, strict=True):
