@@ -19,6 +19,7 @@ import numpy as np
 import open3d as o3d
 from pydrake.geometry import Role
 
+from scanner.simulate import mesh_scene
 from uvms.scene_meshes import SceneMeshes
 
 
@@ -39,25 +40,26 @@ class SelfFilter:
     def keep(self, points_W: np.ndarray, sg_context=None, query=None, meshes=None) -> np.ndarray:
         """Mask (n,) of the points (n,3, m, W) that are not on the robot, the robot placed
         by a SceneGraph context or a QueryObject, or given as its meshes in W (a list from
-        ``self.meshes.at_query``, kept from an earlier moment)."""
+        ``self.meshes.at_query`` or ``arrays_at_query``, kept from an earlier moment)."""
         p = np.asarray(points_W, float).reshape(-1, 3)
         keep = np.all(np.isfinite(p), axis=1)
         if meshes is None:
-            meshes = self.meshes.at_query(query) if query is not None else self.meshes(sg_context)
+            meshes = (
+                self.meshes.arrays_at_query(query) if query is not None else self.meshes(sg_context)
+            )
         if not meshes or not keep.any():
             return keep
         # only points inside the robot's box (grown by the padding) need the query
         idx = np.flatnonzero(keep)
         pad = self.padding_m
-        lo = np.min([np.asarray(m.get_min_bound()) for m in meshes], axis=0) - pad
-        hi = np.max([np.asarray(m.get_max_bound()) for m in meshes], axis=0) + pad
+        V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
+        lo = np.min([v.min(axis=0) for v in V], axis=0) - pad
+        hi = np.max([v.max(axis=0) for v in V], axis=0) + pad
         near = np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
         idx = idx[near]
         if len(idx) == 0:
             return keep
-        scene = o3d.t.geometry.RaycastingScene()
-        for m in meshes:
-            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+        scene = mesh_scene(meshes)
         d = scene.compute_signed_distance(o3d.core.Tensor(p[idx].astype(np.float32))).numpy()
         keep[idx[d <= pad]] = False
         return keep

@@ -65,10 +65,18 @@ class Scan:
 
 
 def mesh_scene(meshes: list) -> o3d.t.geometry.RaycastingScene:
-    """A ray-casting scene of legacy Open3D triangle meshes (already in W)."""
+    """A ray-casting scene of meshes already in W: legacy Open3D triangle meshes, or
+    (vertices (n,3) m, triangles (k,3)) pairs (``SceneMeshes.arrays_at_query``)."""
     scene = o3d.t.geometry.RaycastingScene()
     for m in meshes:
-        scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
+        if isinstance(m, tuple):
+            V, T = m
+            scene.add_triangles(
+                o3d.core.Tensor(np.asarray(V, np.float32)),
+                o3d.core.Tensor(np.asarray(T, np.uint32)),
+            )
+        else:
+            scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(m))
     return scene
 
 
@@ -144,7 +152,8 @@ class ScanSimulator:
         self.rng = np.random.default_rng(seed)
 
     def set_meshes(self, meshes: list) -> None:
-        """Replace the scene (legacy Open3D meshes in W), e.g. when objects have moved."""
+        """Replace the scene (meshes in W, as ``mesh_scene`` takes them), e.g. when objects
+        have moved."""
         self.scene = mesh_scene(meshes)
 
     @staticmethod

@@ -217,7 +217,7 @@ class ScanPerception(LeafSystem):
 
     def _line(self, context, state):
         if self.core.at_sweep_start:
-            self.core.sim.set_meshes(self.scene.at_query(self._query.Eval(context)))
+            self.core.sim.set_meshes(self.scene.arrays_at_query(self._query.Eval(context)))
         # the line is imaged from the true pose and placed in W from the navigation's
         X_WC_true = RigidTransform(self._poses.Eval(context)[self._base].multiply(self.X_BC))
         X_WC = RigidTransform(self._nav.Eval(context).multiply(self.X_BC))

@@ -241,7 +241,7 @@ class ScanMapper(LeafSystem):
         t0 = time.perf_counter()
         if self.core.at_sweep_start:
             query = self._query.Eval(context)
-            self.core.sim.set_meshes(self.scene.at_query(query))
+            self.core.sim.set_meshes(self.scene.arrays_at_query(query))
             # the ray tracer holds the robot where it is now for the whole sweep: its
             # points are filtered against this pose as well as the sweep's last one
             self._robot_at_start = self.self_filter.meshes.at_query(query)

@@ -43,3 +43,14 @@ def test_meshes_follow_the_bodies():
     assert abs(_cast(m, (-1, 0.3, 0.0), (1, 0, 0)) - 1.4) < 2e-3
     # The amphora (an OBJ mesh) is there too.
     assert np.isfinite(_cast(m, (2.0, 0, 3.0), (0, 0, -1)))
+    # the same scene as arrays: the same vertices and triangles, and the same hits
+    from scanner.simulate import mesh_scene
+
+    pairs = meshes.arrays_at_query(sg.get_query_output_port().Eval(sgc))
+    for (V, T), legacy in zip(pairs, m, strict=True):
+        np.testing.assert_allclose(V, np.asarray(legacy.vertices), atol=1e-12)
+        np.testing.assert_array_equal(T, np.asarray(legacy.triangles))
+    rays = np.array([[0, 0, 5, 0, 0, -1], [-1, 0.3, 0, 1, 0, 0], [2, 0, 3, 0, 0, -1]], np.float32)
+    t_pairs = mesh_scene(pairs).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    t_legacy = mesh_scene(m).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    np.testing.assert_array_equal(t_pairs, t_legacy)

@@ -101,6 +101,11 @@ class SceneMeshes:
                 continue
             mesh.transform(inspector.GetPoseInFrame(gid).GetAsMatrix4())
             self._items.append((frame, mesh))
+        # the same, as arrays (vertices in F, m; triangles) for ``arrays_at_query``
+        self._arrays = [
+            (frame, np.asarray(m.vertices, float), np.asarray(m.triangles, np.uint32))
+            for frame, m in self._items
+        ]
 
     def __len__(self):
         return len(self._items)
@@ -116,4 +121,14 @@ class SceneMeshes:
             X_WF = query.GetPoseInWorld(frame)
             m = o3d.geometry.TriangleMesh(mesh)
             out.append(m.transform(X_WF.GetAsMatrix4()))
+        return out
+
+    def arrays_at_query(self, query) -> list:
+        """As :meth:`at_query`, as (vertices (n,3) m in W, triangles (k,3) uint32) pairs:
+        what a ray-casting scene takes, without copying meshes (half the time of a
+        sweep's scene; ``scanner.simulate.mesh_scene`` takes either)."""
+        out = []
+        for frame, V, T in self._arrays:
+            X_WF = query.GetPoseInWorld(frame)
+            out.append((V @ X_WF.rotation().matrix().T + X_WF.translation(), T))
         return out
