@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -141,8 +142,19 @@ def lines_to_world(scan: Scan, points_C: np.ndarray, ok: np.ndarray) -> np.ndarr
         return np.zeros((0, 3))
     R = np.array([X.rotation().matrix() for X in scan.X_WC])
     t = np.array([X.translation() for X in scan.X_WC])
-    line = scan.line[ok]
-    return np.einsum("nij,nj->ni", R[line], points_C[ok]) + t[line]
+    line = np.ascontiguousarray(scan.line[ok], np.int64)
+    p = np.ascontiguousarray(points_C[ok], float)
+    out = np.empty_like(p)
+    _to_world_kernel(R, t, line, p, out)  # without the (n,3,3) gather of R[line]
+    return out
+
+
+@numba.njit(cache=True)
+def _to_world_kernel(R, t, line, p, out):
+    for i in range(p.shape[0]):
+        k = line[i]
+        for j in range(3):
+            out[i, j] = R[k, j, 0] * p[i, 0] + R[k, j, 1] * p[i, 1] + R[k, j, 2] * p[i, 2] + t[k, j]
 
 
 class ScannerSystem(LeafSystem):

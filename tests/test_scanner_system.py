@@ -64,3 +64,25 @@ def test_scanner_system_publishes_one_cloud_per_sweep():
         [scan.p_C_true[scan.line == k] + scan.X_WC[k].translation() for k in range(len(STEPS))]
     )
     assert np.allclose(p_W, scan.p_W_true, atol=1e-9)
+
+
+def test_lines_to_world_places_each_point_through_its_own_lines_pose():
+    """A finished sweep's points in W, against each line's RigidTransform applied point by
+    point, with invalid points left out."""
+    from pydrake.math import RollPitchYaw
+
+    from scanner.simulate import Scan
+    from scanner.system import lines_to_world
+
+    rng = np.random.default_rng(5)
+    L, n = 6, 500
+    X_WC = [
+        RigidTransform(RollPitchYaw(*rng.uniform(-3, 3, 3)), rng.normal(size=3)) for _ in range(L)
+    ]
+    line = np.sort(rng.choice([0, 1, 3, 4, 5], n))  # line 2 has no points
+    e = np.zeros((n, 3))
+    scan = Scan(e[:, :2], e[:, 0], e[:, 0], line, e, e, e[:, :2], np.arange(L), np.zeros(L), X_WC)
+    p_C = rng.normal(size=(n, 3))
+    ok = rng.random(n) > 0.2
+    expected = np.array([X_WC[k] @ p for k, p in zip(line, p_C, strict=True)])[ok]
+    np.testing.assert_allclose(lines_to_world(scan, p_C, ok), expected, atol=1e-12)
