@@ -72,6 +72,9 @@ class SurfaceDistanceGrid:
         offset = np.asarray(offset, np.float32)  # as kept on disk: made and read alike
         self.offset = [np.ascontiguousarray(offset[..., k]) for k in range(3)]
         self.d2 = np.sum(offset.astype(float) ** 2, axis=-1).astype(np.float32)
+        # compiled (or read from numba's cache) here, not in a timed run's first update
+        self.truncated_rms(self.lo[None], np.eye(3)[None], self.margin)
+        self.squared(self.lo[None])
 
     @classmethod
     def of_mesh(cls, mesh, spacing: float = 0.003, margin: float = 0.036):

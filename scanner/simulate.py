@@ -150,6 +150,11 @@ class ScanSimulator:
         self.fan_samples = int(fan_samples)
         self.blind_range_m = blind_range_m
         self.rng = np.random.default_rng(seed)
+        # the compiled light paths are compiled (or read from numba's cache) here, not in
+        # the first sweep of a timed run
+        one, origin = np.eye(3)[None], np.zeros((1, 3))
+        laser_rays_in_world(scanner, [scanner.step_min], [0.0], [0], one, origin)
+        project_in_world(scanner, np.array([[0.0, 0.0, 1.0]]), [0], one, origin)
 
     def set_meshes(self, meshes: list) -> None:
         """Replace the scene (meshes in W, as ``mesh_scene`` takes them), e.g. when objects

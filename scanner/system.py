@@ -78,6 +78,9 @@ class ScannerCore:
         self._k = 0
         self._lines: list[Scan] = []
         self._pending: list = []  # batch: (t, X_WC, X_WC_nav) per line
+        # compiled (or read from numba's cache) now, not in a timed run's first sweep
+        one = np.zeros((1, 3))
+        _to_world_kernel(np.eye(3)[None], one, np.zeros(1, np.int64), one, np.empty((1, 3)))
 
     @property
     def at_sweep_start(self) -> bool:

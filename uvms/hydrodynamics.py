@@ -329,6 +329,12 @@ class HydrodynamicForces(LeafSystem):
         self._indices = [b.index() for b in bodies]
         self._hydro = list(hydro_bodies)
         self._model = HydroModel(self._hydro, rho)
+        n = len(self._hydro)
+        # compiled (or read from numba's cache) here, not in a timed run's first step
+        zeros = np.zeros((n, 6))
+        self._model.wrenches_compiled(
+            np.tile(np.eye(3), (n, 1, 1)), zeros, zeros, [0, 0, 0], [0, 0, 0]
+        )
         self._forces = []
         for index in self._indices:
             F = ExternallyAppliedSpatialForce()
@@ -336,7 +342,6 @@ class HydrodynamicForces(LeafSystem):
             F.p_BoBq_B = np.zeros(3)
             self._forces.append(F)
         self._dt = float(time_step)
-        n = len(self._hydro)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
