@@ -98,10 +98,10 @@ def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, d
         ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
         nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
         c = nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
-        s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / (ax * nx + ay * ny + az * nz)
+        dn = ax * nx + ay * ny + az * nz
+        s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / dn
         if not (s > 0 and np.isfinite(s)):
             continue
-        dn = ax * nx + ay * ny + az * nz
         good, px, py, pz, wx, wy, wz = _to_water(
             p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
             ax - 2 * dn * nx, ay - 2 * dn * ny, az - 2 * dn * nz, port,
@@ -232,7 +232,7 @@ def project_in_world(scanner, p_C, line, R_WC, p_WC, tolerance=0.0, iterations=6
     n = len(p_C)
     uv = np.empty((n, 2))
     ok = np.empty(n, dtype=np.bool_)
-    seg_W = np.empty((n, 6))
+    seg_W = np.empty((n, 6), np.float32)
     cam = scanner.camera
     lens = np.array([cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2, cam.k3, cam.p1, cam.p2,
                      cam.image_width, cam.image_height], float)  # fmt: skip
@@ -241,4 +241,4 @@ def project_in_world(scanner, p_C, line, R_WC, p_WC, tolerance=0.0, iterations=6
         np.ascontiguousarray(R_WC, float), np.ascontiguousarray(p_WC, float),
         _port(scanner.camera_viewport), int(iterations), lens, float(tolerance), uv, ok, seg_W,
     )  # fmt: skip
-    return uv, ok, seg_W.astype(np.float32)
+    return uv, ok, seg_W

@@ -113,9 +113,6 @@ class _LinePoses:
     p: np.ndarray
     line: np.ndarray
 
-    def subset(self, sel) -> _LinePoses:
-        return _LinePoses(self.R, self.p, self.line[sel])
-
 
 class ScanSimulator:
     """Sweeps a :class:`scanner.sensor.LaserScanner` over a mesh scene.
@@ -188,10 +185,9 @@ class ScanSimulator:
             self.scanner, steps, alpha, poses.line, poses.R, poses.p
         )
         t = np.full(len(alpha), np.nan)
-        if ok.all():
-            t = _cast(self.scene, np.concatenate([o_W, d_W], axis=1))
-        elif ok.any():
-            t[ok] = _cast(self.scene, np.concatenate([o_W[ok], d_W[ok]], axis=1))
+        if ok.any():
+            sel = slice(None) if ok.all() else ok  # a whole sweep's rays are seldom cut
+            t[sel] = _cast(self.scene, np.concatenate([o_W[sel], d_W[sel]], axis=1))
         if self.blind_range_m is not None:
             t[t < self.blind_range_m] = np.nan  # too near to be detected
         return o + t[:, None] * d, o_W + t[:, None] * d_W
@@ -205,10 +201,9 @@ class ScanSimulator:
             self.scanner, p_C, poses.line, poses.R, poses.p, OCCLUSION_TOLERANCE
         )
         seen = ok.copy()
-        if ok.all():
-            seen = ~_blocked(self.scene, seg_W)
-        elif ok.any():
-            seen[ok] = ~_blocked(self.scene, seg_W[ok])
+        if ok.any():
+            sel = slice(None) if ok.all() else ok
+            seen[sel] = ~_blocked(self.scene, seg_W[sel])
         return uv, seen
 
     def lines(self, steps, poses: list[RigidTransform]):
