@@ -33,6 +33,7 @@ from control.osqp_tools import FixedPattern
 from control.osqp_tools import solve as osqp_solve
 from control.osqp_tools import update as osqp_update
 from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
+from uvms.config import param
 
 
 @dataclasses.dataclass
@@ -50,15 +51,15 @@ class MpcConfig:
     the hand +-7 mm fore and aft (trial 24 of ``uvms sim grasp --trials 25 --seed 1000``:
     11.6 mm at the grasp with q 5 and a moment weight of 1e-2, 1.0 mm with these)."""
 
-    horizon: int = 20
-    dt: float = 0.1
-    q: tuple = (400.0, 400.0, 400.0, 5.0, 50.0, 200.0)
-    r: float = 1e-4
-    s: float = 1e-3
-    moment_weight: float = 0.0
-    relinearize_every: int = 10
-    degraded_rp_weight: float = 50.0
-    degraded_moment_weight: float = 0.0
+    horizon: int = param(20, low=1, high=200)
+    dt: float = param(0.1, low=0.0, open_low=True, high=1.0)
+    q: list[float] = param([400.0, 400.0, 400.0, 5.0, 50.0, 200.0], low=0.0, high=1e6, length=6)
+    r: float = param(1e-4, low=0.0, open_low=True, high=1e3)
+    s: float = param(1e-3, low=0.0, high=1e3)
+    moment_weight: float = param(0.0, low=0.0, high=1e3)
+    relinearize_every: int = param(10, low=1, high=1000)
+    degraded_rp_weight: float = param(50.0, low=0.0, high=1e6)
+    degraded_moment_weight: float = param(0.0, low=0.0, high=1e3)
 
 
 def _zoh(A, B, c, dt):
@@ -110,6 +111,15 @@ class VehicleMpc:
             mask[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = True  # Bd f_k
         mask[N * n :, N * n :] = np.eye(N * m, dtype=bool)
         self._Apat = FixedPattern(mask)
+
+    def reset(self) -> None:
+        """Back to the state it was made in (a new simulation): no solver, no warm start,
+        no linearisation, every thruster available."""
+        self.solver, self._lin = None, None
+        self.f_prev = np.zeros(self.m)
+        self.f_max = np.asarray(self.p.f_max, float).copy()
+        self.solves = self.failures = 0
+        self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
 
     def _cost(self, q, moment_weight) -> np.ndarray:
         """The QP's Hessian for the weights q on [u v w p q r] and on the thrusts' roll
@@ -230,10 +240,10 @@ class VehicleMpc:
 class PidGains:
     """Per [u v w r]: kp N/(m/s) (N m/(rad/s) for r), ki N/m, kd N s/m."""
 
-    kp: tuple = (400.0, 600.0, 600.0, 150.0)
-    ki: tuple = (300.0, 400.0, 400.0, 60.0)
-    kd: tuple = (0.0, 0.0, 0.0, 0.0)
-    integral_limit: float = 200.0
+    kp: list[float] = param([400.0, 600.0, 600.0, 150.0], low=0.0, high=1e5, length=4)
+    ki: list[float] = param([300.0, 400.0, 400.0, 60.0], low=0.0, high=1e5, length=4)
+    kd: list[float] = param([0.0, 0.0, 0.0, 0.0], low=0.0, high=1e5, length=4)
+    integral_limit: float = param(200.0, low=0.0, high=1e4)
 
 
 class VelocityPid:
@@ -245,6 +255,11 @@ class VelocityPid:
         self.g = gains or PidGains()
         self.integ = np.zeros(4)
         self.e_prev = None
+
+    def reset(self) -> None:
+        """Back to the state it was made in (a new simulation)."""
+        self.integ, self.e_prev = np.zeros(4), None
+        self.alloc.reset()
 
     def set_available(self, available) -> bool:
         """Allocate over the available thrusters only (see ThrusterAllocator)."""

@@ -9,12 +9,16 @@ mission). The feedback is read with white noise (``noise_N``), as a real drive's
 reading is.
 
 Inputs: ``thrust_command`` (n, N) and ``thrust`` (n, N, the drives' feedback). Output
-``health`` (n: 1 available, 0 failed). ``detections`` lists (t, name) as they happen.
+``health`` (n: 1 available, 0 failed). Everything it remembers is state in the context:
+the model's speeds, the counts, the health, each detection's time and the largest
+residual of each thruster while healthy (:meth:`detections`, :meth:`max_residual_N`
+read them from a context). The k-th update's feedback noise is drawn from (seed, k).
 """
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from uvms.random_state import tick_generator
 from uvms.thrusters import ThrusterSpec, speed_for_thrust
 
 
@@ -37,37 +41,51 @@ class ThrusterMonitor(LeafSystem):
         self._decay = np.exp(-time_step / np.array([s.time_constant for s in specs]))
         self._steps = max(1, int(round(detect_s / time_step)))
         self._abs, self._rel, self._noise = abs_tol_N, rel_tol, noise_N
-        self._rng = np.random.default_rng(seed)
+        self._seed, self._dt = int(seed), float(time_step)
         self._cmd = self.DeclareVectorInputPort("thrust_command", n)
         self._meas = self.DeclareVectorInputPort("thrust", n)
-        # state: [model speeds (n), steps out of tolerance (n), health (n)]
-        self._x = self.DeclareDiscreteState(np.concatenate([np.zeros(2 * n), np.ones(n)]))
+        # state: [model speeds (n), steps out of tolerance (n), health (n), detection
+        #         times (n, s; NaN: none), largest residual while healthy (n, N)]
+        self._x = self.DeclareDiscreteState(
+            np.concatenate([np.zeros(2 * n), np.ones(n), np.full(n, np.nan), np.zeros(n)])
+        )
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "health",
             n,
-            lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[2 * n :]),
+            lambda c, o: o.SetFromVector(c.get_discrete_state(self._x).value()[2 * n : 3 * n]),
             {self.discrete_state_ticket(self._x)},
         )
-        self.detections = []  # (t s, thruster name)
-        self.max_residual_N = np.zeros(n)  # N, per thruster, while it was counted healthy
+
+    def detections(self, context) -> list:
+        """(t s, thruster name) of every detection so far in ``context``, in time order."""
+        n = len(self.names)
+        t = context.get_discrete_state(self._x).value()[3 * n : 4 * n]
+        return sorted((float(t[j]), self.names[j]) for j in np.flatnonzero(np.isfinite(t)))
+
+    def max_residual_N(self, context) -> np.ndarray:
+        """The largest residual (n, N) of each thruster while it was counted healthy."""
+        n = len(self.names)
+        return context.get_discrete_state(self._x).value()[4 * n :].copy()
 
     def _update(self, context, state):
         n = len(self.names)
         x = context.get_discrete_state(self._x).value().copy()
-        speed, count, health = x[:n], x[n : 2 * n], x[2 * n :]
+        speed, count, health = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
+        t_detected, max_residual = x[3 * n : 4 * n], x[4 * n :]
         expected = self._k * speed * np.abs(speed)
-        measured = self._meas.Eval(context) + self._noise * self._rng.standard_normal(n)
+        rng = tick_generator(self._seed, context.get_time(), self._dt)
+        measured = self._meas.Eval(context) + self._noise * rng.standard_normal(n)
         residual = np.abs(measured - expected)
         bad = residual > np.maximum(self._abs, self._rel * np.abs(expected))
         count = np.where(bad, count + 1, 0.0)
         healthy = health > 0.5
-        self.max_residual_N = np.where(
-            healthy, np.maximum(self.max_residual_N, residual), self.max_residual_N
-        )
+        max_residual = np.where(healthy, np.maximum(max_residual, residual), max_residual)
         for j in np.flatnonzero(healthy & (count >= self._steps)):
             health[j] = 0.0
-            self.detections.append((context.get_time(), self.names[j]))
+            t_detected[j] = context.get_time()
         n_cmd = speed_for_thrust(self._cmd.Eval(context), self._k, self._n_max)
         speed = n_cmd + (speed - n_cmd) * self._decay
-        state.get_mutable_vector(self._x).SetFromVector(np.concatenate([speed, count, health]))
+        state.get_mutable_vector(self._x).SetFromVector(
+            np.concatenate([speed, count, health, t_detected, max_residual])
+        )

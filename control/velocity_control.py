@@ -7,15 +7,19 @@ in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnect
 ``reference`` function of time given at construction), ``thruster_health`` (n: 1 available,
 0 failed; unconnected: all available; a change reconfigures the MPC or the allocation).
 Output ``thrust_command`` (n, N), held between control periods (``period``, s). Each
-update records its solve time.
+update records its solve time and (t, nu, nu_ref) in ring buffers of ``RECORDS``.
+(The MPC's warm start and linearisation are still kept by its core, not in the context.)
 """
 
+import collections
 import time
 
 import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RotationMatrix
 from pydrake.systems.framework import LeafSystem
+
+RECORDS = 100_000  # solve times and (t, nu, nu_ref) kept: 10 000 s at 10 Hz
 
 
 class VehicleVelocityController(LeafSystem):
@@ -31,9 +35,18 @@ class VehicleVelocityController(LeafSystem):
         self.reconfigurations = []  # (t, available mask, u v w r still independent)
         self._cmd = self.DeclareDiscreteState(n_thrusters)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareStateOutputPort("thrust_command", self._cmd)
-        self.solve_ms = []
-        self.log = []  # (t, nu, nu_ref)
+        self.solve_ms = collections.deque(maxlen=RECORDS)
+        self.log = collections.deque(maxlen=RECORDS)  # (t, nu, nu_ref)
+
+    def _initialise(self, context, state):
+        """A new simulation: the core as made, every thruster available, no records."""
+        self.core.reset()
+        self._available[:] = True
+        self.reconfigurations.clear()
+        self.solve_ms.clear()
+        self.log.clear()
 
     def _update(self, context, state):
         x = self._state.Eval(context)

@@ -26,9 +26,13 @@ moves it, so it drifts slowly but never jumps; what local work (a grasp) wants.
 
 Inputs ``body_poses``, ``body_velocities`` (the plant's). Output ``X_WB`` (AbstractValue of
 RigidTransform: the estimate of the vehicle's base frame). Updated every ``period`` s.
-``errors`` keeps (t, horizontal position error m, attitude error rad, depth error m) for
-the summary.
+``errors`` keeps the last ``ERROR_RECORDS`` (t, horizontal position error m, attitude error
+rad, depth error m) for the summary, emptied when a simulation starts. The k-th update's
+noise is drawn from (seed, k) (``uvms.random_state``); the DVL's scale error and the
+initial attitude error from the seed alone.
 """
+
+import collections
 
 import numpy as np
 from pydrake.common.value import AbstractValue
@@ -36,6 +40,9 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
 from perception.navigation import NavigationConfig
+from uvms.random_state import tick_generator
+
+ERROR_RECORDS = 100_000  # the error records kept (a ring buffer): 5000 s at 20 Hz
 
 
 class DeadReckoning(LeafSystem):
@@ -55,8 +62,8 @@ class DeadReckoning(LeafSystem):
         self._i = base_body.index()
         self._cfg, self._dt = cfg, float(period)
         self._gain = float(fix_gain) if use_fixes else 0.0
-        self._rng = np.random.default_rng(seed)
-        self._scale = self._rng.normal(0.0, cfg.dvl.scale_sigma)
+        rng = np.random.default_rng(seed)
+        self._scale = rng.normal(0.0, cfg.dvl.scale_sigma)
         self._depth_time_s = float(depth_time_s)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
@@ -68,18 +75,22 @@ class DeadReckoning(LeafSystem):
         # state: [attitude error rpy (3), horizontal position error (2), time to next fix,
         #         fast attitude error (3), depth error (the complementary filter's)]
         a = cfg.attitude
-        rpy0 = self._rng.normal(
-            0.0, [a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad]
-        )
+        rpy0 = rng.normal(0.0, [a.roll_pitch_drift_rad, a.roll_pitch_drift_rad, a.yaw_drift_rad])
         self._x = self.DeclareDiscreteState(np.concatenate([rpy0, np.zeros(2), [0.0], np.zeros(4)]))
+        self._seed = int(seed)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareAbstractOutputPort(
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc
         )
-        self.errors = []
+        self.errors = collections.deque(maxlen=ERROR_RECORDS)
+
+    def _initialise(self, context, state):
+        self.errors.clear()
 
     def _update(self, context, state):
-        cfg, dt, rng = self._cfg, self._dt, self._rng
+        cfg, dt = self._cfg, self._dt
+        rng = tick_generator([self._seed, 1], context.get_time(), dt)
         x = context.get_discrete_state(self._x).value().copy()
         a = cfg.attitude
         phi = np.exp(-dt / a.drift_time_s)

@@ -38,6 +38,7 @@ Units m, deg; the fits' frame (W).
 """
 
 import collections
+import copy
 
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
@@ -149,6 +150,12 @@ class RestingPose:
         self._outliers = []
         self._remember_rotation()
         return True
+
+    def added(self, X: RigidTransform, rotation_known: bool = True):
+        """(a copy with the fit offered as :meth:`add` does, whether it was accepted):
+        this one is left as it was, for callers that keep it as an immutable value."""
+        other = copy.deepcopy(self)
+        return other, other.add(X, rotation_known)
 
     def _remember_rotation(self) -> None:
         Rk = [f[1] for f in self._fits if f[2]]

@@ -1,1 +1,2 @@
-"""sims: see shared/DESIGN.md; filled by its issue."""
+"""sims: typed scenarios, closed-loop diagrams and their runs, benches, and the `uvms`
+command. Nothing imports sims. See docs/architecture.md."""

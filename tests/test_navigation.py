@@ -271,14 +271,18 @@ def test_dead_reckoning_drifts_by_the_dvl_scale_error_and_fixes_bound_it():
     err = X_est.translation() - X.translation()
     np.testing.assert_allclose(err[:2], [dr._scale * 0.2 * 100.0, 0.0], atol=1e-9)
     # the real sensors, with the floor markers' fixes: bounded at the centimetre level
-    worst = []
+    worst, fixed_end, free_end = [], [], []
+    no_fix = dc.replace(cfg, fixes=dc.replace(cfg.fixes, rate_hz=0.0))
     for seed in range(3):
         dr, X_est, X = _dead_reckoning(cfg, 120.0, [0.2, 0.1, 0.0], seed)
         worst.append(max(e[1] for e in dr.errors))
+        fixed_end.append(dr.errors[-1][1])
+        dr, _, _ = _dead_reckoning(no_fix, 120.0, [0.2, 0.1, 0.0], seed)
+        free_end.append(dr.errors[-1][1])
     assert max(worst) < 0.08  # yaw drift (0.5 deg) x 0.22 m/s, pulled back over ~10 s
-    no_fix = dc.replace(cfg, fixes=dc.replace(cfg.fixes, rate_hz=0.0))
-    dr, _, _ = _dead_reckoning(no_fix, 120.0, [0.2, 0.1, 0.0], 0)
-    assert dr.errors[-1][1] > 0.05  # without them it wanders off (yaw error x distance)
+    # without them it wanders off (yaw error x distance): several times further, same seed
+    assert all(free > 3 * fixed for free, fixed in zip(free_end, fixed_end, strict=True))
+    assert np.mean(free_end) > 0.05
 
 
 def test_dead_reckoning_depth_error_is_the_complementary_filters():

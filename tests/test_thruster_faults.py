@@ -90,20 +90,21 @@ def _thruster_rig(faults, seconds, seed=0):
     diagram = builder.Build()
     sim = Simulator(diagram)  # nothing asks for the forces: body_poses stays unconnected
     sim.AdvanceTo(seconds)
-    health = mon.GetOutputPort("health").Eval(mon.GetMyContextFromRoot(sim.get_context()))
-    return mon, health
+    mctx = mon.GetMyContextFromRoot(sim.get_context())
+    health = mon.GetOutputPort("health").Eval(mctx)
+    return mon.detections(mctx), mon.max_residual_N(mctx), health
 
 
 def test_monitor_finds_a_dead_thruster_and_no_healthy_one():
-    mon, health = _thruster_rig([ThrusterFault("HeaveBow", 2.0)], 6.0)
-    assert [n for _, n in mon.detections] == ["HeaveBow"]
-    t_detect = mon.detections[0][0]
+    detections, max_residual_N, health = _thruster_rig([ThrusterFault("HeaveBow", 2.0)], 6.0)
+    assert [n for _, n in detections] == ["HeaveBow"]
+    t_detect = detections[0][0]
     assert 2.0 < t_detect < 3.0  # 0.5 s of evidence, once it is asked for thrust
     np.testing.assert_array_equal(health, [1, 1, 0, 1, 1])
-    assert np.all(np.delete(mon.max_residual_N, HEAVE_BOW) < 5.0)  # the others: noise only
+    assert np.all(np.delete(max_residual_N, HEAVE_BOW) < 5.0)  # the others: noise only
     for seed in (1, 2):
-        mon, health = _thruster_rig([], 6.0, seed)
-        assert mon.detections == [] and np.all(health == 1)
+        detections, _, health = _thruster_rig([], 6.0, seed)
+        assert detections == [] and np.all(health == 1)
 
 
 def test_unknown_thruster_fault_is_refused():
@@ -114,10 +115,12 @@ def test_unknown_thruster_fault_is_refused():
 
 
 def test_grasp_aborts_to_the_surface_on_a_surge_thruster_loss():
-    from sims.grasp import SURFACE_Z_M, load_scenario, run
+    from sims.grasp import run
+    from sims.grasp_scenario import load_grasp_scenario
 
-    sc = load_scenario()
-    sc.perception, sc.replay, sc.max_time_s = "truth", False, 60.0
+    sc = load_grasp_scenario(
+        overrides=["perception=!TruthPerception {}", "replay=false", "mission.max_time_s=60"]
+    )
     sc.thruster_faults = [ThrusterFault("SurgePort", 5.0)]
     s = run(sc, seed=0)
     assert not s["success"] and s["final_state"] == "aborted"
@@ -126,4 +129,4 @@ def test_grasp_aborts_to_the_surface_on_a_surge_thruster_loss():
     (fault,) = s["thruster_faults"]
     assert fault["action"] == "abort" and 5.0 < fault["t_detected_s"] < 10.0
     assert s["thruster_false_detections"] == []
-    assert s["vehicle_final_z_m"] >= SURFACE_Z_M
+    assert s["vehicle_final_z_m"] >= sc.mission.abort_surface_z_m

@@ -294,27 +294,32 @@ def _bench_planning(args) -> int:
 
 
 def _sim_grasp(args) -> int:
-    from sims.grasp import load_scenario, run, run_trials
+    from sims.grasp import run, run_trials
+    from sims.grasp_scenario import load_grasp_scenario
 
-    sc = load_scenario(args.scenario)
+    overrides = list(args.set or [])
     if args.perception:
-        sc.perception = args.perception
+        tag = {"scanner": "!ScannerPerception {}", "truth": "!TruthPerception {}"}
+        overrides.append(f"perception={tag[args.perception]}")
     if args.control:
-        sc.velocity_control = args.control
+        tag = {"mpc": "!MpcConfig {}", "pid": "!PidControl {}"}
+        overrides.append(f"velocity_control={tag[args.control]}")
     if args.no_replay:
-        sc.replay = False
-    sc.validate("command line")
+        overrides.append("replay=false")
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = load_grasp_scenario(args.scenario, overrides)
     if args.trials is not None:
-        s = run_trials(sc, args.trials, args.seed, args.out, progress=_say)
+        s = run_trials(sc, args.trials, sc.random_seed, args.out, progress=_say)
         keys = ("trials", "success_rate", "ee_error_at_grasp_mm", "ee_error_at_grasp_deg")
     else:
-        s = run(sc, args.seed, args.out, progress=_say)
+        s = run(sc, sc.random_seed, args.out, progress=_say)
         keys = (
             "success", "final_state", "time_to_grasp_s", "ee_error_at_grasp_mm",
             "ee_error_at_grasp_deg", "max_roll_pitch_deg", "real_time_factor",
         )  # fmt: skip
     print(json.dumps({k: s[k] for k in keys}, indent=2))
-    extra = "" if args.trials is not None else ", run.mcap, replay.html"
+    extra = "" if args.trials is not None else ", run.mcap, replay.html, scenario.yaml"
     print(f"wrote {args.out}/summary.json{extra}")
     return 0 if (s.get("success") or s.get("success_rate")) else 1
 
@@ -403,7 +408,13 @@ def parser() -> argparse.ArgumentParser:
     )
     sg.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/grasp.yaml)")
     sg.add_argument("--out", required=True, help="output folder")
-    sg.add_argument("--seed", type=int, default=0)
+    sg.add_argument("--seed", type=int, help="random seed (default: the scenario's random_seed)")
+    sg.add_argument(
+        "--set",
+        action="append",
+        metavar="FIELD=VALUE",
+        help="override a scenario field, e.g. mission.ee_gain=0.5 (repeatable)",
+    )
     sg.add_argument("--trials", type=int, help="randomised trials (amphora, yaw, current)")
     sg.add_argument("--perception", choices=["scanner", "truth"], help="override the scenario")
     sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")

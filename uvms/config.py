@@ -4,11 +4,19 @@ Scenarios and parameter files are dataclasses loaded with Drake's ``yaml_load_ty
 Before Drake builds the object, :func:`load_yaml` walks the raw YAML against the schema so
 that an unknown key or a wrong type is reported with the file and the dotted field path
 (``scenario.yaml: field 'current.speed': expected a number, got 'fast'``).
+
+A field declared with :func:`param` carries its valid range (and, for a list, its
+length); :func:`check_values` walks a loaded object and rejects a value that is not
+finite or out of its range, naming the dotted field. A union-typed field is chosen by a
+YAML tag naming the class (``perception: !TruthPerception {}``; untagged: the first
+type), as in Drake's ``LoadScenario``. :func:`load_scenario` layers defaults, a file
+and ``--set path=value`` overrides.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -25,12 +33,62 @@ def _type_name(tp) -> str:
     return getattr(tp, "__name__", str(tp))
 
 
+class _Tagged(typing.NamedTuple):
+    """A YAML node with a ``!Tag``: the tag's name and the node's plain value."""
+
+    tag: str
+    value: object
+
+
+class _TagLoader(yaml.SafeLoader):
+    """A safe loader that keeps every ``!Tag`` (Drake's variant tags) as a :class:`_Tagged`."""
+
+
+def _construct_tagged(loader, suffix, node):
+    if isinstance(node, yaml.MappingNode):
+        value = loader.construct_mapping(node, deep=True)
+    elif isinstance(node, yaml.SequenceNode):
+        value = loader.construct_sequence(node, deep=True)
+    else:
+        value = loader.construct_scalar(node)
+    return _Tagged(suffix, value)
+
+
+_TagLoader.add_multi_constructor("!", _construct_tagged)
+
+
+def _safe_load(text: str):
+    return yaml.load(text, Loader=_TagLoader)
+
+
+def param(default, *, low=None, high=None, open_low=False, length=None):
+    """A dataclass field with its valid range: ``low``/``high`` bound a number or every
+    item of a list (``open_low``: the low bound itself is not valid); ``length``: a list's
+    number of items. ``default`` may be a list (copied for each object)."""
+    meta = {"low": low, "high": high, "open_low": open_low, "length": length}
+    if isinstance(default, list):
+        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
 def _check(value, tp, path: str, where: str) -> None:
     """Raise ConfigError if the raw YAML ``value`` does not fit the type ``tp``."""
     origin = typing.get_origin(tp)
     if origin in (typing.Union, types.UnionType):
         args = typing.get_args(tp)
         if value is None and type(None) in args:
+            return
+        if isinstance(value, _Tagged):
+            named = {_type_name(a): a for a in args}
+            if value.tag not in named:
+                raise ConfigError(
+                    f"{where}: field '{path}': unknown type !{value.tag} "
+                    f"(known: {', '.join('!' + n for n in named if n != 'NoneType')})"
+                )
+            _check(value.value, named[value.tag], path, where)
+            return
+        if all(dataclasses.is_dataclass(a) for a in args if a is not type(None)):
+            _check(value, args[0], path, where)  # untagged: the first type, as Drake reads it
             return
         errors = []
         for arg in args:
@@ -42,7 +100,14 @@ def _check(value, tp, path: str, where: str) -> None:
             except ConfigError as e:
                 errors.append(str(e))
         raise ConfigError(errors[0] if errors else f"{where}: field '{path}': bad value")
+    if isinstance(value, _Tagged):
+        if dataclasses.is_dataclass(tp) and value.tag == _type_name(tp):
+            value = value.value
+        else:
+            raise ConfigError(f"{where}: field '{path}': unexpected tag !{value.tag}")
     if dataclasses.is_dataclass(tp):
+        if value is None:
+            value = {}
         if not isinstance(value, dict):
             raise ConfigError(
                 f"{where}: field '{path or '<top>'}': expected a mapping for "
@@ -111,7 +176,7 @@ def load_yaml(path: str | Path, schema: type[T]) -> T:
 def loads_yaml(text: str, schema: type[T], where: str = "<string>") -> T:
     """Like :func:`load_yaml` on a string; ``where`` names the source in messages."""
     try:
-        raw = yaml.safe_load(text)
+        raw = _safe_load(text)
     except yaml.YAMLError as e:
         raise ConfigError(f"{where}: not valid YAML: {e}") from e
     if raw is None:
@@ -121,6 +186,106 @@ def loads_yaml(text: str, schema: type[T], where: str = "<string>") -> T:
         return yaml_load_typed(schema=schema, data=text)
     except (RuntimeError, ValueError, TypeError, AssertionError) as e:
         raise ConfigError(f"{where}: {e}") from e
+
+
+def check_values(obj, where: str, path: str = "") -> None:
+    """Raise ConfigError naming ``where`` and the dotted field if a number in the dataclass
+    ``obj`` (nested dataclasses and lists included) is not finite, or lies outside the
+    range its :func:`param` declares, or a list has the wrong length."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        name = f"{path}.{f.name}" if path else f.name
+        if dataclasses.is_dataclass(value):
+            check_values(value, where, name)
+            continue
+        meta = f.metadata
+        items = value if isinstance(value, list | tuple) else [value]
+        length = meta.get("length")
+        if isinstance(value, list | tuple) and length is not None and len(value) != length:
+            raise ConfigError(
+                f"{where}: field '{name}': expected {length} values, got {len(value)}"
+            )
+        for i, item in enumerate(items):
+            where_i = f"{name}[{i}]" if isinstance(value, list | tuple) else name
+            if dataclasses.is_dataclass(item):
+                check_values(item, where, where_i)
+                continue
+            if isinstance(item, bool) or not isinstance(item, int | float):
+                continue
+            if not math.isfinite(item):
+                raise ConfigError(f"{where}: field '{where_i}': must be finite, got {item!r}")
+            low, high = meta.get("low"), meta.get("high")
+            if low is not None and (item < low or (meta.get("open_low") and item == low)):
+                rel = ">" if meta.get("open_low") else ">="
+                raise ConfigError(f"{where}: field '{where_i}': must be {rel} {low}, got {item!r}")
+            if high is not None and item > high:
+                raise ConfigError(f"{where}: field '{where_i}': must be <= {high}, got {item!r}")
+
+
+def _override_text(schema, obj, dotted: str, value_text: str, where: str) -> str:
+    """The YAML text that sets the field ``dotted`` of ``obj`` (a ``schema``) to the YAML
+    ``value_text``, with the tag of every union-typed level the path goes through (so that
+    the override merges into the type the object has there)."""
+    keys = dotted.split(".")
+    tp, cur, head = schema, obj, []
+    for depth, key in enumerate(keys):
+        if not dataclasses.is_dataclass(tp):
+            raise ConfigError(f"{where}: field '{'.'.join(keys[:depth])}' has no field '{key}'")
+        hints = typing.get_type_hints(tp)
+        if key not in hints:
+            known = ", ".join(sorted(hints))
+            raise ConfigError(
+                f"{where}: unknown field '{'.'.join(keys[: depth + 1])}' (known: {known})"
+            )
+        tp, cur = hints[key], getattr(cur, key, None)
+        if depth == len(keys) - 1:
+            break
+        if typing.get_origin(tp) in (typing.Union, types.UnionType):
+            tp = type(cur)
+            head.append((key, f"!{_type_name(tp)} "))
+        else:
+            head.append((key, ""))
+    text = value_text
+    text = f"{{{keys[-1]}: {text}}}"
+    for key, tag in reversed(head):
+        text = f"{{{key}: {tag}{text}}}"
+    return text
+
+
+def load_scenario(schema: type[T], path=None, overrides=(), defaults: T | None = None) -> T:
+    """A scenario as Drake's ``LoadScenario`` makes one: ``defaults`` (the schema's own
+    if None), then the YAML file ``path`` (if given) merged into them, then each override
+    ``"dotted.field=yaml value"`` in order. Every layer is checked against the schema
+    (unknown field, wrong type), and the result's values by :func:`check_values`, each
+    error naming its source and field."""
+    sc = defaults if defaults is not None else schema()
+    layers = []
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ModelNotFoundError(f"{path}: no such file")
+        layers.append((path.read_text(), str(path)))
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(
+                f"--set {item}: expected FIELD=VALUE, for example mission.ee_gain=0.5"
+            )
+        key, value = (s.strip() for s in item.split("=", 1))
+        where = f"--set {key}"
+        layers.append((_override_text(schema, sc, key, value or "''", where), where))
+    for text, where in layers:
+        try:
+            raw = _safe_load(text)
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{where}: not valid YAML: {e}") from e
+        _check(raw if raw is not None else {}, schema, "", where)
+        try:
+            sc = yaml_load_typed(schema=schema, data=text, defaults=sc)
+        except (RuntimeError, ValueError, TypeError, AssertionError) as e:
+            raise ConfigError(f"{where}: {e}") from e
+        check_values(sc, where)
+    check_values(sc, layers[-1][1] if layers else "defaults")
+    return sc
 
 
 def to_yaml(obj) -> str:

@@ -4,13 +4,16 @@
 
 (Fossen 2011, sec. 8.3), per horizontal axis; the vertical component is zero. The process is
 sampled every ``period`` seconds with its exact discretisation, so its stationary standard
-deviation is ``sigma`` (m/s) whatever the period. Seeded: same seed, same current.
+deviation is ``sigma`` (m/s) whatever the period. Seeded: the k-th sample's draw is a
+function of (seed, k) (``uvms.random_state``), so the same seed gives the same current.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
+
+from uvms.random_state import tick_generator
 
 
 def gauss_markov_step(x, mu: float, sigma: float, dt: float, rng: np.random.Generator):
@@ -34,7 +37,7 @@ class OceanCurrent(LeafSystem):
         super().__init__()
         self._mean = np.asarray(mean_W, float)
         self._sigma, self._mu, self._period = float(sigma), float(mu), float(period)
-        self._rng = np.random.default_rng(seed)
+        self._seed = int(seed)
         self._dev = self.DeclareDiscreteState(2)
         if self._sigma > 0:
             self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
@@ -42,8 +45,9 @@ class OceanCurrent(LeafSystem):
 
     def _update(self, context, state):
         x = context.get_discrete_state(self._dev).value()
+        rng = tick_generator(self._seed, context.get_time(), self._period)
         state.get_mutable_vector(self._dev).SetFromVector(
-            gauss_markov_step(x, self._mu, self._sigma, self._period, self._rng)
+            gauss_markov_step(x, self._mu, self._sigma, self._period, rng)
         )
 
     def _calc(self, context, output):

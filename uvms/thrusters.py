@@ -112,9 +112,13 @@ class ThrusterAllocator:
                 f"thrusters cannot produce the DoF {self.controlled}: rank "
                 f"{np.linalg.matrix_rank(Bc)} < {len(self.controlled)}"
             )
-        self._pinv = np.linalg.pinv(Bc)
         self.f_max = np.array([s.max_thrust for s in specs])
-        self.available = np.ones(len(specs), bool)
+        self.reset()
+
+    def reset(self) -> None:
+        """Every thruster available again, the allocation as made."""
+        self.available = np.ones(len(self.specs), bool)
+        self._pinv = np.linalg.pinv(self.B[self.controlled])
 
     def set_available(self, available) -> bool:
         """Allocate over the thrusters flagged ``available`` only (the others get 0 N);

@@ -1,0 +1,672 @@
+"""The two-stage grasp mission (paper sec. 5.3) as a pure step and a thin Drake system.
+
+What it decides: the mode (:class:`Mode`), the end-effector's target and how to reach it
+(:class:`ArmVehicleCommand`, which ``control.task_priority_system`` executes), the jaw,
+the weld command and whether the object is held. What it does not do: solve the
+task-priority QPs, estimate anything, or touch the plant.
+
+The mission's memory is one immutable :class:`Memory`; :func:`step` maps (memory,
+observation, config, geometry) to (memory, command) and has no other effect, so a test
+drives it with synthetic observations and no simulator. The transitions are data
+(:data:`TRANSITIONS`): each guard is a small pure predicate that returns the reason of the
+transition, or ``None``; the first guard of the mode that fires wins. The modes:
+
+- ``approach``: look for the object (at the search prior, then going round it with the
+  scanner camera's optical axis on it, ``inspect_range_m`` away at ``inspect_rate_radps``)
+  until perception has its full pose;
+- ``pre_grasp``: the end-effector to the pre-grasp pose, ``standoff`` behind the grasp
+  pose along the grasp frame's -z, within twice ``position_tolerance_m``;
+- ``grasp``: along z to the grasp pose, within ``grasp_tolerance_m`` for up to
+  ``grasp_patience_s``, then within ``position_tolerance_m``;
+- ``close``: the jaw closes at ``jaw_rate_radps``, the weld command on; ``hold``
+  (``hold_s``); ``surface`` (up ``surface_m`` with the object); then ``done``;
+- ``failed`` (time limit, could not rise) and ``abort`` -> ``aborted`` (the thrusters left
+  cannot hold the grasp's X, Y, Z, M and N: straight up at ``abort_rise_mps``).
+
+The system (:class:`GraspMissionSystem`) holds the memory in one abstract state, updated
+by a periodic unrestricted update every ``period_s``; its outputs come from that state
+alone. Units SI, angles in rad (degrees only in tolerances named ``_deg``); poses in W.
+Rule histories: ``docs/decisions.md`` (entries cited as D-numbers).
+"""
+
+import dataclasses
+import enum
+import typing
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.systems.framework import LeafSystem
+
+from perception.grasp import grasp_poses
+from perception.object_estimate import Estimate
+from perception.resting_pose import RestingPose
+from uvms.config import param
+from uvms.thrusters import allocation_matrix, controllable
+
+PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
+STEADY_DOFS = (0, 1, 2, 5)  # X Y Z N: what holds the vehicle's position and heading
+
+
+class Mode(enum.Enum):
+    APPROACH = "approach"
+    PRE_GRASP = "pre_grasp"
+    GRASP = "grasp"
+    CLOSE = "close"
+    HOLD = "hold"
+    SURFACE = "surface"
+    DONE = "done"
+    FAILED = "failed"
+    ABORT = "abort"
+    ABORTED = "aborted"
+
+
+TERMINAL = frozenset({Mode.DONE, Mode.FAILED, Mode.ABORTED})
+MOVING = frozenset({Mode.APPROACH, Mode.PRE_GRASP, Mode.GRASP})  # the arm tracks a target
+ARM_STILL = frozenset(set(Mode) - MOVING)  # no joint motion commanded
+
+
+@dataclasses.dataclass
+class MissionConfig:
+    """The grasp mission's tuning values (the scenario's ``mission`` section)."""
+
+    # Period of the mission's decisions and of the task-priority step, in seconds.
+    period_s: float = param(0.1, low=0.001, high=1.0)
+    # The mission's time limit before the grasp, in seconds.
+    max_time_s: float = param(120.0, low=0.0, open_low=True, high=3600.0)
+    # Position tolerance at the grasp pose, in metres (twice it at the pre-grasp).
+    position_tolerance_m: float = param(0.01, low=0.0, open_low=True, high=0.1)
+    # The tighter tolerance the grasp waits for first, in metres.
+    grasp_tolerance_m: float = param(0.005, low=0.0, open_low=True, high=0.1)
+    # How long the grasp waits for grasp_tolerance_m once within position_tolerance_m, s.
+    grasp_patience_s: float = param(5.0, low=0.0, high=600.0)
+    # Angle tolerance of the end-effector at the pre-grasp and grasp poses, in degrees.
+    angle_tolerance_deg: float = param(3.0, low=0.0, open_low=True, high=45.0)
+    # Time within tolerance before moving on, in seconds.
+    settle_s: float = param(1.0, low=0.0, high=60.0)
+    # How far up the held object is brought, in metres.
+    surface_m: float = param(1.0, low=0.0, open_low=True, high=4.0)
+    # Vertical speed of the surfacing, in m/s (B's z).
+    surface_speed_mps: float = param(0.2, low=0.0, open_low=True, high=1.0)
+    # The surfacing fails after this many times its nominal duration.
+    surface_timeout_factor: float = param(10.0, low=1.0, high=100.0)
+    # Time in hold before surfacing, in seconds.
+    hold_s: float = param(1.0, low=0.0, high=60.0)
+    # Time without a new estimate before the pre-grasp holds, in seconds (D-3).
+    stale_s: float = param(3.0, low=0.0, open_low=True, high=60.0)
+    # Time without a new estimate before the pre-grasp goes back to the approach, s.
+    lost_s: float = param(12.0, low=0.0, open_low=True, high=600.0)
+    # Distance of the hand from the pre-grasp under which the estimate stands, m (D-4).
+    close_range_m: float = param(0.3, low=0.0, high=2.0)
+    # Range of the object on the scanner camera's axis while going round it, in metres.
+    inspect_range_m: float = param(2.0, low=0.5, high=5.0)
+    # Rate of going round the object in the approach, in rad/s.
+    inspect_rate_radps: float = param(0.1, low=0.0, high=1.0)
+    # End-effector speed limit in the approach and pre-grasp, in m/s.
+    approach_speed_mps: float = param(0.1, low=0.0, open_low=True, high=0.5)
+    # End-effector speed limit in the grasp stage, in m/s.
+    grasp_speed_mps: float = param(0.03, low=0.0, open_low=True, high=0.5)
+    # Jaw opening at the start and closed, in rad; its closing rate, in rad/s.
+    jaw_open_rad: float = param(0.5, low=0.0, high=1.0)
+    jaw_closed_rad: float = param(0.05, low=0.0, high=1.0)
+    jaw_rate_radps: float = param(0.5, low=0.0, open_low=True, high=5.0)
+    # Rising speed of an abort, in m/s; its limit, in seconds; the depth it ends at, m (W z).
+    abort_rise_mps: float = param(0.2, low=0.0, open_low=True, high=1.0)
+    abort_limit_s: float = param(60.0, low=0.0, open_low=True, high=600.0)
+    abort_surface_z_m: float = param(-0.5, low=-5.0, high=0.0)
+    # Fits the object's resting pose is the running median and mean of (D-5).
+    resting_window: int = param(15, low=1, high=200)
+    # End-effector task: gain in 1/s, integral gain in 1/s^2, integral bound in metres.
+    ee_gain: float = param(0.4, low=0.0, open_low=True, high=5.0)
+    ee_ki: float = param(0.1, low=0.0, high=5.0)
+    ee_integral_max_m: float = param(0.05, low=0.0, high=0.5)
+    # The integral acts only this close to the target, in metres (D-6).
+    ee_integral_zone_m: float = param(0.02, low=0.0, high=0.5)
+    # The hand's rotation is asked for only where the yaw and the joints turn it at least
+    # this much, rad/s per rad/s (control.tasks.EndEffectorPose, D-7).
+    ee_min_rotation_gain: float = param(0.2, low=0.0, high=1.0)
+    # The joint references stay within this of the measured joints, in rad (no wind-up).
+    joint_reference_band_rad: float = param(0.25, low=0.0, open_low=True, high=1.0)
+    # Regularisation of [u v w r] and of the joints (1/(m/s)^2, 1/(rad/s)^2): the slow
+    # vehicle gives way to the arm.
+    damping: list[float] = param(
+        [0.05, 0.05, 0.05, 0.05, 1e-4, 1e-4, 1e-4, 1e-4], low=0.0, high=10.0, length=8
+    )
+    # The vehicle's allowed depth band: above the floor by this, in metres; below this z.
+    floor_clearance_m: float = param(0.8, low=0.0, high=4.0)
+    ceiling_z_m: float = param(-0.5, low=-5.0, high=0.0)
+
+
+class Geometry(typing.NamedTuple):
+    """What the mission knows of the robot and the object, fixed after construction.
+
+    kin: a ``control.kinematics.UvmsKinematics``; model: the object's
+    ``perception.object_models.ObjectModel``; q_start: the arm's start angles (4, rad);
+    X_VE: the end-effector in the level vehicle frame V with the start arm; p_VT: the point
+    on the scanner camera's optical axis ``inspect_range_m`` from the camera (m, V);
+    B: the thruster allocation matrix (6, n); thruster_names (n); floor_z: the floor's z
+    (m, W); prior_X_WO: where the mission looks first (the search area's centre)."""
+
+    kin: object
+    model: object
+    q_start: tuple
+    X_VE: RigidTransform
+    p_VT: np.ndarray
+    B: np.ndarray
+    thruster_names: tuple
+    floor_z: float
+    prior_X_WO: RigidTransform
+
+
+class Observation(typing.NamedTuple):
+    """One tick's inputs: t (s); X_WB: the navigation's vehicle pose (W); q_arm (4, rad);
+    estimate: :class:`Estimate`; health: thrusters available (n, bool) or None."""
+
+    t: float
+    X_WB: RigidTransform
+    q_arm: np.ndarray
+    estimate: Estimate
+    health: np.ndarray | None
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmVehicleCommand:
+    """What the task-priority controller is to do now.
+
+    kind: "track" (the end-effector to X_WT at up to max_speed m/s, ``fine`` picking the
+    grasp stage's hierarchy, the vehicle's yaw reference yaw_ref rad (W) and the arm's
+    preferred configuration q_pref (4, rad)), "hold" (zero vehicle and joint rates, the
+    joint references standing), "still" (as hold; the mission no longer tracks), or
+    "rise" (the vehicle's body velocity v_B (6, m/s, rad/s), the arm still).
+    phase: counts the mode changes (the controller's integral restarts at each); jaw:
+    the jaw's reference angle (rad)."""
+
+    kind: str = "still"
+    X_WT: RigidTransform | None = None
+    max_speed: float = 0.1
+    fine: bool = False
+    yaw_ref: float = 0.0
+    q_pref: tuple = (0.0, 0.0, 0.0, 0.0)
+    v_B: tuple = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    phase: int = 0
+    jaw: float = 0.5
+
+
+@dataclasses.dataclass(frozen=True)
+class Memory:
+    """The mission's whole memory (immutable; a step returns a new one).
+
+    mode and t_mode (s, its start); phase (mode changes so far); t_ok: since when within
+    tolerance (s) or None; events: (t, mode value, note) of every transition and notice;
+    X_WO_used: the object pose the mission acts on; on_prior: X_WO_used is the search
+    prior; flip: which of the grasp frame and its half turn (None: not chosen yet);
+    inspect_t0 (s), inspect_phi0 (rad): where the going round started; near: the hand
+    within close_range_m of the pre-grasp; resting: the object's resting pose;
+    fit_t: the time of the last fit taken; ref_mode: the mode the references were set in;
+    yaw_ref (rad), q_pref (4, rad): the references; z_surface0: the hand's z when
+    surfacing began (m); t_near: when the grasp first came within position_tolerance_m;
+    patience_out; hold_reason; available (n, bool); abort_reason; fault_actions (name,
+    action) pairs; grasp_record: (t s, position error m, angle error deg) at the grasp;
+    jaw (rad); weld: the weld command; rejected: fits rejected."""
+
+    mode: Mode = Mode.APPROACH
+    t_mode: float = 0.0
+    phase: int = 0
+    t_ok: float | None = None
+    events: tuple = ()
+    X_WO_used: RigidTransform | None = None
+    on_prior: bool = False
+    flip: bool | None = None
+    inspect_t0: float | None = None
+    inspect_phi0: float = 0.0
+    near: bool = False
+    resting: RestingPose | None = None
+    fit_t: float | None = None
+    ref_mode: Mode | None = None
+    yaw_ref: float = 0.0
+    q_pref: tuple = (0.0, 0.0, 0.0, 0.0)
+    z_surface0: float | None = None
+    t_near: float | None = None
+    patience_out: bool = False
+    hold_reason: str = ""
+    available: tuple = ()
+    abort_reason: str = ""
+    fault_actions: tuple = ()
+    grasp_record: tuple | None = None
+    jaw: float = 0.5
+    weld: bool = False
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
+    @property
+    def held(self) -> bool:
+        """The object is in the hand (the weld commanded)."""
+        return self.weld
+
+
+def initial_memory(cfg: MissionConfig, geo: Geometry) -> Memory:
+    """The memory at the start: approach, the jaw open, every thruster available."""
+    return Memory(
+        resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+        q_pref=tuple(float(q) for q in geo.q_start),
+        available=(True,) * geo.B.shape[1],
+        jaw=cfg.jaw_open_rad,
+    )
+
+
+def _note(m: Memory, t: float, text: str) -> Memory:
+    return dataclasses.replace(m, events=(*m.events, (t, m.mode.value, text)))
+
+
+def go(m: Memory, t: float, mode: Mode, note: str = "") -> Memory:
+    """The transition to ``mode`` at t, logged; the per-mode timers restart."""
+    return dataclasses.replace(
+        m,
+        events=(*m.events, (t, mode.value, note)),
+        mode=mode,
+        t_mode=t,
+        t_ok=None,
+        patience_out=False,
+        t_near=None,
+        phase=m.phase + 1,
+    )
+
+
+# --- guards: (memory, observation, config, ...) -> the transition's reason or None -------
+
+
+def time_limit(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """The mission's time limit has passed."""
+    if obs.t > cfg.max_time_s:
+        return f"time limit {cfg.max_time_s:.0f} s"
+    return None
+
+
+def estimate_lost(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """In the pre-grasp, away from the object, no new estimate for lost_s."""
+    age = obs.t - obs.estimate.t
+    if m.mode == Mode.PRE_GRASP and not m.near and age > cfg.lost_s:
+        return f"amphora lost for {age:.0f} s: re-acquiring"
+    return None
+
+
+def pose_known(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """Perception has the object's full pose, from a fit at most stale_s old."""
+    est = obs.estimate
+    if est.pose_known and obs.t - est.t <= cfg.stale_s:
+        return "full amphora pose from perception"
+    return None
+
+
+def settled(m: Memory, obs: Observation, cfg: MissionConfig, errors) -> str | None:
+    """Within tolerance for settle_s (``errors``: (position m, angle deg, ok))."""
+    pe, ae, ok = errors
+    if ok and m.t_ok is not None and obs.t - m.t_ok >= cfg.settle_s:
+        where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+        return f"at {where}: {1e3 * pe:.1f} mm, {ae:.2f} deg"
+    return None
+
+
+def jaw_closed(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    if m.jaw <= cfg.jaw_closed_rad + 1e-9:
+        return "jaw closed, amphora held"
+    return None
+
+
+def hold_over(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    if obs.t - m.t_mode >= cfg.hold_s:
+        return ""
+    return None
+
+
+def risen(m: Memory, obs: Observation, cfg: MissionConfig, z_ee: float) -> str | None:
+    if z_ee - m.z_surface0 >= cfg.surface_m:
+        return f"surfaced {cfg.surface_m:.1f} m with the amphora"
+    return None
+
+
+def rise_too_slow(m: Memory, obs: Observation, cfg: MissionConfig, z_ee: float) -> str | None:
+    if obs.t - m.t_mode > cfg.surface_timeout_factor * cfg.surface_m / cfg.surface_speed_mps:
+        return "could not rise with the amphora"
+    return None
+
+
+def at_surface(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    if obs.X_WB.translation()[2] >= cfg.abort_surface_z_m:
+        return f"at the surface: {m.abort_reason}"
+    return None
+
+
+def abort_too_long(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    if obs.t - m.t_mode > cfg.abort_limit_s:
+        return f"not at the surface in {cfg.abort_limit_s:.0f} s: {m.abort_reason}"
+    return None
+
+
+# The transitions of each mode after its behaviour ran, in order: (guard, next mode). The
+# time limit and a thruster loss are checked before any behaviour (:func:`step`); the
+# approach's loss of the object is checked before tracking.
+TRANSITIONS: dict = {
+    Mode.APPROACH: ((pose_known, Mode.PRE_GRASP),),
+    Mode.PRE_GRASP: ((settled, Mode.GRASP),),
+    Mode.GRASP: ((settled, Mode.CLOSE),),
+    Mode.CLOSE: ((jaw_closed, Mode.HOLD),),
+    Mode.HOLD: ((hold_over, Mode.SURFACE),),
+    Mode.SURFACE: ((risen, Mode.DONE), (rise_too_slow, Mode.FAILED)),
+    Mode.ABORT: ((at_surface, Mode.ABORTED), (abort_too_long, Mode.ABORTED)),
+}
+
+
+def _first(m, obs, cfg, mode, *extra):
+    """The first of the mode's guards that fires: (reason, next mode) or None."""
+    for guard, nxt in TRANSITIONS.get(mode, ()):
+        reason = guard(m, obs, cfg, *extra)
+        if reason is not None:
+            return reason, nxt
+    return None
+
+
+# --- the behaviours ----------------------------------------------------------------------
+
+
+def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
+    """A newly failed thruster is logged; the mission goes on while the thrusters left
+    still produce X, Y, Z, M and N independently (the grasp needs the pitch held), else it
+    aborts to the surface (D-8)."""
+    if obs.health is None:
+        return m
+    available = np.asarray(obs.health) > 0.5
+    was = np.asarray(m.available, bool)
+    lost = [geo.thruster_names[j] for j in np.flatnonzero(was & ~available)]
+    if not lost:
+        return m
+    m = dataclasses.replace(m, available=tuple(bool(a) for a in available))
+    names = ", ".join(lost)
+    go_on = controllable(geo.B, available, PRECISION_DOFS)
+    actions = dict(m.fault_actions)
+    actions.update({n: "redistributed" if go_on else "abort" for n in lost})
+    m = dataclasses.replace(m, fault_actions=tuple(actions.items()))
+    if go_on:
+        return _note(m, obs.t, f"thruster {names} failed: thrust redistributed")
+    if m.mode in TERMINAL or m.mode == Mode.ABORT:
+        return m
+    keeps = controllable(geo.B, available, STEADY_DOFS)
+    reason = f"thruster {names} failed at {obs.t:.1f} s: " + (
+        "the thrusters left hold u, v, w and r but not the pitch moment, which the grasp needs"
+        if keeps
+        else "u, v, w and r are no longer independently controllable"
+    )
+    m = dataclasses.replace(m, abort_reason=reason)
+    return go(m, obs.t, Mode.ABORT, reason)
+
+
+def grasp_for(m: Memory, obs: Observation, geo: Geometry):
+    """(memory, grasp poses): of the grasp frame and its half turn (symmetric jaws), the
+    one nearer the end-effector's orientation, chosen once per attempt (no flipping)."""
+    if m.flip is None:
+        geo.kin.set_state(obs.X_WB, obs.q_arm)
+        R_E = geo.kin.X_WE.rotation()
+        angle = [
+            grasp_poses(geo.model, m.X_WO_used, turned=turned)
+            .X_WG.rotation()
+            .inverse()
+            .multiply(R_E)
+            .ToAngleAxis()
+            .angle()
+            for turned in (False, True)
+        ]
+        m = dataclasses.replace(m, flip=bool(angle[1] < angle[0]))
+    return m, grasp_poses(geo.model, m.X_WO_used, turned=m.flip)
+
+
+def inspection_pose(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
+    """(memory, X_WE): an end-effector pose that puts the object on the scanner camera's
+    optical axis inspect_range_m away, the arm as at the start, the vehicle level and
+    facing it; the bearing goes round the object at inspect_rate_radps from the side the
+    vehicle came from (the camera looks forward and down past the hand)."""
+    p = m.X_WO_used.translation()
+    if m.inspect_t0 is None:
+        d = obs.X_WB.translation() - p
+        m = dataclasses.replace(m, inspect_t0=obs.t, inspect_phi0=float(np.arctan2(d[1], d[0])))
+    phi = m.inspect_phi0 + cfg.inspect_rate_radps * (obs.t - m.inspect_t0)
+    R = RotationMatrix.MakeZRotation(phi + np.pi)  # the vehicle's heading: at the object
+    X_WV = RigidTransform(R, p - R.multiply(geo.p_VT))
+    return m, X_WV.multiply(geo.X_VE)
+
+
+def take_estimate(m: Memory, obs: Observation) -> Memory:
+    """The object pose to act on from the estimate (D-4, D-5): near the grasp the rotation
+    stands and the position follows the fits' running median; elsewhere, with the pose
+    known, the fits' resting pose; before it is known, the last fit."""
+    est = obs.estimate
+    near = m.mode == Mode.GRASP or (m.mode == Mode.PRE_GRASP and m.near)
+    if est.X_WO is not None and (est.pose_known or m.mode == Mode.APPROACH or near):
+        if est.t != m.fit_t:  # a new fit
+            resting = m.resting.added(est.X_WO, rotation_known=est.pose_known and not near)
+            m = dataclasses.replace(m, fit_t=est.t, resting=resting[0])
+            if not resting[1]:
+                m = _note(m, obs.t, "amphora fit rejected: an outlier")
+        if near and m.X_WO_used is not None:
+            used = RigidTransform(m.X_WO_used.rotation(), m.resting.position)
+        elif est.pose_known:
+            used = m.resting.pose
+        else:
+            used = est.X_WO
+        m = dataclasses.replace(m, X_WO_used=used)
+    return m
+
+
+def _errors(m, obs, cfg, geo, target):
+    """(memory, (position error m, angle error deg, within tolerance)) of the hand."""
+    geo.kin.set_state(obs.X_WB, obs.q_arm)
+    E = geo.kin.X_WE
+    pe = float(np.linalg.norm(E.translation() - target.translation()))
+    m = dataclasses.replace(
+        m, near=m.mode in (Mode.PRE_GRASP, Mode.GRASP) and pe < cfg.close_range_m
+    )
+    ae = float(np.degrees(target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()))
+    tol = cfg.position_tolerance_m * (2 if m.mode != Mode.GRASP else 1)
+    if m.mode == Mode.GRASP:  # grasp_tolerance_m first, for up to grasp_patience_s (D-9)
+        t = obs.t
+        if m.t_near is None and pe < tol:
+            m = dataclasses.replace(m, t_near=t)
+        if m.t_near is None or t - m.t_near < cfg.grasp_patience_s:
+            tol = cfg.grasp_tolerance_m
+        elif not m.patience_out:
+            m = dataclasses.replace(m, patience_out=True)
+            m = _note(
+                m, t,
+                f"not within {1e3 * cfg.grasp_tolerance_m:.0f} mm for {cfg.settle_s:.0f} s in "
+                f"{cfg.grasp_patience_s:.0f} s within {1e3 * tol:.0f} mm: {1e3 * tol:.0f} mm will do",
+            )  # fmt: skip
+    return m, (pe, ae, pe < tol and ae < cfg.angle_tolerance_deg)
+
+
+def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
+    """approach, pre_grasp, grasp: (memory, command)."""
+    est = obs.estimate
+    if est.X_WO is not None and not np.all(np.isfinite(est.X_WO.translation())):
+        est = Estimate()
+        obs = obs._replace(estimate=est)
+    m = take_estimate(m, obs)
+    if m.X_WO_used is None and m.mode == Mode.APPROACH:
+        m = dataclasses.replace(m, X_WO_used=geo.prior_X_WO, on_prior=True)
+    if m.on_prior and est.X_WO is not None:  # go round the object itself from here
+        m = dataclasses.replace(m, X_WO_used=est.X_WO, on_prior=False, flip=None, inspect_t0=None)
+    stale = m.mode == Mode.PRE_GRASP and obs.t - est.t > cfg.stale_s and not m.near
+    lost = estimate_lost(m, obs, cfg)
+    if lost is not None:
+        m, stale = go(m, obs.t, Mode.APPROACH, lost), False
+    hold = ArmVehicleCommand("hold", phase=m.phase, jaw=m.jaw)
+    if m.X_WO_used is None:
+        return dataclasses.replace(m, hold_reason=est.reason or "no estimate yet"), hold
+    if stale:
+        if m.hold_reason != "stale":
+            m = _note(m, obs.t, f"holding: no estimate for {obs.t - est.t:.1f} s")
+        return dataclasses.replace(m, hold_reason="stale"), hold
+    m = dataclasses.replace(m, hold_reason="")
+    if m.ref_mode != m.mode:  # the references of this mode (D-10)
+        q_pref = {Mode.GRASP: tuple(float(q) for q in obs.q_arm), Mode.APPROACH: geo.q_start}
+        m = dataclasses.replace(
+            m,
+            ref_mode=m.mode,
+            yaw_ref=RollPitchYaw(obs.X_WB.rotation()).yaw_angle(),
+            q_pref=tuple(q_pref.get(m.mode, m.q_pref)),
+        )
+    m, g = grasp_for(m, obs, geo)
+    target = g.X_WG if m.mode == Mode.GRASP else g.X_WP
+    if m.mode == Mode.APPROACH:  # look at it from around, also while out of sight
+        m, target = inspection_pose(m, obs, cfg, geo)
+    speed = cfg.grasp_speed_mps if m.mode == Mode.GRASP else cfg.approach_speed_mps
+    cmd = ArmVehicleCommand(
+        "track", target, speed, m.mode == Mode.GRASP, m.yaw_ref, m.q_pref, phase=m.phase,
+        jaw=m.jaw,
+    )  # fmt: skip
+    m, errors = _errors(m, obs, cfg, geo, target)
+    if m.mode == Mode.APPROACH:
+        fired = _first(m, obs, cfg, m.mode)
+    else:
+        m = dataclasses.replace(
+            m, t_ok=(m.t_ok if m.t_ok is not None else obs.t) if errors[2] else None
+        )
+        fired = _first(m, obs, cfg, m.mode, errors)
+        if fired is not None and m.mode == Mode.GRASP:
+            m = dataclasses.replace(m, grasp_record=(obs.t, errors[0], errors[1]))
+    if fired is not None:
+        m = go(m, obs.t, fired[1], fired[0])
+    return m, cmd
+
+
+def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
+    """One mission tick: (memory, observation) -> (memory, command). Pure: ``m`` and
+    ``obs`` are not changed (``geo.kin`` is a cache of kinematics)."""
+    t = obs.t
+    m = check_thrusters(m, obs, geo)
+    if m.mode not in TERMINAL and m.mode != Mode.ABORT:
+        reason = time_limit(m, obs, cfg)
+        if reason is not None:
+            m = go(m, t, Mode.FAILED, reason)
+    if m.mode in MOVING:
+        return _moving(m, obs, cfg, geo)
+    cmd = ArmVehicleCommand("still", phase=m.phase, jaw=m.jaw)
+    fired = None
+    if m.mode == Mode.CLOSE:
+        m = dataclasses.replace(
+            m, jaw=max(cfg.jaw_closed_rad, m.jaw - cfg.jaw_rate_radps * cfg.period_s), weld=True
+        )
+        cmd = dataclasses.replace(cmd, jaw=m.jaw)
+        fired = _first(m, obs, cfg, m.mode)
+    elif m.mode == Mode.HOLD:
+        fired = _first(m, obs, cfg, m.mode)
+    elif m.mode == Mode.SURFACE:  # up until the held object has risen surface_m
+        geo.kin.set_state(obs.X_WB, obs.q_arm)
+        z_ee = float(geo.kin.X_WE.translation()[2])
+        if m.z_surface0 is None:
+            m = dataclasses.replace(m, z_surface0=z_ee)
+        cmd = ArmVehicleCommand(
+            "rise", v_B=(0.0, 0.0, cfg.surface_speed_mps, 0.0, 0.0, 0.0), phase=m.phase, jaw=m.jaw
+        )
+        fired = _first(m, obs, cfg, m.mode, z_ee)
+    elif m.mode == Mode.ABORT:
+        cmd = ArmVehicleCommand(
+            "rise", v_B=(0.0, 0.0, cfg.abort_rise_mps, 0.0, 0.0, 0.0), phase=m.phase, jaw=m.jaw
+        )
+        fired = _first(m, obs, cfg, m.mode)
+    if fired is not None:
+        m = go(m, t, fired[1], fired[0])
+    return m, dataclasses.replace(cmd, phase=m.phase)
+
+
+def mission_geometry(plant, h, model, q_start, inspect_range_m, floor_z, prior_X_WO) -> Geometry:
+    """The mission's :class:`Geometry` from the plant (h: ``uvms.plant.UvmsHandles``)."""
+    from control.kinematics import UvmsKinematics
+
+    ctx = plant.CreateDefaultContext()
+    for name, q in zip(("j1", "j2", "j3", "j4"), q_start, strict=True):
+        plant.GetJointByName(name, h.arm).set_angle(ctx, q)
+    plant.SetFreeBodyPose(ctx, h.base_body, RigidTransform())
+    X_VC = plant.GetFrameByName("scanner_camera", h.vehicle).CalcPoseInWorld(ctx)
+    X_VE = plant.GetFrameByName("end_effector", h.arm).CalcPoseInWorld(ctx)
+    axis = X_VC.rotation().matrix()[:, 2]
+    return Geometry(
+        kin=UvmsKinematics(),
+        model=model,
+        q_start=tuple(float(q) for q in q_start),
+        X_VE=X_VE,
+        p_VT=X_VC.translation() + inspect_range_m * axis,
+        B=allocation_matrix(h.thruster_specs),
+        thruster_names=tuple(s.name for s in h.thruster_specs),
+        floor_z=float(floor_z),
+        prior_X_WO=prior_X_WO,
+    )
+
+
+class GraspMissionSystem(LeafSystem):
+    """The mission in a diagram.
+
+    Inputs: ``plant_state`` (the plant's whole state: the arm's joint angles are read
+    from it), ``X_WB`` (AbstractValue of RigidTransform: the navigation's vehicle pose),
+    ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: 1
+    available, 0 failed; unconnected: all available).
+    Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``weld`` (1: the
+    weld command, 0 or 1), ``object_held`` (1: 0 or 1; the tracker's enable is its
+    complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
+    :class:`Memory`, for the summary and logs)."""
+
+    def __init__(self, plant, h, cfg: MissionConfig, geo: Geometry):
+        super().__init__()
+        self._plant, self._arm = plant, h.arm
+        self._cfg, self._geo = cfg, geo
+        self._plant_ctx = plant.CreateDefaultContext()  # a cache for reading joint angles
+        self._joints = [plant.GetJointByName(n, h.arm) for n in ("j1", "j2", "j3", "j4")]
+        self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
+        self._health = self.DeclareVectorInputPort("thruster_health", geo.B.shape[1])
+        m0 = initial_memory(cfg, geo)
+        self._mem = self.DeclareAbstractState(AbstractValue.Make(m0))
+        self._cmd = self.DeclareAbstractState(
+            AbstractValue.Make(ArmVehicleCommand("hold", jaw=m0.jaw))
+        )
+        self.DeclarePeriodicUnrestrictedUpdateEvent(cfg.period_s, 0.0, self._update)
+        self.DeclareStateOutputPort("command", self._cmd)
+        self.DeclareStateOutputPort("memory", self._mem)
+        self.DeclareVectorOutputPort(
+            "weld", 1, self._calc_weld, {self.abstract_state_ticket(self._mem)}
+        )
+        self.DeclareVectorOutputPort(
+            "object_held", 1, self._calc_weld, {self.abstract_state_ticket(self._mem)}
+        )
+        self.DeclareAbstractOutputPort(
+            "mode", lambda: AbstractValue.Make(Mode.APPROACH), self._calc_mode,
+            {self.abstract_state_ticket(self._mem)},
+        )  # fmt: skip
+
+    def observe(self, context) -> Observation:
+        """The tick's :class:`Observation` from the input ports."""
+        self._plant.SetPositionsAndVelocities(self._plant_ctx, self._x.Eval(context))
+        q_arm = np.array([j.get_angle(self._plant_ctx) for j in self._joints])
+        health = self._health.Eval(context) if self._health.HasValue(context) else None
+        return Observation(
+            context.get_time(),
+            RigidTransform(self._nav.Eval(context)),
+            q_arm,
+            self._est.Eval(context),
+            health,
+        )
+
+    def _update(self, context, state):
+        m = context.get_abstract_state(int(self._mem)).get_value()
+        m, cmd = step(m, self.observe(context), self._cfg, self._geo)
+        state.get_mutable_abstract_state(int(self._mem)).set_value(m)
+        state.get_mutable_abstract_state(int(self._cmd)).set_value(cmd)
+
+    def _memory(self, context) -> Memory:
+        return context.get_abstract_state(int(self._mem)).get_value()
+
+    def _calc_weld(self, context, output):
+        output.SetFromVector([1.0 if self._memory(context).weld else 0.0])
+
+    def _calc_mode(self, context, output):
+        output.set_value(self._memory(context).mode)

@@ -1,0 +1,200 @@
+"""The grasp mission's step function driven by synthetic observations, no simulator:
+every mode ends somewhere in a failing world, bad estimates never move the arm to the
+object, the settle time and the time limit hold, an uncontrollable thruster set aborts,
+and the grasp-stage fits move the object's position but not its rotation."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from pydrake.math import RigidTransform, RollPitchYaw
+
+from control.grasp_mission import (
+    MOVING,
+    TERMINAL,
+    TRANSITIONS,
+    ArmVehicleCommand,
+    MissionConfig,
+    Mode,
+    Observation,
+    initial_memory,
+    mission_geometry,
+    step,
+)
+from perception.grasp import grasp_poses
+from perception.object_estimate import Estimate
+
+Q_START = (0.3, 0.7, -0.4, 0.0)
+X_WB = RigidTransform(RollPitchYaw(0, 0, 0.1), [-0.6, 0.3, -3.8])
+
+
+@pytest.fixture(scope="module")
+def geo():
+    from pydrake.systems.framework import DiagramBuilder
+
+    from perception.object_models import object_model
+    from uvms.current import OceanCurrent
+    from uvms.plant import add_uvms, finish_hydrodynamics, make_plant
+
+    builder = DiagramBuilder()
+    plant, sg = make_plant(builder, 0.01)
+    h = add_uvms(builder, plant, sg, with_arm=True)
+    plant.Finalize()
+    current = builder.AddSystem(OceanCurrent([0.0, 0.0, 0.0]))
+    finish_hydrodynamics(builder, h, h.registry, plant, 1025.0, current)  # the thrusters
+    prior = RigidTransform(RollPitchYaw(0, 0, np.pi), [1.6, 0.0, -5.0])
+    return mission_geometry(plant, h, object_model("amphora"), Q_START, 2.0, -5.0, prior)
+
+
+CFG = MissionConfig(max_time_s=30.0)
+
+
+def _obs(t, est=None, health=None, X=X_WB, q=Q_START):
+    return Observation(t, X, np.array(q, float), est or Estimate(), health)
+
+
+def _run(m, world, geo, cfg=CFG, t0=0.0, seconds=200.0):
+    """Step from memory m while world(t, m) gives the observation; returns the memories
+    and commands of every tick up to a terminal mode or ``seconds``."""
+    out = []
+    t = t0
+    while t < t0 + seconds:
+        m, cmd = step(m, world(t, m), cfg, geo)
+        out.append((t, m, cmd))
+        if m.mode in TERMINAL:
+            break
+        t = round(t + cfg.period_s, 9)
+    return out
+
+
+def _at(mode, geo, cfg=CFG, t=0.0, **kw):
+    return dataclasses.replace(initial_memory(cfg, geo), mode=mode, t_mode=t, **kw)
+
+
+def _X_WO_with_pre_grasp_at_hand(geo, X=X_WB, q=Q_START):
+    """The amphora's pose that puts its pre-grasp pose exactly at the hand's pose."""
+    geo.kin.set_state(X, np.array(q, float))
+    X_OP = grasp_poses(geo.model, RigidTransform()).X_WP  # the pre-grasp in O
+    return geo.kin.X_WE.multiply(X_OP.inverse())
+
+
+@pytest.mark.parametrize("mode", sorted(set(Mode) - TERMINAL, key=lambda m: m.value))
+def test_a_failing_world_ends_every_mode_in_a_terminal_one(mode, geo):
+    """Nothing seen, the vehicle never moves (it cannot rise, it never reaches the
+    surface): from every non-terminal mode the mission ends failed or aborted in bounded
+    time, never done."""
+    ticks = _run(
+        _at(mode, geo, weld=mode in (Mode.CLOSE, Mode.HOLD, Mode.SURFACE)),
+        lambda t, m: _obs(t),
+        geo,
+    )
+    last = ticks[-1][1]
+    assert last.mode in (Mode.FAILED, Mode.ABORTED), (mode, last.events[-3:])
+    if mode == Mode.ABORT:
+        assert last.mode == Mode.ABORTED and "not at the surface" in last.events[-1][2]
+
+
+@pytest.mark.parametrize(
+    "est",
+    [Estimate(), Estimate(RigidTransform([np.nan, 0.0, -5.0]), True, 0.0, 1, "")],
+    ids=["missing", "nan"],
+)
+def test_a_missing_or_nan_estimate_never_leaves_the_approach(est, geo):
+    """Looking at the search prior until the time limit, then failed with the reason;
+    every target the arm is given is finite."""
+    ticks = _run(initial_memory(CFG, geo), lambda t, m: _obs(t, dataclasses.replace(est, t=t)), geo)
+    modes = {m.mode for _, m, _ in ticks}
+    assert modes <= {Mode.APPROACH, Mode.FAILED}
+    assert ticks[-1][1].mode == Mode.FAILED and "time limit" in ticks[-1][1].events[-1][2]
+    targets = [c.X_WT.translation() for _, _, c in ticks if c.kind == "track"]
+    assert targets and np.all(np.isfinite(targets))
+
+
+def test_the_pre_grasp_waits_settle_s_within_tolerance(geo):
+    """With the hand exactly at the pre-grasp, the grasp starts settle_s after it first
+    came within tolerance, not earlier."""
+    cfg = dataclasses.replace(CFG, settle_s=2.0)
+    X_WO = _X_WO_with_pre_grasp_at_hand(geo)
+    ticks = _run(
+        _at(Mode.PRE_GRASP, geo, cfg),
+        lambda t, m: _obs(t, Estimate(X_WO, True, t, 1, "")),
+        geo, cfg, seconds=10.0,
+    )  # fmt: skip
+    t_ok = next(t for t, m, _ in ticks if m.t_ok is not None)
+    t_grasp = next(t for t, m, _ in ticks if m.mode == Mode.GRASP)
+    assert t_grasp - t_ok == pytest.approx(cfg.settle_s, abs=1e-9)
+    assert all(m.mode == Mode.PRE_GRASP for t, m, _ in ticks if t < t_grasp)
+
+
+def test_the_time_limit_fails_the_mission(geo):
+    cfg = dataclasses.replace(CFG, max_time_s=5.0)
+    ticks = _run(initial_memory(cfg, geo), lambda t, m: _obs(t), geo, cfg)
+    t_end, m, cmd = ticks[-1]
+    assert m.mode == Mode.FAILED and t_end == pytest.approx(5.1)
+    assert m.events[-1][2] == "time limit 5 s" and cmd.kind == "still"
+
+
+@pytest.mark.parametrize("lost", ["HeaveBow", "SurgePort"])
+def test_an_uncontrollable_thruster_set_aborts_and_rises(lost, geo):
+    """Any single loss on the Girona 500 leaves the grasp's X, Y, Z, M and N dependent:
+    abort, with the reason; the command rises at abort_rise_mps, the arm still."""
+    health = np.array([0.0 if n == lost else 1.0 for n in geo.thruster_names])
+    m, cmd = step(_at(Mode.GRASP, geo), _obs(3.0, health=health), CFG, geo)
+    assert m.mode == Mode.ABORT and lost in m.abort_reason
+    assert dict(m.fault_actions) == {lost: "abort"}
+    assert cmd.kind == "rise" and cmd.v_B[2] == CFG.abort_rise_mps
+    surfaced = _obs(4.0, health=health, X=RigidTransform([0, 0, -0.4]))
+    m, _ = step(m, surfaced, CFG, geo)
+    assert m.mode == Mode.ABORTED and "at the surface" in m.events[-1][2]
+
+
+def test_every_mode_has_a_behaviour(geo):
+    """Every mode gives a command of a known kind; the moving modes track or hold, the
+    others keep the arm still; every mode that is neither moving nor terminal has
+    transitions out of it; a terminal mode stays."""
+    for mode in Mode:
+        m, cmd = step(_at(mode, geo, t=1.0), _obs(2.0), CFG, geo)
+        assert isinstance(cmd, ArmVehicleCommand)
+        assert cmd.kind in (("track", "hold") if mode in MOVING else ("still", "rise")), mode
+        if mode not in MOVING and mode not in TERMINAL:
+            assert TRANSITIONS[mode], mode
+        if mode in TERMINAL:
+            assert m.mode == mode
+
+
+def test_the_step_leaves_its_inputs_unchanged(geo):
+    """Pure: stepping the same memory twice on the same observation gives the same
+    result, and the memory passed in is not changed (its resting pose included)."""
+    X_WO = _X_WO_with_pre_grasp_at_hand(geo)
+    obs = _obs(1.0, Estimate(X_WO, True, 1.0, 1, ""))
+    m0 = initial_memory(CFG, geo)
+    a, ca = step(m0, obs, CFG, geo)
+    b, cb = step(m0, obs, CFG, geo)
+    assert len(m0.resting) == 0 and m0.events == () and m0.mode == Mode.APPROACH
+    assert a.events == b.events and a.mode == b.mode == Mode.PRE_GRASP
+    assert ca.X_WT.IsExactlyEqualTo(cb.X_WT)
+
+
+def test_grasp_stage_fits_move_the_position_and_leave_the_rotation(geo):
+    """In the grasp stage the hand hides the handle: fits come without the turn about the
+    amphora's axis (pose_known False). Their position still counts (the rotation stands
+    as it was): agreeing fits 20 mm to the side, beyond the outlier gate, take the window
+    over and move the target there."""
+    X_WO = _X_WO_with_pre_grasp_at_hand(geo)
+    m = _at(Mode.PRE_GRASP, geo)
+    for k in range(20):  # the resting pose settles on the true fits
+        m, _ = step(m, _obs(0.1 * k, Estimate(X_WO, True, 0.1 * k, k, "")), CFG, geo)
+    m = dataclasses.replace(m, mode=Mode.GRASP, near=True, ref_mode=None)
+    shifted = RigidTransform(
+        RollPitchYaw(0.0, 0.0, 0.3).ToRotationMatrix().multiply(X_WO.rotation()),
+        X_WO.translation() + [0.0, 0.02, 0.0],
+    )
+    R_before = m.X_WO_used.rotation()
+    targets = []
+    for k in range(20, 60):
+        m, cmd = step(m, _obs(0.1 * k, Estimate(shifted, False, 0.1 * k, k, "")), CFG, geo)
+        targets.append(cmd.X_WT.translation())
+    assert np.linalg.norm(m.X_WO_used.translation() - shifted.translation()) < 1e-9
+    assert np.array_equal(m.X_WO_used.rotation().matrix(), R_before.matrix())
+    assert np.linalg.norm(targets[-1] - targets[0]) == pytest.approx(0.02, abs=2e-3)
+    assert m.resting.rejected >= 3  # the first ones were outliers until they agreed
