@@ -643,6 +643,11 @@ class GraspMissionSystem(LeafSystem):
             {self.abstract_state_ticket(self._mem)},
         )  # fmt: skip
 
+    @property
+    def geometry(self) -> Geometry:
+        """What the mission knows of the robot and the object (fixed)."""
+        return self._geo
+
     def observe(self, context) -> Observation:
         """The tick's :class:`Observation` from the input ports."""
         self._plant.SetPositionsAndVelocities(self._plant_ctx, self._x.Eval(context))

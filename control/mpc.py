@@ -62,7 +62,7 @@ class MpcConfig:
     degraded_moment_weight: float = param(0.0, low=0.0, high=1e3)
 
 
-def _zoh(A, B, c, dt):
+def zero_order_hold(A, B, c, dt):
     n, m = B.shape
     M = np.zeros((n + m + 1, n + m + 1))
     M[:n, :n], M[:n, n : n + m], M[:n, -1] = A, B, c
@@ -163,7 +163,7 @@ class VehicleMpc:
     def _linearize(self, nu, nu_c):
         t = time.perf_counter()
         A, B, c = linearize(self.system, nu, self.f_prev, nu_c)
-        self._lin = _zoh(A, B, c, self.cfg.dt)
+        self._lin = zero_order_hold(A, B, c, self.cfg.dt)
         # the constraint matrix changes only with the model: made here, pushed once
         N, n, m = self.cfg.horizon, self.n, self.m
         Ad, Bd, _ = self._lin

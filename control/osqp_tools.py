@@ -7,7 +7,7 @@ Both go to the compiled solver (``OSQP._solver``, osqp 1.1 as pinned in
 constraints.txt) rather than through the Python wrapper's ``update`` and ``solve``: the
 wrapper's bookkeeping (its derivative cache, an info namespace built attribute by
 attribute) cost about 40 us per call, a tenth of a task-priority step with three
-levels. The answers are the wrapper's (tests/test_osqp_tools.py compares them).
+levels. The answers are the wrapper's (tests/control/test_osqp_tools.py compares them).
 
 OSQP catches SIGINT itself while it solves (it ends the solve with status "interrupted")
 and then puts Python's handler back: a Ctrl-C that lands in a solve never reaches Python.

@@ -35,7 +35,7 @@ class UpdateStats:
     time_ms: float
 
 
-def _runs(keys: np.ndarray) -> list[tuple[np.ndarray, int]]:
+def runs_of(keys: np.ndarray) -> list[tuple[np.ndarray, int]]:
     """Merge integer voxel keys (n,3) into runs along x: [(first key, length)]."""
     if len(keys) == 0:
         return []
@@ -99,7 +99,7 @@ class MapCollision:
                 self.checker.RemoveAllAddedCollisionShapes(group)
                 self._boxes.pop(t, None)
             if t in new_tiles:
-                runs = _runs(np.array(sorted(new_tiles[t]), dtype=np.int64))
+                runs = runs_of(np.array(sorted(new_tiles[t]), dtype=np.int64))
                 for first, n in runs:
                     centre = (first + [0.5 * n, 0.5, 0.5]) * self.cell
                     self.checker.AddCollisionShapeToFrame(

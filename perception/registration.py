@@ -87,7 +87,7 @@ class PoseEstimate:
     support_gap_m: float | None
 
 
-def _cloud(points: np.ndarray, cfg: RegistrationConfig):
+def as_point_cloud(points: np.ndarray, cfg: RegistrationConfig):
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
     pc = pc.voxel_down_sample(cfg.voxel_m)
     pc.estimate_normals(
@@ -254,7 +254,7 @@ class ModelMatcher:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         if len(pts) < 30:
             return fail(f"too few points ({len(pts)})", "none")
-        source = _cloud(pts, cfg)
+        source = as_point_cloud(pts, cfg)
         if len(source.points) < 20:
             return fail(f"too few points after downsampling ({len(source.points)})", "none")
         method = "tracking" if X_WO_prior is not None else "global"

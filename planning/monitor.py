@@ -5,8 +5,12 @@
 (:meth:`reference`). At every map update (:meth:`on_map_update`) it re-checks the rest of
 the path from where the arm is; if that now collides it stops the arm where it is and
 plans again from there to the same goal, at most ``max_replans`` times per goal. The
-planner's own wall time passes in simulated time too: the new path starts that much after
-the map update (the arm holds meanwhile), which is what ``replan latency`` measures.
+planner's time passes in simulated time too, as a modelled latency (``latency_s`` plus
+``latency_per_iteration_s`` per RRT-Connect iteration, never the machine's wall time, so
+a run does not change with the machine's load): the new path starts that much after the
+map update (the arm holds meanwhile), which is what ``replan latency`` measures. Each
+query's budget is ``plan_iterations`` RRT-Connect iterations, its seed ``seed`` plus the
+number of queries before it.
 
 With a ``guard`` (``planning.unknown_space_guard``) the path is played at a speed factor
 (``rate``, 0..1) the guard sets every tick from what lies ahead, ramped over ``RAMP_S``:
@@ -29,12 +33,10 @@ looked at again), "holding" (stopped, with ``reason``), "arrived" (the path has 
 the caller checks the end-effector).
 """
 
-import time
-
 import numpy as np
 
 from planning.gantry import GantryPlanningModel, PlanningError
-from planning.rrt import plan
+from planning.rrt import DEFAULT_ITERATIONS, plan
 from planning.timing import TimedPath, time_parameterize
 from uvms.errors import ConfigError
 
@@ -47,25 +49,31 @@ class ExecutionMonitor:
         self,
         model: GantryPlanningModel,
         max_replans: int = 5,
-        plan_time_s: float = 1.0,
+        plan_iterations: int = DEFAULT_ITERATIONS,
         gantry_box=None,
         seed: int = 0,
         guard=None,
         goal_wait_s: float = 0.0,
+        latency_s: float = 0.1,
+        latency_per_iteration_s: float = 2e-4,
     ):
         if not goal_wait_s >= 0:
             raise ConfigError(f"goal_wait_s must be >= 0 s, got {goal_wait_s}")
+        if not (latency_s >= 0 and latency_per_iteration_s >= 0 and plan_iterations >= 1):
+            raise ConfigError("planning latencies must be >= 0 s and plan_iterations >= 1")
+        self.latency_s, self.latency_per_iteration_s = latency_s, latency_per_iteration_s
         self.model = model
         self.goal_wait_s = float(goal_wait_s)
         self._goal_blocked_t = 0.0  # s: when the goal was found in collision
         self._goal_why = ""  # what it collided with
         self.guard = guard
         self.max_replans = int(max_replans)
-        self.plan_time_s = float(plan_time_s)
+        self.plan_iterations = int(plan_iterations)
         self.gantry_box = gantry_box
         self.seed = int(seed)
         self.events: list[dict] = []
-        self.plan_ms: list[float] = []  # RRT-Connect (with simplification) per query
+        self.plan_ms: list[float] = []  # wall time of RRT-Connect and simplification (bench)
+        self.plan_iterations_used: list[int] = []  # RRT-Connect iterations per solved query
         self.replan_latency_s: list[float] = []
         self.plans: list[tuple[float, np.ndarray]] = []  # (t s, the joint polyline (k, 8))
         self.path: TimedPath | None = None
@@ -94,9 +102,8 @@ class ExecutionMonitor:
         self.status, self.reason = "holding", reason
 
     def _plan_from(self, t, q_now) -> float | None:
-        """Plan q_now -> goal; on success the path starts after the planner's wall time.
-        Returns that wall time (s), or None (holding, with the reason logged)."""
-        t_wall = time.perf_counter()
+        """Plan q_now -> goal; on success the path starts after the modelled planning
+        latency. Returns that latency (s), or None (holding, with the reason logged)."""
         m = self.model
         start, goal, head, tail = q_now, self.goal, [], []
         if not m.config_free(q_now):
@@ -121,7 +128,7 @@ class ExecutionMonitor:
                 return None
             tail = [self.goal]
         r = plan(
-            m, start, goal, time_limit_s=self.plan_time_s, gantry_box=self.gantry_box,
+            m, start, goal, max_iterations=self.plan_iterations, gantry_box=self.gantry_box,
             seed=self.seed + self._queries,
         )  # fmt: skip
         self._queries += 1
@@ -132,13 +139,14 @@ class ExecutionMonitor:
             self.hold(t, q_now, r.reason)
             return None
         self.plan_ms.append(r.plan_ms)
+        self.plan_iterations_used.append(r.iterations)
         try:
             timed = time_parameterize(self.model, r.path)
         except PlanningError as e:
             self.note(t, "no_path", str(e))
             self.hold(t, q_now, str(e))
             return None
-        wall = time.perf_counter() - t_wall
+        wall = self.latency_s + self.latency_per_iteration_s * r.iterations  # s, modelled
         self.path, self.t0 = timed, t + wall
         self._tau, self._t_tau = -wall, t
         if self.guard is not None:
@@ -148,8 +156,8 @@ class ExecutionMonitor:
         self.note(
             t,
             "planned",
-            f"{len(r.path)} way-points, {timed.duration:.1f} s, RRT-Connect {r.rrt_ms:.0f} ms "
-            f"+ simplification {r.simplify_ms:.0f} ms",
+            f"{len(r.path)} way-points, {timed.duration:.1f} s, RRT-Connect "
+            f"{r.iterations} iterations, modelled latency {wall:.2f} s",
         )
         return wall
 

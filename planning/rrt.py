@@ -8,6 +8,11 @@ MoveIt's workspace parameters do), the state validity from
 simplification (vertex reduction and rope shortcutting, every new edge checked). The start and the goal are
 checked first, with the reason when they are not valid.
 
+A query is a function of its inputs and its seed: OMPL's random generator is seeded
+afresh before each query (every query makes its own planner and sampler), and its budget
+is a number of RRT-Connect iterations, not wall time, so the answer does not depend on
+the machine's load or on the queries before it (docs/decisions.md, D-39).
+
 Not for: timing the path (``planning.timing``) or watching it run (``planning.monitor``).
 """
 
@@ -19,7 +24,7 @@ import numpy as np
 from planning.gantry import GantryPlanningModel
 
 _quiet = False
-_seeded = False
+DEFAULT_ITERATIONS = 20_000  # RRT-Connect iterations of one query
 
 
 def _silence_ompl():
@@ -33,9 +38,10 @@ def _silence_ompl():
 
 @dataclasses.dataclass
 class PlanResult:
-    """status: "solved", "invalid_start", "invalid_goal", "timeout"; path (k, 8) from
-    start to goal (empty unless solved); plan_ms: wall time of the query (RRT-Connect and
-    simplification); reason: a sentence for logs."""
+    """status: "solved", "invalid_start", "invalid_goal", "timeout" (the iteration budget
+    ran out); path (k, 8) from start to goal (empty unless solved); plan_ms: wall time of
+    the query (RRT-Connect and simplification; for benches, never for simulated time);
+    iterations: RRT-Connect's; reason: a sentence for logs."""
 
     status: str
     path: np.ndarray
@@ -43,6 +49,7 @@ class PlanResult:
     reason: str = ""
     rrt_ms: float = 0.0
     simplify_ms: float = 0.0
+    iterations: int = 0
 
     @property
     def ok(self) -> bool:
@@ -53,17 +60,18 @@ def plan(
     model: GantryPlanningModel,
     q_start,
     q_goal,
-    time_limit_s: float = 1.0,
+    max_iterations: int = DEFAULT_ITERATIONS,
     edge_step: float = 0.04,
     gantry_box=None,
     range_: float = 0.6,
-    seed: int | None = None,
+    seed: int = 0,
 ) -> PlanResult:
-    """A collision-free joint path from q_start to q_goal (8 each).
+    """A collision-free joint path from q_start to q_goal (8 each), within max_iterations
+    of RRT-Connect.
 
     gantry_box: ((x_lo, y_lo), (x_hi, y_hi)) cut of the gantry's travel (m), None for all.
-    range_: RRT-Connect's longest extension (space units). seed: OMPL's RNG seed, taken
-    at the process's first query only (OMPL cannot be reseeded once it has sampled).
+    range_: RRT-Connect's longest extension (space units). seed: OMPL's random seed for
+    this query (a non-negative int).
     """
     from ompl import base as ob
     from ompl import geometric as og
@@ -82,12 +90,11 @@ def plan(
     if gantry_box is not None:
         lo[:2] = np.maximum(lo[:2], np.minimum(gantry_box[0], np.minimum(q_start, q_goal)[:2]))
         hi[:2] = np.minimum(hi[:2], np.maximum(gantry_box[1], np.maximum(q_start, q_goal)[:2]))
-    global _seeded
-    if seed is not None and not _seeded:
-        # OMPL takes one seed per process, before its first sample: the first query's
-        # seed makes a fresh process's run repeatable; later ones cannot reseed it
-        ou.RNG.setSeed(int(seed) + 1)  # OMPL refuses 0
-        _seeded = True
+    # the seed generator of every RNG the query's planner and sampler make (OMPL warns
+    # that generators made earlier go on unaffected: none of this query's are)
+    ou.setLogLevel(ou.LogLevel.LOG_NONE)
+    ou.RNG.setSeed(int(seed) + 1)  # OMPL refuses 0
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
     space = ob.RealVectorStateSpace(8)
     bounds = ob.RealVectorBounds(8)
     for i in range(8):
@@ -105,12 +112,21 @@ def plan(
     planner = og.RRTConnect(si)
     planner.setRange(range_)
     ss.setPlanner(planner)
-    status = ss.solve(time_limit_s)
+    iterations = [0]
+
+    def spent() -> bool:  # RRT-Connect asks once per iteration
+        iterations[0] += 1
+        return iterations[0] > max_iterations
+
+    status = ss.solve(ob.PlannerTerminationCondition(spent))
+    n_it = min(iterations[0], max_iterations)
     if not ss.haveExactSolutionPath():
         ms = 1e3 * (time.perf_counter() - t0)
         return PlanResult(
-            "timeout", np.zeros((0, 8)), ms, f"no path within {time_limit_s:.2f} s ({status})"
-        )
+            "timeout", np.zeros((0, 8)), ms,
+            f"no path within {max_iterations} RRT-Connect iterations ({status})",
+            iterations=n_it,
+        )  # fmt: skip
     path = ss.getSolutionPath()
     # simplification: OMPL's vertex reduction, then its rope shortcut (measured on the
     # gantry: 40-130 ms for a path 30-40 % shorter; SimpleSetup.simplifySolution's full
@@ -128,6 +144,7 @@ def plan(
         1e3 * (time.perf_counter() - t0),
         rrt_ms=1e3 * ss.getLastPlanComputationTime(),
         simplify_ms=simplify_ms,
+        iterations=n_it,
     )
 
 

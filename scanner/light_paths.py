@@ -12,7 +12,7 @@ Two kernels, each one pass over its rays with no array temporaries:
   camera viewport to each point, for the occlusion test.
 
 Each follows the numpy model of ``scanner.sensor`` and ``scanner.optics`` step for step;
-those stay the reference (and serve the calibration), and tests/test_light_paths.py holds
+those stay the reference (and serve the calibration), and tests/scanner/test_light_paths.py holds
 the two routes together to 1e-12 on random rays, steps and poses. Through numpy, one sweep
 spent most of its time making and reading temporaries between the steps.
 

@@ -79,8 +79,11 @@ class ObstacleScenario:
     end-effector level (roll, pitch, yaw = 0, 2 pi, 0); gantry_base_xyz_m: where the
     gantry's base frame is in W; q_home: the start (8: m, m, rad x 6); pan_tilt_home: rad;
     time_step, control_period: s; waypoint_tolerance_m; settle_s: time allowed to get
-    within the tolerance once a path has ended; max_replans: per way-point; plan_time_s:
-    RRT-Connect's time limit; map_resolution_m; shadow_depth_m: how far behind a seen
+    within the tolerance once a path has ended; max_replans: per way-point;
+    plan_iterations: RRT-Connect's budget per query; plan_latency_s and
+    plan_latency_per_iteration_s: the planning latency in simulated time (s, and s per
+    RRT-Connect iteration: the planner's own wall time never enters the run);
+    map_resolution_m; shadow_depth_m: how far behind a seen
     surface unknown space counts as occupied for the planner (0: not at all);
     collision_margin_m; max_time_s; replay; guard_unknown: brake before unknown space
     (``planning.unknown_space_guard``), guard_wait_s (s: looked at before it is taken as
@@ -105,7 +108,9 @@ class ObstacleScenario:
     waypoint_tolerance_m: float = 0.005
     settle_s: float = 3.0
     max_replans: int = 10
-    plan_time_s: float = 1.0
+    plan_iterations: int = 20000
+    plan_latency_s: float = 0.1
+    plan_latency_per_iteration_s: float = 2e-4
     map_resolution_m: float = 0.05
     shadow_depth_m: float = 0.15
     collision_margin_m: float = 0.005
@@ -131,9 +136,12 @@ class ObstacleScenario:
                 )
         if len(self.q_home) != 8 or len(self.pan_tilt_home) != 2:
             raise ConfigError(f"{where}: q_home needs 8 numbers, pan_tilt_home 2")
-        for name in ("time_step", "control_period", "waypoint_tolerance_m", "plan_time_s"):
-            if getattr(self, name) <= 0:
+        for name in ("time_step", "control_period", "waypoint_tolerance_m", "plan_iterations"):
+            if not getattr(self, name) > 0:
                 raise ConfigError(f"{where}: field '{name}' must be positive")
+        for name in ("plan_latency_s", "plan_latency_per_iteration_s"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(f"{where}: field '{name}' must be >= 0 s")
         if self.cycles < 1:
             raise ConfigError(f"{where}: cycles must be at least 1")
         if self.guard_wait_s < 0 or not 0 < self.guard_creep <= 1:
@@ -362,7 +370,7 @@ def waypoint_poses(sc: ObstacleScenario) -> list[RigidTransform]:
     return [RigidTransform(R, np.asarray(w, float)) for w in sc.waypoints_m]
 
 
-def _gantry_box(sc, model) -> tuple:
+def gantry_box(sc, model) -> tuple:
     """The gantry's travel cut to the way-points' box grown by 0.8 m (the planner's
     workspace, as MoveIt's workspace parameters)."""
     p = np.array(sc.waypoints_m)[:, :2] - np.asarray(sc.gantry_base_xyz_m)[:2]
@@ -404,8 +412,10 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     monitor = ExecutionMonitor(
         model,
         max_replans=sc.max_replans,
-        plan_time_s=sc.plan_time_s,
-        gantry_box=_gantry_box(sc, model),
+        plan_iterations=sc.plan_iterations,
+        latency_s=sc.plan_latency_s,
+        latency_per_iteration_s=sc.plan_latency_per_iteration_s,
+        gantry_box=gantry_box(sc, model),
         seed=seed,
         guard=guard,
         goal_wait_s=sc.goal_wait_s,
@@ -676,6 +686,9 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
         if monitor.replan_latency_s
         else None,
         "plan_time_ms_median": float(np.median(monitor.plan_ms)) if monitor.plan_ms else None,
+        "plan_iterations_median": float(np.median(monitor.plan_iterations_used))
+        if monitor.plan_iterations_used
+        else None,
         "plans": len(monitor.plan_ms),
         "events": monitor.events,
         "map_voxels_final": map_stats["voxels"][-1] if map_stats["voxels"] else 0,

@@ -26,6 +26,7 @@ from pydrake.multibody.math import SpatialForce
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import LeafSystem
 
+from uvms.config import param
 from uvms.errors import AllocationError, ConfigError
 
 
@@ -70,8 +71,10 @@ def thrusters_from_plant(plant, body, names, **kwargs) -> list[ThrusterSpec]:
 class ThrusterFault:
     """Thruster ``name`` loses power at ``t_s`` (s): its speed decays to zero and stays."""
 
+    # The thruster's name (uvms.plant.G500_THRUSTERS on the Girona 500).
     name: str = ""
-    t_s: float = 0.0
+    # When it loses power, in seconds.
+    t_s: float = param(0.0, low=0.0, high=1e5)
 
 
 def controllable(B: np.ndarray, available, dofs=(0, 1, 2, 5)) -> bool:

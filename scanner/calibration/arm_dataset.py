@@ -140,7 +140,7 @@ def marker_view(rig, sensor, marker, q, truth) -> tuple[RigidTransform, list] | 
     return X_SM, meshes
 
 
-def _draw_joints(rig: ArmRig, rng, truth) -> np.ndarray:
+def draw_joints(rig: ArmRig, rng, truth) -> np.ndarray:
     if rig.system == "auv":
         return rng.uniform(rig.lower, rig.upper)
     q = rng.uniform(np.maximum(rig.lower, -1.6), np.minimum(rig.upper, 1.6))
@@ -180,7 +180,7 @@ def make_arm_dataset(out, seed: int, nominal: LaserScanner, spec=None, progress=
             raise ConfigError(
                 f"{spec.system}: only {len(poses)} usable marker poses in {spec.max_draws} draws"
             )
-        q = _draw_joints(rig, rng, truth)
+        q = draw_joints(rig, rng, truth)
         view = marker_view(rig, sensor, marker, q, truth)
         if view is None:
             continue
@@ -202,7 +202,7 @@ def make_arm_dataset(out, seed: int, nominal: LaserScanner, spec=None, progress=
         draws += 1
         if draws > spec.max_draws:
             raise ConfigError(f"{spec.system}: no arm pose fills the scanner's view")
-        q = _draw_joints(rig, rng, truth)
+        q = draw_joints(rig, rng, truth)
         X_SAb = rig.X_AbS(truth, rig.known(q)).inverse().GetAsMatrix4()
         arm = [m.transform(X_SAb) for m in rig.arm_meshes_Ab(q)]
         sim = ScanSimulator(

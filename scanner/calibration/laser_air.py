@@ -252,7 +252,7 @@ def calibrate_laser_in_air(views, board, camera, nominal, board_corners=None) ->
     half = float(np.mean(halves))
     X_CL = RigidTransform(RotationMatrix(np.column_stack([x_L, y_L, z_L])), focal)
     model = dataclasses.replace(model, X_CL=X_CL, fan_half_angle=half)
-    before = _sheet_residuals(model, pts[body], steps[body])
+    before = sheet_residuals(model, pts[body], steps[body])
     # 6. Refinement.
     model, rms_sheet, rms_end = refine_in_air(model, pts, steps, ends, delta_prior=nominal.delta)
     model, rms_sheet, rms_end, info = refine_jointly(
@@ -286,7 +286,7 @@ def calibrate_laser_in_air(views, board, camera, nominal, board_corners=None) ->
     )
 
 
-def _sheet_residuals(model, pts, steps):
+def sheet_residuals(model, pts, steps):
     """Distances (m) of points to their steps' modelled in-air sheets."""
     R = model.X_CL.rotation().matrix()
     ln, lo = R[:, 1], model.X_CL.translation()
@@ -337,7 +337,7 @@ def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3, delta_prior:
 
     def residual(x):
         m = unpack(x)
-        r1 = _sheet_residuals(m, pts[body], steps[body])
+        r1 = sheet_residuals(m, pts[body], steps[body])
         r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * end_weight
         prior = (x[12] - delta_prior) / DELTA_PRIOR_M * sigma
         return np.concatenate([r1, r2, [prior]])
@@ -348,7 +348,7 @@ def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3, delta_prior:
         residual, x0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=2000
     )
     m = unpack(sol.x)
-    r1 = _sheet_residuals(m, pts[body], steps[body])
+    r1 = sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
     return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
 
@@ -473,7 +473,7 @@ def refine_jointly(
     def residual(x):
         m, cam = unpack(x), camera_at(x)
         pts = points(x, cam.rays(uv) if free_camera else rays)
-        r1 = _sheet_residuals(m, pts[body], steps[body]) / SHEET_SIGMA_M
+        r1 = sheet_residuals(m, pts[body], steps[body]) / SHEET_SIGMA_M
         r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * 0.3 / SHEET_SIGMA_M
         prior = [(x[12] - delta_prior) / DELTA_PRIOR_M]
         return np.concatenate([r1, r2, *corner_residuals(x, cam), prior])
@@ -495,7 +495,7 @@ def refine_jointly(
     )
     m, cam = unpack(sol.x), camera_at(sol.x)
     pts = points(sol.x, cam.rays(uv) if free_camera else rays)
-    r1 = _sheet_residuals(m, pts[body], steps[body])
+    r1 = sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
     # the residuals are in their sigmas: the 1-sigma of the laser's pose from the data
     se = standard_errors(sol, first_view, len(sol.fun))

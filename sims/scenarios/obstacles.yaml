@@ -16,7 +16,9 @@ control_period: 0.05
 waypoint_tolerance_m: 0.005
 settle_s: 3.0
 max_replans: 10
-plan_time_s: 1.0
+plan_iterations: 20000      # RRT-Connect iterations per query
+plan_latency_s: 0.1        # s of simulated time a plan takes, plus
+plan_latency_per_iteration_s: 0.0002   # s per RRT-Connect iteration (no wall time)
 map_resolution_m: 0.05
 shadow_depth_m: 0.15         # unknown space this far behind a seen surface counts as occupied
 collision_margin_m: 0.005

@@ -2,7 +2,7 @@
 
 Every number of every model is in this file, next to where it comes from; the README of
 each model folder explains them. Run ``python -m uvms.models.generate`` after changing a
-number; ``tests/test_models.py`` fails when the committed files differ from what this
+number; ``tests/uvms/test_models.py`` fails when the committed files differ from what this
 writes, so files and derivation cannot drift apart.
 
 Body frames are x forward, y left, z up (FLU); marine data in FRD is converted with
@@ -252,7 +252,7 @@ G500_ARM_MOUNT = ((0.55, 0.0, -0.45), (math.pi, 0.0, 0.0))  # arm base z points 
 # right above the arm (y = -0.15, pitch 0.7), the upper arm hid the wrist and its marker in
 # every random arm pose tried (sec. 4.2); from here 30 of 1797 random poses show the whole
 # marker, unhidden, within 55 deg of facing the camera (arm dataset of seed 2,
-# scanner/calibration/arm_dataset.py; tests/test_models.py checks that some do).
+# scanner/calibration/arm_dataset.py; tests/uvms/test_models.py checks that some do).
 G500_SCANNER_MOUNT = ((0.45, 0.25, -0.30), (0.0, 0.6, -0.3))
 # Foam added with the arm, as done on the real vehicle: cancels the arm's 12 kg wet weight.
 TRIM_FOAM_DENSITY = 350.0  # kg/m^3, syntactic foam rated to 500 m
@@ -266,7 +266,7 @@ def trim_foam_parts(wet_weight_kg: float) -> list:
     length = 0.6
     r = math.sqrt(volume / (math.pi * length))
     # Placed where its lift cancels the arm's wet weight moment at the working pose
-    # (Q_START of sims/grasp.py: the arm reaching forward and down): 0.77 m forward,
+    # (arm_start_rad of sims/grasp_scenario.py: the arm reaching forward and down): 0.77 m forward,
     # 6 cm to starboard; a 12 kg moment error at 0.77 m would pitch the vehicle 16 deg.
     return [Cylinder(r, length, TRIM_FOAM_XYZ, (1, 0, 0), TRIM_FOAM_DENSITY * volume, 0.3)]
 

@@ -5,7 +5,6 @@ import pytest
 from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
-from control.bench import Q_PREFERRED, _trajectory, default_controller
 from control.kinematics import UvmsKinematics
 from control.task_priority import TaskPriorityController
 from control.tasks import (
@@ -15,6 +14,7 @@ from control.tasks import (
     Manipulability,
     VelocityLimits,
 )
+from sims.benches.control import Q_PREFERRED, default_controller, target_trajectory
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,7 @@ def test_bad_target_gives_a_safe_hold_not_an_exception(kin):
 
 
 def test_closed_kinematic_loop_reaches_the_target():
-    states, T = _trajectory(200, 0.05)
+    states, T = target_trajectory(200, 0.05)
     kin = UvmsKinematics()
     kin.set_state(*states[-1])
     assert np.linalg.norm(kin.X_WE.translation() - T.translation()) < 1e-3

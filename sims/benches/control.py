@@ -43,7 +43,7 @@ def default_controller(kin, X_WT, yaw_ref: float, backend: str = "osqp") -> Task
     )
 
 
-def _trajectory(steps: int, dt: float):
+def target_trajectory(steps: int, dt: float):
     """States (X_WB, q) of the closed kinematic loop under the OSQP controller."""
     kin = UvmsKinematics()
     X = RigidTransform(RollPitchYaw(0.0, 0.0, 0.3), [0.0, 0.0, -3.0])
@@ -68,7 +68,7 @@ def _trajectory(steps: int, dt: float):
 
 
 def run(steps: int = 600, dt: float = 0.05) -> dict:
-    states, X_WT = _trajectory(steps, dt)
+    states, X_WT = target_trajectory(steps, dt)
     result = {"benchmark": "control", "steps": steps, "dt_s": dt, "levels": 3, "variables": 8}
     answers = {}
     for backend in BACKENDS:

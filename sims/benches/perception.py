@@ -77,7 +77,7 @@ class TrialScanner:
         return X_WC.multiply(r.points[r.ok].T).T, scan.p_W_true[r.ok]
 
 
-def _scene(name, rng):
+def trial_scene(name, rng):
     from scanner.simulate import load_mesh
     from uvms.plant import model_path
 
@@ -92,7 +92,7 @@ def _scene(name, rng):
     return X_WO, obj, [seabed, obj]
 
 
-def _occlude(p_W, on_obj, X_WC, rng):
+def occlude(p_W, on_obj, X_WC, rng):
     """Remove OCCLUSION of the object's points from one side (seen from the camera)."""
     idx = np.flatnonzero(on_obj)
     if len(idx) == 0:
@@ -106,7 +106,7 @@ def _occlude(p_W, on_obj, X_WC, rng):
     return p_W[keep]
 
 
-def _view(X_WO, model, rng):
+def trial_view(X_WO, model, rng):
     r = rng.uniform(1.0, 2.0)
     centre = X_WO.translation() + [0.0, 0.0, 0.5 * model.extent[2]]
     return r, view_pose(centre, r, np.radians(rng.uniform(35, 65)), rng.uniform(-np.pi, np.pi))
@@ -143,11 +143,11 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
     t_start = time.perf_counter()
     for k in range(pose_trials):
         rng = np.random.default_rng([seed, 1, k])
-        X_WO, obj, meshes = _scene("amphora", rng)
-        r, X_WC = _view(X_WO, amphora, rng)
+        X_WO, obj, meshes = trial_scene("amphora", rng)
+        r, X_WC = trial_view(X_WO, amphora, rng)
         ranges.append(r)
         p, p_true = scanner.sweep(meshes, X_WC, seed=k)
-        cloud = _occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
+        cloud = occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
         tracker.reset()
         res = tracker.update(cloud)
         glob.append(res.time_ms)
@@ -164,7 +164,7 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         # the next sweep, from a little further on: a tracking update
         X_WC2 = X_WC.multiply(RigidTransform(RollPitchYaw(0, np.radians(2), 0), [0.05, 0, 0]))
         p2, p2_true = scanner.sweep(meshes, X_WC2, seed=10_000 + k)
-        res2 = tracker.update(_occlude(p2, surface_distance(p2_true, [obj]) < 1e-3, X_WC2, rng))
+        res2 = tracker.update(occlude(p2, surface_distance(p2_true, [obj]) < 1e-3, X_WC2, rng))
         upd.append(res2.time_ms)
         if progress:
             progress(f"pose {k + 1}/{pose_trials}: {e_mm:.1f} mm {e_deg:.2f} deg")
@@ -174,10 +174,10 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
     for k in range(trials):
         rng = np.random.default_rng([seed, 2, k])
         name = LIBRARY[k % len(LIBRARY)]
-        X_WO, obj, meshes = _scene(name, rng)
-        _, X_WC = _view(X_WO, object_model(name), rng)
+        X_WO, obj, meshes = trial_scene(name, rng)
+        _, X_WC = trial_view(X_WO, object_model(name), rng)
         p, p_true = scanner.sweep(meshes, X_WC, seed=20_000 + k)
-        cloud = _occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
+        cloud = occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
         seg = segment(cloud)
         t = time.perf_counter()
         got = recognizer.recognize(seg.clusters[0], seg.seabed).name if seg.clusters else "unknown"

@@ -10,10 +10,10 @@ import subprocess
 import sys
 import time
 
-from uvms.cli import main
+from sims.cli import main
 from uvms.log import summarize
 
-UVMS = [sys.executable, "-m", "uvms.cli"]
+UVMS = [sys.executable, "-m", "sims.cli"]
 
 
 def test_unknown_key_wrong_type_missing_file_exit_2(tmp_path, capsys):

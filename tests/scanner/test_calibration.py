@@ -282,7 +282,7 @@ def test_dataset_laser_points_lie_on_the_true_sheets_and_boards(clean):
     noise-free laser points lie on the boards' planes and on the model's sheets."""
     from pydrake.math import RigidTransform
 
-    from scanner.calibration.laser_air import _sheet_residuals
+    from scanner.calibration.laser_air import sheet_residuals
 
     root, ds = clean
     truth = ds.truth().in_air()
@@ -294,5 +294,5 @@ def test_dataset_laser_points_lie_on_the_true_sheets_and_boards(clean):
         d = truth.camera.rays(v.laser["uv"])
         p = ((n @ X.translation()) / (d @ n))[:, None] * d
         body = v.laser["end"] == 0
-        r = _sheet_residuals(truth, p[body], v.laser["step"][body])
+        r = sheet_residuals(truth, p[body], v.laser["step"][body])
         assert np.abs(r).max() < 1e-6

@@ -23,7 +23,7 @@ from perception.object_models import object_model
 from perception.occupancy import OccupancyMap
 
 
-def _gantry_checker():
+def gantry_checker():
     from pydrake.multibody.parsing import Parser
     from pydrake.planning import RobotDiagramBuilder, SceneGraphCollisionChecker
 
@@ -60,7 +60,7 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
     from pydrake.systems.framework import DiagramBuilder
 
     from perception.self_filter import SelfFilter
-    from sims.perception_bench import TrialScanner, _scene, _view
+    from sims.benches.perception import TrialScanner, trial_scene, trial_view
     from uvms.plant import add_gantry_arm
 
     rng = np.random.default_rng(seed)
@@ -68,8 +68,8 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
     scanner.stride = max(1, scanner.stride // 4)  # about 100 000 points per sweep
     insert, sizes, clouds = [], [], []
     for k in range(5):
-        X_WO, _, meshes = _scene("amphora", rng)
-        _, X_WC = _view(X_WO, object_model("amphora"), rng)
+        X_WO, _, meshes = trial_scene("amphora", rng)
+        _, X_WC = trial_view(X_WO, object_model("amphora"), rng)
         p, _ = scanner.sweep(meshes, X_WC, seed=k)
         clouds.append((p, X_WC.translation()))
     m = OccupancyMap(0.05)
@@ -92,7 +92,7 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
     self_ms = 1e3 * (time.perf_counter() - t)
     # collision geometry
     voxels = _voxel_map(rng)
-    checker, cplant, inst, _ = _gantry_checker()
+    checker, cplant, inst, _ = gantry_checker()
     mc = MapCollision(checker, cplant.world_frame())
     probe = MapCollision(_NullChecker(), None)
     probe.update(voxels)
@@ -119,7 +119,7 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
         checker.CheckConfigCollisionFree(q)
     checks = len(qs) / (time.perf_counter() - t)
     # the voxel-grid route with the whole map, on a checker without map shapes
-    bare, _, _, _ = _gantry_checker()
+    bare, _, _, _ = gantry_checker()
     grid = VoxelMapChecker(bare, [-0.5, -0.5, -2.5], [4.5, 3.5, 1.0])
     grid_ms = [grid.update(voxels).time_ms for _ in range(5)]
     t = time.perf_counter()

@@ -13,7 +13,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from scanner.calibration.arm import ChainProblem, calibrate_arm, observability
 from scanner.calibration.arm_dataset import (
     ArmDatasetSpec,
-    _draw_joints,
+    draw_joints,
     make_arm_dataset,
     marker_view,
     true_unknowns,
@@ -40,7 +40,7 @@ def _exact_problem(system, n_poses, seed, same_pose=False, fixed_pan_tilt=False)
     truth = true_unknowns(rig, rng)
     qs = []
     while len(qs) < n_poses:
-        q = _draw_joints(rig, rng, truth)
+        q = draw_joints(rig, rng, truth)
         if marker_view(rig, sensor, marker, q, truth) is not None:
             qs.append(qs[0] if same_pose and qs else q)
     if fixed_pan_tilt:

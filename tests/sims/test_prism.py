@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
+from sims.cli import main
 from sims.prism import PrismScenario, prism_poses, run
 from sims.prism_measure import measure_prism
-from uvms.cli import main
 
 
 @pytest.fixture(scope="module")

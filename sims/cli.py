@@ -112,7 +112,7 @@ def _sim_prism(args) -> int:
 
 
 def _bench_triangulation(args) -> int:
-    from scanner.bench import run
+    from sims.benches.triangulation import run
 
     result = run(seed=args.seed, stride=args.stride)
     if args.json:
@@ -175,7 +175,7 @@ def _bench_deskew(args) -> int:
 
 
 def _bench_perception(args) -> int:
-    from sims.perception_bench import bench
+    from sims.benches.perception import bench
 
     result = bench(
         trials=args.trials,
@@ -197,7 +197,7 @@ def _bench_perception(args) -> int:
 
 
 def _bench_mapping(args) -> int:
-    from sims.mapping_bench import bench
+    from sims.benches.mapping import bench
 
     result = bench(seed=args.seed, max_boxes=args.max_boxes, progress=None if args.json else _say)
     if args.json:
@@ -214,7 +214,7 @@ def _bench_mapping(args) -> int:
 
 
 def _bench_control(args) -> int:
-    from control.bench import run
+    from sims.benches.control import run
 
     result = run(steps=args.steps)
     if args.json:
@@ -230,7 +230,7 @@ def _bench_control(args) -> int:
 
 
 def _bench_mpc(args) -> int:
-    from sims.mpc_bench import bench
+    from sims.benches.mpc import bench
 
     result = bench(duration=args.duration, current_mps=args.current)
     if args.json:
@@ -275,7 +275,7 @@ def _sim_obstacles(args) -> int:
 
 
 def _bench_planning(args) -> int:
-    from planning.bench import bench
+    from sims.benches.planning import bench
 
     r = bench(
         queries=args.queries, voxels=args.voxels, seed=args.seed, maps=args.maps, progress=_say

@@ -77,7 +77,7 @@ def test_rrt_connect_goes_round_a_wall(model, two_goals):
     a, b = two_goals
     model.update_map(_block((0.0, -0.5, -1.65), (0.2, 1.6, 0.5)))
     assert not _segment_free(model, a, b)  # the straight way is blocked
-    r = plan(model, a, b, time_limit_s=5.0, seed=3)
+    r = plan(model, a, b, seed=3)
     assert r.ok, r.reason
     np.testing.assert_allclose(r.path[0], a)
     np.testing.assert_allclose(r.path[-1], b)
@@ -86,10 +86,27 @@ def test_rrt_connect_goes_round_a_wall(model, two_goals):
     assert r.rrt_ms > 0 and r.plan_ms >= r.rrt_ms
 
 
+def test_a_query_is_a_function_of_its_inputs_and_seed(model, two_goals):
+    """The same query with the same seed gives the same path whatever ran before it (in
+    between: a query with another seed); another seed gives another path; a budget too
+    small to connect ends in "timeout" having spent exactly that many iterations."""
+    a, b = two_goals
+    model.update_map(_block((0.0, -0.5, -1.65), (0.2, 1.6, 0.5)))
+    first = plan(model, a, b, seed=11)
+    other = plan(model, a, b, seed=12)
+    again = plan(model, a, b, seed=11)
+    assert first.ok and other.ok and again.ok
+    assert first.iterations == again.iterations
+    np.testing.assert_array_equal(first.path, again.path)
+    assert first.path.shape != other.path.shape or not np.array_equal(first.path, other.path)
+    short = plan(model, a, b, max_iterations=3, seed=11)
+    assert short.status == "timeout" and short.iterations == 3 and "3 RRT-Connect" in short.reason
+
+
 def test_bad_queries_have_a_status_and_a_reason(model, two_goals):
     a, b = two_goals
     model.update_map(_block(model.X_WE(b).translation(), (0.3, 0.3, 0.3)))
-    r = plan(model, a, b, time_limit_s=0.5)
+    r = plan(model, a, b, max_iterations=50)
     assert r.status == "invalid_goal" and "map" in r.reason and len(r.path) == 0
     outside = b.copy()
     outside[0] = model.upper[0] + 0.5
@@ -105,7 +122,7 @@ def test_toppra_path_within_limits_and_consistent(model, two_goals):
 
     a, b = two_goals
     model.update_map(_block((0.0, -0.5, -1.65), (0.2, 1.6, 0.5)))
-    r = plan(model, a, b, time_limit_s=5.0, seed=5)
+    r = plan(model, a, b, seed=5)
     tp = time_parameterize(model, r.path)
     ts = np.linspace(0.0, tp.duration, 3000)
     Q = np.array([tp.q(t) for t in ts])
@@ -311,7 +328,7 @@ def test_sim_obstacles_goal_inside_an_obstacle_goes_on(tmp_path):
 
 
 def test_obstacles_cli_refuses_bad_scenarios(tmp_path, capsys):
-    from uvms.cli import main
+    from sims.cli import main
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("obstacles: [{kind: pyramid, xy_m: [0, 0], size_m: [1]}]\n")
@@ -354,10 +371,10 @@ def test_random_layouts_stand_between_the_way_points_not_on_them():
 
 
 def test_bench_maps_have_at_least_the_voxels_asked_all_distinct():
-    from planning.bench import _voxels, bench
+    from sims.benches.planning import bench, random_voxels
 
     rng = np.random.default_rng(0)
-    v = _voxels(rng, 3000, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
+    v = random_voxels(rng, 3000, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
     keys = np.floor(v / 0.05).astype(int)
     assert len(v) >= 3000 and len(np.unique(keys, axis=0)) == len(v)
     np.testing.assert_allclose((keys + 0.5) * 0.05, v)  # cell centres

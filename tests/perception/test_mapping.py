@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from perception.map_collision import MapCollision, _runs
+from perception.map_collision import MapCollision, runs_of
 from perception.occupancy import OccupancyMap
 from uvms.errors import ConfigError
 
@@ -92,7 +92,7 @@ def test_boxes_cover_exactly_the_voxels_and_update_by_tile():
 
 
 def test_runs_merge_along_x():
-    runs = _runs(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [4, 0, 0], [0, 1, 0]]))
+    runs = runs_of(np.array([[0, 0, 0], [1, 0, 0], [2, 0, 0], [4, 0, 0], [0, 1, 0]]))
     assert sorted((tuple(k), n) for k, n in runs) == [
         ((0, 0, 0), 3),
         ((0, 1, 0), 1),
@@ -138,16 +138,16 @@ def test_voxel_route_agrees_with_drakes_boxes():
     from pydrake.planning import SceneGraphCollisionChecker
 
     from perception.map_collision import VoxelMapChecker
-    from sims.mapping_bench import _gantry_checker
+    from sims.benches.mapping import gantry_checker
 
     rng = np.random.default_rng(3)
     keys = np.unique(rng.integers([4, 4, -30], [60, 50, -6], (60, 3)), axis=0)
     voxels = (keys + 0.5) * 0.05
-    checker, plant, inst, diagram = _gantry_checker()
+    checker, plant, inst, diagram = gantry_checker()
     boxes = MapCollision(checker, plant.world_frame())
     boxes.update(voxels)
     bare = SceneGraphCollisionChecker(
-        model=_gantry_checker()[3],
+        model=gantry_checker()[3],
         robot_model_instances=[inst],
         edge_step_size=0.05,
         env_collision_padding=0.01,

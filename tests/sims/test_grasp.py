@@ -1,6 +1,6 @@
 """The grasp mission in closed loop (perception from the truth, for speed), its
 reproducibility and its command line. The mission's logic alone, without a simulator:
-tests/test_grasp_mission.py."""
+tests/control/test_grasp_mission.py."""
 
 import json
 import os
@@ -74,7 +74,7 @@ def test_two_processes_pinned_to_one_core_agree(tmp_path):
     """Two `uvms sim grasp` processes, each on one core, write the same summary.json
     apart from its wall-time figures."""
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "uvms.cli", "sim", "grasp", "--perception", "truth"]
+    cmd = [sys.executable, "-m", "sims.cli", "sim", "grasp", "--perception", "truth"]
     cmd += ["--no-replay", "--seed", "2", "--set", "mission.max_time_s=6"]
     core = str(min(os.sched_getaffinity(0)))
     outs = []
@@ -87,7 +87,7 @@ def test_two_processes_pinned_to_one_core_agree(tmp_path):
 
 
 def test_grasp_cli_bad_settings_exit_2(tmp_path, capsys):
-    from uvms.cli import main
+    from sims.cli import main
 
     bad = tmp_path / "bad.yaml"
     bad.write_text("perception: sonar\n")
@@ -142,7 +142,7 @@ def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
 
     sc = load_grasp_scenario(overrides=TRUTH)
     g = build(sc, 0)
-    cfg, geo = sc.mission, g.mission._geo
+    cfg, geo = sc.mission, g.mission.geometry
     plant, h = g.plant, g.h
     ctx = plant.CreateDefaultContext()
     for name, q in zip(("j1", "j2", "j3", "j4"), sc.arm_start_rad, strict=True):

@@ -15,7 +15,7 @@ from pydrake.math import RigidTransform
 from uvms.errors import ConfigError
 
 
-def _voxels(rng, n, cell, box_lo, box_hi):
+def random_voxels(rng, n, cell, box_lo, box_hi):
     """At least n distinct occupied cells (centres, m) of whole random boxes (overlaps
     counted once)."""
     keys = np.zeros((0, 3), np.int64)
@@ -31,10 +31,10 @@ def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
     """One random map and its queries: (voxels, grid update ms, per-query lists, checks/s)."""
     from planning.gantry import PlanningError
     from planning.rrt import path_free, plan
-    from sims.obstacles import _gantry_box
+    from sims.obstacles import gantry_box
 
     # obstacles in a wide band around the way-points, above the floor (-2.0 m)
-    v = _voxels(rng, voxels, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
+    v = random_voxels(rng, voxels, 0.05, [-1.6, -1.4, -2.0], [1.4, 1.4, -1.3])
     st = model.update_map(v)
     q_seed = np.array(sc.q_home, float)
     goals = []
@@ -59,9 +59,9 @@ def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
     checks = n / (time.perf_counter() - t)
     out = {"rrt": [], "simp": [], "total": [], "any": [], "ok": 0, "checked": 0}
     out["queries"] = len(goals) - 1
-    box = _gantry_box(sc, model)
+    box = gantry_box(sc, model)
     for k in range(len(goals) - 1):
-        r = plan(model, goals[k], goals[k + 1], time_limit_s=1.0, gantry_box=box, seed=seed)
+        r = plan(model, goals[k], goals[k + 1], gantry_box=box, seed=seed)
         out["any"].append(r.rrt_ms if r.ok else r.plan_ms)  # a failure counts its time
         if r.ok:
             out["ok"] += 1

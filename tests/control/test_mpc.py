@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from control.mpc import MpcConfig, VehicleMpc, _zoh
+from control.mpc import MpcConfig, VehicleMpc, zero_order_hold
 from control.vehicle_model import VehicleVelocityDynamics, linearize, lumped_vehicle
 
 
@@ -55,7 +55,7 @@ def test_zero_order_hold_against_integration(params):
     A, B, c = linearize(system, np.zeros(6), np.zeros(5), np.zeros(6))
     A = np.asarray(A)
     c0 = np.asarray(c) - A @ np.zeros(6) - np.asarray(B) @ np.zeros(5)
-    Ad, Bd, cd = _zoh(A, np.asarray(B), c0, 0.1)
+    Ad, Bd, cd = zero_order_hold(A, np.asarray(B), c0, 0.1)
     x0, f = np.array([0.1, 0, 0.05, 0, 0, 0.02]), np.array([30, 30, -20, -20, 10.0])
     sol = solve_ivp(lambda t, x: A @ x + B @ f + c0, (0, 0.1), x0, rtol=1e-11, atol=1e-13)
     np.testing.assert_allclose(Ad @ x0 + Bd @ f + cd, sol.y[:, -1], atol=1e-9)
@@ -93,7 +93,7 @@ def test_mpc_damps_the_pitch_with_the_heave_thrusters():
 
 def test_mpc_beats_pid_under_current_in_one_short_run():
     """A shortened bench: surge and sway steps, 0.2 m/s current."""
-    from sims.mpc_bench import bench
+    from sims.benches.mpc import bench
 
     r = bench(duration=20.0)
     assert r["mpc"]["failures"] == 0

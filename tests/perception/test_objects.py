@@ -26,7 +26,7 @@ def _placed(name, yaw, xy=(0.2, -0.1)):
     return RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], base])
 
 
-def _view(name, X_WO, keep=lambda p_O: np.ones(len(p_O), bool), noise=0.0003, seed=0):
+def trial_view(name, X_WO, keep=lambda p_O: np.ones(len(p_O), bool), noise=0.0003, seed=0):
     """Model surface samples above z = 5 cm (the seabed band), moved to X_WO."""
     rng = np.random.default_rng(seed)
     p_O = object_model(name).points
@@ -64,7 +64,7 @@ def test_pre_grasp_is_behind_the_grasp_along_its_z():
 @pytest.mark.parametrize("yaw", [0.3, 2.5, -1.7])
 def test_amphora_pose_from_a_full_view_is_exact(yaw):
     X_WO = _placed("amphora", yaw)
-    est = ModelMatcher(object_model("amphora")).estimate(_view("amphora", X_WO), seabed=SEABED)
+    est = ModelMatcher(object_model("amphora")).estimate(trial_view("amphora", X_WO), seabed=SEABED)
     assert est.valid, est.reason
     assert np.linalg.norm(est.X_WO.translation() - X_WO.translation()) < 1e-3
     assert _angle_deg(est.X_WO.rotation(), X_WO.rotation()) < 0.5
@@ -76,7 +76,7 @@ def test_amphora_without_its_handle_in_view_says_so():
     """The handle is at +x in O: a view of the other side determines everything but the
     rotation about the axis, and says so."""
     X_WO = _placed("amphora", 1.0)
-    cloud = _view("amphora", X_WO, keep=lambda p: p[:, 0] < -0.02)
+    cloud = trial_view("amphora", X_WO, keep=lambda p: p[:, 0] < -0.02)
     est = ModelMatcher(object_model("amphora")).estimate(cloud, seabed=SEABED)
     assert est.valid
     assert est.axis_angle_determined is False
@@ -89,7 +89,7 @@ def test_tracking_follows_a_small_motion():
     m = ModelMatcher(object_model("box"))
     X0 = _placed("box", 0.4)
     X1 = RigidTransform(RollPitchYaw(0, 0, 0.43), X0.translation() + [0.02, -0.01, 0])
-    est = m.estimate(_view("box", X1), X0, seabed=SEABED)
+    est = m.estimate(trial_view("box", X1), X0, seabed=SEABED)
     assert est.valid and est.method == "tracking"
     assert np.linalg.norm(est.X_WO.translation() - X1.translation()) < 1e-3
 
@@ -97,8 +97,8 @@ def test_tracking_follows_a_small_motion():
 def test_segmentation_removes_the_seabed_and_splits_objects():
     rng = np.random.default_rng(0)
     floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.01, 20000)])
-    a = _view("amphora", _placed("amphora", 0.0, (0.4, 0.4)))
-    b = _view("box", _placed("box", 0.0, (-0.4, -0.3)))
+    a = trial_view("amphora", _placed("amphora", 0.0, (0.4, 0.4)))
+    b = trial_view("box", _placed("box", 0.0, (-0.4, -0.3)))
     seg = segment(np.vstack([floor, a, b]))
     assert seg.seabed is not None and seg.seabed[2] > 0.99 and abs(seg.seabed[3]) < 0.01
     assert len(seg.clusters) == 2
@@ -125,32 +125,34 @@ def test_tracker_never_takes_another_object_for_the_amphora():
     rng = np.random.default_rng(1)
     floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.005, 20000)])
     for name in ("box", "sphere", "cup"):
-        res = ObjectTracker("amphora").update(np.vstack([floor, _view(name, _placed(name, 0.7))]))
+        res = ObjectTracker("amphora").update(
+            np.vstack([floor, trial_view(name, _placed(name, 0.7))])
+        )
         assert not res.found, (name, res.estimate)
 
 
 @pytest.fixture(scope="module")
 def scanner():
-    from sims.perception_bench import TrialScanner
+    from sims.benches.perception import TrialScanner
 
     return TrialScanner()
 
 
 def _scan_trial(scanner, name, k):
     from perception.deskew import surface_distance
-    from sims.perception_bench import _occlude, _scene, _view
+    from sims.benches.perception import occlude, trial_scene, trial_view
 
     rng = np.random.default_rng([7, k])
-    X_WO, obj, meshes = _scene(name, rng)
-    _, X_WC = _view(X_WO, object_model(name), rng)
+    X_WO, obj, meshes = trial_scene(name, rng)
+    _, X_WC = trial_view(X_WO, object_model(name), rng)
     p, p_true = scanner.sweep(meshes, X_WC, seed=k)
-    return X_WO, _occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
+    return X_WO, occlude(p, surface_distance(p_true, [obj]) < 1e-3, X_WC, rng)
 
 
 def test_amphora_pose_from_one_occluded_6hz_sweep(scanner):
     """The issue's goal on a few randomised sweeps: within 5 mm and 2 deg (the rotation
     about the axis only when the estimator claims it), and the grasp poses when known."""
-    from sims.perception_bench import pose_errors
+    from sims.benches.perception import pose_errors
 
     amphora = object_model("amphora")
     for k in range(4):
@@ -181,8 +183,8 @@ def test_tracker_confirms_the_turn_over_two_agreeing_sweeps():
     tracker = ObjectTracker("amphora")
     rng = np.random.default_rng(2)
     floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.003, 20000)])
-    first = tracker.update(np.vstack([floor, _view("amphora", X_WO, seed=1)]))
+    first = tracker.update(np.vstack([floor, trial_view("amphora", X_WO, seed=1)]))
     assert first.found and first.estimate.axis_angle_determined and not first.pose_known
-    second = tracker.update(np.vstack([floor, _view("amphora", X_WO, seed=2)]))
+    second = tracker.update(np.vstack([floor, trial_view("amphora", X_WO, seed=2)]))
     assert second.found and second.pose_known and second.grasp is not None
     assert _angle_deg(second.estimate.X_WO.rotation(), X_WO.rotation()) < 0.5

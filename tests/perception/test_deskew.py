@@ -9,7 +9,7 @@ import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
 
 from perception.deskew import deskew, surface_rms, to_world
-from tests.test_navigation import analytic_truth
+from tests.perception.test_navigation import analytic_truth
 
 
 @pytest.fixture(scope="module")
@@ -108,7 +108,7 @@ def test_log_deskew_reproduces_the_run(pass_run, tmp_path):
 
 
 def test_log_deskew_cli_errors(tmp_path):
-    from uvms.cli import main
+    from sims.cli import main
     from uvms.log import McapLog
 
     assert (

@@ -7,7 +7,7 @@ import pytest
 
 from perception.distance_grid import SurfaceDistanceGrid
 from perception.object_models import object_model
-from perception.registration import ModelMatcher, _cloud
+from perception.registration import ModelMatcher, as_point_cloud
 
 
 def _exact(mesh, p):
@@ -79,7 +79,7 @@ def test_turn_search_on_the_grid_matches_the_exact_one(amphora):
         view /= np.linalg.norm(view)
         p, k = _surface_points(amphora.mesh, 6000, rng)
         p = p[normals[k] @ view > 0.2]
-        source = _cloud(p + rng.normal(0, 7e-4, p.shape), matcher.cfg)
+        source = as_point_cloud(p + rng.normal(0, 7e-4, p.shape), matcher.cfg)
         T = np.eye(4)
         T[:3, 3] = rng.normal(0, 0.003, 3)
         exact = np.array([matcher._score(source, matcher._rotate(T, a), wide)[2] for a in angles])
@@ -115,7 +115,7 @@ def test_a_truncation_wider_than_the_grid_uses_exact_distances(amphora):
     matcher = ModelMatcher(amphora)
     rng = np.random.default_rng(6)
     p, _ = _surface_points(amphora.mesh, 3000, rng)
-    source = _cloud(p + rng.normal(0, 0.02, p.shape), matcher.cfg)
+    source = as_point_cloud(p + rng.normal(0, 0.02, p.shape), matcher.cfg)
     T = np.eye(4)
     angles = np.radians([0.0, 40.0, 170.0])
     wide = 0.08  # the global stage's ICP distance, beyond the grid's 36 mm
