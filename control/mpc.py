@@ -41,15 +41,9 @@ class MpcConfig:
     """horizon: steps; dt: s; q: weights on [u v w p q r] errors; r: on thrust (1/N^2);
     s: on thrust changes; moment_weight: on the roll and pitch moments of the thrusts;
     relinearize_every: solves between linearisations; degraded_rp_weight,
-    degraded_moment_weight: the roll/pitch-rate and moment weights once a thruster is lost
-    (tried on a lost heave thruster in the grasp: 0/0 let the pitch swing +-12 deg, 5/1e-3
-    +-6 deg, 50/0 +-4 deg).
-
-    The pitch rate's weight (50) with no moment penalty makes the heave thrusters damp the
-    vehicle's pitch: on its restoring moment alone the Girona 500 with the arm rocks with
-    a 3.6 s period at a damping ratio of about 0.02, and in the grasp that rocking swung
-    the hand +-7 mm fore and aft (trial 24 of ``uvms sim grasp --trials 25 --seed 1000``:
-    11.6 mm at the grasp with q 5 and a moment weight of 1e-2, 1.0 mm with these)."""
+    degraded_moment_weight: the roll/pitch-rate and moment weights once a thruster is
+    lost. The pitch rate's weight (50) with no moment penalty makes the heave thrusters
+    damp the vehicle's lightly damped pitch (docs/decisions.md, D-24)."""
 
     horizon: int = param(20, low=1, high=200)
     dt: float = param(0.1, low=0.0, open_low=True, high=1.0)

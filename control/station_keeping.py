@@ -15,6 +15,7 @@ import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
+from uvms.config import param
 from uvms.thrusters import ThrusterAllocator
 
 
@@ -24,15 +25,15 @@ class StationKeepingGains:
     max_yaw_rate: rad/s; velocity_p: N/(m/s) per axis x, y, z; velocity_i: N/m;
     yaw_p: N m/(rad/s); yaw_i: N m/rad; integral_limit: N (and N m)."""
 
-    position: float = 0.6
-    yaw: float = 0.8
-    max_speed: float = 0.4
-    max_yaw_rate: float = 0.3
-    velocity_p: list[float] = dataclasses.field(default_factory=lambda: [400.0, 600.0, 600.0])
-    velocity_i: list[float] = dataclasses.field(default_factory=lambda: [300.0, 400.0, 400.0])
-    yaw_p: float = 150.0
-    yaw_i: float = 60.0
-    integral_limit: float = 200.0
+    position: float = param(0.6, low=0.0, high=10.0)
+    yaw: float = param(0.8, low=0.0, high=10.0)
+    max_speed: float = param(0.4, low=0.0, open_low=True, high=2.0)
+    max_yaw_rate: float = param(0.3, low=0.0, open_low=True, high=2.0)
+    velocity_p: list[float] = param([400.0, 600.0, 600.0], low=0.0, high=1e5, length=3)
+    velocity_i: list[float] = param([300.0, 400.0, 400.0], low=0.0, high=1e5, length=3)
+    yaw_p: float = param(150.0, low=0.0, high=1e5)
+    yaw_i: float = param(60.0, low=0.0, high=1e5)
+    integral_limit: float = param(200.0, low=0.0, high=1e4)
 
 
 def wrap_angle(a: float) -> float:

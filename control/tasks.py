@@ -32,11 +32,7 @@ class EndEffectorPose:
 
     min_rotation_gain (rad/s of the hand per rad/s of yaw and joints, 0: off): the wanted
     rotation rate is left out along the directions the yaw and the joints turn the hand
-    less than this (the Jacobian's rotation rows' small singular values). A 4-joint arm
-    on a vehicle that cannot roll turns the hand in only two directions well; the third
-    comes only from the vehicle's small roll and pitch tilting the axes, and asking for
-    it there swung the vehicle and the wrist against each other at a few deg/s, without
-    ever fixing the error."""
+    less than this (the Jacobian's rotation rows' small singular values; D-7)."""
 
     X_WT: RigidTransform
     gain: float = 1.0

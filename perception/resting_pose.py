@@ -5,14 +5,8 @@ outliers.
 An object lying on the seabed does not move, but the fits of its pose do: each sweep
 sees a different part of it, and close to a grasp the hand hides most of it. Now and
 then one fit lands centimetres off, most often the last one before the object leaves
-the view or the hand covers it, and then it stands for the rest of the grasp:
-
-- a 50-trial grasp campaign: one fit 28 mm off; the fits before it had agreed within
-  2 mm, and the hand closed 27 mm from the handle;
-- another (trial 15 of ``--seed 1000``): the fits agreed with the truth within 1.5 mm
-  and 0.4 deg for 6 s; the last one, on the part of the amphora still in view, was
-  12.7 mm and 2.4 deg off (tilted). The grasp frame is 0.5 m from the amphora's origin,
-  so the tilt alone moves it by up to about 20 mm; the hand closed 15 mm from it.
+the view or the hand covers it, and it must not stand for the rest of the grasp
+(docs/decisions.md, D-5).
 
 :class:`RestingPose` keeps the last ``window`` accepted fits. Its position is their
 median; its rotation is the mean (chordal, projected on SO(3)) of those whose rotation
@@ -29,10 +23,7 @@ For an object symmetric about an axis (``axis_O``, in O), every fit's axis is al
 known rotation or not: one tilted more than ``outlier_tilt_deg`` from the window's mean
 axis is rejected, and a run with such a fit in it must be ``TILT_RUN`` times as long to
 replace the window (an object at rest keeps its tilt; a window filled by wrong fits at
-the start must not stay for ever). Near the grasp (trial 3 of ``--seed 1``) three fits
-on the hand over the amphora, 60-80 mm off but 12-19 deg tilted, agreed well enough to
-take the window over and the hand closed 73 mm off; the fits on the amphora itself
-there, their turn walking by degrees, stayed within 2.6 deg of its tilt.
+the start must not stay for ever).
 
 Units m, deg; the fits' frame (W).
 """

@@ -29,6 +29,7 @@ from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from perception.navigation import NavigationData
+from uvms.config import param
 from uvms.errors import ConfigError
 from uvms.frames import skew
 
@@ -42,11 +43,11 @@ class SmootherConfig:
     prior_position_sigma_m, prior_velocity_sigma_mps: the weak prior on the first knot (the
     gauge when there is no fix). max_iterations: of Levenberg-Marquardt."""
 
-    knot_rate_hz: float = 20.0
-    fix_gate_sigma: float = 5.0
-    prior_position_sigma_m: float = 10.0
-    prior_velocity_sigma_mps: float = 1.0
-    max_iterations: int = 50
+    knot_rate_hz: float = param(20.0, low=0.1, high=1000.0)
+    fix_gate_sigma: float = param(5.0, low=0.0, open_low=True, high=100.0)
+    prior_position_sigma_m: float = param(10.0, low=0.0, open_low=True, high=1e4)
+    prior_velocity_sigma_mps: float = param(1.0, low=0.0, open_low=True, high=100.0)
+    max_iterations: int = param(50, low=1, high=10_000)
 
 
 @dataclasses.dataclass

@@ -23,10 +23,13 @@ def _progress(t: float, total: float) -> None:
 def _sim_station_keep(args) -> int:
     from sims.station_keep import load_scenario, run
 
-    sc = load_scenario(args.scenario)
+    overrides = list(args.set or [])
     if args.duration is not None:
-        sc.duration = args.duration
-    summary = run(sc, args.seed, args.out, replay=not args.no_replay, progress=_progress)
+        overrides.append(f"duration_s={args.duration!r}")
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = load_scenario(args.scenario, overrides)
+    summary = run(sc, sc.random_seed, args.out, replay=not args.no_replay, progress=_progress)
     print(
         json.dumps(
             {
@@ -64,10 +67,9 @@ def _log_summary(args) -> int:
 def _bench_sim(args) -> int:
     from sims.station_keep import load_scenario, run
 
-    sc = load_scenario(args.scenario)
-    sc.duration = args.duration
+    sc = load_scenario(args.scenario, [f"duration_s={args.duration!r}", f"random_seed={args.seed}"])
     t0 = time.perf_counter()
-    summary = run(sc, args.seed, None, replay=False)
+    summary = run(sc, sc.random_seed, None, replay=False)
     result = {
         "benchmark": "sim",
         "scenario": "station-keep",
@@ -76,7 +78,7 @@ def _bench_sim(args) -> int:
         "real_time_factor": summary["real_time_factor"],
         "build_time_s": time.perf_counter() - t0 - summary["wall_time_s"],
         "with_arm": sc.with_arm,
-        "time_step_s": sc.time_step,
+        "time_step_s": sc.time_step_s,
         "goal_real_time_factor": 20.0,
     }
     print(
@@ -90,15 +92,18 @@ def _bench_sim(args) -> int:
 def _sim_prism(args) -> int:
     from sims.prism import load_scenario, progress_printer, run
 
-    sc = load_scenario(args.scenario)
+    overrides = list(args.set or [])
     if args.poses is not None:
-        sc.poses = args.poses
-        sc.validate("--poses")
-    if args.sensor:
-        sc.sensor = args.sensor
-    if args.calibration:
-        sc.calibration = args.calibration
-    summary = run(sc, args.seed, args.out, replay=not args.no_replay, progress=progress_printer)
+        overrides.append(f"poses={args.poses}")
+    for name in ("sensor", "calibration"):
+        if getattr(args, name):
+            overrides.append(f"{name}={json.dumps(getattr(args, name))}")
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = load_scenario(args.scenario, overrides)
+    summary = run(
+        sc, sc.random_seed, args.out, replay=not args.no_replay, progress=progress_printer
+    )
     brief = {
         m: {k: v for k, v in summary["methods"][m].items() if k.endswith(("_mean", "_std"))}
         for m in summary["methods"]
@@ -134,15 +139,18 @@ def _say(text: str) -> None:
 def _sim_scan_pass(args) -> int:
     from sims.scan_pass import load_scenario, run
 
-    sc = load_scenario(args.scenario)
-    for name in ("speed", "yaw_rate", "stride"):
-        v = getattr(args, name)
-        if v is not None:
-            setattr(
-                sc, {"speed": "speed_mps", "yaw_rate": "yaw_rate_dps"}.get(name, "scan_stride"), v
-            )
-    sc.validate("command line")
-    s = run(sc, args.seed, args.out, progress=_say)
+    overrides = list(args.set or [])
+    for name, field in (
+        ("speed", "speed_mps"),
+        ("yaw_rate", "yaw_rate_dps"),
+        ("stride", "scan_stride"),
+    ):
+        if getattr(args, name) is not None:
+            overrides.append(f"{field}={getattr(args, name)!r}")
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = load_scenario(args.scenario, overrides)
+    s = run(sc, sc.random_seed, args.out, progress=_say)
     keys = ("rms_uncorrected_mm", "rms_corrected_mm", "rms_true_motion_mm", "improvement")
     print(json.dumps({k: s[k] for k in keys} | {"goals_met": s["goals_met"]}, indent=2))
     print(f"wrote {args.out}/run.mcap, deskew.png, summary.json")
@@ -248,21 +256,23 @@ def _bench_mpc(args) -> int:
 def _sim_obstacles(args) -> int:
     from sims.obstacles import load_scenario, run, run_trials
 
-    sc = load_scenario(args.scenario)
+    overrides = list(args.set or [])
     if args.no_replay:
-        sc.replay = False
+        overrides.append("replay=false")
     if args.cycles is not None:
-        sc.cycles = args.cycles
-    sc.validate("command line")
+        overrides.append(f"cycles={args.cycles}")
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = load_scenario(args.scenario, overrides)
     if args.trials is not None:
-        s = run_trials(sc, args.trials, args.seed, args.out, progress=_say)
+        s = run_trials(sc, args.trials, sc.random_seed, args.out, progress=_say)
         keys = (
             "trials", "collision_free_rate", "waypoints_reached", "waypoints_total",
             "waypoint_error_mm_max", "replans", "replan_latency_s_median",
             "plan_time_ms_median", "real_time_factor",
         )  # fmt: skip
     else:
-        s = run(sc, args.seed, args.out, progress=_say)
+        s = run(sc, sc.random_seed, args.out, progress=_say)
         keys = (
             "status", "collisions", "waypoints_reached", "waypoints_total",
             "waypoint_error_mm_max", "replans", "replan_latency_s_median",
@@ -367,6 +377,9 @@ def _calibrate_scanner(args) -> int:
     return 0
 
 
+SET_HELP = "override a scenario field by its dotted path, e.g. mission.ee_gain=0.5 (repeatable)"
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uvms",
@@ -393,7 +406,8 @@ def parser() -> argparse.ArgumentParser:
     )
     sk.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/station_keep.yaml)")
     sk.add_argument("--out", required=True, help="output folder")
-    sk.add_argument("--seed", type=int, default=0, help="random seed of the current (default 0)")
+    sk.add_argument("--seed", type=int, help="random seed of the current (default: the scenario's)")
+    sk.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
@@ -409,12 +423,7 @@ def parser() -> argparse.ArgumentParser:
     sg.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/grasp.yaml)")
     sg.add_argument("--out", required=True, help="output folder")
     sg.add_argument("--seed", type=int, help="random seed (default: the scenario's random_seed)")
-    sg.add_argument(
-        "--set",
-        action="append",
-        metavar="FIELD=VALUE",
-        help="override a scenario field, e.g. mission.ee_gain=0.5 (repeatable)",
-    )
+    sg.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     sg.add_argument("--trials", type=int, help="randomised trials (amphora, yaw, current)")
     sg.add_argument("--perception", choices=["scanner", "truth"], help="override the scenario")
     sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")
@@ -431,7 +440,8 @@ def parser() -> argparse.ArgumentParser:
     )
     so.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/obstacles.yaml)")
     so.add_argument("--out", required=True, help="output folder")
-    so.add_argument("--seed", type=int, default=0)
+    so.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    so.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     so.add_argument("--trials", type=int, help="random obstacle layouts")
     so.add_argument("--cycles", type=int, help="cycles through the way-points (default 3)")
     so.add_argument("--no-replay", action="store_true", help="skip replay.html")
@@ -447,7 +457,10 @@ def parser() -> argparse.ArgumentParser:
     )
     sd.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/scan_pass.yaml)")
     sd.add_argument("--out", required=True, help="output folder")
-    sd.add_argument("--seed", type=int, default=0, help="seed of the scene and the noise")
+    sd.add_argument(
+        "--seed", type=int, help="seed of the scene and the noise (default: the scenario's)"
+    )
+    sd.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     sd.add_argument("--speed", type=float, help="vehicle speed, m/s")
     sd.add_argument("--yaw-rate", dest="yaw_rate", type=float, help="turn rate, deg/s")
     sd.add_argument("--stride", type=int, help="image every n-th mirror step")
@@ -462,7 +475,10 @@ def parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--scenario", help="scenario YAML (default: sims/scenarios/prism.yaml)")
     sp.add_argument("--out", required=True, help="output folder")
-    sp.add_argument("--seed", type=int, default=0, help="seed of the poses and the noise")
+    sp.add_argument(
+        "--seed", type=int, help="seed of the poses and the noise (default: the scenario's)"
+    )
+    sp.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     sp.add_argument("--poses", type=int, help="number of prism poses (overrides the scenario)")
     sp.add_argument("--sensor", help="the true sensor file that renders the scans")
     sp.add_argument(

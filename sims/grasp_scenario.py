@@ -16,6 +16,7 @@ import numpy as np
 from control.grasp_mission import MissionConfig
 from control.mpc import MpcConfig, PidGains
 from uvms.config import check_values, load_scenario, param
+from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
 from uvms.plant import G500_THRUSTERS
 from uvms.thrusters import ThrusterFault
@@ -89,18 +90,6 @@ class FloorPlacement:
     xy_m: list[float] = param([0.0, 0.0], length=2)
     # Heading, in rad (W, about z).
     yaw_rad: float = param(0.0, low=-2 * np.pi, high=2 * np.pi)
-
-
-@dataclasses.dataclass
-class CurrentConfig:
-    """The ocean current in W: a constant plus a Gauss-Markov deviation (uvms.current)."""
-
-    # Mean velocity, in m/s (W).
-    velocity_mps: list[float] = param([0.0, 0.0, 0.0], low=-2.0, high=2.0, length=3)
-    # Stationary standard deviation of the horizontal deviation, in m/s.
-    sigma_mps: float = param(0.0, low=0.0, high=1.0)
-    # Inverse correlation time of the deviation, in 1/s.
-    mu_per_s: float = param(0.05, low=0.0, open_low=True, high=10.0)
 
 
 @dataclasses.dataclass

@@ -32,6 +32,7 @@ events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
 with ``--trials``, ``collision_free_rate`` and the per-trial results).
 """
 
+import collections
 import dataclasses
 import time
 from pathlib import Path
@@ -43,7 +44,8 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
-from uvms.config import load_yaml
+from uvms.config import check_values, param
+from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
@@ -57,12 +59,15 @@ NO_PATH_TRIES = 3  # plans a way-point gets when RRT-Connect runs out of time
 
 @dataclasses.dataclass
 class Obstacle:
-    """kind: box, cup or sphere, standing on the floor at xy_m (m, W); size_m: the box's
-    [x, y, z] edges, the sphere's [radius], the cup's [scale] of the 0.16 m cup mesh."""
+    """An obstacle standing on the floor."""
 
+    # box, cup or sphere.
     kind: str = "box"
-    xy_m: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
-    size_m: list[float] = dataclasses.field(default_factory=lambda: [0.5, 0.4, 0.45])
+    # Where it stands, in metres (W x, y).
+    xy_m: list[float] = param([0.0, 0.0], low=-2.3, high=2.3, length=2)
+    # The box's [x, y, z] edges, the sphere's [radius] (m), the cup's [scale] of the
+    # 0.16 m cup mesh.
+    size_m: list[float] = param([0.5, 0.4, 0.45], low=0.0, open_low=True, high=3.0)
 
 
 def _default_obstacles():
@@ -75,86 +80,93 @@ def _default_obstacles():
 
 @dataclasses.dataclass
 class ObstacleScenario:
-    """waypoints_m: end-effector positions (m, W), visited in order, ``cycles`` times, the
-    end-effector level (roll, pitch, yaw = 0, 2 pi, 0); gantry_base_xyz_m: where the
-    gantry's base frame is in W; q_home: the start (8: m, m, rad x 6); pan_tilt_home: rad;
-    time_step, control_period: s; waypoint_tolerance_m; settle_s: time allowed to get
-    within the tolerance once a path has ended; max_replans: per way-point;
-    plan_iterations: RRT-Connect's budget per query; plan_latency_s and
-    plan_latency_per_iteration_s: the planning latency in simulated time (s, and s per
-    RRT-Connect iteration: the planner's own wall time never enters the run);
-    map_resolution_m; shadow_depth_m: how far behind a seen
-    surface unknown space counts as occupied for the planner (0: not at all);
-    collision_margin_m; max_time_s; replay; guard_unknown: brake before unknown space
-    (``planning.unknown_space_guard``), guard_wait_s (s: looked at before it is taken as
-    occupied) and guard_creep (speed factor into unknown cells the arm touches);
-    goal_wait_s: how long (s) a way-point found in collision with the map is looked at
-    again before it is given up (``planning.monitor``)."""
+    """``uvms sim obstacles``: the gantry arm among obstacles unknown in advance."""
 
-    waypoints_m: list[list[float]] = dataclasses.field(
-        default_factory=lambda: [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]]
-    )
-    cycles: int = 3
+    # Seed of the run's draws (the CLI's --seed replaces it).
+    random_seed: int = param(0, low=0, high=2**31 - 1)
+    # End-effector positions in metres (W), visited in order, held level (roll, pitch,
+    # yaw = 0, 2 pi, 0).
+    waypoints_m: list[list[float]] = param(
+        [[-0.6, -0.5, -1.7], [0.6, -0.5, -1.7], [0.0, 0.6, -1.7]],
+        low=-2.5, high=2.5, item_length=3,
+    )  # fmt: skip
+    # Times through the way-points.
+    cycles: int = param(3, low=1, high=1000)
     obstacles: list[Obstacle] = dataclasses.field(default_factory=_default_obstacles)
-    gantry_base_xyz_m: list[float] = dataclasses.field(
-        default_factory=lambda: [-1.925, -1.385, -0.2]
+    # Where the gantry's base frame is, in metres (W).
+    gantry_base_xyz_m: list[float] = param([-1.925, -1.385, -0.2], low=-3.0, high=3.0, length=3)
+    # The start: gantry x, y (m), then the arm's 6 joints (rad).
+    q_home: list[float] = param(
+        [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0], low=-2 * np.pi, high=2 * np.pi, length=8
     )
-    q_home: list[float] = dataclasses.field(
-        default_factory=lambda: [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0]
-    )
-    pan_tilt_home: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.6])
-    time_step: float = 0.01
-    control_period: float = 0.05
-    waypoint_tolerance_m: float = 0.005
-    settle_s: float = 3.0
-    max_replans: int = 10
-    plan_iterations: int = 20000
-    plan_latency_s: float = 0.1
-    plan_latency_per_iteration_s: float = 2e-4
-    map_resolution_m: float = 0.05
-    shadow_depth_m: float = 0.15
-    collision_margin_m: float = 0.005
-    max_time_s: float = 400.0
+    # The pan-tilt's start, in rad.
+    pan_tilt_home_rad: list[float] = param([0.0, 0.6], low=-np.pi, high=np.pi, length=2)
+    # The plant's time step and the controller's period, in seconds.
+    time_step_s: float = param(0.01, low=1e-4, high=0.05)
+    control_period_s: float = param(0.05, low=0.001, high=1.0)
+    # A way-point is reached within this, in metres.
+    waypoint_tolerance_m: float = param(0.005, low=0.0, open_low=True, high=0.5)
+    # Time allowed to get within the tolerance once a path has ended, in seconds.
+    settle_s: float = param(3.0, low=0.0, high=600.0)
+    # Replans per way-point.
+    max_replans: int = param(10, low=0, high=1000)
+    # RRT-Connect's budget per query, in iterations.
+    plan_iterations: int = param(20000, low=1, high=10_000_000)
+    # The planning latency in simulated time: seconds, plus seconds per RRT-Connect
+    # iteration (the planner's own wall time never enters the run, D-39).
+    plan_latency_s: float = param(0.1, low=0.0, high=60.0)
+    plan_latency_per_iteration_s: float = param(2e-4, low=0.0, high=1.0)
+    # The scanner's sweep rate, in Hz, and laser-fan rays per line.
+    scanner_rate_hz: float = param(6.0, low=0.5, high=30.0)
+    fan_samples: int = param(200, low=10, high=5000)
+    # The occupancy map's cell, in metres.
+    map_resolution_m: float = param(0.05, low=0.005, high=0.5)
+    # Unknown space this far behind a seen surface counts as occupied, in metres (0: none).
+    shadow_depth_m: float = param(0.15, low=0.0, high=2.0)
+    # Robot geometry closer than this to anything else is a collision, in metres.
+    collision_margin_m: float = param(0.005, low=0.0, high=0.5)
+    # The run's time limit, in seconds.
+    max_time_s: float = param(400.0, low=0.0, open_low=True, high=36000.0)
+    # Write replay.html (Meshcat).
     replay: bool = True
+    # Brake before space the scanner has not seen (planning.unknown_space_guard).
     guard_unknown: bool = True
-    guard_wait_s: float = 1.5
-    guard_creep: float = 0.3
-    goal_wait_s: float = 3.0
-
-    def validate(self, where: str) -> None:
-        if len(self.waypoints_m) < 2 or any(len(w) != 3 for w in self.waypoints_m):
-            raise ConfigError(f"{where}: waypoints_m needs at least 2 points of 3 numbers")
-        if not np.all(np.isfinite(np.array(self.waypoints_m, float))):
-            raise ConfigError(f"{where}: waypoints_m must be finite")
-        for i, o in enumerate(self.obstacles):
-            if o.kind not in KINDS:
-                raise ConfigError(f"{where}: obstacles[{i}].kind must be one of {KINDS}")
-            need = {"box": 3, "sphere": 1, "cup": 1}[o.kind]
-            if len(o.size_m) != need or min(o.size_m) <= 0 or len(o.xy_m) != 2:
-                raise ConfigError(
-                    f"{where}: obstacles[{i}]: a {o.kind} needs {need} positive size(s) and xy_m"
-                )
-        if len(self.q_home) != 8 or len(self.pan_tilt_home) != 2:
-            raise ConfigError(f"{where}: q_home needs 8 numbers, pan_tilt_home 2")
-        for name in ("time_step", "control_period", "waypoint_tolerance_m", "plan_iterations"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{where}: field '{name}' must be positive")
-        for name in ("plan_latency_s", "plan_latency_per_iteration_s"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(f"{where}: field '{name}' must be >= 0 s")
-        if self.cycles < 1:
-            raise ConfigError(f"{where}: cycles must be at least 1")
-        if self.guard_wait_s < 0 or not 0 < self.guard_creep <= 1:
-            raise ConfigError(f"{where}: guard_wait_s must be >= 0 and guard_creep in (0, 1]")
-        if not self.goal_wait_s >= 0:
-            raise ConfigError(f"{where}: goal_wait_s must be >= 0 s, got {self.goal_wait_s}")
+    # Time looking at the same unknown cells before they count as occupied, in seconds.
+    guard_wait_s: float = param(1.5, low=0.0, high=600.0)
+    # The speed factor into unknown cells the arm touches.
+    guard_creep: float = param(0.3, low=0.0, open_low=True, high=1.0)
+    # How long a way-point found in collision with the map is looked at again before it
+    # is given up, in seconds (planning.monitor).
+    goal_wait_s: float = param(3.0, low=0.0, high=600.0)
 
 
-def load_scenario(path=None) -> ObstacleScenario:
-    path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_yaml(path, ObstacleScenario)
-    sc.validate(str(path))
+def validate(sc: ObstacleScenario, where: str) -> ObstacleScenario:
+    """Raise ConfigError naming ``where`` and the field unless every value is finite and in
+    its range, there are at least two way-points, and every obstacle is of a known kind
+    with its sizes."""
+    check_values(sc, where)
+    if len(sc.waypoints_m) < 2:
+        raise ConfigError(f"{where}: field 'waypoints_m': needs at least 2 points")
+    for i, w in enumerate(sc.waypoints_m):
+        if not FLOOR_Z < w[2] < 0.0:
+            raise ConfigError(f"{where}: field 'waypoints_m[{i}]': z must lie in the water")
+    for i, o in enumerate(sc.obstacles):
+        if o.kind not in KINDS:
+            raise ConfigError(f"{where}: field 'obstacles[{i}].kind' must be one of {KINDS}")
+        need = {"box": 3, "sphere": 1, "cup": 1}[o.kind]
+        if len(o.size_m) != need:
+            raise ConfigError(
+                f"{where}: field 'obstacles[{i}].size_m': a {o.kind} needs {need} size(s)"
+            )
     return sc
+
+
+def load_scenario(path=None, overrides=()) -> ObstacleScenario:
+    """Defaults, the YAML file (default: scenarios/obstacles.yaml), ``--set`` overrides;
+    every value checked."""
+    path = Path(path) if path else DEFAULT_SCENARIO
+    where = f"{path}" + (f" with --set {', '.join(overrides)}" if overrides else "")
+    return validate(load_typed(ObstacleScenario, path, overrides), where)
 
 
 def _add_obstacles(plant, obstacles) -> list:
@@ -206,6 +218,8 @@ class ScanMapper(LeafSystem):
         shadow_m=0.0,
         seed=0,
         known_box=((-2.4, -1.9, -2.2), (2.4, 1.9, 0.2)),
+        rate_hz=6.0,
+        fan_samples=200,
     ):
         from perception.known_space import KnownSpace
         from perception.occupancy import OccupancyMap
@@ -217,7 +231,9 @@ class ScanMapper(LeafSystem):
         super().__init__()
         self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
         sensor = default_sensor()
-        self.core = sweep_core(6.0, fan_samples=200, blind_range_m=sensor.range_min, seed=seed)
+        self.core = sweep_core(
+            rate_hz, fan_samples=fan_samples, blind_range_m=sensor.range_min, seed=seed
+        )
         name = plant.GetModelInstanceName(instance)
         self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
         # voxels near the robot that appeared there are its own (motion blur)
@@ -242,7 +258,10 @@ class ScanMapper(LeafSystem):
         self.sweeps = 0
         self.last_cloud = np.zeros((0, 3))
         self.last_sweep_t = -1.0
-        self.timing_ms = {"scan": [], "filter": [], "insert": [], "known": []}
+        # wall time per sweep of each stage (ring buffers, for the summary)
+        self.timing_ms = {
+            k: collections.deque(maxlen=4096) for k in ("scan", "filter", "insert", "known")
+        }
         self._t_scan = 0.0
 
     def _line(self, context, state):
@@ -347,7 +366,7 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None):
     )
 
     builder = DiagramBuilder()
-    plant, sg = make_plant(builder, sc.time_step)
+    plant, sg = make_plant(builder, sc.time_step_s)
     X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
     h = add_gantry_arm(plant, X_WG)
     add_scene_object(plant, "gantry_tank")
@@ -377,8 +396,9 @@ def gantry_box(sc, model) -> tuple:
     return (p.min(axis=0) - 0.8, p.max(axis=0) + 0.8)
 
 
-def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
-    """One run; writes the outputs to ``out`` when given. Returns the summary."""
+def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) -> dict:
+    """One run (seed: the scenario's random_seed if None); writes the outputs to ``out``
+    when given. Returns the summary."""
     from planning.gantry import GantryPlanningModel, GantrySetup, PlanningError
     from planning.look_ahead import PanTiltAim
     from planning.monitor import ExecutionMonitor
@@ -386,6 +406,8 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     from uvms.log import McapLog
     from uvms.plant import GANTRY_JOINTS
 
+    seed = sc.random_seed if seed is None else int(seed)
+    sc = validate(sc, "scenario")
     if out is not None:
         out = prepare_output_dir(out)
     meshcat = None
@@ -400,7 +422,8 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     mapper = builder.AddSystem(
         ScanMapper(
             plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, sc.shadow_depth_m, seed=seed,
-            known_box=(setup.map_lower, setup.map_upper),
+            known_box=(setup.map_lower, setup.map_upper), rate_hz=sc.scanner_rate_hz,
+            fan_samples=sc.fan_samples,
         )
     )  # fmt: skip
     guard = None
@@ -424,7 +447,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     nq = plant.num_positions()
     if nq != len(GANTRY_JOINTS):
         raise SimulationError(f"the obstacle scene should move only the gantry's joints: {nq}")
-    follower = builder.AddSystem(PathFollower(monitor, nq, idx, sc.control_period))
+    follower = builder.AddSystem(PathFollower(monitor, nq, idx, sc.control_period_s))
     builder.Connect(plant.get_state_output_port(), follower.GetInputPort("gantry_state"))
     builder.Connect(
         follower.GetOutputPort("desired_state"), plant.get_desired_state_input_port(h.instance)
@@ -438,11 +461,11 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     sgctx = sg.GetMyContextFromRoot(ctx)
     q0 = np.zeros(nq)
     q0[idx[:8]] = sc.q_home
-    q0[idx[8:]] = sc.pan_tilt_home
+    q0[idx[8:]] = sc.pan_tilt_home_rad
     plant.SetPositions(pctx, q0)
     monitor.q_hold = np.array(sc.q_home, float)
-    follower.pan_tilt = np.array(sc.pan_tilt_home, float)
-    model.pan_tilt = np.array(sc.pan_tilt_home, float)
+    follower.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
+    model.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
     aim = PanTiltAim(plant, h.instance)
     ee = plant.GetFrameByName("end_effector", h.instance)
     robot_ids = {
@@ -499,7 +522,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
     try:
         next_goal(0.0)
         while k_goal < len(order) and t < sc.max_time_s:
-            t += sc.control_period
+            t += sc.control_period_s
             try:
                 sim.AdvanceTo(t)
             except RuntimeError as e:
@@ -654,7 +677,7 @@ def run(sc: ObstacleScenario, seed: int = 0, out=None, progress=None) -> dict:
                     frames[f"gantry_arm/{plant.get_body(bi).name()}"] = poses[bi]
                 log.write_frames(t, frames)
                 log.write_pose("/end_effector/pose", t, X_WE)
-            if progress and int(round(t / sc.control_period)) % 100 == 0:
+            if progress and int(round(t / sc.control_period_s)) % 100 == 0:
                 done = sum(r["reached"] for r in results)
                 progress(
                     f"t = {t:5.1f} s: {monitor.goal_name}, {monitor.status}; "

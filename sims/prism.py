@@ -1,7 +1,7 @@
 """``uvms sim prism``: the sensor-accuracy experiment of the paper's sec. 5.1.
 
 The triangular prism (58, 58, 64 degrees; its 200 mm ridge between the two faces that meet
-at 64 degrees) stands in water at ``poses`` seeded poses, ``range_min``..``range_max`` m
+at 64 degrees) stands in water at ``poses`` seeded poses, ``range_min_m``..``range_max_m`` m
 from the sensor, its ridge towards the sensor so that both faces and the ridge are seen,
 in front of a flat background. The true sensor model scans it (Open3D ray tracing, pixel
 noise on every detection); the detections are triangulated by the cone table, the exact
@@ -22,7 +22,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from sims.outputs import prepare_output_dir, write_summary
 from sims.prism_measure import DIHEDRAL_DEG, measure_prism
-from uvms.config import load_yaml
+from uvms.config import load_scenario as load_typed
+from uvms.config import param
 from uvms.errors import ConfigError
 from uvms.plant import model_path
 
@@ -34,43 +35,44 @@ GOALS = {"edge_error_mm_mean": 0.53, "angle_error_deg_mean": 0.072}  # the paper
 
 @dataclasses.dataclass
 class PrismScenario:
-    """sensor: the true sensor that renders the scans (empty: the default sensor of
-    uvms/models/scanner). calibration: the calibrated sensor that reconstructs them (empty:
-    the true one); cone_table: its cone table (empty: cones.npz beside the calibration, or
-    the default table).
-    poses: prism placements. range_min, range_max: m from the sensor. pixel_noise_px:
-    1-sigma detection noise, px. step_stride: image every n-th mirror step (1: the full
-    0.008 deg resolution). fan_samples: laser rays cast per line. background_gap: m from
-    the prism to the background wall. max_tilt_deg: random tilt of the prism's apex away
-    from the sensor, degrees."""
+    """``uvms sim prism``: the sensor-accuracy experiment of sec. 5.1."""
 
+    # Seed of the poses and the noise (the CLI's --seed replaces it).
+    random_seed: int = param(0, low=0, high=2**31 - 1)
+    # The true sensor file that renders the scans (empty: the default sensor of
+    # uvms/models/scanner).
     sensor: str = ""
+    # The calibrated sensor file that reconstructs them (empty: the true one).
     calibration: str = ""
+    # Its cone table (empty: cones.npz beside the calibration, or the default table).
     cone_table: str = ""
-    poses: int = 10
-    range_min: float = 0.8
-    range_max: float = 2.0
-    pixel_noise_px: float = 0.2
-    step_stride: int = 1
-    fan_samples: int = 1500
-    background_gap: float = 0.4
-    max_tilt_deg: float = 15.0
-
-    def validate(self, where: str) -> None:
-        if self.poses < 1:
-            raise ConfigError(f"{where}: field 'poses' must be at least 1")
-        if not 0 < self.range_min <= self.range_max:
-            raise ConfigError(f"{where}: need 0 < range_min <= range_max (m)")
-        if self.pixel_noise_px < 0:
-            raise ConfigError(f"{where}: field 'pixel_noise_px' must be >= 0")
-        if self.step_stride < 1:
-            raise ConfigError(f"{where}: field 'step_stride' must be >= 1")
+    # Prism placements.
+    poses: int = param(10, low=1, high=10_000)
+    # The placements' range from the sensor, in metres.
+    range_min_m: float = param(0.8, low=0.0, open_low=True, high=10.0)
+    range_max_m: float = param(2.0, low=0.0, open_low=True, high=10.0)
+    # Line-detection noise, in pixels (1-sigma).
+    pixel_noise_px: float = param(0.2, low=0.0, high=5.0)
+    # Image every n-th mirror step (1: the full 0.008 deg resolution).
+    step_stride: int = param(1, low=1, high=1000)
+    # Laser rays cast per line.
+    fan_samples: int = param(1500, low=10, high=100_000)
+    # From the prism to the background wall, in metres.
+    background_gap_m: float = param(0.4, low=0.0, high=5.0)
+    # Random tilt of the prism's apex away from the sensor, in degrees.
+    max_tilt_deg: float = param(15.0, low=0.0, high=80.0)
 
 
-def load_scenario(path) -> PrismScenario:
+def load_scenario(path=None, overrides=()) -> PrismScenario:
+    """Defaults, the YAML file (default: scenarios/prism.yaml), ``--set`` overrides; every
+    value checked (uvms.config), the ranges' order and the named files' existence too."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_yaml(path, PrismScenario)
-    sc.validate(str(path))
+    sc = load_typed(PrismScenario, path, overrides)
+    if sc.range_min_m > sc.range_max_m:
+        raise ConfigError(f"{path}: field 'range_min_m': must not exceed range_max_m")
+    for name in ("sensor", "calibration", "cone_table"):
+        if getattr(sc, name) and not Path(getattr(sc, name)).is_file():
+            raise ConfigError(f"{path}: field '{name}': no such file {getattr(sc, name)!r}")
     return sc
 
 
@@ -81,7 +83,7 @@ def prism_poses(sc: PrismScenario, seed: int) -> list[RigidTransform]:
     h = 0.1 * np.tan(np.radians(58.0))  # apex height of the 200 mm base, m
     poses = []
     for _ in range(sc.poses):
-        r = rng.uniform(sc.range_min, sc.range_max)
+        r = rng.uniform(sc.range_min_m, sc.range_max_m)
         ridge = np.array([rng.uniform(-0.04, 0.04) * r, rng.uniform(-0.04, 0.04) * r, r])
         to_sensor = -ridge / np.linalg.norm(ridge)
         tilt = RotationMatrix.MakeXRotation(np.radians(rng.uniform(-1, 1) * sc.max_tilt_deg))
@@ -149,7 +151,7 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
         log.write_json("/scenario", dataclasses.asdict(sc) | {"seed": seed}, 0.0)
         for i, X_CP in enumerate(poses):
             prism = load_mesh(model_path("scenes/prism.obj"), X_CP)
-            wall, n_bg, c_bg = _background(X_CP, sc.background_gap)
+            wall, n_bg, c_bg = _background(X_CP, sc.background_gap_m)
             sim = ScanSimulator(truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed + i)
             center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
             steps = _steps_near(table, center, 0.2, sc.step_stride)

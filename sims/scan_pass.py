@@ -43,7 +43,8 @@ from perception.navigation import (
 from perception.runlog import scene_meshes
 from perception.smoother import SmootherConfig, smooth
 from sims.outputs import prepare_output_dir, write_summary
-from uvms.config import load_yaml
+from uvms.config import load_scenario as load_typed
+from uvms.config import param
 from uvms.current import OceanCurrent
 from uvms.errors import ConfigError, SimulationError
 from uvms.hydrodynamics import GRAVITY
@@ -55,46 +56,45 @@ DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "scan_pass.yaml"
 
 @dataclasses.dataclass
 class ScanPassScenario:
-    """speed_mps: target speed (m/s); yaw_rate_dps: its turn rate (deg/s, a report unit);
-    run_in_s: time before the sweep starts (s); scan_stride: image every n-th mirror step;
-    range_m: distance from the camera, along its axis at mid-sweep, to the amphora's foot;
-    margin_s: navigation data smoothed before and after the sweep (s); time_step,
-    control_period, truth_rate_hz: plant step (s), controller period (s), truth samples/s;
-    depth_m: the vehicle's depth; current_mps: a constant current in W (m/s);
-    pixel_noise_px: detection noise (px); navigation: the sensors' YAML (empty: the
-    Girona 500's); smoother: its settings."""
+    """``uvms sim scan-pass``: one sweep while the Girona 500 moves and turns."""
 
-    speed_mps: float = 0.2
-    yaw_rate_dps: float = 5.0
-    run_in_s: float = 8.0
-    scan_stride: int = 10
-    range_m: float = 1.65
-    margin_s: float = 1.0
-    time_step: float = 0.005
-    control_period: float = 0.05
-    truth_rate_hz: float = 200.0
-    depth_m: float = 3.0
-    current_mps: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    pixel_noise_px: float = 0.2
+    # Seed of the run's draws (the CLI's --seed replaces it).
+    random_seed: int = param(0, low=0, high=2**31 - 1)
+    # The target's speed, in m/s.
+    speed_mps: float = param(0.2, low=0.0, high=2.0)
+    # The target's turn rate, in deg/s (a report unit).
+    yaw_rate_dps: float = param(5.0, low=-90.0, high=90.0)
+    # Time before the sweep starts, in seconds.
+    run_in_s: float = param(8.0, low=0.0, open_low=True, high=600.0)
+    # Image every n-th mirror step.
+    scan_stride: int = param(10, low=1, high=1000)
+    # Distance from the camera, along its axis at mid-sweep, to the amphora's foot, in m.
+    range_m: float = param(1.65, low=0.3, high=10.0)
+    # Navigation data smoothed before and after the sweep, in seconds.
+    margin_s: float = param(1.0, low=0.0, high=60.0)
+    # The plant's time step and the controller's period, in seconds.
+    time_step_s: float = param(0.005, low=1e-4, high=0.05)
+    control_period_s: float = param(0.05, low=0.001, high=1.0)
+    # Truth samples per second, in Hz.
+    truth_rate_hz: float = param(200.0, low=1.0, high=10_000.0)
+    # The vehicle's depth, in metres.
+    depth_m: float = param(3.0, low=0.5, high=100.0)
+    # A constant current in W, in m/s.
+    current_mps: list[float] = param([0.0, 0.0, 0.0], low=-2.0, high=2.0, length=3)
+    # Line-detection noise, in pixels (1-sigma).
+    pixel_noise_px: float = param(0.2, low=0.0, high=5.0)
+    # The navigation sensors' YAML (empty: the Girona 500's).
     navigation: str = ""
     smoother: SmootherConfig = dataclasses.field(default_factory=SmootherConfig)
 
-    def validate(self, where: str) -> None:
-        for name in ("run_in_s", "range_m", "time_step", "control_period", "truth_rate_hz"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{where}: field '{name}' must be positive")
-        if self.scan_stride < 1:
-            raise ConfigError(f"{where}: field 'scan_stride' must be >= 1")
-        if self.margin_s < 0 or self.speed_mps < 0:
-            raise ConfigError(f"{where}: fields 'margin_s' and 'speed_mps' must be >= 0")
-        if len(self.current_mps) != 3:
-            raise ConfigError(f"{where}: field 'current_mps' needs 3 numbers")
 
-
-def load_scenario(path=None) -> ScanPassScenario:
+def load_scenario(path=None, overrides=()) -> ScanPassScenario:
+    """Defaults, the YAML file (default: scenarios/scan_pass.yaml), ``--set`` overrides;
+    every value checked (uvms.config), the navigation file's existence too."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_yaml(path, ScanPassScenario)
-    sc.validate(str(path))
+    sc = load_typed(ScanPassScenario, path, overrides)
+    if sc.navigation and not Path(sc.navigation).is_file():
+        raise ConfigError(f"{path}: field 'navigation': no such file {sc.navigation!r}")
     return sc
 
 
@@ -160,7 +160,7 @@ def target_path(sc: ScanPassScenario, X_W0: RigidTransform):
 def simulate_motion(sc: ScanPassScenario, duration: float):
     """Drive the vehicle along the target path; returns (VehicleTruth, X_BC, plant info)."""
     builder = DiagramBuilder()
-    plant, scene_graph = make_plant(builder, sc.time_step)
+    plant, scene_graph = make_plant(builder, sc.time_step_s)
     h = add_uvms(builder, plant, scene_graph, with_arm=False)
     plant.Finalize()
     current = builder.AddSystem(OceanCurrent(sc.current_mps, 0.0, 0.05, seed=0))
@@ -174,7 +174,10 @@ def simulate_motion(sc: ScanPassScenario, duration: float):
     net_buoyancy = (1025.0 * volume - mass) * GRAVITY
     X_W0 = pose((0.0, 0.0, -sc.depth_m))
     core = StationKeepingCore(
-        StationKeepingGains(), ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period
+        StationKeepingGains(),
+        ThrusterAllocator(h.thruster_specs),
+        net_buoyancy,
+        sc.control_period_s,
     )
     ctrl = builder.AddSystem(
         StationKeepingController(core, target_path(sc, X_W0), len(h.thruster_specs))

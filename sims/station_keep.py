@@ -3,7 +3,7 @@
 The foundation's closed loop: plant with hydrodynamics and thrusters, an ocean current
 (constant plus Gauss-Markov), the cascaded station-keeping controller and thruster
 allocation. Writes ``run.mcap``, ``replay.html`` and ``summary.json`` with
-``position_error_m_rms`` and ``yaw_error_deg_rms`` after the first ``settle_time`` seconds.
+``position_error_m_rms`` and ``yaw_error_deg_rms`` after the first ``settle_s`` seconds.
 """
 
 import dataclasses
@@ -23,9 +23,10 @@ from control.station_keeping import (
     wrap_angle,
 )
 from sims.outputs import prepare_output_dir, write_replay, write_summary
-from uvms.config import load_yaml
-from uvms.current import OceanCurrent
-from uvms.errors import SimulationError
+from uvms.config import load_scenario as load_typed
+from uvms.config import param
+from uvms.current import CurrentConfig, OceanCurrent
+from uvms.errors import ConfigError, SimulationError
 from uvms.hydrodynamics import GRAVITY
 from uvms.log import McapLog, raise_on_sigterm
 from uvms.plant import (
@@ -42,52 +43,47 @@ DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
 
 
 @dataclasses.dataclass
-class CurrentConfig:
-    """velocity_W: mean current in world (m/s); sigma: Gauss-Markov standard deviation
-    (m/s); mu: its inverse correlation time (1/s)."""
-
-    velocity_W: list[float] = dataclasses.field(default_factory=lambda: [0.2, 0.0, 0.0])
-    sigma: float = 0.0
-    mu: float = 0.05
-
-
-@dataclasses.dataclass
 class StationKeepScenario:
-    """duration, time_step (plant), control_period, log_period, settle_time: s.
-    start_xyz, target_xyz: m, world (z up, surface at 0); start_rpy: rad; target_yaw: rad.
-    water_density: kg/m^3. with_arm: mount the ECA ARM 5E (held at zero by its PD)."""
+    """``uvms sim station-keep``: the Girona 500 holds a pose against a current."""
 
-    duration: float = 60.0
-    time_step: float = 0.01
-    control_period: float = 0.05
-    log_period: float = 0.1
-    settle_time: float = 10.0
+    # Seed of the current's deviation (the CLI's --seed replaces it).
+    random_seed: int = param(0, low=0, high=2**31 - 1)
+    # Simulated time, in seconds.
+    duration_s: float = param(60.0, low=0.0, open_low=True, high=36000.0)
+    # The plant's discrete time step, in seconds.
+    time_step_s: float = param(0.01, low=1e-4, high=0.05)
+    # The controller's period, in seconds.
+    control_period_s: float = param(0.05, low=0.001, high=1.0)
+    # The log's period, in seconds.
+    log_period_s: float = param(0.1, low=0.001, high=10.0)
+    # The errors are scored after this time, in seconds.
+    settle_s: float = param(10.0, low=0.0, high=36000.0)
+    # Mount the ECA ARM 5E (held at zero by its PD).
     with_arm: bool = False
-    water_density: float = 1025.0
-    start_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, -2.0])
-    start_rpy: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
-    target_xyz: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, -2.0])
-    target_yaw: float = 0.0
-    current: CurrentConfig = dataclasses.field(default_factory=CurrentConfig)
+    # Water density, in kg/m^3.
+    water_density_kgpm3: float = param(1025.0, low=990.0, high=1050.0)
+    # The vehicle's start, in metres (W, z up, surface at 0) and rad (roll, pitch, yaw).
+    start_xyz_m: list[float] = param([0.0, 0.0, -2.0], low=-100.0, high=100.0, length=3)
+    start_rpy_rad: list[float] = param([0.0, 0.0, 0.0], low=-np.pi, high=np.pi, length=3)
+    # The pose to hold: position in metres (W) and heading in rad.
+    target_xyz_m: list[float] = param([0.0, 0.0, -2.0], low=-100.0, high=100.0, length=3)
+    target_yaw_rad: float = param(0.0, low=-2 * np.pi, high=2 * np.pi)
+    current: CurrentConfig = dataclasses.field(
+        default_factory=lambda: CurrentConfig([0.2, 0.0, 0.0])
+    )
     gains: StationKeepingGains = dataclasses.field(default_factory=StationKeepingGains)
 
-    def validate(self, where: str) -> None:
-        from uvms.errors import ConfigError
 
-        for name in ("duration", "time_step", "control_period", "log_period"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"{where}: field '{name}' must be positive")
-        for name in ("start_xyz", "start_rpy", "target_xyz"):
-            if len(getattr(self, name)) != 3:
-                raise ConfigError(f"{where}: field '{name}' needs 3 numbers")
-        if len(self.current.velocity_W) != 3:
-            raise ConfigError(f"{where}: field 'current.velocity_W' needs 3 numbers")
-
-
-def load_scenario(path: str | Path | None) -> StationKeepScenario:
+def load_scenario(path: str | Path | None = None, overrides=()) -> StationKeepScenario:
+    """Defaults, the YAML file (default: scenarios/station_keep.yaml), ``--set`` overrides;
+    every value checked (uvms.config)."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_yaml(path, StationKeepScenario)
-    sc.validate(str(path))
+    sc = load_typed(StationKeepScenario, path, overrides)
+    for name in ("start_xyz_m", "target_xyz_m"):
+        if getattr(sc, name)[2] > 0.0:
+            raise ConfigError(
+                f"{path}: field '{name}': z = {getattr(sc, name)[2]} m is above the surface"
+            )
     return sc
 
 
@@ -149,15 +145,15 @@ class RunRecorder(LeafSystem):
 def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None):
     """The station-keeping diagram. Returns (diagram, plant, handles, recorder, visualizer)."""
     builder = DiagramBuilder()
-    plant, scene_graph = make_plant(builder, sc.time_step)
+    plant, scene_graph = make_plant(builder, sc.time_step_s)
     h = add_uvms(builder, plant, scene_graph, with_arm=sc.with_arm)
     add_scene_object(plant, "tank", pose((0, 0, 0)))
     plant.Finalize()
     filter_vehicle_arm_collisions(plant, scene_graph, h)
     current = builder.AddSystem(
-        OceanCurrent(sc.current.velocity_W, sc.current.sigma, sc.current.mu, seed=seed)
+        OceanCurrent(sc.current.velocity_mps, sc.current.sigma_mps, sc.current.mu_per_s, seed=seed)
     )
-    finish_hydrodynamics(builder, h, h.registry, plant, sc.water_density, current)
+    finish_hydrodynamics(builder, h, h.registry, plant, sc.water_density_kgpm3, current)
     # Net buoyancy (N, up) of everything on the vehicle: the controller's feed-forward.
     mass = sum(
         plant.get_body(b).default_mass()
@@ -166,17 +162,17 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
         if not plant.get_body(b).name().endswith("_added_mass")
     )
     volume = sum(hb.params.volume for _, hb in h.registry.entries)
-    net_buoyancy = (sc.water_density * volume - mass) * GRAVITY
-    X_WT = pose(sc.target_xyz, (0, 0, sc.target_yaw))
+    net_buoyancy = (sc.water_density_kgpm3 * volume - mass) * GRAVITY
+    X_WT = pose(sc.target_xyz_m, (0, 0, sc.target_yaw_rad))
     core = StationKeepingCore(
-        sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period
+        sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period_s
     )
     ctrl = builder.AddSystem(StationKeepingController(core, X_WT, len(h.thruster_specs)))
     ctrl.set_name("station_keeping")
     vehicle_state = plant.get_state_output_port(h.vehicle)
     builder.Connect(vehicle_state, ctrl.get_input_port())
     builder.Connect(ctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
-    rec = builder.AddSystem(RunRecorder(plant, h, log, X_WT, sc.log_period))
+    rec = builder.AddSystem(RunRecorder(plant, h, log, X_WT, sc.log_period_s))
     builder.Connect(vehicle_state, rec.GetInputPort("vehicle_state"))
     builder.Connect(h.thrusters.GetOutputPort("thrust"), rec.GetInputPort("thrust"))
     builder.Connect(ctrl.get_output_port(), rec.GetInputPort("thrust_command"))
@@ -222,20 +218,20 @@ def run(
         sim = Simulator(diagram)
         ctx = sim.get_mutable_context()
         plant.SetFreeBodyPose(
-            plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz, sc.start_rpy)
+            plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz_m, sc.start_rpy_rad)
         )
         sim.Initialize()
         if vis is not None:
             vis.StartRecording()
         t_wall = time.perf_counter()
-        step = max(1.0, sc.duration / 20)
+        step = max(1.0, sc.duration_s / 20)
         t = 0.0
         try:
-            while t < sc.duration - 1e-9:
-                t = min(sc.duration, t + step)
+            while t < sc.duration_s - 1e-9:
+                t = min(sc.duration_s, t + step)
                 sim.AdvanceTo(t)
                 if progress:
-                    progress(t, sc.duration)
+                    progress(t, sc.duration_s)
         except KeyboardInterrupt:
             status = "interrupted"
         except RuntimeError as e:
@@ -257,7 +253,7 @@ def summarize(
     sc: StationKeepScenario, rec: RunRecorder, t_end: float, wall: float, status: str, seed: int
 ) -> dict:
     t = np.array(rec.t)
-    keep = t >= sc.settle_time
+    keep = t >= sc.settle_s
     pe, ye = np.array(rec.pos_err), np.array(rec.yaw_err)
     rms = lambda a: float(np.sqrt(np.mean(a**2))) if a.size else None  # noqa: E731
     return {
@@ -271,7 +267,7 @@ def summarize(
         "position_error_m_max": float(pe[keep].max()) if keep.any() else None,
         "yaw_error_deg_rms": None if not keep.any() else float(np.degrees(rms(ye[keep]))),
         "max_roll_pitch_deg": float(np.degrees(max(rec.rp))) if rec.rp else None,
-        "current_mps": sc.current.velocity_W,
+        "current_mps": sc.current.velocity_mps,
         "with_arm": sc.with_arm,
         "goals": {"position_error_m_rms": 0.05, "yaw_error_deg_rms": 2.0},
     }

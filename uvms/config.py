@@ -61,13 +61,17 @@ def _safe_load(text: str):
     return yaml.load(text, Loader=_TagLoader)
 
 
-def param(default, *, low=None, high=None, open_low=False, length=None):
+def param(default, *, low=None, high=None, open_low=False, length=None, item_length=None):
     """A dataclass field with its valid range: ``low``/``high`` bound a number or every
-    item of a list (``open_low``: the low bound itself is not valid); ``length``: a list's
-    number of items. ``default`` may be a list (copied for each object)."""
+    number of a (nested) list (``open_low``: the low bound itself is not valid);
+    ``length``: a list's number of items; ``item_length``: each item's, for a list of
+    lists. ``default`` may be a list (copied for each object)."""
     meta = {"low": low, "high": high, "open_low": open_low, "length": length}
+    meta["item_length"] = item_length
     if isinstance(default, list):
-        return dataclasses.field(default_factory=lambda: list(default), metadata=meta)
+        import copy
+
+        return dataclasses.field(default_factory=lambda: copy.deepcopy(default), metadata=meta)
     return dataclasses.field(default=default, metadata=meta)
 
 
@@ -198,28 +202,39 @@ def check_values(obj, where: str, path: str = "") -> None:
         if dataclasses.is_dataclass(value):
             check_values(value, where, name)
             continue
-        meta = f.metadata
-        items = value if isinstance(value, list | tuple) else [value]
+        _check_items(value, f.metadata, where, name, top=True)
+
+
+def _check_items(value, meta, where, name, top=False) -> None:
+    """check_values on one field's value: a number, a dataclass, or a (nested) list of
+    them; ``length`` applies to the field's own list, the range to every number."""
+    if dataclasses.is_dataclass(value):
+        check_values(value, where, name)
+        return
+    if isinstance(value, list | tuple):
         length = meta.get("length")
-        if isinstance(value, list | tuple) and length is not None and len(value) != length:
+        if top and length is not None and len(value) != length:
             raise ConfigError(
                 f"{where}: field '{name}': expected {length} values, got {len(value)}"
             )
-        for i, item in enumerate(items):
-            where_i = f"{name}[{i}]" if isinstance(value, list | tuple) else name
-            if dataclasses.is_dataclass(item):
-                check_values(item, where, where_i)
-                continue
-            if isinstance(item, bool) or not isinstance(item, int | float):
-                continue
-            if not math.isfinite(item):
-                raise ConfigError(f"{where}: field '{where_i}': must be finite, got {item!r}")
-            low, high = meta.get("low"), meta.get("high")
-            if low is not None and (item < low or (meta.get("open_low") and item == low)):
-                rel = ">" if meta.get("open_low") else ">="
-                raise ConfigError(f"{where}: field '{where_i}': must be {rel} {low}, got {item!r}")
-            if high is not None and item > high:
-                raise ConfigError(f"{where}: field '{where_i}': must be <= {high}, got {item!r}")
+        inner = meta.get("item_length")
+        for i, item in enumerate(value):
+            if inner is not None and isinstance(item, list | tuple) and len(item) != inner:
+                raise ConfigError(
+                    f"{where}: field '{name}[{i}]': expected {inner} values, got {len(item)}"
+                )
+            _check_items(item, meta, where, f"{name}[{i}]")
+        return
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: field '{name}': must be finite, got {value!r}")
+    low, high = meta.get("low"), meta.get("high")
+    if low is not None and (value < low or (meta.get("open_low") and value == low)):
+        rel = ">" if meta.get("open_low") else ">="
+        raise ConfigError(f"{where}: field '{name}': must be {rel} {low}, got {value!r}")
+    if high is not None and value > high:
+        raise ConfigError(f"{where}: field '{name}': must be <= {high}, got {value!r}")
 
 
 def _override_text(schema, obj, dotted: str, value_text: str, where: str) -> str:

@@ -8,12 +8,25 @@ deviation is ``sigma`` (m/s) whatever the period. Seeded: the k-th sample's draw
 function of (seed, k) (``uvms.random_state``), so the same seed gives the same current.
 """
 
-from __future__ import annotations
+import dataclasses
 
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from uvms.config import param
 from uvms.random_state import tick_generator
+
+
+@dataclasses.dataclass
+class CurrentConfig:
+    """A scenario's ocean current in W: a constant plus a Gauss-Markov deviation."""
+
+    # Mean velocity, in m/s (W).
+    velocity_mps: list[float] = param([0.0, 0.0, 0.0], low=-2.0, high=2.0, length=3)
+    # Stationary standard deviation of the horizontal deviation, in m/s.
+    sigma_mps: float = param(0.0, low=0.0, high=1.0)
+    # Inverse correlation time of the deviation, in 1/s.
+    mu_per_s: float = param(0.05, low=0.0, open_low=True, high=10.0)
 
 
 def gauss_markov_step(x, mu: float, sigma: float, dt: float, rng: np.random.Generator):

@@ -1,4 +1,6 @@
-# uvms sim obstacles: arm motion among obstacles unknown in advance (paper sec. 5.2).
+# uvms sim obstacles: arm motion among obstacles unknown in advance (paper sec. 5.2;
+# sims/obstacles.py: the fields, their units and ranges).
+random_seed: 0
 waypoints_m:                 # end-effector positions in W (m), held level
   - [-0.6, -0.5, -1.7]
   - [0.6, -0.5, -1.7]
@@ -10,9 +12,9 @@ obstacles:                   # on the tank floor (z = -2 m), between the way-poi
   - {kind: sphere, xy_m: [-0.3, 0.05], size_m: [0.18]}
 gantry_base_xyz_m: [-1.925, -1.385, -0.2]
 q_home: [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0]
-pan_tilt_home: [0.0, 0.6]
-time_step: 0.01
-control_period: 0.05
+pan_tilt_home_rad: [0.0, 0.6]
+time_step_s: 0.01
+control_period_s: 0.05
 waypoint_tolerance_m: 0.005
 settle_s: 3.0
 max_replans: 10

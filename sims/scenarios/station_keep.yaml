@@ -1,16 +1,16 @@
-# Station keeping of the Girona 500 against a 0.2 m/s current (schema:
-# sims.station_keep.StationKeepScenario). Times in s, positions in m (world, z up,
-# surface at z = 0), angles in rad, speeds in m/s.
-duration: 60.0
-time_step: 0.01
-control_period: 0.05
-settle_time: 10.0
+# Station keeping of the Girona 500 against a 0.2 m/s current (sims/station_keep.py: the
+# fields, their units and ranges). Positions in m (W, z up, surface at z = 0).
+random_seed: 0
+duration_s: 60.0
+time_step_s: 0.01
+control_period_s: 0.05
+settle_s: 10.0
 with_arm: false
-start_xyz: [0.3, -0.2, -2.2]
-start_rpy: [0.0, 0.0, 0.3]
-target_xyz: [0.0, 0.0, -2.0]
-target_yaw: 0.0
+start_xyz_m: [0.3, -0.2, -2.2]
+start_rpy_rad: [0.0, 0.0, 0.3]
+target_xyz_m: [0.0, 0.0, -2.0]
+target_yaw_rad: 0.0
 current:
-  velocity_W: [0.2, 0.0, 0.0]
-  sigma: 0.02
-  mu: 0.05
+  velocity_mps: [0.2, 0.0, 0.0]
+  sigma_mps: 0.02
+  mu_per_s: 0.05

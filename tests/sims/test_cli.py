@@ -18,13 +18,13 @@ UVMS = [sys.executable, "-m", "sims.cli"]
 
 def test_unknown_key_wrong_type_missing_file_exit_2(tmp_path, capsys):
     bad = tmp_path / "s.yaml"
-    bad.write_text("duration: 5\ncurrent: {speed: 1}\n")
+    bad.write_text("duration_s: 5\ncurrent: {speed: 1}\n")
     assert main(["sim", "station-keep", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "s.yaml" in err and "current.speed" in err
-    bad.write_text("duration: fast\n")
+    bad.write_text("duration_s: fast\n")
     assert main(["sim", "station-keep", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
-    assert "'duration'" in capsys.readouterr().err
+    assert "'duration_s'" in capsys.readouterr().err
     assert (
         main(
             [

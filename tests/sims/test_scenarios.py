@@ -1,6 +1,6 @@
-"""Bad input, walked over the grasp scenario's types: every field given a NaN, a wrong
+"""Bad input, walked over every sim's scenario types: every field given a NaN, a wrong
 type, a negative where negatives are invalid, and a value beyond its declared range (or
-a list of the wrong length) makes `uvms sim grasp` exit 2 naming the field, with no
+a list of the wrong length) makes `uvms sim NAME` exit 2 naming the field, with no
 traceback and nothing written. Union-typed fields are walked through every alternative
 (given by its YAML tag)."""
 
@@ -12,10 +12,26 @@ import pytest
 
 from sims.cli import main
 from sims.grasp_scenario import GraspScenario
+from sims.obstacles import Obstacle, ObstacleScenario
+from sims.prism import PrismScenario
+from sims.scan_pass import ScanPassScenario
+from sims.station_keep import StationKeepScenario
 from uvms.thrusters import ThrusterFault
 
 # valid values for the fields a list element needs besides the bad one
-ELEMENT_SAMPLES = {ThrusterFault: {"name": "SurgePort", "t_s": 1.0}}
+ELEMENT_SAMPLES = {
+    ThrusterFault: {"name": "SurgePort", "t_s": 1.0},
+    Obstacle: {"kind": "box", "xy_m": [0.0, 0.0], "size_m": [0.5, 0.4, 0.45]},
+}
+# every sim: its command, its scenario type, the module whose run a refused value never
+# reaches
+SIMS = [
+    ("grasp", GraspScenario, "sims.grasp"),
+    ("station-keep", StationKeepScenario, "sims.station_keep"),
+    ("obstacles", ObstacleScenario, "sims.obstacles"),
+    ("scan-pass", ScanPassScenario, "sims.scan_pass"),
+    ("prism", PrismScenario, "sims.prism"),
+]
 
 
 def _yaml(v) -> str:
@@ -38,6 +54,14 @@ def _bad_values(tp, meta, default):
     out = [("nan", float("nan")), ("wrong type", "not-a-value")]
     low, high = meta.get("low"), meta.get("high")
     origin = typing.get_origin(tp)
+    if origin is list and typing.get_origin(typing.get_args(tp)[0]) is list:  # list of lists
+        m = meta.get("item_length") or 3
+        rows = max(len(default), 2)
+        out = [("nan", [[float("nan")] * m] * rows), ("wrong type", [["x"] * m] * rows)]
+        out.append(("wrong length", [[0.0] * (m - 1)] * rows))
+        if high is not None:
+            out.append(("out of range", [[high + 1.0] * m] * rows))
+        return out
     if origin is list:
         n = meta.get("length") or max(len(default), 1)
         out = [("nan", [float("nan")] * n), ("wrong type", ["x"] * n)]
@@ -100,28 +124,44 @@ def _flatten(key, value):
     return ".".join(key), _yaml(value)
 
 
-CASES = sorted({(*_flatten(k, v), field, kind) for k, v, field, kind in _cases(GraspScenario)})
+CASES = sorted(
+    {
+        (sim, module, *_flatten(k, v), field, kind)
+        for sim, schema, module in SIMS
+        for k, v, field, kind in _cases(schema)
+    }
+)
 
 
-def test_the_walk_covers_every_part_of_the_scenario():
-    fields = {c[2] for c in CASES}
-    for name in ("mission.ee_gain", "perception.fan_samples", "velocity_control.q",
-                 "velocity_control.gains.kp", "navigation.period_s", "amphora.xy_m",
-                 "thruster_faults[0].t_s", "thruster_faults[0].name", "random_seed"):  # fmt: skip
-        assert any(f.startswith(name) for f in fields), name
-    assert len(CASES) > 200
+def test_the_walk_covers_every_part_of_every_scenario():
+    fields = {(c[0], c[4]) for c in CASES}
+    for sim, name in (
+        ("grasp", "mission.ee_gain"), ("grasp", "perception.fan_samples"),
+        ("grasp", "velocity_control.q"), ("grasp", "velocity_control.gains.kp"),
+        ("grasp", "navigation.period_s"), ("grasp", "amphora.xy_m"),
+        ("grasp", "thruster_faults[0].t_s"), ("grasp", "thruster_faults[0].name"),
+        ("station-keep", "gains.velocity_p"), ("station-keep", "current.sigma_mps"),
+        ("obstacles", "waypoints_m"), ("obstacles", "obstacles[0].size_m"),
+        ("obstacles", "obstacles[0].kind"), ("scan-pass", "smoother.knot_rate_hz"),
+        ("scan-pass", "navigation"), ("prism", "sensor"), ("prism", "range_max_m"),
+    ):  # fmt: skip
+        assert any(s == sim and f.startswith(name) for s, f in fields), (sim, name)
+    for sim, _, _ in SIMS:
+        assert any(s == sim and f == "random_seed" for s, f in fields), sim
+    assert len(CASES) > 500
 
 
-@pytest.mark.parametrize("setting,value,field,kind", CASES)
+@pytest.mark.parametrize("sim,module,setting,value,field,kind", CASES)
 def test_a_bad_value_exits_2_naming_its_field(
-    setting, value, field, kind, tmp_path, capsys, monkeypatch
+    sim, module, setting, value, field, kind, tmp_path, capsys, monkeypatch
 ):
     def never(*args, **kwargs):
         raise AssertionError(f"the run started with {setting}={value}")
 
-    monkeypatch.setattr("sims.grasp.run", never)  # a refused value never gets this far
+    for name in ("run", "run_trials"):  # a refused value never gets this far
+        monkeypatch.setattr(f"{module}.{name}", never, raising=False)
     out = tmp_path / "out"
-    code = main(["sim", "grasp", "--out", str(out), "--set", f"{setting}={value}"])
+    code = main(["sim", sim, "--out", str(out), "--set", f"{setting}={value}"])
     err = capsys.readouterr().err
     assert code == 2, (setting, value, kind, err)
     assert field.split("[")[0] in err, (field, err)

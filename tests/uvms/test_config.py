@@ -9,9 +9,9 @@ from uvms.errors import ConfigError
 
 def test_loads_nested_fields():
     sc = loads_yaml(
-        "duration: 5\ncurrent: {velocity_W: [0.1, 0, 0]}\n", StationKeepScenario, "x.yaml"
+        "duration_s: 5\ncurrent: {velocity_mps: [0.1, 0, 0]}\n", StationKeepScenario, "x.yaml"
     )
-    assert sc.duration == 5.0 and sc.current.velocity_W == [0.1, 0.0, 0.0]
+    assert sc.duration_s == 5.0 and sc.current.velocity_mps == [0.1, 0.0, 0.0]
 
 
 @pytest.mark.parametrize(
@@ -20,7 +20,7 @@ def test_loads_nested_fields():
         ("durration: 5", "durration"),
         ("gains: {position: fast}", "gains.position"),
         ("with_arm: 3", "with_arm"),
-        ("start_xyz: [0, a, 0]", "start_xyz[1]"),
+        ("start_xyz_m: [0, a, 0]", "start_xyz_m[1]"),
     ],
 )
 def test_bad_fields_are_named(text, field):
