@@ -495,11 +495,12 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
     goal_t0 = 0.0
     arrived_t = None
     map_stats = {"voxels": [], "update_ms": []}
+    start_blocked_t = None  # s: since when the arm's own place blocks planning
 
     def next_goal(t):
-        nonlocal k_goal, goal_t0, arrived_t, tries
+        nonlocal k_goal, goal_t0, arrived_t, tries, start_blocked_t
         k_goal += 1
-        goal_t0, arrived_t, tries = t, None, 1
+        goal_t0, arrived_t, tries, start_blocked_t = t, None, 1, None
         assumed_keys.clear()  # a new goal looks afresh at what was taken as occupied
         if k_goal >= len(order):
             return
@@ -514,6 +515,8 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
             monitor.hold(t, q_now(), str(e))
             return next_goal(t)
         if not monitor.go_to(t, q_now(), q_goal, name):
+            if monitor.reason.startswith("start is"):
+                return None  # the loop waits for the map to free the start (D-40)
             results.append(
                 {"goal": name, "reached": False, "error_mm": None, "reason": monitor.reason}
             )
@@ -554,7 +557,8 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
                     if touching.all():
                         guard.allow(pts)
                         assumed_now = np.zeros((0, 3))
-            if mapper.sweeps > sweeps_seen or len(assumed_now):  # a new map
+            new_map = mapper.sweeps > sweeps_seen or len(assumed_now)
+            if new_map:
                 sweeps_seen = mapper.sweeps
                 centres, sizes = mapper.map.occupied()
                 shadow = mapper.map.shadow()
@@ -624,6 +628,8 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
                 collision_log.append({"t": t, "pairs": sorted(set(hits))[:5]})
             in_collision = bool(hits)
             # way-point logic
+            if monitor.status == "moving":
+                start_blocked_t = None
             if k_goal < len(order):
                 target = targets[order[k_goal]]
                 err = float(np.linalg.norm(X_WE.translation() - target.translation()))
@@ -655,6 +661,14 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
                             f"{1e3 * err:.1f} mm, {ang:.2f} deg",
                         )
                         next_goal(t)
+                elif monitor.status == "holding" and monitor.reason.startswith("start is") and (
+                    start_blocked_t is None or t - start_blocked_t < sc.goal_wait_s
+                ):
+                    # the map holds voxels at the arm's own place (the planner cannot start
+                    # there): plan again at every new map, for up to goal_wait_s (D-40)
+                    start_blocked_t = t if start_blocked_t is None else start_blocked_t
+                    if new_map:
+                        monitor.go_to(t, q, monitor.goal, monitor.goal_name)
                 elif (
                     monitor.status == "holding"
                     and monitor.reason.startswith("no path")
