@@ -661,8 +661,10 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
                             f"{1e3 * err:.1f} mm, {ang:.2f} deg",
                         )
                         next_goal(t)
-                elif monitor.status == "holding" and monitor.reason.startswith("start is") and (
-                    start_blocked_t is None or t - start_blocked_t < sc.goal_wait_s
+                elif (
+                    monitor.status == "holding"
+                    and monitor.reason.startswith("start is")
+                    and (start_blocked_t is None or t - start_blocked_t < sc.goal_wait_s)
                 ):
                     # the map holds voxels at the arm's own place (the planner cannot start
                     # there): plan again at every new map, for up to goal_wait_s (D-40)
