@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from sims.outputs import prepare_output_dir, write_summary
 from sims.prism_measure import DIHEDRAL_DEG, measure_prism
@@ -48,6 +48,9 @@ class PrismScenario:
     cone_table: str = ""
     # Prism placements.
     poses: int = param(10, low=1, high=10_000)
+    # Seed of the faces' RANSAC start (pose i: ransac_seed + i); the measurement must
+    # not depend on it.
+    ransac_seed: int = param(0, low=0, high=2**31 - 1)
     # The placements' range from the sensor, in metres.
     range_min_m: float = param(0.8, low=0.0, open_low=True, high=10.0)
     range_max_m: float = param(2.0, low=0.0, open_low=True, high=10.0)
@@ -122,11 +125,31 @@ def _steps_near(table, center, radius, stride):
     return steps[near]
 
 
+def scan_pose(sc: PrismScenario, X_CP: RigidTransform, seed: int, truth, tri, table):
+    """One prism pose X_CP (in the sensor frame C) scanned by the true sensor ``truth``
+    in front of its background wall: (the region's centre (m, C), the clouds (n, 3, m,
+    C) by name: "truth" (the true points), each method's from the noisy pixels and, as
+    "<method>_noise_free", from the exact ones; the wall's normal and offset; the number
+    of detections)."""
+    from scanner.simulate import ScanSimulator, load_mesh
+
+    prism = load_mesh(model_path("scenes/prism.obj"), X_CP)
+    wall, n_bg, c_bg = _background(X_CP, sc.background_gap_m)
+    sim = ScanSimulator(truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed)
+    center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
+    steps = _steps_near(table, center, 0.2, sc.step_stride)
+    scan = sim.scan(RigidTransform(), steps)
+    clouds = {"truth": scan.p_C_true}
+    for m in METHODS:
+        clouds[m] = tri.triangulate(m, scan.uv, scan.steps).points
+        clouds[f"{m}_noise_free"] = tri.triangulate(m, scan.uv_true, scan.steps).points
+    return center, clouds, n_bg, c_bg, len(scan)
+
+
 def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -> dict:
     from scanner.cone_table import CameraRayTable, ConeTable
     from scanner.files import CONE_TABLE_FILE, SENSOR_FILE
     from scanner.sensor import LaserScanner
-    from scanner.simulate import ScanSimulator, load_mesh
     from scanner.triangulation import Triangulator
     from uvms.log import McapLog
 
@@ -144,25 +167,20 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
     rays = CameraRayTable.build(model)
     tri = Triangulator(model, table, rays)
     poses = prism_poses(sc, seed)
-    results = {m: [] for m in (*METHODS, "truth")}
+    results = {m: [] for m in (*METHODS, "truth", *(f"{m}_noise_free" for m in METHODS))}
     started = time.perf_counter()
     figure_data = None
     with McapLog(out / "run.mcap") as log:
         log.write_json("/scenario", dataclasses.asdict(sc) | {"seed": seed}, 0.0)
         for i, X_CP in enumerate(poses):
-            prism = load_mesh(model_path("scenes/prism.obj"), X_CP)
-            wall, n_bg, c_bg = _background(X_CP, sc.background_gap_m)
-            sim = ScanSimulator(truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed + i)
-            center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
-            steps = _steps_near(table, center, 0.2, sc.step_stride)
-            scan = sim.scan(RigidTransform(), steps)
             t = float(i)
-            clouds = {"truth": scan.p_C_true}
-            for m in METHODS:
-                clouds[m] = tri.triangulate(m, scan.uv, scan.steps).points
+            log.write_pose("/prism/true_pose", t, X_CP, "sensor")
+            center, clouds, n_bg, c_bg, n_det = scan_pose(sc, X_CP, seed + i, truth, tri, table)
             for name, pts in clouds.items():
-                meas = measure_prism(pts, center, 0.16, seed=seed + i)
+                meas = measure_prism(pts, center, 0.16, seed=sc.ransac_seed + i)
                 results[name].append(meas)
+                if name.endswith("_noise_free"):
+                    continue
                 good = np.isfinite(pts[:, 0])
                 d_bg = c_bg - pts[good] @ n_bg
                 log.write_cloud(
@@ -171,7 +189,7 @@ def run(sc: PrismScenario, seed: int, out, replay: bool = True, progress=None) -
             if i == 0:
                 figure_data = (clouds["cone"], n_bg, c_bg, results["cone"][0])
             if progress:
-                progress(i + 1, len(poses), len(scan))
+                progress(i + 1, len(poses), n_det)
         summary = _summary(sc, seed, results, poses, model, truth, time.perf_counter() - started)
         summary["reconstruction_sensor_file"] = str(sc.calibration or sensor_path)
         log.write_json("/summary", summary, float(len(poses)))
@@ -211,7 +229,16 @@ def _summary(sc, seed, results, poses, model, truth, wall_s) -> dict:
         "seed": seed,
         "status": "completed",
         "methods": {m: methods[m] for m in METHODS},
+        # each method on the exact pixels: what it gives without the detection noise
+        "noise_free": {m: methods[f"{m}_noise_free"] for m in METHODS},
         "measurement_floor": methods["truth"],
+        "true_poses_C": [
+            {
+                "xyz_m": [float(v) for v in X.translation()],
+                "rpy_rad": [float(v) for v in RollPitchYaw(X.rotation()).vector()],
+            }
+            for X in poses
+        ],
         "noise": {
             "pixel_noise_px_sigma": sc.pixel_noise_px,
             "direction": "along image rows (the line detector's measured coordinate)",

@@ -6,10 +6,15 @@ the prism is given (as a person would crop it):
 
 1. RANSAC (Open3D ``segment_plane``) finds the planes of the cropped cloud; the pair whose
    normals are closest to the prism's dihedral (180 - 64 = 116 degrees apart) with the most
-   points is the two faces;
-2. each face's plane is refitted by least squares on its inliers, without the band along
-   the ridge where the faces' inliers mix, and robustly (points beyond three MAD-sigmas of
-   the refit plane dropped, three times);
+   points is the two faces. RANSAC only starts the segmentation: its seed must not show
+   in the result;
+2. the faces' points are then selected again from the whole cropped cloud until the
+   selection stops changing: a point belongs to a face when it lies within
+   ``INLIER_SIGMAS`` of that face's noise (its residuals' MAD-sigma, measured on the face
+   itself) of the face's plane and farther than that from the other face's (the band along
+   the ridge where both planes pass is neither's); each plane is refitted by least squares
+   on its selection every round. The fixed point is the same from any RANSAC start near
+   it (``tests/sims/test_prism.py``: ten seeds, one angle);
 3. angle: the interior angle between the faces, 180 degrees minus the angle between their
    normals (both oriented towards the sensor);
 4. edge: the ridge is the planes' intersection line; the faces' points are spread nearly
@@ -29,6 +34,9 @@ import open3d as o3d
 
 DIHEDRAL_DEG = 64.0
 EDGE_QUANTILE = 0.002
+INLIER_SIGMAS = 3.0  # a face's points lie within this many of its noise sigmas of its plane
+MAX_ROUNDS = 50  # of the faces' re-selection
+MIN_SIGMA_M = 1e-5  # m: the noise floor of a face (a noise-free cloud's residuals are ~0)
 
 
 @dataclasses.dataclass
@@ -64,9 +72,44 @@ def _planes(points: np.ndarray, threshold: float, seed: int, max_planes: int = 4
 
 
 def _refit(points: np.ndarray):
+    """The least-squares plane (unit normal, offset) of points (k, 3)."""
     c = points.mean(axis=0)
     n = np.linalg.svd(points - c, full_matrices=False)[2][2]
     return n, float(n @ c)
+
+
+def _sigma(residuals: np.ndarray) -> float:
+    """The noise sigma of a face from its residuals (m): 1.4826 MAD, floored."""
+    mad = np.median(np.abs(residuals - np.median(residuals)))
+    return max(1.4826 * float(mad), MIN_SIGMA_M)
+
+
+def _reselect(pts: np.ndarray, planes: list, selected: list):
+    """The two faces' points selected again from all points ``pts`` until the selection is
+    stable: [(n, c, points)] per face, the normal oriented towards the sensor at the
+    origin, or None if it does not settle within MAX_ROUNDS."""
+    masks = None
+    sigmas = [_sigma(p @ n - c) for (n, c), p in zip(planes, selected, strict=True)]
+    for _ in range(MAX_ROUNDS):
+        r = [np.abs(pts @ n - c) for n, c in planes]
+        near = [r[k] < INLIER_SIGMAS * sigmas[k] for k in range(2)]
+        new = [near[0] & ~near[1], near[1] & ~near[0]]  # the ridge's band is neither's
+        if min(m.sum() for m in new) < 3:
+            return None
+        if masks is not None and all(np.array_equal(a, b) for a, b in zip(new, masks, strict=True)):
+            break
+        masks = new
+        planes = [_refit(pts[m]) for m in masks]
+        sigmas = [_sigma(pts[m] @ n - c) for m, (n, c) in zip(masks, planes, strict=True)]
+    else:
+        return None
+    faces = []
+    for m, (n, c) in zip(masks, planes, strict=True):
+        p = pts[m]
+        if n @ p.mean(axis=0) > 0:  # orient towards the sensor at the origin
+            n, c = -n, -c
+        faces.append((n, c, p))
+    return faces
 
 
 def measure_prism(
@@ -94,22 +137,10 @@ def measure_prism(
                     best, best_score = (i, j), score
     if best is None:
         return PrismMeasurement(reason="no pair of planes at the prism's dihedral angle")
-    # Points near both planes (the band along the ridge) are ambiguous: drop them.
-    (na, ca, ia), (nb, cb, ib) = planes[best[0]], planes[best[1]]
-    faces = []
-    for inl, (n_other, c_other) in ((ia, (nb, cb)), (ib, (na, ca))):
-        p = pts[inl]
-        p = p[np.abs(p @ n_other - c_other) > 2 * threshold]
-        n, c = _refit(p)
-        for _ in range(3):  # robust refit: residuals beyond 3 MAD-sigmas are not the face
-            r = p @ n - c
-            sigma = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-9
-            keep = np.abs(r) < 3 * sigma
-            n, c = _refit(p[keep])
-        p = p[keep]
-        if n @ p.mean(axis=0) > 0:  # orient towards the sensor at the origin
-            n, c = -n, -c
-        faces.append((n, c, p))
+    ia, ib = planes[best[0]][2], planes[best[1]][2]
+    faces = _reselect(pts, [_refit(pts[ia]), _refit(pts[ib])], [pts[ia], pts[ib]])
+    if faces is None:
+        return PrismMeasurement(reason="the faces' selection did not settle")
     (n1, c1, p1), (n2, c2, p2) = faces
     angle = 180.0 - np.degrees(np.arccos(np.clip(n1 @ n2, -1.0, 1.0)))
     # Ridge: the line where both planes meet.

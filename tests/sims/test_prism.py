@@ -34,6 +34,11 @@ def test_prism_run_writes_its_outputs(summary):
         ):
             assert k in on_disk["methods"][m]
     assert on_disk["noise"]["pixel_noise_px_sigma"] == 0.2
+    # the noise-free figures beside the noisy ones, and the true pose to redo it from
+    assert set(on_disk["noise_free"]) == {"cone", "exact", "plane"}
+    assert on_disk["noise_free"]["cone"]["measured"] == 1
+    (pose,) = on_disk["true_poses_C"]
+    assert 0.8 <= np.linalg.norm(pose["xyz_m"]) <= 2.0 and len(pose["rpy_rad"]) == 3
     assert on_disk["reconstruction_sensor"] == "true model"
 
 
@@ -74,3 +79,27 @@ def test_bad_prism_scenario_exits_2(tmp_path, capsys):
     bad.write_text("pixel_noise: 0.3\n")
     assert main(["sim", "prism", "--scenario", str(bad), "--out", str(tmp_path / "o")]) == 2
     assert "pixel_noise" in capsys.readouterr().err
+
+
+def test_the_angle_does_not_depend_on_the_ransac_seed():
+    """On one pose's noisy cone-table cloud, ten RANSAC seeds give the same angle within a
+    tenth of the paper's uncertainty (0.072 deg) and the same edge within 0.01 mm (the
+    faces are selected again until the selection settles; RANSAC only starts it)."""
+    from scanner.cone_table import CameraRayTable, ConeTable
+    from scanner.files import CONE_TABLE_FILE, SENSOR_FILE
+    from scanner.sensor import LaserScanner
+    from scanner.triangulation import Triangulator
+    from sims.prism import scan_pose
+
+    truth = LaserScanner.from_file(SENSOR_FILE)
+    table = ConeTable.load(CONE_TABLE_FILE, truth)
+    tri = Triangulator(truth, table, CameraRayTable.build(truth))
+    sc = PrismScenario(poses=1, step_stride=2, fan_samples=900)
+    X_CP = prism_poses(PrismScenario(poses=10), seed=9)[0]  # 2 m away: the noisiest range
+    center, clouds, *_ = scan_pose(sc, X_CP, 9, truth, tri, table)
+    ms = [measure_prism(clouds["cone"], center, 0.16, seed=s) for s in range(10)]
+    assert all(m.ok for m in ms), [m.reason for m in ms]
+    angles, edges = np.array([m.angle_deg for m in ms]), np.array([m.edge_mm for m in ms])
+    assert angles.max() - angles.min() < 0.0072
+    assert edges.max() - edges.min() < 0.01
+    assert abs(angles.mean() - 64.0) < 0.1
