@@ -279,7 +279,8 @@ def _sim_obstacles(args) -> int:
             "plan_time_ms_median", "real_time_factor",
         )  # fmt: skip
     print(json.dumps({k: s[k] for k in keys}, indent=2))
-    extra = "" if args.trials is not None else ", run.mcap, ee_position.png, replay.html"
+    extra = "" if args.trials is not None else ", run.mcap, ee_position.png"
+    extra += ", replay.html" if args.trials is None and sc.replay else ""
     print(f"wrote {args.out}/summary.json{extra}")
     return 0 if s["collisions"] == 0 else 1
 
@@ -329,7 +330,8 @@ def _sim_grasp(args) -> int:
             "ee_error_at_grasp_deg", "max_roll_pitch_deg", "real_time_factor",
         )  # fmt: skip
     print(json.dumps({k: s[k] for k in keys}, indent=2))
-    extra = "" if args.trials is not None else ", run.mcap, replay.html, scenario.yaml"
+    extra = "" if args.trials is not None else ", run.mcap, scenario.yaml"
+    extra += ", replay.html" if args.trials is None and sc.replay else ""
     print(f"wrote {args.out}/summary.json{extra}")
     return 0 if (s.get("success") or s.get("success_rate")) else 1
 
