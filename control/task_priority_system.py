@@ -164,8 +164,8 @@ class TaskPrioritySystem(LeafSystem):
     plant's whole state), ``X_WB`` (AbstractValue of RigidTransform: the navigation's
     vehicle pose). Outputs: ``velocity_reference`` (6: [u v w p q r], B) and
     ``arm_desired_state`` (10), from the discrete state, updated every cfg.period_s at
-    ``offset_s`` (one plant step after the mission's decision: it acts on this tick's
-    command)."""
+    ``offset_s`` (s; 0 in the grasp: a discrete update at the mission's own instants acts
+    on the command the mission's unrestricted update decided then, D-18)."""
 
     def __init__(
         self, plant, h, cfg: MissionConfig, kin, floor_z: float, q_start, jaw, offset_s: float

@@ -41,7 +41,8 @@ class VehicleVelocityController(LeafSystem):
         self.log = collections.deque(maxlen=RECORDS)  # (t, nu, nu_ref)
 
     def _initialise(self, context, state):
-        """A new simulation: the core as made, every thruster available, no records."""
+        """A new simulation: the core as made, every thruster available, no records
+        (D-19)."""
         self.core.reset()
         self._available[:] = True
         self.reconfigurations.clear()
