@@ -214,7 +214,7 @@ def _lookup_ray(table, u, v):
 
 
 @numba.njit(cache=True)
-def _cone_kernel(table, uv, step_index, quadrics, half_forms, r_min, r_max, out):
+def cone_kernel(table, uv, step_index, quadrics, half_forms, r_min, r_max, out):
     n = uv.shape[0]
     n_steps = quadrics.shape[0]
     for i in range(n):
@@ -284,7 +284,7 @@ def _cone_kernel(table, uv, step_index, quadrics, half_forms, r_min, r_max, out)
 
 
 @numba.njit(cache=True)
-def _plane_kernel(table, uv, step_index, plane_n, plane_c, r_min, r_max, out):
+def plane_kernel(table, uv, step_index, plane_n, plane_c, r_min, r_max, out):
     n = uv.shape[0]
     n_steps = plane_n.shape[0]
     for i in range(n):

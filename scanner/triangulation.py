@@ -28,8 +28,8 @@ from scipy.optimize import minimize_scalar
 from scanner.cone_table import (
     CameraRayTable,
     ConeTable,
-    _cone_kernel,
-    _plane_kernel,
+    cone_kernel,
+    plane_kernel,
     step_indices,
 )
 
@@ -183,7 +183,7 @@ class Triangulator:
         self._need_tables()
         uv, steps = _as_detections(uv, steps)
         out = np.empty((len(uv), 3))
-        _cone_kernel(
+        cone_kernel(
             self.rays.table,
             uv,
             step_indices(self.table, steps),
@@ -200,7 +200,7 @@ class Triangulator:
         self._need_tables()
         uv, steps = _as_detections(uv, steps)
         out = np.empty((len(uv), 3))
-        _plane_kernel(
+        plane_kernel(
             self.rays.table,
             uv,
             step_indices(self.table, steps),

@@ -45,7 +45,7 @@ from sims.grasp_scenario import (
     trial_scenario,
     validate,
 )
-from sims.outputs import prepare_output_dir, write_replay, write_summary
+from sims.outputs import distribution, prepare_output_dir, write_replay, write_summary
 from uvms.errors import ConfigError, SimulationError
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
@@ -446,17 +446,6 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
     return summary
 
 
-def _dist(values) -> dict:
-    a = np.array([v for v in values if v is not None], float)
-    if a.size == 0:
-        return {"median": None, "p95": None, "max": None}
-    return {
-        "median": float(np.median(a)),
-        "p95": float(np.percentile(a, 95)),
-        "max": float(a.max()),
-    }
-
-
 def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) -> dict:
     """``uvms sim grasp --trials N``: N randomised missions (trial k: scenario drawn from
     the generator [seed, k], run seed seed + k); summary.json gets the success rate, the
@@ -483,11 +472,11 @@ def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) ->
         "trials": trials,
         "seed": seed,
         "success_rate": sum(r["success"] for r in results) / trials,
-        "time_to_grasp_s": _dist(r["time_to_grasp_s"] for r in results),
-        "ee_error_at_grasp_mm": _dist(r["ee_error_at_grasp_mm"] for r in results),
-        "ee_error_at_grasp_deg": _dist(r["ee_error_at_grasp_deg"] for r in results),
-        "max_roll_pitch_deg": _dist(r["max_roll_pitch_deg"] for r in results),
-        "real_time_factor": _dist(r["real_time_factor"] for r in results),
+        "time_to_grasp_s": distribution(r["time_to_grasp_s"] for r in results),
+        "ee_error_at_grasp_mm": distribution(r["ee_error_at_grasp_mm"] for r in results),
+        "ee_error_at_grasp_deg": distribution(r["ee_error_at_grasp_deg"] for r in results),
+        "max_roll_pitch_deg": distribution(r["max_roll_pitch_deg"] for r in results),
+        "real_time_factor": distribution(r["real_time_factor"] for r in results),
         "failures": [
             {"trial": i, "state": r["final_state"], "events": r["events"][-1:]}
             for i, r in enumerate(results)

@@ -42,3 +42,16 @@ def write_replay(out: Path, visualizer, meshcat) -> None:
     visualizer.StopRecording()
     visualizer.PublishRecording()
     (out / "replay.html").write_text(meshcat.StaticHtml())
+
+
+def distribution(values) -> dict:
+    """Median, 95th percentile and maximum of the values that are not None (None each when
+    there are none), for summaries."""
+    a = np.array([v for v in values if v is not None], float)
+    if a.size == 0:
+        return {"median": None, "p95": None, "max": None}
+    return {
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "max": float(a.max()),
+    }

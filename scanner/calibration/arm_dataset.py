@@ -41,7 +41,7 @@ from pydrake.math import RigidTransform
 from scipy.optimize import minimize
 
 from scanner.calibration.arm_rig import SYSTEMS, ArmRig
-from scanner.calibration.dataset import _jitter, perturb, read_manifest
+from scanner.calibration.dataset import jitter, perturb, read_manifest
 from scanner.calibration.marker import ArucoMarker
 from scanner.calibration.pattern_image import pixel_rays, render_pattern
 from scanner.sensor import LaserScanner
@@ -75,7 +75,7 @@ class ArmDatasetSpec:
 
 def true_unknowns(rig: ArmRig, rng: np.random.Generator) -> dict:
     mm, deg = MOUNT_TOLERANCE
-    return {k: _jitter(X, rng, mm, deg) for k, X in rig.nominal_unknowns().items()}
+    return {k: jitter(X, rng, mm, deg) for k, X in rig.nominal_unknowns().items()}
 
 
 def _aim_pan_tilt(rig: ArmRig, q: np.ndarray, truth: dict, rng) -> np.ndarray:

@@ -55,7 +55,7 @@ def _tilt(normal, rng, deg):
     return R.matrix() @ normal
 
 
-def _jitter(X: RigidTransform, rng, mm, deg) -> RigidTransform:
+def jitter(X: RigidTransform, rng, mm, deg) -> RigidTransform:
     dR = RotationMatrix(RollPitchYaw(rng.normal(0, np.radians(deg), 3)))
     return RigidTransform(dR @ X.rotation(), X.translation() + rng.normal(0, mm * 1e-3, 3))
 
@@ -92,8 +92,8 @@ def perturb(nominal: LaserScanner, rng: np.random.Generator) -> LaserScanner:
         camera=cam,
         camera_viewport=vp(nominal.camera_viewport),
         laser_viewport=vp(nominal.laser_viewport),
-        X_CL=_jitter(nominal.X_CL, rng, 1.0, 0.3),
-        X_CM=_jitter(nominal.X_CM, rng, 1.0, 0.3),
+        X_CL=jitter(nominal.X_CL, rng, 1.0, 0.3),
+        X_CM=jitter(nominal.X_CM, rng, 1.0, 0.3),
         rho=nominal.rho * (1 + rng.normal(0, 0.005)),
         delta=nominal.delta + rng.normal(0, 0.3e-3),
         name=nominal.name + "_true",

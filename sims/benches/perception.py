@@ -30,6 +30,7 @@ from perception.object_models import LIBRARY, object_model
 from perception.objects import ObjectTracker
 from perception.recognition import Recognizer
 from perception.segmentation import segment
+from sims.outputs import distribution
 
 OCCLUSION = 0.3
 SIX_HZ = 6.0
@@ -123,17 +124,6 @@ def pose_errors(X_est, X_true, axis, axis_known: bool):
     return mm, float(np.degrees(np.arccos(np.clip(a_est @ a_true, -1, 1))))
 
 
-def _stats(a):
-    a = np.asarray(a, float)
-    if a.size == 0:
-        return {"median": None, "p95": None, "max": None}
-    return {
-        "median": float(np.median(a)),
-        "p95": float(np.percentile(a, 95)),
-        "max": float(a.max()),
-    }
-
-
 def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None) -> dict:
     scanner = TrialScanner()
     amphora = object_model("amphora")
@@ -192,17 +182,17 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         "benchmark": "perception",
         "pose_trials": pose_trials,
         "found_rate": found / max(pose_trials, 1),
-        "pose_error_mm": _stats(mm),
-        "pose_error_deg": _stats(deg),
+        "pose_error_mm": distribution(mm),
+        "pose_error_deg": distribution(deg),
         "axis_undetermined_rate": undetermined / n,
         "false_axis_determined": int(false_det),
-        "update_ms": _stats(upd),
-        "acquire_ms": _stats(glob),
-        "range_m": _stats(ranges),
+        "update_ms": distribution(upd),
+        "acquire_ms": distribution(glob),
+        "range_m": distribution(ranges),
         "recognition_trials": trials,
         "recognition_accuracy": right / max(trials, 1),
         "recognition_confusion": confusion,
-        "recognition_ms": _stats(rec_ms),
+        "recognition_ms": distribution(rec_ms),
         "wall_s": time.perf_counter() - t_start,
         "goals": {
             "pose_error_mm_p95": 5.0,
