@@ -63,7 +63,6 @@ class Mode(enum.Enum):
 
 TERMINAL = frozenset({Mode.DONE, Mode.FAILED, Mode.ABORTED})
 MOVING = frozenset({Mode.APPROACH, Mode.PRE_GRASP, Mode.GRASP})  # the arm tracks a target
-ARM_STILL = frozenset(set(Mode) - MOVING)  # no joint motion commanded
 
 
 @dataclasses.dataclass
@@ -238,11 +237,6 @@ class Memory:
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
-
-    @property
-    def held(self) -> bool:
-        """The object is in the hand (the weld commanded)."""
-        return self.weld
 
 
 def initial_memory(cfg: MissionConfig, geo: Geometry) -> Memory:

@@ -18,7 +18,7 @@ read them from a context). The k-th update's feedback noise is drawn from (seed,
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-from uvms.random_state import tick_generator
+from uvms.random_state import THRUSTER_MONITOR, tick_generator
 from uvms.thrusters import ThrusterSpec, speed_for_thrust
 
 
@@ -74,7 +74,7 @@ class ThrusterMonitor(LeafSystem):
         speed, count, health = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
         t_detected, max_residual = x[3 * n : 4 * n], x[4 * n :]
         expected = self._k * speed * np.abs(speed)
-        rng = tick_generator(self._seed, context.get_time(), self._dt)
+        rng = tick_generator([self._seed, THRUSTER_MONITOR], context.get_time(), self._dt)
         measured = self._meas.Eval(context) + self._noise * rng.standard_normal(n)
         residual = np.abs(measured - expected)
         bad = residual > np.maximum(self._abs, self._rel * np.abs(expected))

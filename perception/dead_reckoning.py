@@ -40,7 +40,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
 from perception.navigation import NavigationConfig
-from uvms.random_state import tick_generator
+from uvms.random_state import NAVIGATION, tick_generator
 
 ERROR_RECORDS = 100_000  # the error records kept (a ring buffer): 5000 s at 20 Hz
 
@@ -90,7 +90,7 @@ class DeadReckoning(LeafSystem):
 
     def _update(self, context, state):
         cfg, dt = self._cfg, self._dt
-        rng = tick_generator([self._seed, 1], context.get_time(), dt)
+        rng = tick_generator([self._seed, NAVIGATION], context.get_time(), dt)
         x = context.get_discrete_state(self._x).value().copy()
         a = cfg.attitude
         phi = np.exp(-dt / a.drift_time_s)

@@ -216,7 +216,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     mission.set_name("mission")
     controller = builder.AddSystem(
         TaskPrioritySystem(
-            plant, h, cfg, geo.kin, FLOOR_Z_M, sc.arm_start_rad, cfg.jaw_open_rad,
+            plant, h, cfg, geo.kin, geo.floor_z, sc.arm_start_rad, cfg.jaw_open_rad,
             offset_s=0.0,
         )
     )  # fmt: skip

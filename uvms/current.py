@@ -14,7 +14,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from uvms.config import param
-from uvms.random_state import tick_generator
+from uvms.random_state import CURRENT, tick_generator
 
 
 @dataclasses.dataclass
@@ -58,7 +58,7 @@ class OceanCurrent(LeafSystem):
 
     def _update(self, context, state):
         x = context.get_discrete_state(self._dev).value()
-        rng = tick_generator(self._seed, context.get_time(), self._period)
+        rng = tick_generator([self._seed, CURRENT], context.get_time(), self._period)
         state.get_mutable_vector(self._dev).SetFromVector(
             gauss_markov_step(x, self._mu, self._sigma, self._period, rng)
         )

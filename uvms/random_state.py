@@ -9,6 +9,10 @@ generator in the context to copy). See docs/decisions.md, D-16.
 
 import numpy as np
 
+# Stream tags: each stochastic system keys its draws [seed, tag, k], so that no two systems
+# of one run draw the same numbers.
+NAVIGATION, THRUSTER_MONITOR, CURRENT = 1, 2, 3
+
 
 def tick_index(t: float, period: float) -> int:
     """The index k of the periodic event at time t (s) of period ``period`` (s)."""
