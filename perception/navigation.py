@@ -129,6 +129,26 @@ class NavigationConfig:
         return RigidTransform(RollPitchYaw(self.dvl.rpy_rad), np.asarray(self.dvl.xyz_m, float))
 
 
+def scaled_noise(cfg: NavigationConfig, k: float) -> NavigationConfig:
+    """A copy of ``cfg`` with every noise level, bias, drift and the DVL's scale error
+    times ``k`` (rates, mounts and outlier chances unchanged)."""
+    import copy
+
+    c = copy.deepcopy(cfg)
+    for section, names in (
+        (c.imu, ("gyro_noise_density", "gyro_bias_sigma", "gyro_bias_walk",
+                 "accel_noise_density", "accel_bias_sigma", "accel_bias_walk")),
+        (c.dvl, ("sigma_mps", "scale_sigma")),
+        (c.depth, ("sigma_m",)),
+        (c.attitude, ("roll_pitch_sigma_rad", "yaw_sigma_rad", "roll_pitch_drift_rad",
+                      "yaw_drift_rad")),
+        (c.fixes, ("sigma_m",)),
+    ):  # fmt: skip
+        for name in names:
+            setattr(section, name, k * getattr(section, name))
+    return c
+
+
 def load_navigation_config(path: str | Path | None = None) -> NavigationConfig:
     """The sensors' YAML (default: the Girona 500's)."""
     path = Path(path) if path else DEFAULT_CONFIG

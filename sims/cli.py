@@ -89,6 +89,22 @@ def _bench_sim(args) -> int:
     return 0
 
 
+def _bench_campaign(args) -> int:
+    from sims.benches.campaign import bench
+
+    r = bench(trials=args.trials, seed=args.seed, workers=args.workers, progress=_say)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(
+            f"{r['trials_per_hour']['1']:.0f} trials/h on 1 worker, "
+            f"{r['trials_per_hour'][str(args.workers)]:.0f} on {args.workers}: speedup "
+            f"{r['speedup']:.2f} (goal 1.8); overhead {r['overhead_s_per_trial']:.2f} s a "
+            "trial (goal 0.5)"
+        )
+    return 0
+
+
 def _sim_prism(args) -> int:
     from sims.prism import load_scenario, progress_printer, run
 
@@ -254,7 +270,7 @@ def _bench_mpc(args) -> int:
 
 
 def _sim_obstacles(args) -> int:
-    from sims.obstacles import load_scenario, run, run_trials
+    from sims.obstacles import load_scenario, run
 
     overrides = list(args.set or [])
     if args.no_replay:
@@ -265,22 +281,15 @@ def _sim_obstacles(args) -> int:
         overrides.append(f"random_seed={args.seed}")
     sc = load_scenario(args.scenario, overrides)
     if args.trials is not None:
-        s = run_trials(sc, args.trials, sc.random_seed, args.out, progress=_say)
-        keys = (
-            "trials", "collision_free_rate", "waypoints_reached", "waypoints_total",
-            "waypoint_error_mm_max", "replans", "replan_latency_s_median",
-            "plan_time_ms_median", "real_time_factor",
-        )  # fmt: skip
-    else:
-        s = run(sc, sc.random_seed, args.out, progress=_say)
-        keys = (
-            "status", "collisions", "waypoints_reached", "waypoints_total",
-            "waypoint_error_mm_max", "replans", "replan_latency_s_median",
-            "plan_time_ms_median", "real_time_factor",
-        )  # fmt: skip
+        return _run_campaign(sc, args)
+    s = run(sc, sc.random_seed, args.out, progress=_say)
+    keys = (
+        "status", "collisions", "waypoints_reached", "waypoints_total",
+        "waypoint_error_mm_max", "replans", "replan_latency_s_median",
+        "plan_time_ms_median", "real_time_factor",
+    )  # fmt: skip
     print(json.dumps({k: s[k] for k in keys}, indent=2))
-    extra = "" if args.trials is not None else ", run.mcap, ee_position.png"
-    extra += ", replay.html" if args.trials is None and sc.replay else ""
+    extra = ", run.mcap, ee_position.png" + (", replay.html" if sc.replay else "")
     print(f"wrote {args.out}/summary.json{extra}")
     return 0 if s["collisions"] == 0 else 1
 
@@ -304,10 +313,7 @@ def _bench_planning(args) -> int:
     return 0
 
 
-def _sim_grasp(args) -> int:
-    from sims.grasp import run, run_trials
-    from sims.grasp_scenario import load_grasp_scenario
-
+def _grasp_overrides(args) -> list:
     overrides = list(args.set or [])
     if args.perception:
         tag = {"scanner": "!ScannerPerception {}", "truth": "!TruthPerception {}"}
@@ -319,21 +325,60 @@ def _sim_grasp(args) -> int:
         overrides.append("replay=false")
     if args.seed is not None:
         overrides.append(f"random_seed={args.seed}")
-    sc = load_grasp_scenario(args.scenario, overrides)
+    return overrides
+
+
+def _sim_grasp(args) -> int:
+    from sims.grasp import run
+    from sims.grasp_scenario import load_grasp_scenario
+
+    sc = load_grasp_scenario(args.scenario, _grasp_overrides(args))
     if args.trials is not None:
-        s = run_trials(sc, args.trials, sc.random_seed, args.out, progress=_say)
-        keys = ("trials", "success_rate", "ee_error_at_grasp_mm", "ee_error_at_grasp_deg")
-    else:
-        s = run(sc, sc.random_seed, args.out, progress=_say)
-        keys = (
-            "success", "final_state", "time_to_grasp_s", "ee_error_at_grasp_mm",
-            "ee_error_at_grasp_deg", "max_roll_pitch_deg", "real_time_factor",
-        )  # fmt: skip
+        return _run_campaign(sc, args)
+    s = run(sc, sc.random_seed, args.out, progress=_say)
+    keys = (
+        "success", "final_state", "time_to_grasp_s", "ee_error_at_grasp_mm",
+        "ee_error_at_grasp_deg", "max_roll_pitch_deg", "real_time_factor",
+    )  # fmt: skip
     print(json.dumps({k: s[k] for k in keys}, indent=2))
-    extra = "" if args.trials is not None else ", run.mcap, scenario.yaml"
-    extra += ", replay.html" if args.trials is None and sc.replay else ""
+    extra = ", run.mcap, scenario.yaml" + (", replay.html" if sc.replay else "")
     print(f"wrote {args.out}/summary.json{extra}")
-    return 0 if (s.get("success") or s.get("success_rate")) else 1
+    return 0 if s["success"] else 1
+
+
+def _run_campaign(sc, args) -> int:
+    """``uvms campaign`` and ``uvms sim SIM --trials N``: the campaign's brief on stdout;
+    exit 0 when every trial ran and the success goal is met, 1 otherwise, 130 when
+    interrupted."""
+    from sims.campaign import run_campaign
+
+    c = run_campaign(
+        sc, args.trials, sc.random_seed, out=args.out,
+        keep_logs=getattr(args, "keep_logs", "failures"), workers=getattr(args, "workers", None),
+        scheduler=getattr(args, "scheduler", None), progress=not getattr(args, "quiet", False),
+    )  # fmt: skip
+    s = c.summary
+    keys = (
+        "sim", "trials", "trials_done", "success_rate", "success_rate_ci95", "errors",
+        "failures", "goals_met", "wall_time_s", "trials_wall_time_s", "workers",
+    )  # fmt: skip
+    brief = {k: s.get(k) for k in keys}
+    brief["metrics"] = {k: v for k, v in s["metrics"].items() if v["max"] is not None}
+    print(json.dumps(brief, indent=2))
+    print(f"wrote {c.out}/summary.json, trials.parquet, campaign.png, trials/")
+    if s.get("interrupted"):
+        return 130
+    return 0 if s["errors"] == 0 and s["goals_met"].get("success_rate") else 1
+
+
+def _campaign(args) -> int:
+    from sims.catalog import sim
+
+    overrides = list(args.set or [])
+    if args.seed is not None:
+        overrides.append(f"random_seed={args.seed}")
+    sc = sim(args.sim).load(args.scenario, overrides)
+    return _run_campaign(sc, args)
 
 
 def _calibrate_make_dataset(args) -> int:
@@ -382,6 +427,25 @@ def _calibrate_scanner(args) -> int:
 SET_HELP = "override a scenario field by its dotted path, e.g. mission.ee_gain=0.5 (repeatable)"
 
 
+def _campaign_options(p) -> None:
+    """The options of a campaign (uvms campaign, uvms sim SIM --trials N)."""
+    p.add_argument(
+        "--workers", type=int,
+        help="worker processes of the local Dask cluster, one thread and one core each "
+        "(default: one a core)",
+    )  # fmt: skip
+    p.add_argument(
+        "--scheduler", metavar="ADDRESS",
+        help="run on the Dask cluster whose scheduler is at ADDRESS (tcp://host:8786) "
+        "instead of a local one",
+    )  # fmt: skip
+    p.add_argument(
+        "--keep-logs", dest="keep_logs", choices=["all", "failures", "none"],
+        default="failures", help="whose run.mcap to keep in trials/k/ (default: failures)",
+    )  # fmt: skip
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="uvms",
@@ -426,7 +490,12 @@ def parser() -> argparse.ArgumentParser:
     sg.add_argument("--out", required=True, help="output folder")
     sg.add_argument("--seed", type=int, help="random seed (default: the scenario's random_seed)")
     sg.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
-    sg.add_argument("--trials", type=int, help="randomised trials (amphora, yaw, current)")
+    sg.add_argument(
+        "--trials", type=int,
+        help="a campaign of N randomised trials (the scenario's randomize section), as "
+        "uvms campaign grasp",
+    )  # fmt: skip
+    _campaign_options(sg)
     sg.add_argument("--perception", choices=["scanner", "truth"], help="override the scenario")
     sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")
     sg.add_argument("--no-replay", action="store_true", help="skip replay.html")
@@ -444,7 +513,10 @@ def parser() -> argparse.ArgumentParser:
     so.add_argument("--out", required=True, help="output folder")
     so.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     so.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
-    so.add_argument("--trials", type=int, help="random obstacle layouts")
+    so.add_argument(
+        "--trials", type=int, help="a campaign of N random layouts, as uvms campaign obstacles"
+    )
+    _campaign_options(so)
     so.add_argument("--cycles", type=int, help="cycles through the way-points (default 3)")
     so.add_argument("--no-replay", action="store_true", help="skip replay.html")
     so.set_defaults(func=_sim_obstacles)
@@ -490,6 +562,29 @@ def parser() -> argparse.ArgumentParser:
     )
     sp.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sp.set_defaults(func=_sim_prism)
+
+    from sims.catalog import SIMS
+
+    cp = sub.add_parser(
+        "campaign",
+        help="randomised trials of a sim on a local or remote Dask cluster",
+        description="N randomised trials of a closed-loop sim: trial k's scenario is drawn "
+        "from the scenario's randomize section with the generator [seed, k] and run with "
+        "seed seed + k, each in a worker process of its own. OUT gets trials/k/ "
+        "(scenario.yaml to rerun it alone with uvms sim SIM --scenario, summary.json or "
+        "error.txt, run.mcap when kept), trials.parquet (a row a trial), summary.json "
+        "(success rate with its 95 %% Wilson interval, failures by final state, medians, "
+        "p95 and max) and campaign.png, each as trials finish. The same command on the same "
+        "OUT resumes; Ctrl-C stops cleanly.",
+    )
+    cp.add_argument("sim", choices=list(SIMS), help="the sim")
+    cp.add_argument("--trials", type=int, required=True, help="number of trials")
+    cp.add_argument("--seed", type=int, help="the campaign's seed (default: the scenario's)")
+    cp.add_argument("--out", required=True, help="output folder (resumed if it holds one)")
+    cp.add_argument("--scenario", help="scenario YAML (default: the sim's own)")
+    cp.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    _campaign_options(cp)
+    cp.set_defaults(func=_campaign)
 
     cal = sub.add_parser(
         "calibrate",
@@ -590,6 +685,20 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--scenario", help="scenario YAML")
     bs.add_argument("--seed", type=int, default=0)
     bs.set_defaults(func=_bench_sim)
+    bcp = benches.add_parser(
+        "campaign",
+        help="campaign throughput at 1 and 2 workers on the same short trials",
+        description="The same --trials short grasp trials (truth perception) as a campaign "
+        "on a LocalCluster of 1 and then of 2 workers: trials_per_hour at each, speedup "
+        "(goal at least 1.8 on 2 cores), overhead_s_per_trial (the campaign's wall time "
+        "times its workers, less the trials' own, per trial; goal at most 0.5 s) and the "
+        "clusters' start-up times.",
+    )
+    bcp.add_argument("--json", action="store_true", help="print JSON")
+    bcp.add_argument("--trials", type=int, default=8)
+    bcp.add_argument("--seed", type=int, default=0)
+    bcp.add_argument("--workers", type=int, default=2, help="the larger cluster's workers")
+    bcp.set_defaults(func=_bench_campaign)
     bd = benches.add_parser(
         "deskew",
         help="motion-distortion correction at 0.1, 0.2 and 0.3 m/s with a 5 deg/s turn",

@@ -21,15 +21,14 @@ advances time and writes the outputs. The boxes:
 Outputs: ``run.mcap`` (frames, the amphora's estimate and truth, clouds, mission states,
 commands, the resolved scenario), ``replay.html``, ``summary.json`` (``success``,
 ``time_to_grasp_s``, ``ee_error_at_grasp_mm``, ``ee_error_at_grasp_deg``,
-``max_roll_pitch_deg`` (and per mode), ``collisions``, ``real_time_factor``; with
-``--trials``, ``success_rate`` and the distributions).
+``max_roll_pitch_deg`` (and per mode), ``collisions``, ``real_time_factor``). Randomised
+trials of it: ``sims.campaign``.
 """
 
 import time
 import typing
 
 import numpy as np
-from pydrake.common.yaml import yaml_dump_typed
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
@@ -42,11 +41,10 @@ from sims.grasp_scenario import (
     DeadReckoningNavigation,
     GraspScenario,
     ScannerPerception,
-    trial_scenario,
     validate,
 )
-from sims.outputs import distribution, prepare_output_dir, write_replay, write_summary
-from uvms.errors import ConfigError, SimulationError
+from sims.outputs import prepare_output_dir, write_replay, write_summary, yaml_dump
+from uvms.errors import SimulationError
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
 CURRENT_STREAM, MONITOR_STREAM, NAVIGATION_STREAM, SCANNER_STREAM = 0, 0, 17, 0
@@ -75,14 +73,17 @@ class GraspDiagram(typing.NamedTuple):
 def _navigation(builder, plant, h, sc, seed):
     """The vehicle's pose estimate (output X_WB): dead reckoning or the truth."""
     from perception.dead_reckoning import DeadReckoning
-    from perception.navigation import load_navigation_config
+    from perception.navigation import load_navigation_config, scaled_noise
     from perception.true_pose import TruePose
 
     nav_cfg = sc.navigation
     if isinstance(nav_cfg, DeadReckoningNavigation):
+        sensors = load_navigation_config()
+        if nav_cfg.noise_scale != 1.0:
+            sensors = scaled_noise(sensors, nav_cfg.noise_scale)
         nav = builder.AddSystem(
             DeadReckoning(
-                plant, h.base_body, load_navigation_config(), period=nav_cfg.period_s,
+                plant, h.base_body, sensors, period=nav_cfg.period_s,
                 seed=seed + NAVIGATION_STREAM, use_fixes=nav_cfg.use_fixes,
             )
         )  # fmt: skip
@@ -422,9 +423,9 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
     meshcat = log = None
     if out is not None:
         out = prepare_output_dir(out)
-        (out / "scenario.yaml").write_text(yaml_dump_typed(sc))
+        (out / "scenario.yaml").write_text(yaml_dump(sc))
         log = McapLog(out / "run.mcap")
-        log.write_json("/scenario", {"yaml": yaml_dump_typed(sc), "seed": seed}, 0.0)
+        log.write_json("/scenario", {"yaml": yaml_dump(sc), "seed": seed}, 0.0)
         if sc.replay:
             from pydrake.geometry import Meshcat
 
@@ -443,49 +444,4 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
     if out is not None:
         write_replay(out, g.visualizer, meshcat)
         write_summary(out, summary)
-    return summary
-
-
-def run_trials(sc: GraspScenario, trials: int, seed: int, out, progress=None) -> dict:
-    """``uvms sim grasp --trials N``: N randomised missions (trial k: scenario drawn from
-    the generator [seed, k], run seed seed + k); summary.json gets the success rate, the
-    distributions and every trial's summary (the first trial's run.mcap too); after each
-    trial it holds the runs so far (a stopped campaign keeps them)."""
-    if trials < 1:
-        raise ConfigError(f"--trials must be at least 1, got {trials}")
-    out = prepare_output_dir(out)
-    results = []
-    t0 = time.perf_counter()
-    for k in range(trials):
-        tsc = trial_scenario(sc, np.random.default_rng([seed, k]))
-        s = run(tsc, seed + k, out if k == 0 else None)
-        s["amphora_xy_m"], s["amphora_yaw_rad"] = tsc.amphora.xy_m, tsc.amphora.yaw_rad
-        s["current_mps"] = tsc.current.velocity_mps
-        results.append(s)
-        write_summary(out, {"trials_done": len(results), "trials": trials, "runs": results})
-        if progress:
-            ok = sum(r["success"] for r in results)
-            state = "success" if s["success"] else s["final_state"]
-            progress(f"trial {k + 1}/{trials}: {state}; {ok}/{k + 1} so far")
-    summary = {
-        "scenario": "grasp",
-        "trials": trials,
-        "seed": seed,
-        "success_rate": sum(r["success"] for r in results) / trials,
-        "time_to_grasp_s": distribution(r["time_to_grasp_s"] for r in results),
-        "ee_error_at_grasp_mm": distribution(r["ee_error_at_grasp_mm"] for r in results),
-        "ee_error_at_grasp_deg": distribution(r["ee_error_at_grasp_deg"] for r in results),
-        "max_roll_pitch_deg": distribution(r["max_roll_pitch_deg"] for r in results),
-        "real_time_factor": distribution(r["real_time_factor"] for r in results),
-        "failures": [
-            {"trial": i, "state": r["final_state"], "events": r["events"][-1:]}
-            for i, r in enumerate(results)
-            if not r["success"]
-        ],
-        "perception": sc.perception_kind,
-        "wall_time_s": time.perf_counter() - t0,
-        "goals": {"success_rate": 0.95, "ee_error_at_grasp_mm": 10.0, "ee_error_at_grasp_deg": 3.0},
-        "runs": results,
-    }
-    write_summary(out, summary)
     return summary

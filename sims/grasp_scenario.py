@@ -15,6 +15,7 @@ import numpy as np
 
 from control.grasp_mission import MissionConfig
 from control.mpc import MpcConfig, PidGains
+from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, load_scenario, param
 from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
@@ -56,6 +57,8 @@ class DeadReckoningNavigation:
     # Take the floor markers' position fixes (their jumps move the world under a
     # standing estimate).
     use_fixes: bool = False
+    # Every noise level and drift of the Girona 500's navigation sensors times this.
+    noise_scale: float = param(1.0, low=0.0, high=100.0)
 
 
 @dataclasses.dataclass
@@ -93,6 +96,43 @@ class FloorPlacement:
 
 
 @dataclasses.dataclass
+class ThrusterFaultDraw:
+    """A thruster lost in some trials of a campaign."""
+
+    # The chance that a trial has one.
+    probability: float = param(0.0, low=0.0, high=1.0)
+    # When it loses power, in seconds.
+    t_s: list[float] = param([10.0, 40.0], low=0.0, high=1e5, length=2)
+    # Which one, drawn evenly; empty: any of the Girona 500's.
+    names: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
+class GraspRandomization:
+    """A campaign's draws for each trial (sims.randomize: every list is [low, high])."""
+
+    # The amphora's offset from its scenario place, in metres (W x, y); the mission knows
+    # only that place.
+    amphora_dx_m: list[float] = param([-0.5, 0.5], low=-HALF_X, high=HALF_X, length=2)
+    amphora_dy_m: list[float] = param([-0.5, 0.5], low=-HALF_Y, high=HALF_Y, length=2)
+    # The amphora's heading, in rad (W, about z).
+    amphora_yaw_rad: list[float] = param([-np.pi, np.pi], low=-2 * np.pi, high=2 * np.pi, length=2)
+    # The current's horizontal speed (m/s) and heading (rad, W).
+    current_speed_mps: list[float] = param([0.0, 0.2], low=0.0, high=2.0, length=2)
+    current_heading_rad: list[float] = param(
+        [-np.pi, np.pi], low=-2 * np.pi, high=2 * np.pi, length=2
+    )
+    # The vehicle's start offset, in metres (W), and its heading's, in rad.
+    vehicle_dx_m: list[float] = param([0.0, 0.0], low=-HALF_X, high=HALF_X, length=2)
+    vehicle_dy_m: list[float] = param([0.0, 0.0], low=-HALF_Y, high=HALF_Y, length=2)
+    vehicle_dz_m: list[float] = param([0.0, 0.0], low=-5.0, high=5.0, length=2)
+    vehicle_dyaw_rad: list[float] = param([0.0, 0.0], low=-np.pi, high=np.pi, length=2)
+    # The dead reckoning's noise_scale.
+    navigation_noise_scale: list[float] = param([1.0, 1.0], low=0.0, high=100.0, length=2)
+    thruster_fault: ThrusterFaultDraw = dataclasses.field(default_factory=ThrusterFaultDraw)
+
+
+@dataclasses.dataclass
 class GraspScenario:
     """``uvms sim grasp``: the two-stage amphora grasp of paper sec. 5.3."""
 
@@ -125,6 +165,8 @@ class GraspScenario:
     thruster_faults: list[ThrusterFault] = dataclasses.field(default_factory=list)
     # Write replay.html (Meshcat) beside the log.
     replay: bool = True
+    # What a campaign (uvms campaign grasp) draws for each trial; a single run ignores it.
+    randomize: GraspRandomization = dataclasses.field(default_factory=GraspRandomization)
 
     def prior_xy_m(self) -> list:
         """Where the mission looks first: the search area's centre (default: the truth)."""
@@ -170,6 +212,13 @@ def validate(sc: GraspScenario, where: str) -> GraspScenario:
                 f"{where}: field 'thruster_faults[{i}].name': unknown thruster {f.name!r} "
                 f"(known: {', '.join(G500_THRUSTERS)})"
             )
+    check_intervals(sc.randomize, where)
+    for i, name in enumerate(sc.randomize.thruster_fault.names):
+        if name not in G500_THRUSTERS:
+            raise ConfigError(
+                f"{where}: field 'randomize.thruster_fault.names[{i}]': unknown thruster "
+                f"{name!r} (known: {', '.join(G500_THRUSTERS)})"
+            )
     m = sc.mission
     if m.jaw_closed_rad >= m.jaw_open_rad:
         raise ConfigError(f"{where}: field 'mission.jaw_closed_rad': must be below jaw_open_rad")
@@ -189,18 +238,51 @@ def load_grasp_scenario(path=None, overrides=()) -> GraspScenario:
     return validate(sc, where)
 
 
-def trial_scenario(sc: GraspScenario, rng: np.random.Generator) -> GraspScenario:
-    """A randomised copy: the amphora anywhere in a 1 m square around the scenario's place
-    with any yaw, a current of 0 to 0.2 m/s in any horizontal direction; the mission knows
-    only the square's centre."""
+def trial_scenario(sc: GraspScenario, seed: int, k: int) -> tuple[GraspScenario, dict]:
+    """Trial ``k`` of a campaign of seed ``seed`` (sims.randomize): a copy of ``sc`` with
+    the amphora, the current, the vehicle's start, the navigation's noise and a thruster
+    fault drawn from ``sc.randomize``, its random_seed seed + k and no replay; the mission
+    looks where the scenario says (it is not told the drawn place). Returns it and the
+    drawn values (SI units, rad), validated like any scenario."""
     import copy
 
+    r, rng = sc.randomize, trial_rng(seed, k)
     t = copy.deepcopy(sc)
-    centre = list(sc.amphora.xy_m)
-    t.amphora.xy_m = [centre[0] + rng.uniform(-0.5, 0.5), centre[1] + rng.uniform(-0.5, 0.5)]
-    t.amphora.yaw_rad = float(rng.uniform(-np.pi, np.pi))
-    speed, heading = rng.uniform(0.0, 0.2), rng.uniform(-np.pi, np.pi)
+    prior = sc.prior_xy_m()
+    dx, dy = uniform(rng, r.amphora_dx_m), uniform(rng, r.amphora_dy_m)
+    t.amphora.xy_m = [sc.amphora.xy_m[0] + dx, sc.amphora.xy_m[1] + dy]
+    t.amphora.yaw_rad = uniform(rng, r.amphora_yaw_rad)
+    speed, heading = uniform(rng, r.current_speed_mps), uniform(rng, r.current_heading_rad)
     t.current.velocity_mps = [speed * np.cos(heading), speed * np.sin(heading), 0.0]
-    t.search_centre_xy_m = centre
+    t.search_centre_xy_m = prior
+    offset = [uniform(rng, r.vehicle_dx_m), uniform(rng, r.vehicle_dy_m)]
+    offset.append(uniform(rng, r.vehicle_dz_m))
+    t.vehicle_start.xyz_m = [a + b for a, b in zip(sc.vehicle_start.xyz_m, offset, strict=True)]
+    t.vehicle_start.yaw_rad = sc.vehicle_start.yaw_rad + uniform(rng, r.vehicle_dyaw_rad)
+    noise = uniform(rng, r.navigation_noise_scale)
+    if isinstance(t.navigation, DeadReckoningNavigation):
+        t.navigation.noise_scale = sc.navigation.noise_scale * noise
+    f = r.thruster_fault
+    u, t_fault = float(rng.uniform()), uniform(rng, f.t_s)
+    names = list(f.names or G500_THRUSTERS)
+    name = names[int(rng.integers(len(names)))]
+    fault = u < f.probability
+    if fault:
+        t.thruster_faults = [*sc.thruster_faults, ThrusterFault(name, t_fault)]
+    t.random_seed = trial_seed(seed, k)
     t.replay = False
-    return t
+    params = {
+        "amphora_x_m": t.amphora.xy_m[0],
+        "amphora_y_m": t.amphora.xy_m[1],
+        "amphora_yaw_rad": t.amphora.yaw_rad,
+        "current_speed_mps": speed,
+        "current_heading_rad": heading,
+        "vehicle_x_m": t.vehicle_start.xyz_m[0],
+        "vehicle_y_m": t.vehicle_start.xyz_m[1],
+        "vehicle_z_m": t.vehicle_start.xyz_m[2],
+        "vehicle_yaw_rad": t.vehicle_start.yaw_rad,
+        "navigation_noise_scale": noise,
+        "thruster_fault": name if fault else "",
+        "thruster_fault_t_s": t_fault if fault else None,
+    }
+    return validate(t, f"trial {k} of the campaign of seed {seed}"), params

@@ -28,8 +28,8 @@ starts empty; obstacles enter it only as the scanner sees them:
 Outputs: ``run.mcap`` (frames, the end-effector, the map, clouds, plans, the monitor's
 events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
 ``summary.json`` (``collisions``, ``waypoints_reached``, ``waypoint_error_mm_max``,
-``replans``, ``replan_latency_s_median``, ``plan_time_ms_median``, ``real_time_factor``;
-with ``--trials``, ``collision_free_rate`` and the per-trial results).
+``replans``, ``replan_latency_s_median``, ``plan_time_ms_median``, ``real_time_factor``).
+Random layouts of it: ``sims.campaign``.
 """
 
 import collections
@@ -44,6 +44,7 @@ from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 
 from scanner.system import lines_to_world
 from sims.outputs import prepare_output_dir, write_replay, write_summary
+from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
@@ -76,6 +77,24 @@ def _default_obstacles():
         Obstacle("cup", [0.3, 0.05], [2.2]),
         Obstacle("sphere", [-0.3, 0.05], [0.18]),
     ]
+
+
+@dataclasses.dataclass
+class ObstacleRandomization:
+    """A campaign's draws for each trial (sims.randomize: every list is [low, high]): one
+    obstacle of each kind, in random order, on each leg between consecutive way-points,
+    its footprint at least ``WAYPOINT_CLEARANCE_M`` from every way-point."""
+
+    # Draw a layout (false: every trial keeps the scenario's obstacles).
+    layout: bool = True
+    # Where along its leg an obstacle stands (a fraction of the leg), and how far aside (m).
+    along: list[float] = param([0.35, 0.65], low=0.0, high=1.0, length=2)
+    aside_m: list[float] = param([-0.1, 0.1], low=-2.0, high=2.0, length=2)
+    # A box's edges and height, a sphere's radius (m), the cup's scale.
+    box_edge_m: list[float] = param([0.3, 0.55], low=0.01, high=2.0, length=2)
+    box_height_m: list[float] = param([0.3, 0.5], low=0.01, high=2.0, length=2)
+    sphere_radius_m: list[float] = param([0.12, 0.2], low=0.01, high=1.0, length=2)
+    cup_scale: list[float] = param([1.8, 2.6], low=0.1, high=10.0, length=2)
 
 
 @dataclasses.dataclass
@@ -138,6 +157,8 @@ class ObstacleScenario:
     # How long a way-point found in collision with the map is looked at again before it
     # is given up, in seconds (planning.monitor).
     goal_wait_s: float = param(3.0, low=0.0, high=600.0)
+    # What a campaign (uvms campaign obstacles) draws for each trial; a run ignores it.
+    randomize: ObstacleRandomization = dataclasses.field(default_factory=ObstacleRandomization)
 
 
 def validate(sc: ObstacleScenario, where: str) -> ObstacleScenario:
@@ -145,6 +166,7 @@ def validate(sc: ObstacleScenario, where: str) -> ObstacleScenario:
     its range, there are at least two way-points, and every obstacle is of a known kind
     with its sizes."""
     check_values(sc, where)
+    check_intervals(sc.randomize, where)
     if len(sc.waypoints_m) < 2:
         raise ConfigError(f"{where}: field 'waypoints_m': needs at least 2 points")
     for i, w in enumerate(sc.waypoints_m):
@@ -805,11 +827,9 @@ def _plot(path, trace, results, targets, order):
 
 
 def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
-    """A copy with a random layout: one obstacle of each kind, in random order, on each
-    leg between consecutive way-points (35-65 % along it, up to 0.1 m aside), random sizes
-    (box edges 0.3-0.55 m, 0.3-0.5 m high; sphere radius 0.12-0.2 m; cup scale 1.8-2.6),
-    its footprint at least ``WAYPOINT_CLEARANCE_M`` from every way-point (between them,
-    not on them: the hand must fit there)."""
+    """A copy with a random layout drawn from ``sc.randomize`` (ObstacleRandomization):
+    between the way-points, not on them (the hand must fit there); no replay."""
+    r = sc.randomize
     t = dataclasses.replace(sc)
     w = np.array(sc.waypoints_m, float)
     kinds = list(rng.permutation(KINDS))
@@ -820,15 +840,16 @@ def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
         n = np.array([-d[1], d[0]]) / max(np.linalg.norm(d), 1e-9)
         kind = kinds[i % len(kinds)]
         for _ in range(100):
-            xy = a + rng.uniform(0.35, 0.65) * d + rng.uniform(-0.1, 0.1) * n
+            xy = a + uniform(rng, r.along) * d + uniform(rng, r.aside_m) * n
             if kind == "box":
-                size = [*rng.uniform(0.3, 0.55, 2), rng.uniform(0.3, 0.5)]
+                size = [uniform(rng, r.box_edge_m), uniform(rng, r.box_edge_m)]
+                size.append(uniform(rng, r.box_height_m))
                 reach = 0.5 * float(np.hypot(size[0], size[1]))
             elif kind == "sphere":
-                size = [rng.uniform(0.12, 0.2)]
+                size = [uniform(rng, r.sphere_radius_m)]
                 reach = size[0]
             else:
-                size = [rng.uniform(1.8, 2.6)]
+                size = [uniform(rng, r.cup_scale)]
                 reach = CUP_RADIUS_M * size[0]
             if np.min(np.linalg.norm(w[:, :2] - xy, axis=1)) - reach >= WAYPOINT_CLEARANCE_M:
                 break
@@ -838,50 +859,13 @@ def random_layout(sc: ObstacleScenario, rng) -> ObstacleScenario:
     return t
 
 
-def run_trials(sc: ObstacleScenario, trials: int, seed: int, out, progress=None) -> dict:
-    """``--trials N``: N random layouts; summary.json gets collision_free_rate, the
-    figures' distributions and each trial's summary (the first trial's outputs too);
-    after each trial it holds the runs so far (a stopped campaign keeps them)."""
-    if trials < 1:
-        raise ConfigError(f"--trials must be at least 1, got {trials}")
-    out = prepare_output_dir(out)
-    results = []
-    t0 = time.perf_counter()
-    for k in range(trials):
-        tsc = random_layout(sc, np.random.default_rng([seed, k]))
-        s = run(tsc, seed + k, out if k == 0 else None)
-        s["obstacles"] = [dataclasses.asdict(o) for o in tsc.obstacles]
-        results.append(s)
-        write_summary(out, {"trials_done": len(results), "trials": trials, "runs": results})
-        if progress:
-            free = sum(r["collisions"] == 0 for r in results)
-            progress(
-                f"layout {k + 1}/{trials}: {s['collisions']} collisions, "
-                f"{s['waypoints_reached']}/{s['waypoints_total']} way-points, "
-                f"{s['replans']} replans; {free}/{k + 1} collision-free so far"
-            )
-
-    def dist(key):
-        a = np.array([r[key] for r in results if r[key] is not None], float)
-        if a.size == 0:
-            return None
-        return {"median": float(np.median(a)), "max": float(a.max()), "min": float(a.min())}
-
-    summary = {
-        "scenario": "obstacles",
-        "trials": trials,
-        "seed": seed,
-        "collision_free_rate": sum(r["collisions"] == 0 for r in results) / trials,
-        "collisions": int(sum(r["collisions"] for r in results)),
-        "waypoints_reached": int(sum(r["waypoints_reached"] for r in results)),
-        "waypoints_total": int(sum(r["waypoints_total"] for r in results)),
-        "waypoint_error_mm_max": dist("waypoint_error_mm_max"),
-        "replans": int(sum(r["replans"] for r in results)),
-        "replan_latency_s_median": dist("replan_latency_s_median"),
-        "plan_time_ms_median": dist("plan_time_ms_median"),
-        "real_time_factor": dist("real_time_factor"),
-        "wall_time_s": time.perf_counter() - t0,
-        "runs": results,
-    }
-    write_summary(out, summary)
-    return summary
+def trial_scenario(sc: ObstacleScenario, seed: int, k: int) -> tuple[ObstacleScenario, dict]:
+    """Trial ``k`` of a campaign of seed ``seed`` (sims.randomize): a random layout (if
+    ``sc.randomize.layout``), random_seed seed + k, no replay; and its drawn values."""
+    t = random_layout(sc, trial_rng(seed, k)) if sc.randomize.layout else dataclasses.replace(sc)
+    t.random_seed, t.replay = trial_seed(seed, k), False
+    params = {}
+    for o in t.obstacles:
+        params[f"{o.kind}_x_m"], params[f"{o.kind}_y_m"] = o.xy_m
+        params[f"{o.kind}_size_m"] = max(o.size_m)
+    return validate(t, f"trial {k} of the campaign of seed {seed}"), params

@@ -35,6 +35,13 @@ def write_summary(out: Path, summary: dict) -> Path:
     return path
 
 
+def yaml_dump(scenario) -> str:
+    """A typed scenario as YAML that loads back to the same values (choices by tag)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    return yaml_dump_typed(scenario)
+
+
 def write_replay(out: Path, visualizer, meshcat) -> None:
     """replay.html: the Meshcat recording of the run (nothing when there was none)."""
     if visualizer is None:

@@ -43,6 +43,7 @@ from perception.navigation import (
 from perception.runlog import scene_meshes
 from perception.smoother import SmootherConfig, smooth
 from sims.outputs import prepare_output_dir, write_summary
+from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import load_scenario as load_typed
 from uvms.config import param
 from uvms.current import OceanCurrent
@@ -52,6 +53,16 @@ from uvms.plant import add_uvms, finish_hydrodynamics, make_plant, pose
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "scan_pass.yaml"
+
+
+@dataclasses.dataclass
+class ScanPassRandomization:
+    """A campaign's draws for each trial (sims.randomize: every list is [low, high])."""
+
+    # The target's speed (m/s), turn rate (deg/s, a report unit) and range to the amphora (m).
+    speed_mps: list[float] = param([0.1, 0.3], low=0.0, high=2.0, length=2)
+    yaw_rate_dps: list[float] = param([-5.0, 5.0], low=-90.0, high=90.0, length=2)
+    range_m: list[float] = param([1.4, 1.9], low=0.3, high=10.0, length=2)
 
 
 @dataclasses.dataclass
@@ -86,16 +97,36 @@ class ScanPassScenario:
     # The navigation sensors' YAML (empty: the Girona 500's).
     navigation: str = ""
     smoother: SmootherConfig = dataclasses.field(default_factory=SmootherConfig)
+    # What a campaign (uvms campaign scan-pass) draws for each trial; a run ignores it.
+    randomize: ScanPassRandomization = dataclasses.field(default_factory=ScanPassRandomization)
 
 
 def load_scenario(path=None, overrides=()) -> ScanPassScenario:
     """Defaults, the YAML file (default: scenarios/scan_pass.yaml), ``--set`` overrides;
     every value checked (uvms.config), the navigation file's existence too."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_typed(ScanPassScenario, path, overrides)
+    return validate(load_typed(ScanPassScenario, path, overrides), str(path))
+
+
+def validate(sc: ScanPassScenario, where: str) -> ScanPassScenario:
+    """Raise ConfigError naming ``where`` and the field unless the navigation file exists
+    and the randomisation's intervals are ordered."""
     if sc.navigation and not Path(sc.navigation).is_file():
-        raise ConfigError(f"{path}: field 'navigation': no such file {sc.navigation!r}")
+        raise ConfigError(f"{where}: field 'navigation': no such file {sc.navigation!r}")
+    check_intervals(sc.randomize, where)
     return sc
+
+
+def trial_scenario(sc: ScanPassScenario, seed: int, k: int) -> tuple[ScanPassScenario, dict]:
+    """Trial ``k`` of a campaign of seed ``seed`` (sims.randomize): speed, turn rate and
+    range drawn from ``sc.randomize``; random_seed seed + k. Returns it and the draws."""
+    r, rng = sc.randomize, trial_rng(seed, k)
+    t = dataclasses.replace(sc)
+    t.speed_mps, t.yaw_rate_dps = uniform(rng, r.speed_mps), uniform(rng, r.yaw_rate_dps)
+    t.range_m = uniform(rng, r.range_m)
+    t.random_seed = trial_seed(seed, k)
+    params = {"speed_mps": t.speed_mps, "yaw_rate_dps": t.yaw_rate_dps, "range_m": t.range_m}
+    return validate(t, f"trial {k} of the campaign of seed {seed}"), params
 
 
 class TruthRecorder(LeafSystem):

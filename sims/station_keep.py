@@ -23,6 +23,7 @@ from control.station_keeping import (
     wrap_angle,
 )
 from sims.outputs import prepare_output_dir, write_replay, write_summary
+from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import load_scenario as load_typed
 from uvms.config import param
 from uvms.current import CurrentConfig, OceanCurrent
@@ -40,6 +41,22 @@ from uvms.plant import (
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
+
+
+@dataclasses.dataclass
+class StationKeepRandomization:
+    """A campaign's draws for each trial (sims.randomize: every list is [low, high])."""
+
+    # The current's horizontal speed (m/s) and heading (rad, W).
+    current_speed_mps: list[float] = param([0.0, 0.3], low=0.0, high=2.0, length=2)
+    current_heading_rad: list[float] = param(
+        [-np.pi, np.pi], low=-2 * np.pi, high=2 * np.pi, length=2
+    )
+    # The start's offset from the pose to hold, in metres (W), and its heading's, in rad.
+    start_dx_m: list[float] = param([-0.5, 0.5], low=-10.0, high=10.0, length=2)
+    start_dy_m: list[float] = param([-0.5, 0.5], low=-10.0, high=10.0, length=2)
+    start_dz_m: list[float] = param([-0.2, 0.2], low=-10.0, high=10.0, length=2)
+    start_dyaw_rad: list[float] = param([-0.5, 0.5], low=-np.pi, high=np.pi, length=2)
 
 
 @dataclasses.dataclass
@@ -72,19 +89,54 @@ class StationKeepScenario:
         default_factory=lambda: CurrentConfig([0.2, 0.0, 0.0])
     )
     gains: StationKeepingGains = dataclasses.field(default_factory=StationKeepingGains)
+    # What a campaign (uvms campaign station-keep) draws for each trial; a run ignores it.
+    randomize: StationKeepRandomization = dataclasses.field(
+        default_factory=StationKeepRandomization
+    )
 
 
 def load_scenario(path: str | Path | None = None, overrides=()) -> StationKeepScenario:
     """Defaults, the YAML file (default: scenarios/station_keep.yaml), ``--set`` overrides;
     every value checked (uvms.config)."""
     path = Path(path) if path else DEFAULT_SCENARIO
-    sc = load_typed(StationKeepScenario, path, overrides)
+    return validate(load_typed(StationKeepScenario, path, overrides), str(path))
+
+
+def validate(sc: StationKeepScenario, where: str) -> StationKeepScenario:
+    """Raise ConfigError naming ``where`` and the field unless the start and the target
+    are under water and the randomisation's intervals are ordered."""
     for name in ("start_xyz_m", "target_xyz_m"):
         if getattr(sc, name)[2] > 0.0:
             raise ConfigError(
-                f"{path}: field '{name}': z = {getattr(sc, name)[2]} m is above the surface"
+                f"{where}: field '{name}': z = {getattr(sc, name)[2]} m is above the surface"
             )
+    check_intervals(sc.randomize, where)
     return sc
+
+
+def trial_scenario(sc: StationKeepScenario, seed: int, k: int) -> tuple[StationKeepScenario, dict]:
+    """Trial ``k`` of a campaign of seed ``seed`` (sims.randomize): the current's speed and
+    heading, and the start about the pose to hold, drawn from ``sc.randomize``; random_seed
+    seed + k. Returns it and the drawn values."""
+    import copy
+
+    r, rng = sc.randomize, trial_rng(seed, k)
+    t = copy.deepcopy(sc)
+    speed, heading = uniform(rng, r.current_speed_mps), uniform(rng, r.current_heading_rad)
+    t.current.velocity_mps = [speed * np.cos(heading), speed * np.sin(heading), 0.0]
+    d = [uniform(rng, r.start_dx_m), uniform(rng, r.start_dy_m), uniform(rng, r.start_dz_m)]
+    t.start_xyz_m = [a + b for a, b in zip(sc.target_xyz_m, d, strict=True)]
+    t.start_rpy_rad = [0.0, 0.0, sc.target_yaw_rad + uniform(rng, r.start_dyaw_rad)]
+    t.random_seed = trial_seed(seed, k)
+    params = {
+        "current_speed_mps": speed,
+        "current_heading_rad": heading,
+        "start_dx_m": d[0],
+        "start_dy_m": d[1],
+        "start_dz_m": d[2],
+        "start_yaw_rad": t.start_rpy_rad[2],
+    }
+    return validate(t, f"trial {k} of the campaign of seed {seed}"), params
 
 
 class RunRecorder(LeafSystem):

@@ -154,12 +154,15 @@ class _Terminated(KeyboardInterrupt):
 
 
 def raise_on_sigterm() -> None:
-    """Turn SIGTERM into KeyboardInterrupt so that logs are finished on the way out."""
+    """Turn SIGTERM into KeyboardInterrupt so that logs are finished on the way out (in the
+    main thread only: a campaign's worker runs its trials in another one)."""
+    import threading
 
     def handler(signum, frame):
         raise _Terminated()
 
-    signal.signal(signal.SIGTERM, handler)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, handler)
 
 
 def summarize(path: str | Path) -> dict:
