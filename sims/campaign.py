@@ -68,12 +68,14 @@ _CORE = None  # the core this process is pinned to
 
 def _claim_core() -> int | None:
     """The first core of this process's affinity that no other process on the machine holds
-    (an exclusive lock on a file per core, released when the process ends), or None."""
+    (an exclusive lock on a file per core in $UVMS_CORE_LOCK_DIR, default the temporary
+    folder; released when the process ends), or None."""
     global _CORE_LOCK
     import fcntl
 
+    folder = Path(os.environ.get("UVMS_CORE_LOCK_DIR") or tempfile.gettempdir())
     for cpu in sorted(os.sched_getaffinity(0)):
-        f = open(Path(tempfile.gettempdir()) / f"uvms-core-{cpu}.lock", "a")  # noqa: SIM115
+        f = open(folder / f"uvms-core-{cpu}.lock", "a")  # noqa: SIM115
         try:
             fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError:
@@ -105,12 +107,17 @@ def _worker_plugin():
     from distributed import WorkerPlugin
 
     class SingleCore(WorkerPlugin):
-        """Pins a Dask worker process to one core and one thread before it runs a trial."""
+        """Pins a Dask worker process to one core and one thread before it runs a trial
+        (not a worker inside the campaign's own process: that one stays as it is)."""
 
         name = "uvms-single-core"
 
+        def __init__(self):
+            self.caller_pid = os.getpid()
+
         def setup(self, worker):
-            worker.uvms_core = pin_to_one_core()
+            if os.getpid() != self.caller_pid:
+                pin_to_one_core()
 
     return SingleCore()
 
@@ -234,7 +241,9 @@ def wilson_interval(successes: int, n: int, z: float = 1.959964) -> list:
     d = 1 + z * z / n
     centre = (p + z * z / (2 * n)) / d
     half = z / d * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return [float(max(0.0, centre - half)), float(min(1.0, centre + half))]
+    lo = 0.0 if successes == 0 else float(max(0.0, centre - half))
+    hi = 1.0 if successes == n else float(min(1.0, centre + half))
+    return [lo, hi]
 
 
 def aggregate(spec: Sim, rows: list, trials: int, seed: int, **extra) -> dict:
@@ -349,7 +358,7 @@ def _record(out: Path, spec: Sim, k: int, seed: int, params: dict, result: dict)
 
 
 @contextlib.contextmanager
-def _client(client, scheduler, workers, dashboard):
+def dask_client(client, scheduler, workers, dashboard):
     """The Dask client to use: the one given, one connected to ``scheduler``, or a new
     LocalCluster of ``workers`` single-threaded worker processes (default: one a core)."""
     if client is not None:
@@ -367,16 +376,20 @@ def _client(client, scheduler, workers, dashboard):
         finally:
             c.close()
         return
+    import warnings
+
     n = workers or len(os.sched_getaffinity(0))
-    env = dict.fromkeys(_THREAD_VARS, "1")
-    cluster = LocalCluster(
-        n_workers=n,
-        threads_per_worker=1,
-        processes=True,
-        dashboard_address=":8787" if dashboard else None,
-        silence_logs=logging.ERROR,
-        env=env,
-    )
+    with warnings.catch_warnings():  # 8787 taken: another port, the link printed says which
+        warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
+        cluster = LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=":8787" if dashboard else ":0",
+            scheduler_kwargs={"dashboard": dashboard},
+            silence_logs=logging.ERROR,
+            env=dict.fromkeys(_THREAD_VARS, "1"),
+        )
     c = Client(cluster)
     try:
         yield c
@@ -491,7 +504,7 @@ def run_campaign(
             from uvms.log import raise_on_sigterm
 
             raise_on_sigterm()
-            with _client(client, scheduler, workers, dashboard) as c:
+            with dask_client(client, scheduler, workers, dashboard) as c:
                 c.register_plugin(_worker_plugin())
                 address = c.scheduler.address
                 n_workers = len(c.scheduler_info(n_workers=-1)["workers"])
