@@ -118,8 +118,18 @@ def _worker_plugin():
         def setup(self, worker):
             if os.getpid() != self.caller_pid:
                 pin_to_one_core()
+                _ignore_interrupts()
 
     return SingleCore()
+
+
+def _ignore_interrupts() -> None:
+    """A worker leaves Ctrl-C to the campaign's process, which stops the cluster."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _worker_name() -> str:
@@ -376,20 +386,28 @@ def dask_client(client, scheduler, workers, dashboard):
         finally:
             c.close()
         return
+    import signal
+    import threading
     import warnings
 
     n = workers or len(os.sched_getaffinity(0))
-    with warnings.catch_warnings():  # 8787 taken: another port, the link printed says which
-        warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
-        cluster = LocalCluster(
-            n_workers=n,
-            threads_per_worker=1,
-            processes=True,
-            dashboard_address=":8787" if dashboard else ":0",
-            scheduler_kwargs={"dashboard": dashboard},
-            silence_logs=logging.ERROR,
-            env=dict.fromkeys(_THREAD_VARS, "1"),
-        )
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
+    try:  # the worker processes are born ignoring Ctrl-C (the campaign handles it)
+        with warnings.catch_warnings():  # 8787 taken: another port, the printed link says
+            warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
+            cluster = LocalCluster(
+                n_workers=n,
+                threads_per_worker=1,
+                processes=True,
+                dashboard_address=":8787" if dashboard else ":0",
+                scheduler_kwargs={"dashboard": dashboard},
+                silence_logs=logging.ERROR,
+                env=dict.fromkeys(_THREAD_VARS, "1"),
+            )
+    finally:
+        if main:
+            signal.signal(signal.SIGINT, previous)
     c = Client(cluster)
     try:
         yield c

@@ -208,13 +208,16 @@ def _same_table(a: Path, b: Path) -> None:
 def test_an_interrupted_campaign_resumed_gives_the_table_of_an_uninterrupted_one(tmp_path):
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert subprocess.run(_cli(whole), capture_output=True).returncode in (0, 1)
-    p = subprocess.Popen(_cli(cut), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    p = subprocess.Popen(
+        _cli(cut), stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
+    )
     deadline = time.monotonic() + 120
     while not list(cut.glob("trials/*/trial.json")) and time.monotonic() < deadline:
         time.sleep(0.05)
-    p.send_signal(signal.SIGINT)
+    os.killpg(p.pid, signal.SIGINT)  # Ctrl-C in a terminal: the whole process group
     out, err = p.communicate(timeout=120)
     assert p.returncode == 130, err.decode()
+    assert "Traceback" not in err.decode()  # the workers leave it to the campaign
     s = json.loads((cut / "summary.json").read_text())
     assert s["interrupted"] and 1 <= s["trials_done"] < 6
     assert pq.read_table(cut / "trials.parquet").num_rows == s["trials_done"]
