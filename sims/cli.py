@@ -10,8 +10,32 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 from uvms.errors import UserError
+
+
+def _set_overrides(args) -> list:
+    """``--set-file FILE`` entries (a YAML mapping of dotted fields to values, as uvms tune's
+    best.yaml), then ``--set`` ones: later wins."""
+    import yaml
+
+    from uvms.errors import ConfigError, ModelNotFoundError
+
+    out = []
+    for path in getattr(args, "set_file", None) or []:
+        try:
+            data = yaml.safe_load(Path(path).read_text()) or {}
+        except FileNotFoundError:
+            raise ModelNotFoundError(f"{path}: no such file") from None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"{path}: not valid YAML: {e}") from e
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: a --set-file holds a mapping of FIELD: VALUE")
+        for key, value in data.items():
+            text = yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...")
+            out.append(f"{key}={text.strip()}")
+    return out + list(args.set or [])
 
 
 def _progress(t: float, total: float) -> None:
@@ -23,7 +47,7 @@ def _progress(t: float, total: float) -> None:
 def _sim_station_keep(args) -> int:
     from sims.station_keep import load_scenario, run
 
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     if args.duration is not None:
         overrides.append(f"duration_s={args.duration!r}")
     if args.seed is not None:
@@ -108,7 +132,7 @@ def _bench_campaign(args) -> int:
 def _sim_prism(args) -> int:
     from sims.prism import load_scenario, progress_printer, run
 
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     if args.poses is not None:
         overrides.append(f"poses={args.poses}")
     for name in ("sensor", "calibration"):
@@ -155,7 +179,7 @@ def _say(text: str) -> None:
 def _sim_scan_pass(args) -> int:
     from sims.scan_pass import load_scenario, run
 
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     for name, field in (
         ("speed", "speed_mps"),
         ("yaw_rate", "yaw_rate_dps"),
@@ -272,7 +296,7 @@ def _bench_mpc(args) -> int:
 def _sim_obstacles(args) -> int:
     from sims.obstacles import load_scenario, run
 
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     if args.no_replay:
         overrides.append("replay=false")
     if args.cycles is not None:
@@ -314,7 +338,7 @@ def _bench_planning(args) -> int:
 
 
 def _grasp_overrides(args) -> list:
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     if args.perception:
         tag = {"scanner": "!ScannerPerception {}", "truth": "!TruthPerception {}"}
         overrides.append(f"perception={tag[args.perception]}")
@@ -371,10 +395,28 @@ def _run_campaign(sc, args) -> int:
     return 0 if s["errors"] == 0 and s["goals_met"].get("success_rate") else 1
 
 
+def _tune(args) -> int:
+    from sims.tuning import tune
+
+    r = tune(
+        args.sim, args.space, args.trials, args.seeds, args.out, seed=args.seed,
+        scenario=args.scenario, extra=list(args.set or []), storage=args.storage,
+        study_name=args.study_name, workers=args.workers, scheduler=args.scheduler,
+        validate=args.validate, progress=None if args.quiet else _say,
+    )  # fmt: skip
+    print(json.dumps({k: r[k] for k in ("study", "candidates", "best", "interrupted")}, indent=2))
+    if r["validation"]:
+        for m, v in r["validation"]["metrics"].items():
+            print(f"  {m:36s} base {v['base']:10.4g}  best {v['best']:10.4g}  "
+                  f"CI95 of best-base [{v['ci95'][0]:+.3g}, {v['ci95'][1]:+.3g}]")  # fmt: skip
+    print(f"wrote {args.out}/report.md, best.yaml, trials.csv, study.db")
+    return 130 if r["interrupted"] else 0
+
+
 def _campaign(args) -> int:
     from sims.catalog import sim
 
-    overrides = list(args.set or [])
+    overrides = _set_overrides(args)
     if args.seed is not None:
         overrides.append(f"random_seed={args.seed}")
     sc = sim(args.sim).load(args.scenario, overrides)
@@ -425,6 +467,9 @@ def _calibrate_scanner(args) -> int:
 
 
 SET_HELP = "override a scenario field by its dotted path, e.g. mission.ee_gain=0.5 (repeatable)"
+SET_FILE_HELP = (
+    "a YAML mapping of dotted fields to values, e.g. uvms tune's best.yaml (before --set)"
+)
 
 
 def _campaign_options(p) -> None:
@@ -474,6 +519,9 @@ def parser() -> argparse.ArgumentParser:
     sk.add_argument("--out", required=True, help="output folder")
     sk.add_argument("--seed", type=int, help="random seed of the current (default: the scenario's)")
     sk.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    sk.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
@@ -490,6 +538,9 @@ def parser() -> argparse.ArgumentParser:
     sg.add_argument("--out", required=True, help="output folder")
     sg.add_argument("--seed", type=int, help="random seed (default: the scenario's random_seed)")
     sg.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    sg.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
     sg.add_argument(
         "--trials", type=int,
         help="a campaign of N randomised trials (the scenario's randomize section), as "
@@ -514,6 +565,9 @@ def parser() -> argparse.ArgumentParser:
     so.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     so.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
     so.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
+    so.add_argument(
         "--trials", type=int, help="a campaign of N random layouts, as uvms campaign obstacles"
     )
     _campaign_options(so)
@@ -535,6 +589,9 @@ def parser() -> argparse.ArgumentParser:
         "--seed", type=int, help="seed of the scene and the noise (default: the scenario's)"
     )
     sd.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    sd.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
     sd.add_argument("--speed", type=float, help="vehicle speed, m/s")
     sd.add_argument("--yaw-rate", dest="yaw_rate", type=float, help="turn rate, deg/s")
     sd.add_argument("--stride", type=int, help="image every n-th mirror step")
@@ -553,6 +610,9 @@ def parser() -> argparse.ArgumentParser:
         "--seed", type=int, help="seed of the poses and the noise (default: the scenario's)"
     )
     sp.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    sp.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
     sp.add_argument("--poses", type=int, help="number of prism poses (overrides the scenario)")
     sp.add_argument("--sensor", help="the true sensor file that renders the scans")
     sp.add_argument(
@@ -583,8 +643,38 @@ def parser() -> argparse.ArgumentParser:
     cp.add_argument("--out", required=True, help="output folder (resumed if it holds one)")
     cp.add_argument("--scenario", help="scenario YAML (default: the sim's own)")
     cp.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    cp.add_argument(
+        "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
+    )
     _campaign_options(cp)
     cp.set_defaults(func=_campaign)
+
+    tp = sub.add_parser(
+        "tune",
+        help="tune a sim's scenario fields with an Optuna study of campaigns",
+        description="An Optuna study over the fields SPACE.yaml names (ranges, objectives "
+        "from the campaign aggregate, constraints); each candidate is a campaign of --seeds "
+        "trials with the study's seed, the same trials for every candidate. The study is in "
+        "--storage (default sqlite:///OUT/study.db): the same command resumes it; several "
+        "processes share it. OUT gets best.yaml (for --set-file), trials.csv, plots, "
+        "report.md, and with --validate M the best against the base on M fresh trials.",
+    )
+    tp.add_argument("sim", choices=list(SIMS), help="the sim")
+    tp.add_argument("--space", required=True, help="the space file (sims/spaces/*.yaml)")
+    tp.add_argument("--trials", type=int, required=True, help="candidates in the study")
+    tp.add_argument("--seeds", type=int, required=True, help="campaign trials per candidate")
+    tp.add_argument("--out", required=True, help="output folder")
+    tp.add_argument("--seed", type=int, default=0, help="the study's campaign and sampler seed")
+    tp.add_argument("--scenario", help="the base scenario YAML (default: the sim's own)")
+    tp.add_argument("--set", action="append", metavar="FIELD=VALUE", help=SET_HELP)
+    tp.add_argument("--storage", help="an Optuna storage URL (postgresql://user:pw@host/db)")
+    tp.add_argument("--study-name", dest="study_name", help="default: SIM-SPACE")
+    tp.add_argument("--validate", type=int, default=0, metavar="M",
+                    help="then run the best and the base on M fresh trials and compare")  # fmt: skip
+    tp.add_argument("--workers", type=int, help="local Dask workers (default: one a core)")
+    tp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler to run on")
+    tp.add_argument("--quiet", action="store_true", help="no progress lines")
+    tp.set_defaults(func=_tune)
 
     cal = sub.add_parser(
         "calibrate",
