@@ -41,6 +41,23 @@ def wrap_angle(a: float) -> float:
     return (a + np.pi) % (2 * np.pi) - np.pi
 
 
+def velocity_reference(g: StationKeepingGains, X_WB, X_WT, v_ff_W=None, r_ff: float = 0.0):
+    """The outer loop: (v_ref (3, m/s) in the yaw frame Y, r_ref (rad/s) about W z, R_YW)
+    from the pose error, limited to ``max_speed`` and ``max_yaw_rate``; v_ff_W (m/s, W)
+    and r_ff (rad/s) fed forward."""
+    yaw = RollPitchYaw(X_WB.rotation()).yaw_angle()
+    yaw_t = RollPitchYaw(X_WT.rotation()).yaw_angle()
+    c, s = np.cos(yaw), np.sin(yaw)
+    R_YW = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])  # world -> yaw frame
+    e = R_YW @ (X_WT.translation() - X_WB.translation())
+    v_ref = g.position * e + (R_YW @ v_ff_W if v_ff_W is not None else 0.0)
+    n = np.linalg.norm(v_ref)
+    if n > g.max_speed:
+        v_ref *= g.max_speed / n
+    r_ref = np.clip(g.yaw * wrap_angle(yaw_t - yaw) + r_ff, -g.max_yaw_rate, g.max_yaw_rate)
+    return v_ref, float(r_ref), R_YW
+
+
 class StationKeepingCore:
     """The controller's arithmetic, callable without a diagram."""
 
@@ -71,16 +88,7 @@ class StationKeepingCore:
         v_ff_W, r_ff: the target's velocity (m/s, world) and yaw rate (rad/s), fed forward
         when the target moves."""
         g = self.g
-        yaw = RollPitchYaw(X_WB.rotation()).yaw_angle()
-        yaw_t = RollPitchYaw(X_WT.rotation()).yaw_angle()
-        c, s = np.cos(yaw), np.sin(yaw)
-        R_YW = np.array([[c, s, 0], [-s, c, 0], [0, 0, 1]])  # world -> yaw frame
-        e = R_YW @ (X_WT.translation() - X_WB.translation())
-        v_ref = g.position * e + (R_YW @ v_ff_W if v_ff_W is not None else 0.0)
-        n = np.linalg.norm(v_ref)
-        if n > g.max_speed:
-            v_ref *= g.max_speed / n
-        r_ref = np.clip(g.yaw * wrap_angle(yaw_t - yaw) + r_ff, -g.max_yaw_rate, g.max_yaw_rate)
+        v_ref, r_ref, R_YW = velocity_reference(g, X_WB, X_WT, v_ff_W, r_ff)
         # Body velocity expressed in the yaw frame (roll and pitch are small).
         R_WB = X_WB.rotation().matrix()
         v_Y = R_YW @ R_WB @ nu[:3]
@@ -130,3 +138,29 @@ class StationKeepingController(LeafSystem):
         )
         state.get_mutable_vector(self._integ).SetFromVector(integ)
         state.get_mutable_vector(self._cmd).SetFromVector(thrust)
+
+
+class PositionLoop(LeafSystem):
+    """Drake system: the station keeping's outer loop alone, for a velocity controller
+    (the MPC) behind it. Input ``vehicle_state`` (13, as StationKeepingController's);
+    output ``velocity_reference`` (6: [u v w p q r] in B, m/s and rad/s), held between
+    periods (``period``, s); the target X_WT fixed."""
+
+    def __init__(self, gains: StationKeepingGains, X_WT: RigidTransform, period: float):
+        super().__init__()
+        self._g, self._X_WT = gains, X_WT
+        self._in = self.DeclareVectorInputPort("vehicle_state", 13)
+        self._ref = self.DeclareDiscreteState(6)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
+        self.DeclareStateOutputPort("velocity_reference", self._ref)
+
+    def _update(self, context, state):
+        from pydrake.common.eigen_geometry import Quaternion
+
+        x = self._in.Eval(context)
+        X_WB = RigidTransform(Quaternion(x[:4] / np.linalg.norm(x[:4])), x[4:7])
+        v_ref, r_ref, R_YW = velocity_reference(self._g, X_WB, self._X_WT)
+        R_WB = X_WB.rotation().matrix()
+        v_B = (R_YW @ R_WB).T @ v_ref
+        w_B = R_WB.T @ np.array([0.0, 0.0, r_ref])
+        state.get_mutable_vector(self._ref).SetFromVector(np.concatenate([v_B, w_B]))

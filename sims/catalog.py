@@ -153,6 +153,7 @@ SIMS = {
             "position_error_m_max",
             "yaw_error_deg_rms",
             "max_roll_pitch_deg",
+            "thrust_energy_N2s",
             "real_time_factor",
         ),  # fmt: skip
         histograms=("position_error_m_rms", "yaw_error_deg_rms"),

@@ -16,6 +16,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
+from control.mpc import MpcConfig
 from control.station_keeping import (
     StationKeepingController,
     StationKeepingCore,
@@ -41,6 +42,12 @@ from uvms.plant import (
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
+
+
+@dataclasses.dataclass
+class CascadePid:
+    """The velocity loop: the PID of ``gains`` (velocity_p, velocity_i, yaw_p, yaw_i) and
+    the allocation, behind the position loop."""
 
 
 @dataclasses.dataclass
@@ -89,6 +96,9 @@ class StationKeepScenario:
         default_factory=lambda: CurrentConfig([0.2, 0.0, 0.0])
     )
     gains: StationKeepingGains = dataclasses.field(default_factory=StationKeepingGains)
+    # Behind the position loop of ``gains``: its velocity PID, or the vehicle MPC
+    # (control.mpc) on the lumped model, by tag: velocity_control: !MpcConfig {}.
+    velocity_control: CascadePid | MpcConfig = dataclasses.field(default_factory=CascadePid)
     # What a campaign (uvms campaign station-keep) draws for each trial; a run ignores it.
     randomize: StationKeepRandomization = dataclasses.field(
         default_factory=StationKeepRandomization
@@ -155,6 +165,7 @@ class RunRecorder(LeafSystem):
         )
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
         self.t, self.pos_err, self.yaw_err, self.rp = [], [], [], []
+        self.thrust_sq = []  # sum of the thrusts squared at each sample, N^2
 
     def _publish(self, context):
         t = context.get_time()
@@ -169,6 +180,7 @@ class RunRecorder(LeafSystem):
             wrap_angle(rpy.yaw_angle() - RollPitchYaw(self._X_WT.rotation()).yaw_angle())
         )
         self.rp.append(max(abs(rpy.roll_angle()), abs(rpy.pitch_angle())))
+        self.thrust_sq.append(float(np.sum(self._thrust.Eval(context) ** 2)))
         if self._log is None:
             return
         poses = self._poses.Eval(context)
@@ -216,13 +228,28 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     volume = sum(hb.params.volume for _, hb in h.registry.entries)
     net_buoyancy = (sc.water_density_kgpm3 * volume - mass) * GRAVITY
     X_WT = pose(sc.target_xyz_m, (0, 0, sc.target_yaw_rad))
-    core = StationKeepingCore(
-        sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period_s
-    )
-    ctrl = builder.AddSystem(StationKeepingController(core, X_WT, len(h.thruster_specs)))
-    ctrl.set_name("station_keeping")
     vehicle_state = plant.get_state_output_port(h.vehicle)
-    builder.Connect(vehicle_state, ctrl.get_input_port())
+    if isinstance(sc.velocity_control, MpcConfig):
+        from control.mpc import VehicleMpc
+        from control.station_keeping import PositionLoop
+        from control.vehicle_model import lumped_vehicle
+        from control.velocity_control import VehicleVelocityController
+
+        cfg = sc.velocity_control
+        loop = builder.AddSystem(PositionLoop(sc.gains, X_WT, sc.control_period_s))
+        mpc = VehicleMpc(lumped_vehicle(sc.with_arm, sc.water_density_kgpm3), cfg)
+        ctrl = builder.AddSystem(VehicleVelocityController(mpc, len(h.thruster_specs), cfg.dt))
+        builder.Connect(vehicle_state, loop.get_input_port())
+        builder.Connect(loop.get_output_port(), ctrl.GetInputPort("velocity_reference"))
+        builder.Connect(vehicle_state, ctrl.GetInputPort("vehicle_state"))
+        builder.Connect(current.get_output_port(), ctrl.GetInputPort("current"))
+    else:
+        core = StationKeepingCore(
+            sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period_s
+        )
+        ctrl = builder.AddSystem(StationKeepingController(core, X_WT, len(h.thruster_specs)))
+        builder.Connect(vehicle_state, ctrl.get_input_port())
+    ctrl.set_name("station_keeping")
     builder.Connect(ctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
     rec = builder.AddSystem(RunRecorder(plant, h, log, X_WT, sc.log_period_s))
     builder.Connect(vehicle_state, rec.GetInputPort("vehicle_state"))
@@ -319,6 +346,9 @@ def summarize(
         "position_error_m_max": float(pe[keep].max()) if keep.any() else None,
         "yaw_error_deg_rms": None if not keep.any() else float(np.degrees(rms(ye[keep]))),
         "max_roll_pitch_deg": float(np.degrees(max(rec.rp))) if rec.rp else None,
+        # The thrusts' squared sum integrated over the scored time (N^2 s): the effort.
+        "thrust_energy_N2s": float(np.sum(np.array(rec.thrust_sq)[keep]) * sc.log_period_s),
+        "velocity_control": "mpc" if isinstance(sc.velocity_control, MpcConfig) else "pid",
         "current_mps": sc.current.velocity_mps,
         "with_arm": sc.with_arm,
         "goals": {"position_error_m_rms": 0.05, "yaw_error_deg_rms": 2.0},

@@ -51,18 +51,27 @@ def _constraints(trial) -> list:
     return trial.user_attrs.get("constraints", [])
 
 
-def _violations(space, summary) -> list:
-    """Each constraint's violation (<= 0: it holds), as Optuna's constraints take them."""
-    out = []
+def _violations(space, summary, base: dict) -> dict:
+    """Each constraint's violation (<= 0: it holds) by name, as Optuna's constraints take
+    them; a ratio bound against the base scenario's value on the study's seeds (``base``)."""
+    out = {}
     for c in space.constraints:
         v = metric_value(summary, c.metric)
-        if v is None:
-            out.append(1.0)
-            continue
-        if c.min is not None:
-            out.append(float(c.min - v))
-        if c.max is not None:
-            out.append(float(v - c.max))
+        ref = metric_value(base, c.metric)
+        for bound, limit in c._asdict().items():
+            if bound == "metric" or limit is None:
+                continue
+            name = f"{c.metric} {bound}"
+            if v is None or (bound.endswith("ratio") and not ref):
+                out[name] = 1.0
+            elif bound == "min":
+                out[name] = float(limit - v)
+            elif bound == "max":
+                out[name] = float(v - limit)
+            elif bound == "min_ratio":
+                out[name] = float(limit - v / ref)
+            else:
+                out[name] = float(v / ref - limit)
     return out
 
 
@@ -167,15 +176,23 @@ def tune(
     interrupted, refused = False, 0
     t0 = time.perf_counter()
     with dask_client(client, scheduler, workers, False) as c:
-        while True:
+        base_summary = study.user_attrs.get("base")
+        if base_summary is None:  # the reference: the base scenario on the study's seeds
+            say(f"the base scenario on the study's {seeds} seeds (the reference)")
+            base_summary = run_campaign(
+                base, seeds, seed, c, out=out / "base", keep_logs="none"
+            ).summary
+            interrupted = bool(base_summary.get("interrupted"))
+            base_summary = json.loads(json.dumps(base_summary, default=_plain))
+            if not interrupted:
+                study.set_user_attr("base", base_summary)
+        while not interrupted:
             with _locked(out / "study.lock"):
                 known = study.get_trials(deepcopy=False)
                 if sum(t.state in live for t in known) >= trials:
                     break
                 finished = sum(t.state in live[:2] for t in known)
-                study.sampler = optuna.samplers.TPESampler(
-                    seed=int(seed) * 1_000_003 + finished, constraints_func=_constraints
-                )
+                study.sampler = optuna.samplers.TPESampler(seed=int(seed) * 1_000_003 + finished)
                 trial = study.ask()
             values = _suggest(trial, space)
             try:
@@ -215,7 +232,10 @@ def tune(
                 say(f"interrupted: candidate {trial.number} dropped; the study is kept")
                 break
             objective = [metric_value(s, o.metric) for o in space.objectives]
-            trial.set_user_attr("constraints", _violations(space, s))
+            violations = _violations(space, s, base_summary)
+            trial.set_user_attr("constraints", list(violations.values()))
+            for name, v in violations.items():
+                trial.set_constraint(name, v)
             trial.set_user_attr("success_rate", s["success_rate"])
             if any(v is None for v in objective):
                 trial.set_user_attr("error", "an objective has no value (no trial had it)")
@@ -241,6 +261,9 @@ def tune(
             validation["seed"] = vseed
             (out / "validation.json").write_text(json.dumps(validation, indent=2) + "\n")
     report = write_outputs(out, study, space, spec, base, best, feasible, validation)
+    report["reference"] = {
+        o.metric: metric_value(base_summary, o.metric) for o in space.objectives
+    } | {"success_rate": base_summary.get("success_rate")}
     report.update({"interrupted": interrupted, "storage": storage, "study_name": name,
                    "wall_time_s": time.perf_counter() - t0})  # fmt: skip
     (out / "report.json").write_text(json.dumps(report, indent=2, default=_plain) + "\n")

@@ -15,6 +15,7 @@ sim's typed scenario, every error naming its line.
       - {metric: position_error_m_rms.p95, direction: minimize}
     constraints:                      # feasible when every one holds
       - {metric: success_rate, min: 0.95}
+      - {metric: thrust_energy_N2s.median, max_ratio: 1.2}   # against the base
     prune: true                       # may stop a candidate on its first seeds
 
 A metric is ``success_rate`` or ``FIGURE.STAT`` with FIGURE one of the sim's figures
@@ -56,9 +57,14 @@ class Objective(NamedTuple):
 
 
 class Constraint(NamedTuple):
+    """The metric at least ``min`` and at most ``max``; at least ``min_ratio`` and at most
+    ``max_ratio`` times the base scenario's value on the study's seeds."""
+
     metric: str
-    min: float | None
-    max: float | None
+    min: float | None = None
+    max: float | None = None
+    min_ratio: float | None = None
+    max_ratio: float | None = None
 
 
 @dataclasses.dataclass
@@ -248,16 +254,17 @@ def load_space(path, sim_name: str, scenario=None, extra=()) -> tuple[Space, obj
     constraints = []
     cnode = lines.get("constraints", (1, None))[1]
     for item, node in zip(data.get("constraints") or [], cnode.value if cnode else [], strict=True):
-        if (
-            not isinstance(item, dict)
-            or "metric" not in item
-            or set(item) - {"metric", "min", "max"}
-        ):
-            fail(None, "a constraint is {metric, min and/or max}", node)
-        if item.get("min") is None and item.get("max") is None:
-            fail(None, "a constraint needs min or max", node)
+        bounds = ("min", "max", "min_ratio", "max_ratio")
+        if not isinstance(item, dict) or "metric" not in item or set(item) - {"metric", *bounds}:
+            fail(None, "a constraint is {metric, min, max, min_ratio, max_ratio}", node)
+        if all(item.get(b) is None for b in bounds):
+            fail(None, "a constraint needs min, max, min_ratio or max_ratio", node)
+        for b in bounds:
+            v = item.get(b)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int | float)):
+                fail(None, f"constraint {b}: a number, got {v!r}", node)
         metric_ok(item["metric"], node, "constraint")
-        constraints.append(Constraint(item["metric"], item.get("min"), item.get("max")))
+        constraints.append(Constraint(item["metric"], *(item.get(b) for b in bounds)))
     prune = bool(data.get("prune", False))
     if prune and len(objectives) > 1:
         fail("prune", "pruning takes a single objective (Optuna prunes no multi-objective study)")

@@ -274,7 +274,7 @@ def load_scenario(schema: type[T], path=None, overrides=(), defaults: T | None =
     (unknown field, wrong type), and the result's values by :func:`check_values`, each
     error naming its source and field."""
     sc = defaults if defaults is not None else schema()
-    layers = []
+    layers = []  # (YAML text, or an override resolved against the layers before it, where)
     if path is not None:
         path = Path(path)
         if not path.is_file():
@@ -286,9 +286,9 @@ def load_scenario(schema: type[T], path=None, overrides=(), defaults: T | None =
                 f"--set {item}: expected FIELD=VALUE, for example mission.ee_gain=0.5"
             )
         key, value = (s.strip() for s in item.split("=", 1))
-        where = f"--set {key}"
-        layers.append((_override_text(schema, sc, key, value or "''", where), where))
-    for text, where in layers:
+        layers.append(((key, value or "''"), f"--set {key}"))
+    for layer, where in layers:
+        text = layer if isinstance(layer, str) else _override_text(schema, sc, *layer, where)
         try:
             raw = _safe_load(text)
         except yaml.YAMLError as e:
