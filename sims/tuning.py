@@ -9,7 +9,8 @@ an Optuna storage (default ``sqlite:///DIR/study.db``): the same command on the 
 resumes it, and several ``uvms tune`` processes on one storage share it (on one machine
 the count of candidates is exact: asking is serialised by a lock file in DIR). Candidate
 n's suggestions come from a sampler seeded with (seed, the number of candidates finished
-before it), so an interrupted study resumed suggests what an uninterrupted one would.
+or running before it; a dropped one is not counted), so an interrupted study resumed
+suggests what an uninterrupted one would.
 DIR also gets ``candidates/N/`` (each candidate's campaign), ``best.yaml``,
 ``trials.csv``, the plots, ``report.md`` and, with ``validate``, ``validation/`` and
 ``validation.json`` (sims.tuning_report). Not for: the space file's format
@@ -113,6 +114,53 @@ def candidate_scenario(spec, scenario, space, extra, base, values: dict):
     return spec.load(scenario, [*space.set, *extra, *overrides(base, values)])
 
 
+def _evaluate(study, trial, spec, space, scenario, extra, base, base_summary, seeds, seed,
+              client, out, say) -> int:  # fmt: skip
+    """Evaluate one asked candidate and tell the study its result; returns 1 when the
+    scenario refused its values (0 otherwise). KeyboardInterrupt when interrupted."""
+    import optuna
+
+    values = _suggest(trial, space)
+    try:
+        sc = candidate_scenario(spec, scenario, space, extra, base, values)
+    except ConfigError as e:  # a combination the scenario refuses
+        trial.set_user_attr("error", str(e))
+        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        say(f"candidate {trial.number}: refused by the scenario: {e}")
+        return 1
+    where = out / "candidates" / str(trial.number)
+    if space.prune and seeds >= 2:
+        first = max(1, seeds // 2)
+        s = run_campaign(sc, first, seed, client, out=where, keep_logs="none", plot=False).summary
+        if s.get("interrupted"):
+            raise KeyboardInterrupt
+        v = metric_value(s, space.objectives[0].metric)
+        if v is not None:
+            trial.report(v, step=first)
+            if trial.should_prune():
+                study.tell(trial, state=optuna.trial.TrialState.PRUNED)
+                say(f"candidate {trial.number}: pruned after {first} seeds ({v:.4g})")
+                return 0
+    s = run_campaign(sc, seeds, seed, client, out=where, keep_logs="none").summary
+    if s.get("interrupted"):
+        raise KeyboardInterrupt
+    objective = [metric_value(s, o.metric) for o in space.objectives]
+    violations = _violations(space, s, base_summary)
+    trial.set_user_attr("constraints", list(violations.values()))
+    for name, v in violations.items():
+        trial.set_constraint(name, v)
+    trial.set_user_attr("success_rate", s["success_rate"])
+    if any(v is None for v in objective):
+        trial.set_user_attr("error", "an objective has no value (no trial had it)")
+        study.tell(trial, state=optuna.trial.TrialState.FAIL)
+        return 0
+    study.tell(trial, objective)
+    say(f"candidate {trial.number}: " + ", ".join(
+        f"{o.metric} {v:.4g}" for o, v in zip(space.objectives, objective, strict=True)
+    ) + f"; success {s['success_rate']:.2f}")  # fmt: skip
+    return 0
+
+
 def tune(
     sim: str,
     space_path,
@@ -187,64 +235,26 @@ def tune(
             if not interrupted:
                 study.set_user_attr("base", base_summary)
         while not interrupted:
-            with _locked(out / "study.lock"):
-                known = study.get_trials(deepcopy=False)
-                if sum(t.state in live for t in known) >= trials:
-                    break
-                finished = sum(t.state in live[:2] for t in known)
-                study.sampler = optuna.samplers.TPESampler(seed=int(seed) * 1_000_003 + finished)
-                trial = study.ask()
-            values = _suggest(trial, space)
+            trial = None
             try:
-                sc = candidate_scenario(spec, scenario, space, extra, base, values)
-            except ConfigError as e:  # a combination the scenario refuses
-                trial.set_user_attr("error", str(e))
-                study.tell(trial, state=optuna.trial.TrialState.FAIL)
-                say(f"candidate {trial.number}: refused by the scenario: {e}")
-                refused += 1
-                if refused > 3 * trials:
-                    raise ConfigError(
-                        f"{space.path}: the scenario refuses most of the space: {e}"
-                    ) from e
-                continue
-            where = out / "candidates" / str(trial.number)
-            try:
-                if space.prune and seeds >= 2:
-                    first = max(1, seeds // 2)
-                    s = run_campaign(
-                        sc, first, seed, c, out=where, keep_logs="none", plot=False
-                    ).summary
-                    if s.get("interrupted"):
-                        raise KeyboardInterrupt
-                    v = metric_value(s, space.objectives[0].metric)
-                    if v is not None:
-                        trial.report(v, step=first)
-                        if trial.should_prune():
-                            study.tell(trial, state=optuna.trial.TrialState.PRUNED)
-                            say(f"candidate {trial.number}: pruned after {first} seeds ({v:.4g})")
-                            continue
-                s = run_campaign(sc, seeds, seed, c, out=where, keep_logs="none").summary
-                if s.get("interrupted"):
-                    raise KeyboardInterrupt
+                with _locked(out / "study.lock"):
+                    known = study.get_trials(deepcopy=False)
+                    if sum(t.state in live for t in known) >= trials:
+                        break
+                    finished = sum(t.state in live[:2] for t in known)
+                    study.sampler = optuna.samplers.TPESampler(
+                        seed=int(seed) * 1_000_003 + finished
+                    )
+                    trial = study.ask()
+                refused += _evaluate(study, trial, spec, space, scenario, extra, base,
+                                     base_summary, seeds, seed, c, out, say)  # fmt: skip
             except KeyboardInterrupt:
-                study.tell(trial, state=optuna.trial.TrialState.FAIL)
                 interrupted = True
-                say(f"interrupted: candidate {trial.number} dropped; the study is kept")
-                break
-            objective = [metric_value(s, o.metric) for o in space.objectives]
-            violations = _violations(space, s, base_summary)
-            trial.set_user_attr("constraints", list(violations.values()))
-            for name, v in violations.items():
-                trial.set_constraint(name, v)
-            trial.set_user_attr("success_rate", s["success_rate"])
-            if any(v is None for v in objective):
-                trial.set_user_attr("error", "an objective has no value (no trial had it)")
-                study.tell(trial, state=optuna.trial.TrialState.FAIL)
-                continue
-            study.tell(trial, objective)
-            say(f"candidate {trial.number}: " + ", ".join(
-                f"{o.metric} {v:.4g}" for o, v in zip(space.objectives, objective, strict=True)
-            ) + f"; success {s['success_rate']:.2f}")  # fmt: skip
+                if trial is not None:
+                    study.tell(trial, state=optuna.trial.TrialState.FAIL, skip_if_finished=True)
+                say("interrupted: the study is kept; the same command resumes it")
+            if refused > 3 * trials:
+                raise ConfigError(f"{space.path}: the scenario refuses most of the space")
         best, feasible = best_trial(study, space)
         validation = None
         if validate and best is not None and not interrupted:
