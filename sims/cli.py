@@ -402,7 +402,8 @@ def _tune(args) -> int:
         args.sim, args.space, args.trials, args.seeds, args.out, seed=args.seed,
         scenario=args.scenario, extra=list(args.set or []), storage=args.storage,
         study_name=args.study_name, workers=args.workers, scheduler=args.scheduler,
-        validate=args.validate, progress=None if args.quiet else _say,
+        validate=args.validate, validate_set=list(args.validate_set or []),
+        progress=None if args.quiet else _say,
     )  # fmt: skip
     print(json.dumps({k: r[k] for k in ("study", "candidates", "best", "interrupted")}, indent=2))
     if r["validation"]:
@@ -671,6 +672,11 @@ def parser() -> argparse.ArgumentParser:
     tp.add_argument("--study-name", dest="study_name", help="default: SIM-SPACE")
     tp.add_argument("--validate", type=int, default=0, metavar="M",
                     help="then run the best and the base on M fresh trials and compare")  # fmt: skip
+    tp.add_argument(
+        "--validate-set", dest="validate_set", action="append", metavar="FIELD=VALUE",
+        help="an override of both sides' scenario in the validation only (repeatable), e.g. "
+        "'perception=!ScannerPerception {}' after a study with the truth",
+    )  # fmt: skip
     tp.add_argument("--workers", type=int, help="local Dask workers (default: one a core)")
     tp.add_argument("--scheduler", metavar="ADDRESS", help="a Dask scheduler to run on")
     tp.add_argument("--quiet", action="store_true", help="no progress lines")

@@ -177,12 +177,14 @@ def tune(
     workers: int | None = None,
     scheduler: str | None = None,
     validate: int = 0,
+    validate_set=(),
     progress=None,
 ) -> dict:
     """Run (or resume) a study of ``trials`` candidates of ``seeds`` trials each; returns
     the report (as DIR/report.json). ``scenario`` and ``extra`` (``--set`` overrides) make
     the base scenario with the space's ``set``; ``validate`` M > 0 reruns the best and the
-    base on M trials of another campaign seed and compares them (sims.tuning_report)."""
+    base on M trials of another campaign seed and compares them (sims.tuning_report), both
+    with the ``validate_set`` overrides (for example the scanner in place of the truth)."""
     import optuna
 
     from sims.tuning_report import compare, write_outputs
@@ -261,14 +263,17 @@ def tune(
             vseed = int(seed) + VALIDATION_SEED_OFFSET
             say(f"validating the best (candidate {best.number}) and the base on {validate} "
                 f"fresh trials (campaign seed {vseed})")  # fmt: skip
-            best_sc = candidate_scenario(spec, scenario, space, extra, base, best.params)
+            vextra = [*extra, *validate_set]
+            best_sc = candidate_scenario(spec, scenario, space, vextra, base, best.params)
+            base_sc = spec.load(scenario, [*space.set, *vextra])
             runs = {}
-            for label, sc in (("base", base), ("best", best_sc)):
+            for label, sc in (("base", base_sc), ("best", best_sc)):
                 runs[label] = run_campaign(
                     sc, validate, vseed, c, out=out / "validation" / label, keep_logs="failures"
                 )
             validation = compare(spec, space, runs["base"], runs["best"], BOOTSTRAP_RESAMPLES)
             validation["seed"] = vseed
+            validation["set"] = list(validate_set)
             (out / "validation.json").write_text(json.dumps(validation, indent=2) + "\n")
     report = write_outputs(out, study, space, spec, base, best, feasible, validation)
     report["reference"] = {

@@ -185,8 +185,10 @@ def write_outputs(out: Path, study, space, spec, base, best, feasible, validatio
         lines += ["", "Objective(s): " + ", ".join(
             f"`{o.metric}` {v:.4g}" for o, v in zip(space.objectives, best.values, strict=True)), ""]  # fmt: skip
     if validation:
+        vset = ", ".join(f"`{v}`" for v in validation.get("set", []))
         lines += [f"## Validation on {validation['trials']} fresh trials (campaign seed "
-                  f"{validation['seed']}, never seen by the study)", "",
+                  f"{validation['seed']}, never seen by the study"
+                  + (f"; both sides with {vset}" if vset else "") + ")", "",
                   "| metric | base | best | best - base | 95 % CI | relative |",
                   "|---|---|---|---|---|---|"]  # fmt: skip
         for m, r in validation["metrics"].items():
