@@ -78,6 +78,8 @@ def _log_summary(args) -> int:
         f"{s['path']}: {s['messages']} messages, {s['duration_s'] or 0:.2f} s "
         f"({s['start_s'] or 0:.2f} to {s['end_s'] or 0:.2f} s)"
     )
+    if s["truncated"]:
+        print(f"  TRUNCATED: {s['note']}")
     for topic, n in s["topics"].items():
         print(f"  {topic:24s} {n:8d}")
     if s["summary"]:
@@ -194,6 +196,38 @@ def _sim_scan_pass(args) -> int:
     keys = ("rms_uncorrected_mm", "rms_corrected_mm", "rms_true_motion_mm", "improvement")
     print(json.dumps({k: s[k] for k in keys} | {"goals_met": s["goals_met"]}, indent=2))
     print(f"wrote {args.out}/run.mcap, deskew.png, summary.json")
+    return 0
+
+
+def _log_recover(args) -> int:
+    from uvms.run_log import recover
+
+    r = recover(args.log, args.out)
+    state = "was cut off" if r["truncated"] else "was complete"
+    end = r["end_s"] if r["end_s"] is not None else 0.0
+    print(f"{args.log} {state}: {r['messages']} messages up to t = {end:.2f} s "
+          f"rewritten to {args.out} (complete, indexed)")  # fmt: skip
+    return 0
+
+
+def _log_export(args) -> int:
+    from sims.outputs import prepare_output_dir
+    from uvms.run_log import open_run
+
+    out = prepare_output_dir(args.out)
+    run = open_run(args.log)
+    topics = args.topic or sorted(run.topics)
+    for topic in topics:
+        df = run.table(topic)
+        name = topic.strip("/").replace("/", "__") or "root"
+        path = out / f"{name}.{args.format}"
+        if args.format == "csv":
+            df.to_csv(path)
+        else:
+            df.to_parquet(path)
+        print(f"  {topic:24s} {len(df):9d} rows -> {path}")
+    if run.truncated:
+        print(f"note: {run.describe()['note']}")
     return 0
 
 
@@ -750,6 +784,28 @@ def parser() -> argparse.ArgumentParser:
     ls.add_argument("--json", action="store_true", help="print JSON")
     ls.set_defaults(func=_log_summary)
 
+    lr = logs.add_parser(
+        "recover",
+        help="rewrite a log cut off by a crash as a complete, indexed MCAP",
+        description="Reads every message a streaming read gets from LOG (a crash loses at "
+        "most its last 256 kB chunk) and writes them to --out with a summary section and "
+        "indexes, so that any MCAP reader (and Foxglove) reads it whole.",
+    )
+    lr.add_argument("log", help="the run's run.mcap")
+    lr.add_argument("--out", required=True, help="the rewritten MCAP file")
+    lr.set_defaults(func=_log_recover)
+    le = logs.add_parser(
+        "export",
+        help="a log's topics as tables: one Parquet or CSV file a topic",
+        description="Each topic as a table (uvms.run_log: time t_s in s as the index, "
+        "nested fields flattened, poses with x_m, y_m, z_m and roll_rad, pitch_rad, yaw_rad, "
+        "clouds a row per point) in --out, named after the topic.",
+    )
+    le.add_argument("log", help="the run's run.mcap (or its folder)")
+    le.add_argument("--out", required=True, help="output folder")
+    le.add_argument("--format", choices=["parquet", "csv"], default="parquet")
+    le.add_argument("--topic", action="append", help="only this topic (repeatable)")
+    le.set_defaults(func=_log_export)
     ld = logs.add_parser(
         "deskew",
         help="re-process a run's raw scanner lines and navigation data into deskewed clouds",

@@ -2,7 +2,7 @@
 
 ``McapLog`` writes a run's messages; it is finished on any exit (exception, Ctrl-C,
 SIGTERM), so a run that is interrupted still leaves a valid file with its summary.
-``summarize`` reads a log back for ``uvms log summary``.
+``summarize`` reads a log back for ``uvms log summary`` (``uvms.run_log`` reads any).
 
 Topics used by the simulations: ``/tf`` (foxglove.FrameTransforms), ``/vehicle/pose``
 (foxglove.PoseInFrame, world frame), clouds (foxglove.PointCloud), ``/thrusters`` (JSON: commanded and produced thrust,
@@ -13,19 +13,16 @@ from __future__ import annotations
 
 import json
 import signal
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
 from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
-from mcap.reader import make_reader
 from mcap.writer import CompressionType
 from mcap.writer import Writer as McapWriter
-from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import register_schema
 
-from uvms.errors import OutputError, UserError
+from uvms.errors import OutputError
 
 
 def ns(t: float) -> int:
@@ -56,11 +53,13 @@ class McapLog:
         self._channels: dict[str, int] = {}
         self._finished = False
 
-    def _channel(self, topic: str, message=None) -> int:
+    def _channel(self, topic: str, message=None, record=None) -> int:
         if topic not in self._channels:
             if message is None:
                 schema = self._w.register_schema(
-                    name=topic.strip("/"), encoding="jsonschema", data=b"{}"
+                    name=topic.strip("/"),
+                    encoding="jsonschema",
+                    data=json.dumps(json_schema(record, title=topic)).encode(),
                 )
                 enc = "json"
             else:
@@ -78,8 +77,9 @@ class McapLog:
         )
 
     def write_json(self, topic: str, record: dict, t: float) -> None:
-        cid = self._channel(topic)
-        data = json.dumps(record, default=_jsonable).encode()
+        plain = json.loads(json.dumps(record, default=_jsonable))
+        cid = self._channel(topic, record=plain)
+        data = json.dumps(plain).encode()
         self._w.add_message(cid, log_time=ns(t), data=data, publish_time=ns(t))
 
     def write_frames(self, t: float, frames: dict[str, object], parent: str = "world") -> None:
@@ -141,6 +141,27 @@ class McapLog:
         return False
 
 
+def json_schema(value, title: str | None = None) -> dict:
+    """The JSON Schema of a record as its channel's first message has it: objects with
+    their properties, arrays with the schema of their first item, numbers, strings and
+    booleans; a null allows anything (a value that is None at first may be set later)."""
+    if isinstance(value, dict):
+        s = {"type": "object", "properties": {k: json_schema(v) for k, v in value.items()}}
+    elif isinstance(value, list):
+        s = {"type": "array", "items": json_schema(value[0]) if value else {}}
+    elif isinstance(value, bool):
+        s = {"type": "boolean"}
+    elif isinstance(value, int | float):
+        s = {"type": "number"}
+    elif isinstance(value, str):
+        s = {"type": "string"}
+    else:
+        s = {}
+    if title is not None:
+        s = {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": title, **s}
+    return s
+
+
 def _jsonable(x):
     if isinstance(x, np.ndarray):
         return x.tolist()
@@ -166,34 +187,8 @@ def raise_on_sigterm() -> None:
 
 
 def summarize(path: str | Path) -> dict:
-    """Topics, message counts, time span and the run's summary record of an MCAP log."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"{path}: no such log")
-    counts: Counter = Counter()
-    t0, t1 = None, None
-    summary, scenario = None, None
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f, decoder_factories=[DecoderFactory()])
-            for _schema, channel, message in reader.iter_messages():
-                counts[channel.topic] += 1
-                t = message.log_time * 1e-9
-                t0 = t if t0 is None else min(t0, t)
-                t1 = t if t1 is None else max(t1, t)
-                if channel.topic == "/summary":
-                    summary = json.loads(message.data)
-                elif channel.topic == "/scenario":
-                    scenario = json.loads(message.data)
-    except Exception as e:  # mcap raises several kinds on a bad file
-        raise UserError(f"{path}: not a readable MCAP log ({e})") from e
-    return {
-        "path": str(path),
-        "topics": dict(sorted(counts.items())),
-        "messages": sum(counts.values()),
-        "start_s": t0,
-        "end_s": t1,
-        "duration_s": None if t0 is None else t1 - t0,
-        "scenario": scenario,
-        "summary": summary,
-    }
+    """Topics, message counts, time span, the scenario and the summary record of an MCAP
+    log, a cut-off one too (``uvms.run_log.RunLog.describe``)."""
+    from uvms.run_log import RunLog
+
+    return RunLog(path).describe()
