@@ -199,6 +199,14 @@ def _sim_scan_pass(args) -> int:
     return 0
 
 
+def _log_plot(args) -> int:
+    from sims.log_plots import plot_run
+
+    made = plot_run(args.log, args.out)
+    print(f"wrote {', '.join(made) or 'nothing (no topic to plot)'} to {args.out}")
+    return 0
+
+
 def _log_recover(args) -> int:
     from uvms.run_log import recover
 
@@ -784,6 +792,18 @@ def parser() -> argparse.ArgumentParser:
     ls.add_argument("--json", action="store_true", help="print JSON")
     ls.set_defaults(func=_log_summary)
 
+    lp = logs.add_parser(
+        "plot",
+        help="a run's figures as PNG: track, end-effector errors, estimate, thrusters",
+        description="From the log alone (a cut-off one too): track.png (the vehicle in W, "
+        "top and side, against its target or the amphora), end_effector.png (the hand's "
+        "position and angle error to its target, the mission's modes shaded), estimate.png "
+        "(the amphora estimate's error), thrusters.png (command and produced thrust with the "
+        "limits), end_effector_position.png (obstacles: Figure 13 and the replans).",
+    )
+    lp.add_argument("log", help="the run's run.mcap (or its folder)")
+    lp.add_argument("--out", required=True, help="output folder")
+    lp.set_defaults(func=_log_plot)
     lr = logs.add_parser(
         "recover",
         help="rewrite a log cut off by a crash as a complete, indexed MCAP",

@@ -250,6 +250,10 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         (controller.GetOutputPort("velocity_reference"), "velocity_reference"),
         (controller.GetOutputPort("arm_desired_state"), "arm_desired_state"),
         (vctrl.get_output_port(), "thrust_command"),
+        (h.thrusters.GetOutputPort("thrust"), "thrust"),
+        (plant.get_state_output_port(h.arm), "arm_state"),
+        (mission.GetOutputPort("command"), "command"),
+        (nav, "X_WB_estimate"),
     ):
         builder.Connect(port, recorder.GetInputPort(name))
     vis = None
@@ -425,7 +429,7 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
         out = prepare_output_dir(out)
         (out / "scenario.yaml").write_text(yaml_dump(sc))
         log = McapLog(out / "run.mcap")
-        log.write_json("/scenario", {"yaml": yaml_dump(sc), "seed": seed}, 0.0)
+        log.write_json("/scenario", {"name": "grasp", "yaml": yaml_dump(sc), "seed": seed}, 0.0)
         if sc.replay:
             from pydrake.geometry import Meshcat
 

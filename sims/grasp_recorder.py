@@ -10,14 +10,15 @@ layout (``sims.grasp``). Units SI; poses in W.
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RollPitchYaw
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
-from control.grasp_mission import Memory, Mode
+from control.grasp_mission import ArmVehicleCommand, Memory, Mode
 from perception.grasp import HALF_TURN
 from perception.object_estimate import Cloud, Estimate
 
 CLOUD_EVERY = 5  # a cloud in the log every this many publishes
+STATE_PERIOD_S = 0.05  # the log's plant-state topics: 20 Hz
 
 
 def robot_contacts(plant, results, inspector, robot_bodies) -> set:
@@ -46,7 +47,19 @@ def robot_contacts(plant, results, inspector, robot_bodies) -> set:
 class GraspRecorder(LeafSystem):
     """Inputs: ``body_poses``, ``contact_results``, ``query`` (the plant's and
     SceneGraph's), ``memory`` (the mission's), ``estimate``, ``cloud_W``,
-    ``velocity_reference`` (6), ``arm_desired_state`` (10), ``thrust_command`` (n).
+    ``velocity_reference`` (6), ``arm_desired_state`` (10), ``thrust_command`` (n),
+    ``thrust`` (n, the thrusters' produced thrust, N), ``arm_state`` (the arm's q rad and v
+    rad/s), ``command`` (the mission's ArmVehicleCommand), ``X_WB_estimate`` (the
+    navigation's vehicle pose: the frame the mission and its targets live in, "odom").
+
+    The log (when given): at the mission period ``/mission/state``, ``/commands``,
+    ``/amphora/truth`` and ``/amphora/estimate`` (W), ``/tf``, ``/cloud/world`` (W, every
+    CLOUD_EVERY-th), ``/end_effector/target`` and ``/end_effector/estimate`` (the hand as
+    the mission sees it, through the navigation), both in "odom", ``/grasp/truth`` (the
+    amphora's true grasp frame, W), and each new mission event on
+    ``/mission/events`` (JSON) and ``/log`` (foxglove.Log); at 20 Hz ``/vehicle/pose`` and
+    ``/end_effector/pose`` (W), ``/arm/joints`` (q_rad, v_radps) and ``/thrusters``
+    (command_N, thrust_N by name).
 
     Records (read by the summary; emptied when a simulation starts): ``true_grasp``
     ((position error mm, angle error deg) of the hand at the first publish in ``close``),
@@ -88,7 +101,25 @@ class GraspRecorder(LeafSystem):
         self._vref = self.DeclareVectorInputPort("velocity_reference", 6)
         self._qref = self.DeclareVectorInputPort("arm_desired_state", 10)
         self._thrust = self.DeclareVectorInputPort("thrust_command", n_thrusters)
+        self._produced = self.DeclareVectorInputPort("thrust", n_thrusters)
+        n_arm = plant.num_positions(h.arm)
+        self._arm = self.DeclareVectorInputPort("arm_state", 2 * n_arm)
+        self._command = self.DeclareAbstractInputPort(
+            "command", AbstractValue.Make(ArmVehicleCommand())
+        )
+        self._X_WB_est = self.DeclareAbstractInputPort(
+            "X_WB_estimate", AbstractValue.Make(RigidTransform())
+        )
+        self._thruster_names = [s.name for s in h.thruster_specs]
+        self._thruster_max = [float(s.max_thrust) for s in h.thruster_specs]
+        self._joint_names = [
+            plant.get_joint(j).name()
+            for j in plant.GetJointIndices(h.arm)
+            if plant.get_joint(j).num_positions() == 1
+        ]
         self.DeclarePeriodicPublishEvent(period_s, period_s, self._publish)
+        if log is not None:  # per step and decimated: no event times of its own (D-47)
+            self.DeclarePerStepPublishEvent(self._publish_state)
         self.DeclareInitializationPublishEvent(self._reset)
         self._reset(None)
 
@@ -97,6 +128,8 @@ class GraspRecorder(LeafSystem):
         self.max_rp, self.rp_by_mode = 0.0, {}
         self.collisions, self.contact_log, self._in_contact = 0, [], False
         self._ticks = 0
+        self._events_logged = 0
+        self._next_state_t = 0.0
 
     def _publish(self, context):
         t = context.get_time()
@@ -147,10 +180,42 @@ class GraspRecorder(LeafSystem):
         if self._log is not None:
             self._write(context, t, m, est, poses, X_WB, X_WO)
 
+    def _publish_state(self, context):
+        """The log's 20 Hz topics: the plant's state and the thrusters."""
+        t, log = context.get_time(), self._log
+        if t < self._next_state_t - 1e-9:
+            return
+        self._next_state_t = t + STATE_PERIOD_S
+        poses = self._poses.Eval(context)
+        log.write_pose("/vehicle/pose", t, poses[int(self._h.base_body.index())])
+        log.write_pose("/end_effector/pose", t, poses[int(self._ee_body)].multiply(self._X_BE))
+        x = self._arm.Eval(context)
+        n = len(x) // 2
+        log.write_json(
+            "/arm/joints", {"names": self._joint_names, "q_rad": x[:n], "v_radps": x[n:]}, t
+        )
+        log.write_json(
+            "/thrusters",
+            {"names": self._thruster_names, "command_N": self._thrust.Eval(context),
+             "thrust_N": self._produced.Eval(context), "max_N": self._thruster_max},
+            t,
+        )  # fmt: skip
+
     def _write(self, context, t, m, est, poses, X_WB, X_WO):
         log = self._log
-        log.write_pose("/vehicle/pose", t, X_WB)
         log.write_pose("/amphora/truth", t, X_WO)
+        command = self._command.Eval(context)
+        if command.X_WT is not None:
+            log.write_pose("/end_effector/target", t, command.X_WT, frame="odom")
+        X_BE = X_WB.inverse().multiply(poses[int(self._ee_body)].multiply(self._X_BE))
+        log.write_pose("/end_effector/estimate", t, self._X_WB_est.Eval(context).multiply(X_BE),
+                       frame="odom")  # fmt: skip
+        log.write_pose("/grasp/truth", t, X_WO.multiply(self._X_OG))
+        for et, mode, note in m.events[self._events_logged :]:
+            record = {"t_s": float(et), "mode": str(mode), "note": str(note)}
+            log.write_json("/mission/events", record, t)
+            log.write_log_message("/log", t, f"{mode}: {note}", name="mission")
+        self._events_logged = len(m.events)
         if est.X_WO is not None:
             log.write_pose("/amphora/estimate", t, est.X_WO)
         log.write_json("/mission/state", {"state": m.mode.value, "pose_known": est.pose_known}, t)

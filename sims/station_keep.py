@@ -197,6 +197,7 @@ class RunRecorder(LeafSystem):
             "/thrusters",
             {
                 "names": [s.name for s in self._h.thruster_specs],
+                "max_N": [float(s.max_thrust) for s in self._h.thruster_specs],
                 "command_N": self._command.Eval(context),
                 "thrust_N": self._thrust.Eval(context),
             },

@@ -94,6 +94,15 @@ class McapLog:
             tf.rotation.w, tf.rotation.x, tf.rotation.y, tf.rotation.z = q.w(), q.x(), q.y(), q.z()
         self.write_proto("/tf", msg, t)
 
+    def write_log_message(self, topic: str, t: float, text: str, name: str = "", level=2) -> None:
+        """A foxglove.Log line (level 2: INFO; 3: WARNING; 4: ERROR)."""
+        from foxglove_schemas_protobuf.Log_pb2 import Log
+
+        msg = Log()
+        msg.timestamp.FromNanoseconds(ns(t))
+        msg.level, msg.message, msg.name = level, text, name
+        self.write_proto(topic, msg, t)
+
     def write_pose(self, topic: str, t: float, X, frame: str = "world") -> None:
         msg = PoseInFrame()
         msg.timestamp.FromNanoseconds(ns(t))

@@ -3,7 +3,9 @@
 # any heading with a Gauss-Markov deviation (0.05 m/s), from a start up to 0.5 m off.
 # Objective: the p95 over the seeds of the RMS position error after the settle time;
 # constraints: every trial within the goals, the thrust effort at most 20 % above the
-# base MPC's on the same seeds.
+# base MPC's on the same seeds, and no more rocking: the p95 of the largest roll or pitch
+# at most 1.5 times the base's (unconstrained, a study's best held station to 1.5 mm but
+# rolled up to 18 deg, against 3.4 deg).
 sim: station-keep
 set:
   - "velocity_control=!MpcConfig {}"
@@ -24,3 +26,4 @@ objectives:
 constraints:
   - {metric: success_rate, min: 0.95}
   - {metric: thrust_energy_N2s.median, max_ratio: 1.2}
+  - {metric: max_roll_pitch_deg.p95, max_ratio: 1.5}

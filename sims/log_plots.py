@@ -1,0 +1,254 @@
+"""``uvms log plot``: the figures a person looks at first, from a run's log alone (a cut-off
+log too), as PNG with units and frames on the axes.
+
+- ``track.png`` (every sim with a vehicle): the vehicle's track in W, top (x, y) and side
+  (x, z) views, against its target (station keeping) or the amphora's true and estimated
+  place and the end-effector's track (grasp);
+- ``end_effector.png`` (grasp): the hand's position error (mm) and angle error (deg) over
+  time, as tracked (its estimate to its target, in the mission's "odom" frame) and as
+  true (the hand to the amphora's grasp frame, W), the modes shaded, the jaw's closing
+  marked;
+- ``estimate.png`` (grasp): the amphora estimate's position error against the truth (mm);
+- ``thrusters.png``: each thruster's command and produced thrust (N) with its limits;
+- ``end_effector_position.png`` (obstacles): x, y, z of the hand over time (the paper's
+  Figure 13), the monitor's replans as vertical lines.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvms.run_log import RunLog, open_run
+
+MODE_COLOURS = {
+    "approach": "#dddddd", "pre_grasp": "#c6dbef", "grasp": "#9ecae1", "close": "#fdae6b",
+    "hold": "#fdd0a2", "surface": "#c7e9c0", "done": "#a1d99b", "failed": "#fcbba1",
+    "abort": "#fc9272", "aborted": "#fb6a4a",
+}  # fmt: skip
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _sim_name(run: RunLog) -> str:
+    for record in (run.scenario or {}, run.summary or {}):
+        for key in ("name", "scenario"):
+            if isinstance(record.get(key), str):
+                return record[key]
+    if "/planning/plan" in run.topics or "/monitor/events" in run.topics:
+        return "obstacles"
+    return "grasp" if "/mission/state" in run.topics else "unknown"
+
+
+def _modes(run: RunLog):
+    """(start s, end s, mode) spans of the mission's modes."""
+    if "/mission/state" not in run.topics:
+        return []
+    df = run.table("/mission/state")
+    t, s = df.index.to_numpy(), df["state"].to_numpy()
+    spans, start = [], 0
+    for i in range(1, len(s) + 1):
+        if i == len(s) or s[i] != s[start]:
+            spans.append((t[start], t[i - 1] if i == len(s) else t[i], s[start]))
+            start = i
+    return spans
+
+
+def _shade(ax, spans):
+    seen = set()
+    for t0, t1, mode in spans:
+        ax.axvspan(t0, t1, color=MODE_COLOURS.get(mode, "#eeeeee"), alpha=0.6, lw=0,
+                   label=None if mode in seen else mode)  # fmt: skip
+        seen.add(mode)
+
+
+def _asof(left, right, cols):
+    """``right``'s ``cols`` at each of ``left``'s times (the latest at or before)."""
+    import pandas as pd
+
+    a = left.reset_index().sort_values("t_s")
+    b = right[cols].reset_index().sort_values("t_s").rename(columns={c: f"{c}_ref" for c in cols})
+    return pd.merge_asof(a, b, on="t_s").set_index("t_s")
+
+
+def _angle_deg(a, b) -> np.ndarray:
+    qa = a[["qw", "qx", "qy", "qz"]].to_numpy(float).copy()
+    qb = b[["qw_ref", "qx_ref", "qy_ref", "qz_ref"]].to_numpy(float).copy()
+    qa /= np.linalg.norm(qa, axis=1, keepdims=True)
+    qb /= np.linalg.norm(qb, axis=1, keepdims=True)
+    dot = np.clip(np.abs(np.sum(qa * qb, axis=1)), 0.0, 1.0)
+    return np.degrees(2 * np.arccos(dot))
+
+
+def _track(run, sim, out, plt):
+    pose = run.table("/vehicle/pose")
+    fig, (top, side) = plt.subplots(1, 2, figsize=(12, 5))
+    for ax, (i, j), title in (
+        (top, ("x_m", "y_m"), "top view"),
+        (side, ("x_m", "z_m"), "side view"),
+    ):
+        ax.plot(pose[i], pose[j], lw=1.5, label="vehicle (base link)")
+        ax.plot(pose[i].iloc[0], pose[j].iloc[0], "go", label="start")
+        ax.plot(pose[i].iloc[-1], pose[j].iloc[-1], "ks", label="end")
+        if "/vehicle/target" in run.topics:
+            tgt = run.table("/vehicle/target")
+            ax.plot(tgt[i], tgt[j], "r+", ms=14, mew=2, label="target")
+        if "/end_effector/pose" in run.topics:
+            ee = run.table("/end_effector/pose")
+            ax.plot(ee[i], ee[j], lw=1, color="tab:purple", label="end-effector")
+        if "/amphora/truth" in run.topics:
+            tr = run.table("/amphora/truth")
+            ax.plot(
+                tr[i].iloc[0], tr[j].iloc[0], "*", color="tab:red", ms=16, label="amphora (true)"
+            )
+        if "/amphora/estimate" in run.topics:
+            es = run.table("/amphora/estimate")
+            ax.plot(es[i], es[j], ".", color="tab:orange", ms=3, label="amphora (estimated)")
+        ax.set_xlabel(f"{i[0]} (m, W)")
+        ax.set_ylabel(f"{j[0]} (m, W)")
+        ax.set_title(f"{sim}: {title}")
+        ax.grid(alpha=0.3)
+        ax.set_aspect("equal", adjustable="datalim")
+    top.legend(fontsize=8, loc="best")
+    fig.tight_layout()
+    fig.savefig(out / "track.png", dpi=100)
+    plt.close(fig)
+    return "track.png"
+
+
+def _errors(a, b):
+    """Position (mm) and angle (deg) errors of the poses ``a`` to ``b`` (tables), at a's
+    times (b's latest)."""
+    m = _asof(a, b, ["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]).dropna()
+    d = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_ref", "y_m_ref", "z_m_ref"]].to_numpy()
+    return m.index, 1e3 * np.linalg.norm(d, axis=1), _angle_deg(m, m)
+
+
+def _end_effector(run, out, plt, spans):
+    fig, (a, b) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
+    for ax in (a, b):
+        _shade(ax, spans)
+    pairs = [("/end_effector/estimate", "/end_effector/target", "k",
+              "tracked: the hand to its target, as the mission sees them (odom)")]  # fmt: skip
+    if {"/end_effector/pose", "/grasp/truth"} <= set(run.topics):
+        pairs.append(("/end_effector/pose", "/grasp/truth", "tab:red",
+                      "true: the hand to the amphora's grasp frame (W)"))  # fmt: skip
+    for pose, target, colour, label in pairs:
+        if not {pose, target} <= set(run.topics):
+            continue
+        t, mm, deg = _errors(run.table(pose), run.table(target))
+        a.semilogy(t, mm + 1e-3, color=colour, lw=1.2, label=label)
+        b.plot(t, deg, color=colour, lw=1.2)
+    a.set_ylabel("position error (mm)")
+    a.set_title("end-effector errors; the mission's modes shaded")
+    b.set_ylabel("angle error (deg)")
+    b.set_xlabel("t (s)")
+    close = [t0 for t0, _, mode in spans if mode == "close"]
+    for ax in (a, b):
+        for t0 in close[:1]:
+            ax.axvline(
+                t0, color="tab:red", ls="--", lw=1.2, label="jaw closes" if ax is a else None
+            )
+        ax.grid(alpha=0.3)
+    a.legend(fontsize=7, ncol=3, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out / "end_effector.png", dpi=100)
+    plt.close(fig)
+    return "end_effector.png"
+
+
+def _estimate(run, out, plt, spans):
+    est, tr = run.table("/amphora/estimate"), run.table("/amphora/truth")
+    m = _asof(est, tr, ["x_m", "y_m", "z_m"]).dropna()
+    err = 1e3 * np.linalg.norm(
+        m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_ref", "y_m_ref", "z_m_ref"]].to_numpy(),
+        axis=1,
+    )
+    fig, ax = plt.subplots(figsize=(11, 4))
+    _shade(ax, spans)
+    ax.plot(m.index, err, ".-", color="k", ms=3, lw=0.8)
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("position error (mm)")
+    ax.set_title("the amphora's estimate against its true pose (W)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=5, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(out / "estimate.png", dpi=100)
+    plt.close(fig)
+    return "estimate.png"
+
+
+def _thrusters(run, out, plt):
+    df = run.table("/thrusters")
+    first = run.read("/thrusters")
+    _, rec = next(first)
+    names, limits = rec["names"], rec.get("max_N")
+    fig, axes = plt.subplots(len(names), 1, figsize=(11, 1.9 * len(names)), sharex=True)
+    for i, (ax, name) in enumerate(zip(np.atleast_1d(axes), names, strict=True)):
+        ax.plot(df.index, df[f"command_N[{i}]"], lw=0.8, label="command")
+        if f"thrust_N[{i}]" in df:
+            ax.plot(df.index, df[f"thrust_N[{i}]"], lw=0.8, label="produced")
+        if limits:
+            for s in (1, -1):
+                ax.axhline(s * limits[i], color="tab:red", ls="--", lw=0.8)
+        ax.set_ylabel(f"{name} (N)")
+        ax.grid(alpha=0.3)
+    np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper right")
+    np.atleast_1d(axes)[0].set_title("thrust (N), limits dashed")
+    np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(out / "thrusters.png", dpi=100)
+    plt.close(fig)
+    return "thrusters.png"
+
+
+def _obstacles(run, out, plt):
+    ee = run.table("/end_effector/pose")
+    replans = []
+    if "/monitor/events" in run.topics:
+        ev = run.table("/monitor/events")
+        col = next((c for c in ("kind", "event", "type") if c in ev.columns), None)
+        replans = list(ev.index[ev[col].astype(str).str.contains("replan|abort")]) if col else []
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    for ax, c in zip(axes, ("x_m", "y_m", "z_m"), strict=True):
+        ax.plot(ee.index, ee[c], lw=1.2)
+        for t in replans:
+            ax.axvline(t, color="tab:red", lw=0.8, alpha=0.6)
+        ax.set_ylabel(f"{c[0]} (m, W)")
+        ax.grid(alpha=0.3)
+    axes[0].set_title(f"end-effector position (W); {len(replans)} replans and aborts (red)")
+    axes[-1].set_xlabel("t (s)")
+    fig.tight_layout()
+    fig.savefig(out / "end_effector_position.png", dpi=100)
+    plt.close(fig)
+    return "end_effector_position.png"
+
+
+def plot_run(path, out) -> list[str]:
+    """Write the run's figures to the folder ``out``; returns their file names."""
+    from sims.outputs import prepare_output_dir
+
+    run = open_run(path)
+    out = prepare_output_dir(out)
+    plt = _plt()
+    sim = _sim_name(run)
+    spans = _modes(run)
+    made = []
+    if "/vehicle/pose" in run.topics:
+        made.append(_track(run, sim, out, plt))
+    if "/end_effector/target" in run.topics:
+        made.append(_end_effector(run, out, plt, spans))
+    if {"/amphora/estimate", "/amphora/truth"} <= set(run.topics):
+        made.append(_estimate(run, out, plt, spans))
+    if "/thrusters" in run.topics:
+        made.append(_thrusters(run, out, plt))
+    if sim == "obstacles" and "/end_effector/pose" in run.topics:
+        made.append(_obstacles(run, out, plt))
+    return made

@@ -1,0 +1,57 @@
+"""uvms log plot (sims.log_plots): the figures of a grasp and a station-keeping run, each
+drawn from the log alone; and the grasp's log holding what its analysis needs."""
+
+import numpy as np
+import pytest
+
+from sims.cli import main
+from uvms.run_log import open_run
+
+
+@pytest.fixture(scope="module")
+def grasp_log(tmp_path_factory):
+    out = tmp_path_factory.mktemp("grasp")
+    code = main(["sim", "grasp", "--out", str(out), "--perception", "truth", "--no-replay"])
+    assert code == 0
+    return out / "run.mcap"
+
+
+def _drawn(path) -> bool:
+    from PIL import Image
+
+    a = np.asarray(Image.open(path).convert("L"), float)
+    return a.shape[0] > 300 and a.std() > 5.0  # not a blank canvas
+
+
+def test_the_grasp_log_holds_joints_hand_target_thrusts_and_events_at_their_rates(grasp_log):
+    run = open_run(grasp_log)
+    assert run.scenario["name"] == "grasp" and run.summary["success"]
+    span = run.end_s - run.start_s
+    for topic in ("/vehicle/pose", "/end_effector/pose", "/arm/joints", "/thrusters"):
+        assert run.topics[topic] >= 19 * span, topic  # at least 20 Hz
+    joints = run.table("/arm/joints")
+    assert {f"q_rad[{i}]" for i in range(4)} <= set(joints.columns)
+    events = run.table("/mission/events")
+    assert len(events) == run.topics["/log"] and "grasp" in " ".join(events["mode"])
+    # the hand as the mission sees it reached its target at the grasp (the tracked error)
+    close = run.table("/mission/state").query("state == 'close'").index.min()
+    est = run.table("/end_effector/estimate").loc[:close].iloc[-1]
+    tgt = run.table("/end_effector/target").loc[:close].iloc[-1]
+    err = np.linalg.norm(
+        est[["x_m", "y_m", "z_m"]].to_numpy(float) - tgt[["x_m", "y_m", "z_m"]].to_numpy(float)
+    )
+    assert err < 0.01  # the mission's position tolerance
+
+
+def test_log_plot_draws_each_figure_of_a_grasp(grasp_log, tmp_path):
+    assert main(["log", "plot", str(grasp_log), "--out", str(tmp_path)]) == 0
+    for name in ("track.png", "end_effector.png", "estimate.png", "thrusters.png"):
+        assert _drawn(tmp_path / name), name
+
+
+def test_log_plot_draws_a_station_keeping_run_with_its_target(tmp_path):
+    run = tmp_path / "sk"
+    assert main(["sim", "station-keep", "--out", str(run), "--duration", "5", "--no-replay"]) == 0
+    assert main(["log", "plot", str(run / "run.mcap"), "--out", str(tmp_path / "p")]) == 0
+    assert _drawn(tmp_path / "p" / "track.png") and _drawn(tmp_path / "p" / "thrusters.png")
+    assert not (tmp_path / "p" / "end_effector.png").exists()  # no arm target to plot
