@@ -207,6 +207,15 @@ def _log_plot(args) -> int:
     return 0
 
 
+def _log_compare(args) -> int:
+    from sims.log_plots import compare_runs
+
+    r = compare_runs(args.logs, args.out)
+    print((Path(args.out) / "compare.md").read_text())
+    print(f"wrote {', '.join(r['files'])} to {args.out}")
+    return 0
+
+
 def _log_recover(args) -> int:
     from uvms.run_log import recover
 
@@ -804,6 +813,16 @@ def parser() -> argparse.ArgumentParser:
     lp.add_argument("log", help="the run's run.mcap (or its folder)")
     lp.add_argument("--out", required=True, help="output folder")
     lp.set_defaults(func=_log_plot)
+    lc = logs.add_parser(
+        "compare",
+        help="runs side by side: their summaries with the differences, figures overlaid",
+        description="compare.md and compare.json (every figure the summaries share, each "
+        "run's and its difference from the first's) and overlaid figures: the vehicles' "
+        "tracks, the true hand-to-grasp error (grasp), the thrust commands' magnitude.",
+    )
+    lc.add_argument("logs", nargs="+", help="two or more run.mcap (or run folders)")
+    lc.add_argument("--out", required=True, help="output folder")
+    lc.set_defaults(func=_log_compare)
     lr = logs.add_parser(
         "recover",
         help="rewrite a log cut off by a crash as a complete, indexed MCAP",

@@ -16,6 +16,8 @@ log too), as PNG with units and frames on the axes.
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from uvms.run_log import RunLog, open_run
@@ -123,8 +125,11 @@ def _track(run, sim, out, plt):
 
 
 def _errors(a, b):
-    """Position (mm) and angle (deg) errors of the poses ``a`` to ``b`` (tables), at a's
-    times (b's latest)."""
+    """Position (mm) and angle (deg) errors between the poses ``a`` and ``b`` (tables), at
+    the sparser one's times (the other's latest at or before: the same instant where the
+    sparser rate divides the other)."""
+    if len(a) > len(b):
+        a, b = b, a
     m = _asof(a, b, ["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]).dropna()
     d = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_ref", "y_m_ref", "z_m_ref"]].to_numpy()
     return m.index, 1e3 * np.linalg.norm(d, axis=1), _angle_deg(m, m)
@@ -252,3 +257,91 @@ def plot_run(path, out) -> list[str]:
     if sim == "obstacles" and "/end_effector/pose" in run.topics:
         made.append(_obstacles(run, out, plt))
     return made
+
+
+def _scalars(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in (d or {}).items():
+        if isinstance(v, dict):
+            if k != "goals":
+                out.update(_scalars(v, f"{prefix}{k}."))
+        elif isinstance(v, bool | int | float) and v is not None:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def compare_runs(paths, out) -> dict:
+    """``uvms log compare``: the runs' summaries side by side (each figure, and its
+    difference from the first run's) in compare.md and compare.json, and the figures
+    overlaid: compare_track.png, compare_end_effector.png (grasp), compare_thrust.png (the
+    thrusts' total magnitude, N). Returns the table."""
+    from sims.outputs import prepare_output_dir
+
+    runs = [open_run(p) for p in paths]
+    labels = [str(p) for p in paths]
+    out = prepare_output_dir(out)
+    plt = _plt()
+    flat = [_scalars(r.summary) for r in runs]
+    keys = [k for k in flat[0] if all(k in f for f in flat[1:])]
+    table = {k: {"values": [f[k] for f in flat],
+                 "difference": [float(f[k]) - float(flat[0][k]) for f in flat]} for k in keys}  # fmt: skip
+    lines = ["| figure | " + " | ".join(labels) + " | " + " | ".join(f"{b} - first" for b in labels[1:]) + " |",
+             "|---" * (2 * len(labels)) + "|"]  # fmt: skip
+    for k, v in table.items():
+        vals = [f"{x:.4g}" if isinstance(x, float) else str(x) for x in v["values"]]
+        diffs = [f"{d:+.4g}" for d in v["difference"][1:]]
+        lines.append(f"| `{k}` | " + " | ".join(vals + diffs) + " |")
+    for r, label in zip(runs, labels, strict=True):
+        if r.truncated:
+            lines.append(f"\n{label}: {r.describe()['note']}")
+    (out / "compare.md").write_text("\n".join(lines) + "\n")
+    (out / "compare.json").write_text(
+        json.dumps({"runs": labels, "figures": table}, indent=2) + "\n"
+    )
+    made = ["compare.md", "compare.json"]
+    if all("/vehicle/pose" in r.topics for r in runs):
+        fig, (top, side) = plt.subplots(1, 2, figsize=(12, 5))
+        for r, label in zip(runs, labels, strict=True):
+            p = r.table("/vehicle/pose")
+            top.plot(p["x_m"], p["y_m"], lw=1.2, label=label)
+            side.plot(p["x_m"], p["z_m"], lw=1.2, label=label)
+        for ax, (i, j) in ((top, "xy"), (side, "xz")):
+            ax.set_xlabel(f"{i} (m, W)")
+            ax.set_ylabel(f"{j} (m, W)")
+            ax.grid(alpha=0.3)
+            ax.set_aspect("equal", adjustable="datalim")
+        top.legend(fontsize=7)
+        top.set_title("vehicle tracks, top view")
+        side.set_title("side view")
+        fig.tight_layout()
+        fig.savefig(out / "compare_track.png", dpi=100)
+        plt.close(fig)
+        made.append("compare_track.png")
+    if all({"/end_effector/pose", "/grasp/truth"} <= set(r.topics) for r in runs):
+        fig, ax = plt.subplots(figsize=(11, 4.5))
+        for r, label in zip(runs, labels, strict=True):
+            t, mm, _ = _errors(r.table("/end_effector/pose"), r.table("/grasp/truth"))
+            ax.semilogy(t, mm + 1e-3, lw=1.1, label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("true hand to grasp frame (mm)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "compare_end_effector.png", dpi=100)
+        plt.close(fig)
+        made.append("compare_end_effector.png")
+    if all("/thrusters" in r.topics for r in runs):
+        fig, ax = plt.subplots(figsize=(11, 4.5))
+        for r, label in zip(runs, labels, strict=True):
+            df = r.table("/thrusters")
+            cols = [c for c in df.columns if c.startswith("command_N[")]
+            ax.plot(df.index, np.sqrt((df[cols] ** 2).sum(axis=1)), lw=1.0, label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("|thrust command| (N)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / "compare_thrust.png", dpi=100)
+        plt.close(fig)
+        made.append("compare_thrust.png")
+    return {"files": made, "figures": table}

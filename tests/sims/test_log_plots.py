@@ -55,3 +55,23 @@ def test_log_plot_draws_a_station_keeping_run_with_its_target(tmp_path):
     assert main(["log", "plot", str(run / "run.mcap"), "--out", str(tmp_path / "p")]) == 0
     assert _drawn(tmp_path / "p" / "track.png") and _drawn(tmp_path / "p" / "thrusters.png")
     assert not (tmp_path / "p" / "end_effector.png").exists()  # no arm target to plot
+
+
+def test_log_compare_puts_two_controllers_side_by_side_with_their_differences(tmp_path):
+    import json
+
+    runs = []
+    for name, vc in (("pid", "!CascadePid {}"), ("mpc", "!MpcConfig {}")):
+        out = tmp_path / name
+        args = ["sim", "station-keep", "--out", str(out), "--duration", "12", "--no-replay",
+                "--set", f"velocity_control={vc}", "--set", "settle_s=4.0"]  # fmt: skip
+        assert main(args) == 0
+        runs.append(out)
+    assert main(["log", "compare", *map(str, runs), "--out", str(tmp_path / "c")]) == 0
+    table = json.loads((tmp_path / "c" / "compare.json").read_text())["figures"]
+    pid, mpc = (json.loads((r / "summary.json").read_text()) for r in runs)
+    row = table["position_error_m_rms"]
+    assert row["values"] == [pid["position_error_m_rms"], mpc["position_error_m_rms"]]
+    assert row["difference"][1] == mpc["position_error_m_rms"] - pid["position_error_m_rms"]
+    assert "`position_error_m_rms`" in (tmp_path / "c" / "compare.md").read_text()
+    assert _drawn(tmp_path / "c" / "compare_track.png")
