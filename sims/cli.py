@@ -216,6 +216,14 @@ def _log_compare(args) -> int:
     return 0
 
 
+def _log_report(args) -> int:
+    from sims.log_report import write_report
+
+    r = write_report(args.path, args.out)
+    print(f"wrote {r['out']} ({r['bytes'] // 1024} kB, {len(r['figures'])} figures; opens offline)")
+    return 0
+
+
 def _log_recover(args) -> int:
     from uvms.run_log import recover
 
@@ -823,6 +831,16 @@ def parser() -> argparse.ArgumentParser:
     lc.add_argument("logs", nargs="+", help="two or more run.mcap (or run folders)")
     lc.add_argument("--out", required=True, help="output folder")
     lc.set_defaults(func=_log_compare)
+    lrp = logs.add_parser(
+        "report",
+        help="one self-contained HTML page for a run or a campaign folder",
+        description="The summary's figures, the plots (embedded), the events, the topics and "
+        "the scenario of a run; or a campaign's aggregate, campaign.png, failures and trials. "
+        "No external asset: open it offline in any browser.",
+    )
+    lrp.add_argument("path", help="a run.mcap, a run's folder or a campaign's folder")
+    lrp.add_argument("--out", required=True, help="the HTML file")
+    lrp.set_defaults(func=_log_report)
     lr = logs.add_parser(
         "recover",
         help="rewrite a log cut off by a crash as a complete, indexed MCAP",

@@ -446,6 +446,8 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
         log.write_json("/summary", summary, summary["sim_time_s"])
         log.finish()
     if out is not None:
-        write_replay(out, g.visualizer, meshcat)
+        v, a = np.asarray(sc.vehicle_start.xyz_m), np.array([*sc.amphora.xy_m, FLOOR_Z_M])
+        centre = 0.5 * (v + a)  # the vehicle's start and the amphora, seen from the side
+        write_replay(out, g.visualizer, meshcat, look=(centre + [-1.0, -4.5, 2.0], centre))
         write_summary(out, summary)
     return summary

@@ -797,7 +797,8 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
         log.finish()
     if out is not None:
         _plot(out / "ee_position.png", np.array(ee_trace), results, targets, order)
-        write_replay(out, vis, meshcat)
+        centre = np.mean(np.asarray(sc.waypoints_m, float), axis=0)
+        write_replay(out, vis, meshcat, look=(centre + [-2.5, -3.5, 2.0], centre))
         write_summary(out, summary)
     return summary
 

@@ -42,10 +42,16 @@ def yaml_dump(scenario) -> str:
     return yaml_dump_typed(scenario)
 
 
-def write_replay(out: Path, visualizer, meshcat) -> None:
-    """replay.html: the Meshcat recording of the run (nothing when there was none)."""
+def write_replay(out: Path, visualizer, meshcat, look=None) -> None:
+    """replay.html: the Meshcat recording of the run (nothing when there was none).
+    ``look``: (camera position, point looked at), m in W, the view it opens on; the world
+    triad is hidden."""
     if visualizer is None:
         return
+    if look is not None:
+        camera, target = (np.asarray(v, float) for v in look)
+        meshcat.SetCameraPose(camera, target)
+        meshcat.SetProperty("/Axes", "visible", False)
     visualizer.StopRecording()
     visualizer.PublishRecording()
     (out / "replay.html").write_text(meshcat.StaticHtml())

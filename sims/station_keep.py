@@ -324,7 +324,8 @@ def run(
         if log:
             log.finish()
     if out is not None:
-        write_replay(out, vis, meshcat)
+        target = np.asarray(sc.target_xyz_m, float)
+        write_replay(out, vis, meshcat, look=(target + [-3.0, -3.0, 1.5], target))
         write_summary(out, summary)
     return summary
 

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Installs the system libraries that the Python wheels link to and pip cannot bring:
 # Open3D's libOpen3D needs libusb, libGL, libEGL, libX11 and libgomp (even the CPU build,
-# at import); Drake's vendored LCM needs glib. On a minimal Debian (a python:3.11-slim
+# at import); Drake's vendored LCM needs glib. The tests open uvms log report's pages and
+# replay.html in a headless browser: Debian's chromium. On a minimal Debian (a python:3.11-slim
 # image, say) some are missing. Runs apt-get as root (or with sudo); otherwise stops and
 # says exactly what to install.
 set -euo pipefail
@@ -18,6 +19,7 @@ need=()
 for so in "${!package_of[@]}"; do
   grep -qE "[[:space:]]${so//./\\.}[[:space:]]" <<<"$have" || need+=("${package_of[$so]}")
 done
+command -v chromium >/dev/null || need+=(chromium)
 [ ${#need[@]} -eq 0 ] && exit 0
 if [ "$(id -u)" -eq 0 ]; then sudo=""; elif command -v sudo >/dev/null && sudo -n true 2>/dev/null; then sudo="sudo"; else
   echo "error: missing system packages: ${need[*]}" >&2
