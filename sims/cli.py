@@ -115,6 +115,20 @@ def _bench_sim(args) -> int:
     return 0
 
 
+def _bench_log(args) -> int:
+    from sims.benches.log import bench
+
+    r = bench(args.log, progress=_say)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(
+            f"{r['log_mb']:.0f} MB log: {r['table_rows_per_s'] / 1e6:.1f} M rows/s to tables, "
+            f"{r['tables_s_per_100_mb']:.1f} s per 100 MB (goal 5); export {r['export_s']:.1f} s"
+        )
+    return 0
+
+
 def _bench_campaign(args) -> int:
     from sims.benches.campaign import bench
 
@@ -894,6 +908,17 @@ def parser() -> argparse.ArgumentParser:
     bs.add_argument("--scenario", help="scenario YAML")
     bs.add_argument("--seed", type=int, default=0)
     bs.set_defaults(func=_bench_sim)
+    blg = benches.add_parser(
+        "log",
+        help="a grasp log to tables: rows/s, seconds per 100 MB, the export's time",
+        description="Reads a grasp run's /vehicle/pose and /cloud/world as tables "
+        "(uvms.run_log) and exports every topic to Parquet: table_rows_per_s, "
+        "tables_s_per_100_mb (goal at most 5 s on one core), export_s. Pin it: "
+        "taskset -c 0 uvms bench log.",
+    )
+    blg.add_argument("--json", action="store_true", help="print JSON")
+    blg.add_argument("--log", help="a grasp run.mcap (default: run the default grasp first)")
+    blg.set_defaults(func=_bench_log)
     bcp = benches.add_parser(
         "campaign",
         help="campaign throughput at 1 and 2 workers on the same short trials",
