@@ -142,6 +142,14 @@ def write_plots(out: Path, study, space) -> list:
     return written
 
 
+def _constraint_text(c) -> str:
+    bounds = [(">=", c.min, ""), ("<=", c.max, ""), (">=", c.min_ratio, " x base"),
+              ("<=", c.max_ratio, " x base")]  # fmt: skip
+    return f"`{c.metric}` " + " and ".join(
+        f"{op} {v:g}{unit}" for op, v, unit in bounds if v is not None
+    )
+
+
 def write_outputs(out: Path, study, space, spec, base, best, feasible, validation) -> dict:
     """best.yaml, trials.csv, the plots and report.md; returns the report's data."""
     states = {}
@@ -169,9 +177,7 @@ def write_outputs(out: Path, study, space, spec, base, best, feasible, validatio
         "",
         f"Space `{space.path.name}`: {len(space.params)} parameters; objective(s) "
         + ", ".join(f"{o.direction} `{o.metric}`" for o in space.objectives)
-        + ("; constraints " + ", ".join(
-            f"`{c.metric}` {'>= ' + str(c.min) if c.min is not None else ''}"
-            f"{' <= ' + str(c.max) if c.max is not None else ''}" for c in space.constraints)
+        + ("; constraints " + ", ".join(_constraint_text(c) for c in space.constraints)
            if space.constraints else "")
         + ".",
         f"Candidates by state: {states}.",
