@@ -38,6 +38,13 @@ def _plt():
     return plt
 
 
+def _save(fig, out, name: str, plt) -> str:
+    fig.tight_layout()
+    fig.savefig(out / name, dpi=100)
+    plt.close(fig)
+    return name
+
+
 def _sim_name(run: RunLog) -> str:
     for record in (run.scenario or {}, run.summary or {}):
         for key in ("name", "scenario"):
@@ -118,10 +125,7 @@ def _track(run, sim, out, plt):
         ax.grid(alpha=0.3)
         ax.set_aspect("equal", adjustable="datalim")
     top.legend(fontsize=8, loc="best")
-    fig.tight_layout()
-    fig.savefig(out / "track.png", dpi=100)
-    plt.close(fig)
-    return "track.png"
+    return _save(fig, out, "track.png", plt)
 
 
 def _errors(a, b):
@@ -162,10 +166,7 @@ def _end_effector(run, out, plt, spans):
             )
         ax.grid(alpha=0.3)
     a.legend(fontsize=7, ncol=3, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(out / "end_effector.png", dpi=100)
-    plt.close(fig)
-    return "end_effector.png"
+    return _save(fig, out, "end_effector.png", plt)
 
 
 def _estimate(run, out, plt, spans):
@@ -184,10 +185,7 @@ def _estimate(run, out, plt, spans):
     ax.set_title("the amphora's estimate against its true pose (W)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=5, loc="upper right")
-    fig.tight_layout()
-    fig.savefig(out / "estimate.png", dpi=100)
-    plt.close(fig)
-    return "estimate.png"
+    return _save(fig, out, "estimate.png", plt)
 
 
 def _thrusters(run, out, plt):
@@ -208,10 +206,7 @@ def _thrusters(run, out, plt):
     np.atleast_1d(axes)[0].legend(fontsize=8, loc="upper right")
     np.atleast_1d(axes)[0].set_title("thrust (N), limits dashed")
     np.atleast_1d(axes)[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "thrusters.png", dpi=100)
-    plt.close(fig)
-    return "thrusters.png"
+    return _save(fig, out, "thrusters.png", plt)
 
 
 def _obstacles(run, out, plt):
@@ -230,10 +225,7 @@ def _obstacles(run, out, plt):
         ax.grid(alpha=0.3)
     axes[0].set_title(f"end-effector position (W); {len(replans)} replans and aborts (red)")
     axes[-1].set_xlabel("t (s)")
-    fig.tight_layout()
-    fig.savefig(out / "end_effector_position.png", dpi=100)
-    plt.close(fig)
-    return "end_effector_position.png"
+    return _save(fig, out, "end_effector_position.png", plt)
 
 
 def plot_run(path, out) -> list[str]:

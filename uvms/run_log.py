@@ -40,6 +40,20 @@ def _stream(path: Path, state: dict):
             state["error"] = type(e).__name__ + (f": {e}" if str(e) else "")
 
 
+def _messages(path: Path, state: dict):
+    """(schema or None, channel, message record) of every message a streaming read gets."""
+    schemas, channels = {}, {}
+    for rec in _stream(path, state):
+        kind = type(rec).__name__
+        if kind == "Schema":
+            schemas[rec.id] = rec
+        elif kind == "Channel":
+            channels[rec.id] = rec
+        elif kind == "Message" and rec.channel_id in channels:
+            ch = channels[rec.channel_id]
+            yield schemas.get(ch.schema_id), ch, rec
+
+
 class RunLog:
     """One run's MCAP log, read once for its topics, time span, scenario and summary."""
 
@@ -115,25 +129,16 @@ class RunLog:
                     decoder = decoder or factory.decoder_for(ch.message_encoding, schema)
                     yield m.log_time * 1e-9, decoder(m.data)
             return
-        schemas, channels, decoders = {}, {}, {}
-        for rec in _stream(self.path, {}):
-            kind = type(rec).__name__
-            if kind == "Schema":
-                schemas[rec.id] = rec
-            elif kind == "Channel":
-                channels[rec.id] = rec
-            elif kind == "Message":
-                ch = channels.get(rec.channel_id)
-                if ch is None or ch.topic != topic:
-                    continue
-                if ch.message_encoding == "json":
-                    yield rec.log_time * 1e-9, json.loads(rec.data)
-                    continue
-                if ch.id not in decoders:
-                    decoders[ch.id] = factory.decoder_for(
-                        ch.message_encoding, schemas[ch.schema_id]
-                    )
-                yield rec.log_time * 1e-9, decoders[ch.id](rec.data)
+        decoders = {}
+        for schema, ch, rec in _messages(self.path, {}):
+            if ch.topic != topic:
+                continue
+            if ch.message_encoding == "json":
+                yield rec.log_time * 1e-9, json.loads(rec.data)
+                continue
+            if ch.id not in decoders:
+                decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
+            yield rec.log_time * 1e-9, decoders[ch.id](rec.data)
 
     def table(self, topic: str):
         """``topic`` as a pandas DataFrame indexed by ``t_s`` (see the module docstring)."""
@@ -276,34 +281,22 @@ def recover(path: str | Path, out: str | Path) -> dict:
     state = {"footer": False, "error": None}
     n, end = 0, None
     schema_ids, channel_ids = {}, {}
-    pending = {}
     with open(out, "wb") as f:
         w = McapWriter(f, compression=CompressionType.ZSTD)
         w.start(profile="", library="uvms recover")
-        schemas = {}
-        for rec in _stream(path, state):
-            kind = type(rec).__name__
-            if kind == "Schema":
-                schemas[rec.id] = rec
-            elif kind == "Channel":
-                pending[rec.id] = rec
-            elif kind == "Message":
-                ch = pending.get(rec.channel_id)
-                if ch is None:
-                    continue
-                if ch.id not in channel_ids:
-                    sid = 0
-                    if ch.schema_id:
-                        s = schemas[ch.schema_id]
-                        if s.id not in schema_ids:
-                            schema_ids[s.id] = w.register_schema(s.name, s.encoding, s.data)
-                        sid = schema_ids[s.id]
-                    channel_ids[ch.id] = w.register_channel(
-                        ch.topic, ch.message_encoding, sid, dict(ch.metadata)
-                    )
-                w.add_message(channel_ids[ch.id], rec.log_time, rec.data, rec.publish_time,
-                              rec.sequence)  # fmt: skip
-                n += 1
-                end = rec.log_time * 1e-9
+        for s, ch, rec in _messages(path, state):
+            if ch.id not in channel_ids:
+                sid = 0
+                if s is not None:
+                    if s.id not in schema_ids:
+                        schema_ids[s.id] = w.register_schema(s.name, s.encoding, s.data)
+                    sid = schema_ids[s.id]
+                channel_ids[ch.id] = w.register_channel(
+                    ch.topic, ch.message_encoding, sid, dict(ch.metadata)
+                )
+            w.add_message(channel_ids[ch.id], rec.log_time, rec.data, rec.publish_time,
+                          rec.sequence)  # fmt: skip
+            n += 1
+            end = rec.log_time * 1e-9
         w.finish()
     return {"messages": n, "end_s": end, "truncated": not state["footer"], "out": str(out)}
