@@ -443,10 +443,10 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
         raise
     summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
-        for (t, nu, nu_ref), ms in zip(g.vctrl.log, g.vctrl.solve_ms, strict=False):
+        for (t, nu, nu_ref), ms in zip(g.velocity_control.log, g.velocity_control.solve_ms, strict=False):
             log.write_json(  # the velocity controller's updates (wall-clock solve times)
                 "/velocity_control/solve",
-                {"kind": g.vctrl.kind, "solve_ms": ms, "nu_B": nu, "nu_ref_B": nu_ref}, t,
+                {"kind": g.velocity_control.kind, "solve_ms": ms, "nu_B": nu, "nu_ref_B": nu_ref}, t,
             )  # fmt: skip
         log.write_json("/summary", summary, summary["sim_time_s"])
         log.finish()

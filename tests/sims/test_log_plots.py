@@ -29,6 +29,8 @@ def test_the_grasp_log_holds_joints_hand_target_thrusts_and_events_at_their_rate
     span = run.end_s - run.start_s
     for topic in ("/vehicle/pose", "/end_effector/pose", "/arm/joints", "/thrusters"):
         assert run.topics[topic] >= 19 * span, topic  # at least 20 Hz
+    solves = run.table("/velocity_control/solve")
+    assert len(solves) >= 9 * span and (solves["solve_ms"] >= 0).all()  # each 10 Hz update
     joints = run.table("/arm/joints")
     assert {f"q_rad[{i}]" for i in range(4)} <= set(joints.columns)
     events = run.table("/mission/events")
