@@ -443,7 +443,9 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
         raise
     summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
-        for (t, nu, nu_ref), ms in zip(g.velocity_control.log, g.velocity_control.solve_ms, strict=False):
+        for (t, nu, nu_ref), ms in zip(
+            g.velocity_control.log, g.velocity_control.solve_ms, strict=False
+        ):
             log.write_json(  # the velocity controller's updates (wall-clock solve times)
                 "/velocity_control/solve",
                 {"kind": g.velocity_control.kind, "solve_ms": ms, "nu_B": nu, "nu_ref_B": nu_ref}, t,

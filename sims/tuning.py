@@ -271,10 +271,15 @@ def tune(
                 runs[label] = run_campaign(
                     sc, validate, vseed, c, out=out / "validation" / label, keep_logs="failures"
                 )
-            validation = compare(spec, space, runs["base"], runs["best"], BOOTSTRAP_RESAMPLES)
-            validation["seed"] = vseed
-            validation["set"] = list(validate_set)
-            (out / "validation.json").write_text(json.dumps(validation, indent=2) + "\n")
+                if runs[label].summary.get("interrupted"):
+                    interrupted = True
+                    say("interrupted: the validation stops; the same command finishes it")
+                    break
+            if not interrupted:
+                validation = compare(spec, space, runs["base"], runs["best"], BOOTSTRAP_RESAMPLES)
+                validation["seed"] = vseed
+                validation["set"] = list(validate_set)
+                (out / "validation.json").write_text(json.dumps(validation, indent=2) + "\n")
     report = write_outputs(out, study, space, spec, base, best, feasible, validation)
     report["reference"] = {
         o.metric: metric_value(base_summary, o.metric) for o in space.objectives
