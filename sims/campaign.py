@@ -416,6 +416,41 @@ def dask_client(client, scheduler, workers, dashboard):
         cluster.close()
 
 
+class _StopOnSignal:
+    """While active (in the main thread): SIGINT and SIGTERM set the flag and raise
+    KeyboardInterrupt. The flag stays set where the exception is swallowed (Python raises it
+    wherever the main thread is, a gc callback of Dask's included, which ignores it)."""
+
+    def __init__(self):
+        import threading
+
+        self._flag = threading.Event()
+        self._previous = {}
+
+    def is_set(self) -> bool:
+        return self._flag.is_set()
+
+    def _handler(self, signum, frame):
+        self._flag.set()
+        raise KeyboardInterrupt
+
+    def __enter__(self):
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._previous[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        import signal
+
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        return False
+
+
 class _Progress:
     """A line per finished trial on stderr, and a bar (ETA, successes, running success rate)
     when stderr is a terminal; nothing when quiet."""
@@ -486,7 +521,7 @@ def run_campaign(
     Ctrl-C (or SIGTERM) stops it cleanly: the finished trials and the aggregate are kept,
     and the returned summary says ``interrupted``.
     """
-    from distributed import as_completed
+    from distributed import wait
 
     from sims.outputs import yaml_dump
 
@@ -519,10 +554,8 @@ def run_campaign(
     extra = {}
     try:
         if pending:
-            from uvms.log import raise_on_sigterm
-
-            raise_on_sigterm()
-            with dask_client(client, scheduler, workers, dashboard) as c:
+            stop = _StopOnSignal()
+            with stop, dask_client(client, scheduler, workers, dashboard) as c:
                 c.register_plugin(_worker_plugin())
                 address = c.scheduler.address
                 n_workers = len(c.scheduler_info(n_workers=-1)["workers"])
@@ -538,20 +571,28 @@ def run_campaign(
                     for k in pending
                 }  # fmt: skip
                 try:
-                    for fut in as_completed(futures):
-                        k = futures[fut]
+                    waiting = set(futures)
+                    while waiting:
+                        if stop.is_set():  # an interrupt swallowed elsewhere (a gc callback)
+                            raise KeyboardInterrupt
                         try:
-                            result = fut.result()
-                        except Exception as e:  # the trial's worker died too often
-                            result = {"trial": k, "error": f"{type(e).__name__}: {e}\n"}
-                        rows[k] = _record(
-                            out, spec, k, drawn[k][0].random_seed, drawn[k][1], result
-                        )
-                        write_table(out, list(rows.values()))
-                        _write_json(
-                            out / "summary.json", aggregate(spec, rows.values(), trials, seed)
-                        )
-                        bar.trial(rows[k])
+                            done, waiting = wait(waiting, 0.5, return_when="FIRST_COMPLETED")
+                        except TimeoutError:
+                            continue
+                        for fut in sorted(done, key=futures.get):
+                            k = futures[fut]
+                            try:
+                                result = fut.result()
+                            except Exception as e:  # the trial's worker died too often
+                                result = {"trial": k, "error": f"{type(e).__name__}: {e}\n"}
+                            rows[k] = _record(
+                                out, spec, k, drawn[k][0].random_seed, drawn[k][1], result
+                            )
+                            write_table(out, list(rows.values()))
+                            _write_json(
+                                out / "summary.json", aggregate(spec, rows.values(), trials, seed)
+                            )
+                            bar.trial(rows[k])
                 except KeyboardInterrupt:
                     interrupted = True
                     bar.say("interrupted: stopping the cluster; finished trials are kept")
