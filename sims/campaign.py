@@ -36,7 +36,7 @@ import numpy as np
 
 from sims.catalog import Sim, sim_of
 from sims.catalog import sim as sim_named
-from sims.outputs import distribution, prepare_output_dir, write_summary
+from sims.outputs import distribution, prepare_output_dir, summary_scalars, write_summary
 from uvms.errors import ConfigError, UserError
 
 KEEP_LOGS = ("all", "failures", "none")
@@ -171,24 +171,10 @@ def _plain(x):
 
 
 # --- the table -----------------------------------------------------------------------------
-def _scalars(d: dict, prefix: str = "") -> dict:
-    """Every scalar of a summary (nested dicts flattened as 'a.b'; lists and goals left
-    out)."""
-    out = {}
-    for key, v in d.items():
-        name = f"{prefix}{key}"
-        if isinstance(v, dict):
-            if key != "goals":
-                out.update(_scalars(v, name + "."))
-        elif v is None or isinstance(v, bool | int | float | str):
-            out[name] = v
-    return out
-
-
 def row(meta: dict, summary: dict | None) -> dict:
     """One trial's row: its number, seed, outcome, final state, worker, core and wall time,
     its draws as 'param.NAME', then every scalar of its summary."""
-    r = _scalars(summary or {})
+    r = summary_scalars(summary)
     r.update({f"param.{n}": v for n, v in meta["params"].items()})
     r.update({k: meta[k] for k in ("trial", "seed", "outcome", "state", *TIMING_COLUMNS)})
     return r

@@ -20,6 +20,7 @@ def _set_overrides(args) -> list:
     best.yaml), then ``--set`` ones: later wins."""
     import yaml
 
+    from uvms.config import set_item
     from uvms.errors import ConfigError, ModelNotFoundError
 
     out = []
@@ -32,9 +33,7 @@ def _set_overrides(args) -> list:
             raise ConfigError(f"{path}: not valid YAML: {e}") from e
         if not isinstance(data, dict):
             raise ConfigError(f"{path}: a --set-file holds a mapping of FIELD: VALUE")
-        for key, value in data.items():
-            text = yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...")
-            out.append(f"{key}={text.strip()}")
+        out += [set_item(key, value) for key, value in data.items()]
     return out + list(args.set or [])
 
 

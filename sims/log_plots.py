@@ -251,29 +251,21 @@ def plot_run(path, out) -> list[str]:
     return made
 
 
-def _scalars(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in (d or {}).items():
-        if isinstance(v, dict):
-            if k != "goals":
-                out.update(_scalars(v, f"{prefix}{k}."))
-        elif isinstance(v, bool | int | float) and v is not None:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def compare_runs(paths, out) -> dict:
     """``uvms log compare``: the runs' summaries side by side (each figure, and its
     difference from the first run's) in compare.md and compare.json, and the figures
     overlaid: compare_track.png, compare_end_effector.png (grasp), compare_thrust.png (the
     thrusts' total magnitude, N). Returns the table."""
-    from sims.outputs import prepare_output_dir
+    from sims.outputs import prepare_output_dir, summary_scalars
 
     runs = [open_run(p) for p in paths]
     labels = [str(p) for p in paths]
     out = prepare_output_dir(out)
     plt = _plt()
-    flat = [_scalars(r.summary) for r in runs]
+    flat = [
+        {k: v for k, v in summary_scalars(r.summary).items() if isinstance(v, int | float)}
+        for r in runs
+    ]
     keys = [k for k in flat[0] if all(k in f for f in flat[1:])]
     table = {k: {"values": [f[k] for f in flat],
                  "difference": [float(f[k]) - float(flat[0][k]) for f in flat]} for k in keys}  # fmt: skip
@@ -305,35 +297,31 @@ def compare_runs(paths, out) -> dict:
         top.legend(fontsize=7)
         top.set_title("vehicle tracks, top view")
         side.set_title("side view")
-        fig.tight_layout()
-        fig.savefig(out / "compare_track.png", dpi=100)
-        plt.close(fig)
-        made.append("compare_track.png")
+        made.append(_save(fig, out, "compare_track.png", plt))
+
+    def overlay(name, ylabel, series, log=False):
+        """One time-series figure, a curve a run: series(run) -> (t s, values)."""
+        fig, ax = plt.subplots(figsize=(11, 4.5))
+        for r, label in zip(runs, labels, strict=True):
+            t, v = series(r)
+            (ax.semilogy if log else ax.plot)(t, v, lw=1.1, label=label)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        made.append(_save(fig, out, name, plt))
+
+    def hand_error(r):
+        t, mm, _ = _errors(r.table("/end_effector/pose"), r.table("/grasp/truth"))
+        return t, mm + 1e-3
+
+    def thrust(r):
+        df = r.table("/thrusters")
+        cols = [c for c in df.columns if c.startswith("command_N[")]
+        return df.index, np.sqrt((df[cols] ** 2).sum(axis=1))
+
     if all({"/end_effector/pose", "/grasp/truth"} <= set(r.topics) for r in runs):
-        fig, ax = plt.subplots(figsize=(11, 4.5))
-        for r, label in zip(runs, labels, strict=True):
-            t, mm, _ = _errors(r.table("/end_effector/pose"), r.table("/grasp/truth"))
-            ax.semilogy(t, mm + 1e-3, lw=1.1, label=label)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("true hand to grasp frame (mm)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "compare_end_effector.png", dpi=100)
-        plt.close(fig)
-        made.append("compare_end_effector.png")
+        overlay("compare_end_effector.png", "true hand to grasp frame (mm)", hand_error, log=True)
     if all("/thrusters" in r.topics for r in runs):
-        fig, ax = plt.subplots(figsize=(11, 4.5))
-        for r, label in zip(runs, labels, strict=True):
-            df = r.table("/thrusters")
-            cols = [c for c in df.columns if c.startswith("command_N[")]
-            ax.plot(df.index, np.sqrt((df[cols] ** 2).sum(axis=1)), lw=1.0, label=label)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("|thrust command| (N)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / "compare_thrust.png", dpi=100)
-        plt.close(fig)
-        made.append("compare_thrust.png")
+        overlay("compare_thrust.png", "|thrust command| (N)", thrust)
     return {"files": made, "figures": table}

@@ -39,16 +39,14 @@ def _e(x) -> str:
     return html.escape(str(x))
 
 
-def _scalars_table(d: dict, prefix: str = "") -> list:
+def _scalars_table(d: dict) -> list:
+    from sims.outputs import summary_scalars
+
     rows = []
-    for k, v in (d or {}).items():
-        if isinstance(v, dict):
-            if k != "goals":
-                rows += _scalars_table(v, f"{prefix}{k}.")
-        elif v is None or isinstance(v, bool | int | float | str):
-            cls = ' class="num"' if isinstance(v, int | float) and not isinstance(v, bool) else ""
-            shown = f"{v:.6g}" if isinstance(v, float) else v
-            rows.append(f"<tr><th>{_e(prefix + k)}</th><td{cls}>{_e(shown)}</td></tr>")
+    for k, v in summary_scalars(d).items():
+        cls = ' class="num"' if isinstance(v, int | float) and not isinstance(v, bool) else ""
+        shown = f"{v:.6g}" if isinstance(v, float) else v
+        rows.append(f"<tr><th>{_e(k)}</th><td{cls}>{_e(shown)}</td></tr>")
     return rows
 
 

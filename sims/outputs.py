@@ -57,6 +57,20 @@ def write_replay(out: Path, visualizer, meshcat, look=None) -> None:
     (out / "replay.html").write_text(meshcat.StaticHtml())
 
 
+def summary_scalars(summary: dict, prefix: str = "") -> dict:
+    """Every scalar (number, bool, string, None) of a summary, nested dicts flattened as
+    'a.b'; lists and the goals left out."""
+    out = {}
+    for key, v in (summary or {}).items():
+        name = f"{prefix}{key}"
+        if isinstance(v, dict):
+            if key != "goals":
+                out.update(summary_scalars(v, name + "."))
+        elif v is None or isinstance(v, bool | int | float | str):
+            out[name] = v
+    return out
+
+
 def distribution(values) -> dict:
     """Median, 95th percentile and maximum of the values that are not None (None each when
     there are none), for summaries."""

@@ -66,12 +66,9 @@ def compare(spec, space, base, best, resamples: int = 2000) -> dict:
 
 def write_best(path: Path, spec, study, best, feasible: bool, base) -> None:
     """best.yaml: the best candidate's values as dotted fields (a list item's whole list)."""
-    from sims.tuning_space import overrides
+    from sims.tuning_space import field_values
 
-    values = {}
-    for item in overrides(base, dict(best.params)):
-        key, text = item.split("=", 1)
-        values[key] = yaml.safe_load(text)
+    values = field_values(base, dict(best.params))
     head = (
         f"# uvms tune {spec.name}: candidate {best.number} of study {study.study_name}"
         f"{'' if feasible else ' (NO candidate met every constraint: the least violating)'}\n"

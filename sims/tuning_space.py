@@ -112,22 +112,26 @@ def _field(sc, path: str):
     return obj, meta
 
 
-def overrides(sc, values: dict) -> list:
-    """``--set`` overrides that give the scenario ``sc`` the parameters ``values`` (path ->
-    value); list items are merged into their list."""
-    lists, out = {}, []
+def field_values(sc, values: dict) -> dict:
+    """The scenario fields (dotted path -> value) that give ``sc`` the parameters
+    ``values`` (path -> value, ``[i]`` for a list item): list items merged into their list,
+    the rest of the list as ``sc`` has it."""
+    out = {}
     for path, v in values.items():
         m = _ITEM.match(path)
         if m:
             base = m.group(1)
-            lists.setdefault(base, list(_field(sc, base)[0]))[int(m.group(2))] = v
+            out.setdefault(base, list(_field(sc, base)[0]))[int(m.group(2))] = v
         else:
-            out.append(
-                f"{path}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
-            )
-    for base, items in lists.items():
-        out.append(f"{base}={yaml.safe_dump(items, default_flow_style=True).strip()}")
+            out[path] = v
     return out
+
+
+def overrides(sc, values: dict) -> list:
+    """``--set`` overrides that give the scenario ``sc`` the parameters ``values``."""
+    from uvms.config import set_item
+
+    return [set_item(k, v) for k, v in field_values(sc, values).items()]
 
 
 def _line(node) -> int:

@@ -267,6 +267,13 @@ def _override_text(schema, obj, dotted: str, value_text: str, where: str) -> str
     return text
 
 
+def set_item(dotted: str, value) -> str:
+    """The ``--set`` override "dotted=value" that gives the field ``dotted`` the plain
+    value ``value`` (a number, string, bool or list), as YAML flow text."""
+    text = yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
+    return f"{dotted}={text}"
+
+
 def load_scenario(schema: type[T], path=None, overrides=(), defaults: T | None = None) -> T:
     """A scenario as Drake's ``LoadScenario`` makes one: ``defaults`` (the schema's own
     if None), then the YAML file ``path`` (if given) merged into them, then each override

@@ -77,10 +77,10 @@ class McapLog:
         )
 
     def write_json(self, topic: str, record: dict, t: float) -> None:
-        plain = json.loads(json.dumps(record, default=_jsonable))
-        cid = self._channel(topic, record=plain)
-        data = json.dumps(plain).encode()
-        self._w.add_message(cid, log_time=ns(t), data=data, publish_time=ns(t))
+        data = json.dumps(record, default=_jsonable).encode()
+        if topic not in self._channels:  # the schema from the first record, as JSON has it
+            self._channel(topic, record=json.loads(data))
+        self._w.add_message(self._channels[topic], log_time=ns(t), data=data, publish_time=ns(t))
 
     def write_frames(self, t: float, frames: dict[str, object], parent: str = "world") -> None:
         """``frames``: child frame name -> X_parent_child (RigidTransform)."""
