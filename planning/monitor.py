@@ -33,6 +33,8 @@ looked at again), "holding" (stopped, with ``reason``), "arrived" (the path has 
 the caller checks the end-effector).
 """
 
+import dataclasses
+
 import numpy as np
 
 from planning.gantry import GantryPlanningModel, PlanningError
@@ -42,6 +44,39 @@ from uvms.errors import ConfigError
 
 ESCAPE = 0.08  # m, rad: the stretch next to the arm a re-check and a start repair let be
 RAMP_S = 0.4  # s: the speed factor goes from 0 to 1 (or back) in this time at most
+
+
+@dataclasses.dataclass(frozen=True)
+class PathReference:
+    """The arm's reference as the monitor last set it (immutable, so a Drake state can
+    hold it): the timed path (None: hold ``q_hold``, 8), and the path's clock, at path time
+    ``tau`` (s) at simulation time ``t_tau`` (s), running at ``rate`` since."""
+
+    path: TimedPath | None = None
+    q_hold: np.ndarray | None = None
+    tau: float = 0.0
+    t_tau: float = 0.0
+    rate: float = 1.0
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
+    def path_time(self, t: float) -> float:
+        """Where on the path (its own time, s) the reference is at simulation time t (s):
+        before the path starts (the planner's latency) the clocks run together, then the
+        path's runs at ``rate``."""
+        dt = t - self.t_tau
+        if self.tau < 0:
+            return self.tau + dt
+        return self.tau + self.rate * dt
+
+    def at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """The arm's reference at simulation time t (s): q (8) and qd (8)."""
+        if self.path is None:
+            q = self.q_hold if self.q_hold is not None else np.zeros(8)
+            return q, np.zeros(8)
+        tau = self.path_time(t)
+        return self.path.q(tau), self.path.qd(tau) * self.rate
 
 
 class ExecutionMonitor:
@@ -233,22 +268,19 @@ class ExecutionMonitor:
         if self.goal_wait_s > 0:
             self.status, self._goal_blocked_t = "goal_blocked", t
 
+    def snapshot(self) -> PathReference:
+        """The reference as it stands (it changes at :meth:`update` and at a new plan)."""
+        q_hold = None if self.q_hold is None else np.array(self.q_hold, float)
+        return PathReference(self.path, q_hold, self._tau, self._t_tau, self.rate)
+
     def reference(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """The arm's reference now: q (8) and qd (8)."""
-        if self.path is None:
-            q = self.q_hold if self.q_hold is not None else np.zeros(8)
-            return q, np.zeros(8)
-        tau = self.path_time(t)
-        return self.path.q(tau), self.path.qd(tau) * self.rate
+        return self.snapshot().at(t)
 
     def path_time(self, t: float) -> float:
-        """Where on the path (its own time, s) the reference is at simulation time t (s):
-        before the path starts (the planner's wall time) the clocks run together, then
-        the path's runs at ``rate``."""
-        dt = t - self._t_tau
-        if self._tau < 0:
-            return self._tau + dt
-        return self._tau + self.rate * dt
+        """Where on the path (its own time, s) the reference is at simulation time t (s)
+        (:meth:`PathReference.path_time`)."""
+        return PathReference(None, None, self._tau, self._t_tau, self.rate).path_time(t)
 
     def target_ahead(self, t: float, horizon_s: float = 1.0) -> np.ndarray | None:
         """The configuration horizon_s ahead on the path (the goal while holding)."""

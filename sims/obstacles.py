@@ -25,6 +25,12 @@ starts empty; obstacles enter it only as the scanner sees them:
 - collisions are counted against the true geometry (robot against tank and obstacles,
   closer than ``collision_margin_m``) from SceneGraph's signed distances.
 
+A run is a function of its scenario and its seed: :func:`build` makes the diagram (the
+scanner and its map ``perception.scan_mapper``, the executive that makes every decision
+``planning.executive``, the path follower ``planning.path_follower``, the recorder
+``sims.obstacles_recorder``), :func:`simulate` initialises it and advances time,
+:func:`summarise` reads the systems.
+
 Outputs: ``run.mcap`` (frames, the end-effector, the map, clouds, plans, the monitor's
 events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
 ``summary.json`` (``collisions``, ``waypoints_reached``, ``waypoint_error_mm_max``,
@@ -32,17 +38,20 @@ events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
 Random layouts of it: ``sims.campaign``.
 """
 
-import collections
 import dataclasses
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import DiagramBuilder
 
-from scanner.system import lines_to_world
+from perception.scan_mapper import ScanMapper
+from planning.executive import ExecutiveConfig, WaypointExecutive, all_done
+from planning.path_follower import PathFollower
+from sims.obstacles_recorder import ObstaclesRecorder
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, param
@@ -52,7 +61,6 @@ from uvms.errors import ConfigError, SimulationError
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
 FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
 KINDS = ("box", "cup", "sphere")
-JOINT_KI = 2.0  # 1/s: integral action on the joint errors
 WAYPOINT_CLEARANCE_M = 0.2  # random layouts: obstacles' footprints this far from way-points
 CUP_RADIUS_M = 0.07  # the cup mesh's radius at scale 1
 NO_PATH_TRIES = 3  # plans a way-point gets when RRT-Connect runs out of time
@@ -221,165 +229,33 @@ def _add_obstacles(plant, obstacles) -> list:
     return names
 
 
-class ScanMapper(LeafSystem):
-    """The pan-tilt scanner, line by line at the camera rate, and the occupancy map.
+class ObstaclesDiagram(typing.NamedTuple):
+    """What :func:`build` made: the diagram and the handles a run reads."""
 
-    Inputs ``body_poses``, ``query``. After each sweep: the points in W (each line through
-    its own sensor pose), without the robot's and the tank's own points, go into the
-    OctoMap; all of them, with their rays from the camera, into ``known`` (a
-    ``KnownSpace`` over the box ``known_box``: lower, upper, m, W); ``sweeps`` counts them
-    and ``last_cloud`` keeps the last."""
-
-    def __init__(
-        self,
-        plant,
-        scene_graph,
-        sg_context,
-        instance,
-        resolution_m,
-        shadow_m=0.0,
-        seed=0,
-        known_box=((-2.4, -1.9, -2.2), (2.4, 1.9, 0.2)),
-        rate_hz=6.0,
-        fan_samples=200,
-    ):
-        from perception.known_space import KnownSpace
-        from perception.occupancy import OccupancyMap
-        from perception.self_filter import OwnVoxels, SelfFilter
-        from scanner.files import default_sensor
-        from scanner.system import sweep_core
-        from uvms.scene_meshes import SceneMeshes
-
-        super().__init__()
-        self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
-        sensor = default_sensor()
-        self.core = sweep_core(
-            rate_hz, fan_samples=fan_samples, blind_range_m=sensor.range_min, seed=seed
-        )
-        name = plant.GetModelInstanceName(instance)
-        self.self_filter = SelfFilter(scene_graph, sg_context, [name], padding_m=0.03)
-        # voxels near the robot that appeared there are its own (motion blur)
-        self.own_voxels = OwnVoxels(
-            SelfFilter(scene_graph, sg_context, [name], padding_m=0.08), resolution_m
-        )
-        self.tank_filter = SelfFilter(scene_graph, sg_context, ["gantry_tank"], padding_m=0.03)
-        self.map = OccupancyMap(resolution_m)
-        self.known = KnownSpace(*known_box, cell_m=resolution_m)
-        self.p_CL = sensor.laser_exit()
-        self.shadow_m = float(shadow_m)
-        camera = plant.GetFrameByName("scanner_camera", instance)
-        self._body = camera.body().index()
-        self._X_BC = camera.GetFixedPoseInBodyFrame()
-        self._poses = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate()
-        )
-        self._query = self.DeclareAbstractInputPort(
-            "query", scene_graph.get_query_output_port().Allocate()
-        )
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / sensor.camera_fps, 0.0, self._line)
-        self.sweeps = 0
-        self.last_cloud = np.zeros((0, 3))
-        self.last_sweep_t = -1.0
-        # wall time per sweep of each stage (ring buffers, for the summary)
-        self.timing_ms = {
-            k: collections.deque(maxlen=4096) for k in ("scan", "filter", "insert", "known")
-        }
-        self._t_scan = 0.0
-
-    def _line(self, context, state):
-        t0 = time.perf_counter()
-        if self.core.at_sweep_start:
-            query = self._query.Eval(context)
-            self.core.sim.set_meshes(self.scene.arrays_at_query(query))
-            # the ray tracer holds the robot where it is now for the whole sweep: its
-            # points are filtered against this pose as well as the sweep's last one
-            self._robot_at_start = self.self_filter.meshes.at_query(query)
-        X_WC = RigidTransform(self._poses.Eval(context)[self._body].multiply(self._X_BC))
-        done = self.core.image_line(context.get_time(), X_WC)
-        self._t_scan += time.perf_counter() - t0
-        if done is None:
-            return
-        self.timing_ms["scan"].append(1e3 * self._t_scan)
-        self._t_scan = 0.0
-        t1 = time.perf_counter()
-        p_W = lines_to_world(*done)
-        scan, _, ok = done
-        # the light went from the laser's exit to the point, and from it to the camera
-        eyes = np.array([X.translation() for X in scan.X_WC])[scan.line[ok]]
-        lasers = np.array([X.multiply(self.p_CL) for X in scan.X_WC])[scan.line[ok]]
-        self.known.mark_rays(p_W, eyes)
-        self.known.mark_rays(p_W, lasers)
-        self.timing_ms["known"].append(1e3 * (time.perf_counter() - t1))
-        t1 = time.perf_counter()
-        query = self._query.Eval(context)
-        p_W = p_W[self.self_filter.keep(p_W, meshes=self._robot_at_start)]
-        p_W = p_W[self.self_filter.keep(p_W, query=query)]
-        p_W = p_W[self.tank_filter.keep(p_W, query=query)]
-        self.timing_ms["filter"].append(1e3 * (time.perf_counter() - t1))
-        t2 = time.perf_counter()
-        self.map.insert(p_W, X_WC.translation())
-        if self.shadow_m > 0:
-            self.map.add_shadow(p_W, X_WC.translation(), self.shadow_m)
-        self.timing_ms["insert"].append(1e3 * (time.perf_counter() - t2))
-        self.last_cloud = p_W
-        self.sweeps += 1
-        self.last_sweep_t = context.get_time()
+    diagram: object
+    plant: object
+    h: object
+    idx: list  # the plant's position indices of GANTRY_JOINTS
+    mapper: ScanMapper
+    executive: WaypointExecutive
+    recorder: ObstaclesRecorder
+    visualizer: object
+    cfg: ExecutiveConfig
 
 
-class PathFollower(LeafSystem):
-    """The arm's desired state (20: positions then velocities, GANTRY_JOINTS order) from
-    the monitor's reference and the pan-tilt policy, with integral action on the planned
-    joints' errors (updated every ``period``). Input: the plant's state of the gantry."""
-
-    def __init__(self, monitor, n_q: int, idx, period: float):
-        super().__init__()
-        self.monitor = monitor
-        self.pan_tilt = np.zeros(2)
-        self._idx = np.asarray(idx)
-        self._x = self.DeclareVectorInputPort("gantry_state", 2 * n_q)
-        self._int = self.DeclareDiscreteState(8)
-        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._integrate)
-        self._period = period
-        self.DeclareVectorOutputPort("desired_state", 2 * n_q, self._calc)
-        self._n = n_q
-
-    def _integrate(self, context, state):
-        t = context.get_time()
-        q_ref, _ = self.monitor.reference(t)
-        q = self._x.Eval(context)[: self._n][self._idx[:8]]
-        e = q_ref - q
-        i = context.get_discrete_state(self._int).value()
-        # integral action only once the arm is close to its reference (no wind-up)
-        i = np.clip(i + JOINT_KI * e * self._period, -0.05, 0.05)
-        state.get_mutable_vector(self._int).SetFromVector(i)
-
-    def _calc(self, context, output: BasicVector):
-        # the desired-state input is in GANTRY_JOINTS order: 10 positions, 10 velocities
-        t = context.get_time()
-        q_ref, qd_ref = self.monitor.reference(t)
-        x = np.zeros(2 * self._n)
-        x[:8] = q_ref + context.get_discrete_state(self._int).value()
-        x[8:10] = self.pan_tilt
-        x[self._n : self._n + 8] = qd_ref
-        output.SetFromVector(x)
-
-
-def _collision_count(query, robot_ids, margin):
-    """Robot geometry closer than ``margin`` to anything else (pairs of names)."""
-    hits = []
-    inspector = query.inspector()
-    for pair in query.ComputeSignedDistancePairwiseClosestPoints(margin):
-        a, b = pair.id_A in robot_ids, pair.id_B in robot_ids
-        if a != b and pair.distance < margin:
-            hits.append((inspector.GetName(pair.id_A), inspector.GetName(pair.id_B)))
-    return hits
-
-
-def build(sc: ObstacleScenario, seed: int, meshcat=None):
+def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesDiagram:
+    """The diagram of one run: the plant (gantry, tank, obstacles) with its
+    hydrodynamics, the scanner and its map, the executive, the path follower, the
+    recorder (and Meshcat's visualiser when ``meshcat`` is given)."""
     from pydrake.geometry import MeshcatVisualizer, MeshcatVisualizerParams
 
+    from planning.gantry import GantryPlanningModel, GantrySetup
+    from planning.look_ahead import PanTiltAim
+    from planning.monitor import ExecutionMonitor
+    from planning.unknown_space_guard import UnknownSpaceGuard
     from uvms.current import OceanCurrent
     from uvms.plant import (
+        GANTRY_JOINTS,
         add_gantry_arm,
         add_scene_object,
         filter_self_collisions,
@@ -392,17 +268,99 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None):
     X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
     h = add_gantry_arm(plant, X_WG)
     add_scene_object(plant, "gantry_tank")
-    obstacle_names = _add_obstacles(plant, sc.obstacles)
+    _add_obstacles(plant, sc.obstacles)
     plant.Finalize()
     filter_self_collisions(plant, sg, h.instance)
     current = builder.AddSystem(OceanCurrent([0.0, 0.0, 0.0]))
     finish_hydrodynamics(builder, None, h.registry, plant, 1025.0, current)
+    idx = [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
+    nq = plant.num_positions()
+    if nq != len(GANTRY_JOINTS):
+        raise SimulationError(f"the obstacle scene should move only the gantry's joints: {nq}")
+
+    setup = GantrySetup(X_WG, cell_m=sc.map_resolution_m)
+    model = GantryPlanningModel(setup)
+    model.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
+    mapper = ScanMapper(
+        plant, sg, sg.CreateDefaultContext(), h.instance, sc.map_resolution_m,
+        sc.shadow_depth_m, seed=seed, known_box=(setup.map_lower, setup.map_upper),
+        rate_hz=sc.scanner_rate_hz, fan_samples=sc.fan_samples,
+    )  # fmt: skip
+    guard = None
+    if sc.guard_unknown:
+        guard = UnknownSpaceGuard(
+            model, mapper.known, wait_s=sc.guard_wait_s, creep=sc.guard_creep,
+            laser_C=mapper.p_CL,
+        )  # fmt: skip
+    monitor = ExecutionMonitor(
+        model, max_replans=sc.max_replans, plan_iterations=sc.plan_iterations,
+        latency_s=sc.plan_latency_s, latency_per_iteration_s=sc.plan_latency_per_iteration_s,
+        gantry_box=gantry_box(sc, model), seed=seed, guard=guard, goal_wait_s=sc.goal_wait_s,
+    )  # fmt: skip
+    monitor.q_hold = np.array(sc.q_home, float)
+    targets = waypoint_poses(sc)
+    cfg = ExecutiveConfig(
+        targets=tuple(targets),
+        order=tuple(k % len(targets) for k in range(sc.cycles * len(targets))),
+        period_s=sc.control_period_s, waypoint_tolerance_m=sc.waypoint_tolerance_m,
+        settle_s=sc.settle_s, goal_wait_s=sc.goal_wait_s,
+        map_resolution_m=sc.map_resolution_m, padding_m=setup.padding_m,
+        no_path_tries=NO_PATH_TRIES, seed=seed, q_home=tuple(sc.q_home),
+        pan_tilt_home=tuple(sc.pan_tilt_home_rad),
+    )  # fmt: skip
+    # the executive before the mapper: at a common instant it acts on the sweeps that
+    # finished before (a diagram's updates run in the order its systems were added)
+    executive = builder.AddSystem(
+        WaypointExecutive(
+            plant,
+            sg,
+            h.instance,
+            idx,
+            mapper,
+            model,
+            monitor,
+            guard,
+            PanTiltAim(plant, h.instance),
+            cfg,
+        )
+    )
+    builder.AddSystem(mapper)
+    follower = builder.AddSystem(PathFollower(nq, idx, sc.control_period_s))
+    recorder = builder.AddSystem(
+        ObstaclesRecorder(
+            plant,
+            sg,
+            executive,
+            mapper,
+            h.instance,
+            sc.collision_margin_m,
+            sc.control_period_s,
+            log,
+        )
+    )
+    state, poses, query = (
+        plant.get_state_output_port(), plant.get_body_poses_output_port(), sg.get_query_output_port()
+    )  # fmt: skip
+    builder.Connect(state, executive.GetInputPort("gantry_state"))
+    builder.Connect(query, executive.GetInputPort("query"))
+    builder.Connect(mapper.GetOutputPort("sweep"), executive.GetInputPort("sweep"))
+    builder.Connect(poses, mapper.GetInputPort("body_poses"))
+    builder.Connect(query, mapper.GetInputPort("query"))
+    builder.Connect(state, follower.GetInputPort("gantry_state"))
+    builder.Connect(executive.GetOutputPort("reference"), follower.GetInputPort("reference"))
+    builder.Connect(
+        follower.GetOutputPort("desired_state"), plant.get_desired_state_input_port(h.instance)
+    )
+    builder.Connect(poses, recorder.GetInputPort("body_poses"))
+    builder.Connect(query, recorder.GetInputPort("query"))
+    builder.Connect(executive.GetOutputPort("memory"), recorder.GetInputPort("memory"))
+    builder.Connect(mapper.GetOutputPort("sweep"), recorder.GetInputPort("sweep"))
     vis = None
     if meshcat is not None:
         vis = MeshcatVisualizer.AddToBuilder(
             builder, sg, meshcat, MeshcatVisualizerParams(publish_period=0.1)
         )
-    return builder, plant, sg, h, X_WG, obstacle_names, vis
+    return ObstaclesDiagram(builder.Build(), plant, h, idx, mapper, executive, recorder, vis, cfg)
 
 
 def waypoint_poses(sc: ObstacleScenario) -> list[RigidTransform]:
@@ -418,348 +376,85 @@ def gantry_box(sc, model) -> tuple:
     return (p.min(axis=0) - 0.8, p.max(axis=0) + 0.8)
 
 
-def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) -> dict:
-    """One run (seed: the scenario's random_seed if None); writes the outputs to ``out``
-    when given. Returns the summary."""
-    from planning.gantry import GantryPlanningModel, GantrySetup, PlanningError
-    from planning.look_ahead import PanTiltAim
-    from planning.monitor import ExecutionMonitor
-    from planning.unknown_space_guard import UnknownSpaceGuard
-    from uvms.log import McapLog
-    from uvms.plant import GANTRY_JOINTS
+def initialise(g: ObstaclesDiagram, sc: ObstacleScenario, context) -> None:
+    """The start: the arm at q_home, the pan-tilt at pan_tilt_home_rad."""
+    q0 = np.zeros(g.plant.num_positions())
+    q0[g.idx[:8]] = sc.q_home
+    q0[g.idx[8:]] = sc.pan_tilt_home_rad
+    g.plant.SetPositions(g.plant.GetMyMutableContextFromRoot(context), q0)
 
-    seed = sc.random_seed if seed is None else int(seed)
-    sc = validate(sc, "scenario")
-    if out is not None:
-        out = prepare_output_dir(out)
-    meshcat = None
-    if out is not None and sc.replay:
-        from pydrake.geometry import Meshcat
 
-        meshcat = Meshcat()
-    builder, plant, sg, h, X_WG, obstacle_names, vis = build(sc, seed, meshcat)
-    setup = GantrySetup(X_WG, cell_m=sc.map_resolution_m)
-    model = GantryPlanningModel(setup)
-    sg_ctx0 = sg.CreateDefaultContext()
-    mapper = builder.AddSystem(
-        ScanMapper(
-            plant, sg, sg_ctx0, h.instance, sc.map_resolution_m, sc.shadow_depth_m, seed=seed,
-            known_box=(setup.map_lower, setup.map_upper), rate_hz=sc.scanner_rate_hz,
-            fan_samples=sc.fan_samples,
-        )
-    )  # fmt: skip
-    guard = None
-    if sc.guard_unknown:
-        guard = UnknownSpaceGuard(
-            model, mapper.known, wait_s=sc.guard_wait_s, creep=sc.guard_creep,
-            laser_C=mapper.p_CL,
-        )  # fmt: skip
-    monitor = ExecutionMonitor(
-        model,
-        max_replans=sc.max_replans,
-        plan_iterations=sc.plan_iterations,
-        latency_s=sc.plan_latency_s,
-        latency_per_iteration_s=sc.plan_latency_per_iteration_s,
-        gantry_box=gantry_box(sc, model),
-        seed=seed,
-        guard=guard,
-        goal_wait_s=sc.goal_wait_s,
-    )
-    idx = [plant.GetJointByName(n, h.instance).position_start() for n in GANTRY_JOINTS]
-    nq = plant.num_positions()
-    if nq != len(GANTRY_JOINTS):
-        raise SimulationError(f"the obstacle scene should move only the gantry's joints: {nq}")
-    follower = builder.AddSystem(PathFollower(monitor, nq, idx, sc.control_period_s))
-    builder.Connect(plant.get_state_output_port(), follower.GetInputPort("gantry_state"))
-    builder.Connect(
-        follower.GetOutputPort("desired_state"), plant.get_desired_state_input_port(h.instance)
-    )
-    builder.Connect(plant.get_body_poses_output_port(), mapper.GetInputPort("body_poses"))
-    builder.Connect(sg.get_query_output_port(), mapper.GetInputPort("query"))
-    diagram = builder.Build()
-    sim = Simulator(diagram)
+def simulate(g: ObstaclesDiagram, sc: ObstacleScenario, progress=None):
+    """1. initialise, 2. advance a control period at a time until every way-point is
+    done or the time limit has passed. Returns (simulator, status: "completed", "time
+    limit" or "interrupted", wall time s)."""
+    sim = Simulator(g.diagram)
     ctx = sim.get_mutable_context()
-    pctx = plant.GetMyContextFromRoot(ctx)
-    sgctx = sg.GetMyContextFromRoot(ctx)
-    q0 = np.zeros(nq)
-    q0[idx[:8]] = sc.q_home
-    q0[idx[8:]] = sc.pan_tilt_home_rad
-    plant.SetPositions(pctx, q0)
-    monitor.q_hold = np.array(sc.q_home, float)
-    follower.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
-    model.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
-    aim = PanTiltAim(plant, h.instance)
-    ee = plant.GetFrameByName("end_effector", h.instance)
-    robot_ids = {
-        g for b in plant.GetBodyIndices(h.instance)
-        for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
-    }  # fmt: skip
-    targets = waypoint_poses(sc)
-    order = [k % len(targets) for k in range(sc.cycles * len(targets))]
-    log = McapLog(out / "run.mcap") if out is not None else None
+    initialise(g, sc, ctx)
     sim.Initialize()
-    if vis is not None:
-        vis.StartRecording()
-
-    def q_now():
-        return plant.GetPositions(pctx)[idx[:8]]
-
-    results = []  # per way-point: dict
-    ee_trace = []  # (t, x, y, z)
-    collisions, in_collision, collision_log = 0, False, []
-    sweeps_seen = 0
-    assumed_keys: set = set()  # voxels (keys at the map resolution) the guard gave up on
-    status = "completed"
+    if g.visualizer is not None:
+        g.visualizer.StartRecording()
+    ectx = g.executive.GetMyContextFromRoot(ctx)
+    memory = g.executive.GetOutputPort("memory")
+    k, status = 0, "completed"
     t_wall = time.perf_counter()
-    t = 0.0
-    k_goal = -1
-    tries = 1  # plans of the present way-point (RRT-Connect timeouts are retried)
-    goal_t0 = 0.0
-    arrived_t = None
-    map_stats = {"voxels": [], "update_ms": []}
-    start_blocked_t = None  # s: since when the arm's own place blocks planning
-
-    def next_goal(t):
-        nonlocal k_goal, goal_t0, arrived_t, tries, start_blocked_t
-        k_goal += 1
-        goal_t0, arrived_t, tries, start_blocked_t = t, None, 1, None
-        assumed_keys.clear()  # a new goal looks afresh at what was taken as occupied
-        if k_goal >= len(order):
-            return
-        w = order[k_goal]
-        name = f"way-point {w + 1} (cycle {k_goal // len(targets) + 1})"
-        try:
-            q_goal = model.ik(targets[w], q_now(), seed=seed + k_goal)
-        except PlanningError as e:
-            monitor.goal_name = name
-            monitor.note(t, "unreachable", str(e))
-            results.append({"goal": name, "reached": False, "error_mm": None, "reason": str(e)})
-            monitor.hold(t, q_now(), str(e))
-            return next_goal(t)
-        if not monitor.go_to(t, q_now(), q_goal, name):
-            if monitor.reason.startswith("start is"):
-                return None  # the loop waits for the map to free the start (D-40)
-            results.append(
-                {"goal": name, "reached": False, "error_mm": None, "reason": monitor.reason}
-            )
-            return next_goal(t)
-
     try:
-        next_goal(0.0)
-        while k_goal < len(order) and t < sc.max_time_s:
-            t += sc.control_period_s
+        while not all_done(memory.Eval(ectx), g.cfg):
+            if k * sc.control_period_s >= sc.max_time_s:
+                status = "time limit"
+                break
+            k += 1
+            t = k * sc.control_period_s  # the executive's own event times (D-17)
             try:
                 sim.AdvanceTo(t)
             except RuntimeError as e:
                 raise SimulationError(
                     f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
                 ) from e
-            q = q_now()
-            if not np.all(np.isfinite(q)):
-                raise SimulationError(f"the arm's state is not finite at t = {t:.2f} s")
-            # where the robot stands is known space (no obstacle can be there)
-            pan_tilt = plant.GetPositions(pctx)[idx[8:]]
-            robot_now = model.map.points_W(model.full(q, pan_tilt))  # m, W
-            mapper.known.mark_points(robot_now)
-            monitor.update(t, q)
-            assumed_now = np.zeros((0, 3))
-            if guard is not None and guard.state == "blocked":
-                # unknown space ahead that stays unknown: taken as occupied, except the
-                # cells the robot touches now (it would start in collision)
-                pts = guard.take_assumed()
-                if len(pts):
-                    r = sc.map_resolution_m
-                    keys = np.unique(np.floor(pts / r).astype(np.int64), axis=0)
-                    d = np.linalg.norm((keys + 0.5)[:, None, :] * r - robot_now[None], axis=2)
-                    touching = (
-                        d.min(axis=1) < 0.75 * r if len(robot_now) else np.zeros(len(keys), bool)
-                    )
-                    assumed_keys |= set(map(tuple, keys[~touching].tolist()))
-                    assumed_now = pts
-                    if touching.all():
-                        guard.allow(pts)
-                        assumed_now = np.zeros((0, 3))
-            new_map = mapper.sweeps > sweeps_seen or len(assumed_now)
-            if new_map:
-                sweeps_seen = mapper.sweeps
-                centres, sizes = mapper.map.occupied()
-                shadow = mapper.map.shadow()
-                centres = np.concatenate([centres, shadow])
-                sizes = np.concatenate([sizes, np.full(len(shadow), sc.map_resolution_m)])
-                # voxels near the robot that appeared there are its own (motion blur)
-                keep = mapper.own_voxels.split(centres, sg.get_query_output_port().Eval(sgctx))
-                centres, sizes = centres[keep], sizes[keep]
-                if assumed_keys:  # until the scanner sees them
-                    keys = np.array(sorted(assumed_keys))
-                    a = (keys + 0.5) * sc.map_resolution_m
-                    still = mapper.known.unknown(a)
-                    assumed_keys.intersection_update(map(tuple, keys[still].tolist()))
-                    a = a[still]
-                    # none within the planner's padding of where the robot is now: the
-                    # arm must never start in collision with space it only assumed full
-                    # (a campaign lost every way-point of a run that way)
-                    # (nor of where it is going: the way-point's own space, unseen, would
-                    # make the goal "in collision"; it is guarded on the way in)
-                    robot = robot_now
-                    if monitor.goal is not None:
-                        goal = model.map.points_W(model.full(monitor.goal, pan_tilt))
-                        robot = np.vstack([robot, goal])
-                    reach = setup.padding_m + sc.map_resolution_m
-                    if len(a) and len(robot):
-                        d = np.linalg.norm(a[:, None, :] - robot[None], axis=2).min(axis=1)
-                        a = a[d >= reach]
-                    centres = np.concatenate([centres, a])
-                    sizes = np.concatenate([sizes, np.full(len(a), sc.map_resolution_m)])
-                model.pan_tilt = pan_tilt
-                st = model.update_map(centres, sizes)
-                if model.map.rejected:
-                    monitor.note(t, "map_nan", f"{model.map.rejected} non-finite voxels ignored")
-                map_stats["voxels"].append(len(centres))
-                map_stats["update_ms"].append(st.time_ms)
-                blocked = monitor.on_map_update(t, q)
-                if len(assumed_now):
-                    monitor.note(
-                        t, "assumed_occupied",
-                        f"{len(assumed_keys)} unknown voxels taken as occupied "
-                        f"({'path blocked: replanning' if blocked else 'path not blocked'})",
-                    )  # fmt: skip
-                    if not blocked:  # they did not stop the path: creep through them
-                        guard.allow(assumed_now)
-                if log is not None and sweeps_seen % 3 == 0:
-                    log.write_cloud("/map/occupied", t, centres)
-                    log.write_cloud("/cloud/world", t, mapper.last_cloud)
-            # the pan-tilt looks where the arm is going: at the unknown space the guard
-            # waits for, else the end-effector's place 1 s ahead, and every other sweep
-            # the forearm's (the links behind the hand sweep space the hand did not)
-            ahead = monitor.target_ahead(t)
-            if guard is not None and guard.look_at is not None and monitor.path is not None:
-                follower.pan_tilt = aim.aim(plant.GetPositions(pctx), guard.look_at)
-            elif ahead is not None:
-                if mapper.sweeps % 2:
-                    p_target = model.p_W_body(ahead, "forearm")
-                else:
-                    p_target = model.X_WE(ahead).translation()
-                follower.pan_tilt = aim.aim(plant.GetPositions(pctx), p_target)
-            X_WE = ee.CalcPoseInWorld(pctx)
-            ee_trace.append((t, *X_WE.translation()))
-            hits = _collision_count(
-                sg.get_query_output_port().Eval(sgctx), robot_ids, sc.collision_margin_m
-            )
-            if hits and not in_collision:
-                collisions += 1
-                collision_log.append({"t": t, "pairs": sorted(set(hits))[:5]})
-            in_collision = bool(hits)
-            # way-point logic
-            if monitor.status == "moving":
-                start_blocked_t = None
-            if k_goal < len(order):
-                target = targets[order[k_goal]]
-                err = float(np.linalg.norm(X_WE.translation() - target.translation()))
-                if monitor.status == "arrived":
-                    arrived_t = t if arrived_t is None else arrived_t
-                    if err <= sc.waypoint_tolerance_m or t - arrived_t > sc.settle_s:
-                        reached = err <= sc.waypoint_tolerance_m
-                        ang = np.degrees(
-                            target.rotation()
-                            .inverse()
-                            .multiply(X_WE.rotation())
-                            .ToAngleAxis()
-                            .angle()
-                        )
-                        results.append(
-                            {
-                                "goal": monitor.goal_name,
-                                "reached": bool(reached),
-                                "error_mm": 1e3 * err,
-                                "error_deg": float(ang),
-                                "t": t,
-                                "time_s": t - goal_t0,
-                                "replans": monitor.replans,
-                            }
-                        )
-                        monitor.note(
-                            t,
-                            "reached" if reached else "missed",
-                            f"{1e3 * err:.1f} mm, {ang:.2f} deg",
-                        )
-                        next_goal(t)
-                elif (
-                    monitor.status == "holding"
-                    and monitor.reason.startswith("start is")
-                    and (start_blocked_t is None or t - start_blocked_t < sc.goal_wait_s)
-                ):
-                    # the map holds voxels at the arm's own place (the planner cannot start
-                    # there): plan again at every new map, for up to goal_wait_s (D-40)
-                    start_blocked_t = t if start_blocked_t is None else start_blocked_t
-                    if new_map:
-                        monitor.go_to(t, q, monitor.goal, monitor.goal_name)
-                elif (
-                    monitor.status == "holding"
-                    and monitor.reason.startswith("no path")
-                    and tries < NO_PATH_TRIES
-                ):
-                    tries += 1  # RRT-Connect ran out of time: again, from where the arm is
-                    monitor.go_to(t, q, monitor.goal, monitor.goal_name)
-                elif monitor.status == "holding":
-                    # no path, goal now in collision, or too many replans: the arm holds
-                    # where it is and the run goes on to the next way-point
-                    results.append(
-                        {"goal": monitor.goal_name, "reached": False, "error_mm": None,
-                         "reason": monitor.reason}
-                    )  # fmt: skip
-                    next_goal(t)
-            if log is not None:
-                frames = {}
-                poses = plant.get_body_poses_output_port().Eval(pctx)
-                for bi in plant.GetBodyIndices(h.instance):
-                    frames[f"gantry_arm/{plant.get_body(bi).name()}"] = poses[bi]
-                log.write_frames(t, frames)
-                log.write_pose("/end_effector/pose", t, X_WE)
-            if progress and int(round(t / sc.control_period_s)) % 100 == 0:
-                done = sum(r["reached"] for r in results)
+            if progress and k % 100 == 0:
+                m, mon = memory.Eval(ectx), g.executive.monitor
+                done = sum(r["reached"] for r in m.results)
                 progress(
-                    f"t = {t:5.1f} s: {monitor.goal_name}, {monitor.status}; "
-                    f"{done}/{len(results)} way-points reached, {monitor.total_replans} replans"
+                    f"t = {t:5.1f} s: {mon.goal_name}, {mon.status}; "
+                    f"{done}/{len(m.results)} way-points reached, {mon.total_replans} replans"
                 )
     except KeyboardInterrupt:
         status = "interrupted"
-    except BaseException:
-        if log is not None:
-            log.finish()
-        raise
-    wall = time.perf_counter() - t_wall
-    t_end = ctx.get_time()
-    if k_goal < len(order) and status == "completed":
-        status = "time limit"
+    return sim, status, time.perf_counter() - t_wall
+
+
+def _median(values):
+    return float(np.median(values)) if len(values) else None
+
+
+def summarise(g: ObstaclesDiagram, sc: ObstacleScenario, seed: int, context, status, wall) -> dict:
+    """The run's summary.json."""
+    m = g.executive.GetOutputPort("memory").Eval(g.executive.GetMyContextFromRoot(context))
+    sweeps = g.mapper.GetOutputPort("sweep").Eval(g.mapper.GetMyContextFromRoot(context)).count
+    mon, guard, rec = g.executive.monitor, g.executive.guard, g.recorder
+    results = list(m.results)
     errors = [r["error_mm"] for r in results if r.get("error_mm") is not None]
-    summary = {
+    t_end = context.get_time()
+    return {
         "scenario": "obstacles",
         "seed": seed,
         "status": status,
-        "collisions": collisions,
-        "collision_log": collision_log[:20],
-        "waypoints_total": len(order),
+        "collisions": rec.collisions,
+        "collision_log": rec.collision_log,
+        "waypoints_total": len(g.cfg.order),
         "waypoints_reached": int(sum(r["reached"] for r in results)),
         "waypoint_error_mm_max": max(errors) if errors else None,
         "waypoints": results,
-        "replans": monitor.total_replans,
-        "replan_latency_s_median": float(np.median(monitor.replan_latency_s))
-        if monitor.replan_latency_s
-        else None,
-        "plan_time_ms_median": float(np.median(monitor.plan_ms)) if monitor.plan_ms else None,
-        "plan_iterations_median": float(np.median(monitor.plan_iterations_used))
-        if monitor.plan_iterations_used
-        else None,
-        "plans": len(monitor.plan_ms),
-        "events": monitor.events,
-        "map_voxels_final": map_stats["voxels"][-1] if map_stats["voxels"] else 0,
-        "map_update_ms_median": float(np.median(map_stats["update_ms"]))
-        if map_stats["update_ms"]
-        else None,
-        "sweeps": mapper.sweeps,
-        "scanner_ms_per_sweep_median": float(np.median(mapper.timing_ms["scan"]))
-        if mapper.timing_ms["scan"]
-        else None,
+        "replans": mon.total_replans,
+        "replan_latency_s_median": _median(mon.replan_latency_s),
+        "plan_time_ms_median": _median(mon.plan_ms),
+        "plan_iterations_median": _median(mon.plan_iterations_used),
+        "plans": len(mon.plan_ms),
+        "events": mon.events,
+        "map_voxels_final": len(m.voxels_W),
+        "map_update_ms_median": _median(g.executive.map_update_ms),
+        "sweeps": sweeps,
+        "scanner_ms_per_sweep_median": _median(g.mapper.timing_ms["scan"]),
         "sim_time_s": t_end,
         "wall_time_s": wall,
         "real_time_factor": t_end / wall if wall > 0 else None,
@@ -770,14 +465,12 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
         if guard is None
         else {
             "waited_s": guard.waited_s,
-            "waits": sum(e["event"] == "waiting" for e in monitor.events),
-            "creeps": sum(e["event"] == "creeping" for e in monitor.events),
+            "waits": sum(e["event"] == "waiting" for e in mon.events),
+            "creeps": sum(e["event"] == "creeping" for e in mon.events),
             "blocks": guard.blocks,
-            "assumed_occupied": sum(e["event"] == "assumed_occupied" for e in monitor.events),
-            "known_fraction": mapper.known.known_fraction,
-            "known_ms_per_sweep_median": float(np.median(mapper.timing_ms["known"]))
-            if mapper.timing_ms["known"]
-            else None,
+            "assumed_occupied": sum(e["event"] == "assumed_occupied" for e in mon.events),
+            "known_fraction": g.mapper.known.known_fraction,
+            "known_ms_per_sweep_median": _median(g.mapper.timing_ms["known"]),
         },
         "goals": {
             "collisions": 0,
@@ -787,23 +480,49 @@ def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) 
             "real_time_factor": 1.0,
         },
     }
+
+
+def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) -> dict:
+    """One run: build, initialise, advance, summarise (seed: the scenario's random_seed
+    if None); writes the outputs to ``out`` when given. Returns the summary."""
+    from uvms.log import McapLog
+
+    seed = sc.random_seed if seed is None else int(seed)
+    sc = validate(sc, "scenario")
+    meshcat = log = None
+    if out is not None:
+        out = prepare_output_dir(out)
+        log = McapLog(out / "run.mcap")
+        if sc.replay:
+            from pydrake.geometry import Meshcat
+
+            meshcat = Meshcat()
+    try:
+        g = build(sc, seed, meshcat, log)
+        sim, status, wall = simulate(g, sc, progress)
+    except BaseException:
+        if log is not None:
+            log.finish()  # what was logged stays readable
+        raise
+    summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
-        for e in monitor.events:
+        mon = g.executive.monitor
+        for e in mon.events:
             log.write_json("/monitor/events", e, e["t"])
-        for t_plan, path in monitor.plans:
-            ee = [model.X_WE(q).translation() for q in path]
+        for t_plan, path in mon.plans:
+            ee = [mon.model.X_WE(q).translation() for q in path]
             log.write_json("/planning/plan", {"q": path, "ee_positions_W_m": ee}, t_plan)
-        log.write_json("/summary", summary, t_end)
+        log.write_json("/summary", summary, summary["sim_time_s"])
         log.finish()
     if out is not None:
-        _plot(out / "ee_position.png", np.array(ee_trace), results, targets, order)
+        _plot(out / "ee_position.png", g.recorder.trace, summary["waypoints"], g.cfg)
         centre = np.mean(np.asarray(sc.waypoints_m, float), axis=0)
-        write_replay(out, vis, meshcat, look=(centre + [-2.5, -3.5, 2.0], centre))
+        write_replay(out, g.visualizer, meshcat, look=(centre + [-2.5, -3.5, 2.0], centre))
         write_summary(out, summary)
     return summary
 
 
-def _plot(path, trace, results, targets, order):
+def _plot(path, trace, results, cfg: ExecutiveConfig):
     """End-effector position against time, the way-points as stars (paper Figure 13)."""
     import matplotlib
 
@@ -816,7 +535,7 @@ def _plot(path, trace, results, targets, order):
             ax.plot(trace[:, 0], trace[:, 1 + i], lw=1.2)
         for k, r in enumerate(results):
             if r.get("t") is not None:
-                w = targets[order[k]].translation()
+                w = cfg.targets[cfg.order[k]].translation()
                 ax.plot(r["t"], w[i], "k*", ms=10)
         ax.set_ylabel(f"{name} (m)")
         ax.grid(alpha=0.3)
