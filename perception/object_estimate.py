@@ -1,9 +1,9 @@
 """What perception tells a mission about one object, and the two systems that tell it.
 
-:class:`Estimate` is the value on an ``estimate`` port. :class:`ScanObjectEstimator` runs
-the ray-traced laser scanner in the loop (a line per camera frame, placed in W through
-the navigation's vehicle pose), drops the robot's own points and updates the object's
-tracker at the end of each sweep; :class:`TrueObjectEstimator` is a perfect sensor on
+:class:`Estimate` is the value on an ``estimate`` port. :class:`ScanObjectEstimator` takes
+each sweep of the ray-traced laser scanner in the loop (``scanner.system.ScannerSystem``:
+a line per camera frame, placed in W through the navigation's vehicle pose), drops the
+robot's own points and updates the object's tracker; :class:`TrueObjectEstimator` is a perfect sensor on
 board (the true pose relative to the vehicle, placed in W through the navigation). Not
 for: what the mission does with an estimate (``control.grasp_mission``).
 
@@ -51,82 +51,64 @@ class Cloud:
 
 
 class ScanObjectEstimator(LeafSystem):
-    """The scanner and the object's tracker.
+    """The object's tracker on the scanner's sweeps.
 
-    Inputs: ``body_poses`` and ``query`` (the plant's and SceneGraph's: the scene is
-    ray-traced where it is), ``X_WB`` (the navigation's vehicle pose), ``object_held``
-    (1: nonzero stops the tracking: a held, moving object would be re-acquired from
-    scratch every sweep for nothing; unconnected: tracking). Outputs: ``estimate``
-    (:class:`Estimate`), ``cloud_W`` (:class:`Cloud`).
+    Inputs: ``sweep`` (``scanner.system.Sweep``: the scanner's last sweep, its points in W
+    through the navigation's poses), ``query`` (SceneGraph's: the robot where it is, for
+    the self filter), ``object_held`` (1: nonzero stops the tracking: a held, moving
+    object would be re-acquired from scratch every sweep for nothing; unconnected:
+    tracking). Outputs: ``estimate`` (:class:`Estimate`, its time the sweep's), ``cloud_W``
+    (:class:`Cloud`: the sweep without the robot's own points).
 
-    Lines are imaged every camera frame from the true pose and placed in W from the
-    navigation's; the scene's meshes are placed at the start of each sweep. Sweep k's
-    noise is drawn from (seed, k), k the sweeps so far in the estimate. (The sweep in
-    progress is still kept by the scanner core, not in the context.)"""
+    It looks for a new sweep every ``period_s`` (the scanner's line period: a sweep is
+    taken one line after it ends, as a consumer of a Drake state sees it). (The tracker's
+    memory is still kept by ``perception.objects.ObjectTracker``, not in the context.)"""
 
     def __init__(
-        self, plant, scene_graph, sg_context, X_BC, base_body, robot_instances, object_name,
-        rate_hz=6.0, fan_samples=500, pixel_noise_px=0.2, self_filter_padding_m=0.03, seed=0,
+        self, plant, scene_graph, sg_context, robot_instances, object_name, period_s,
+        self_filter_padding_m=0.03,
     ):  # fmt: skip
         from perception.objects import ObjectTracker
         from perception.self_filter import SelfFilter
-        from scanner.system import sweep_core
-        from uvms.scene_meshes import SceneMeshes
+        from scanner.system import Sweep
 
         super().__init__()
-        self.scene = SceneMeshes(scene_graph, sg_context, exclude=lambda f: f.endswith("::scanner"))
-        self.core = sweep_core(rate_hz, fan_samples=fan_samples, pixel_noise_px=pixel_noise_px)
         names = [plant.GetModelInstanceName(i) for i in robot_instances]
         self.self_filter = SelfFilter(
             scene_graph, sg_context, names, padding_m=self_filter_padding_m
         )
         self.tracker = ObjectTracker(object_name)
-        self.X_BC, self._base = X_BC, base_body.index()
-        self._poses = self.DeclareAbstractInputPort(
-            "body_poses", plant.get_body_poses_output_port().Allocate()
-        )
+        self._sweep = self.DeclareAbstractInputPort("sweep", AbstractValue.Make(Sweep()))
         self._query = self.DeclareAbstractInputPort(
             "query", scene_graph.get_query_output_port().Allocate()
         )
-        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._held = self.DeclareVectorInputPort("object_held", 1)
         self._est = self.DeclareAbstractState(AbstractValue.Make(Estimate()))
         self._cloud = self.DeclareAbstractState(AbstractValue.Make(Cloud()))
-        self._seed = int(seed)
         self.DeclareStateOutputPort("estimate", self._est)
         self.DeclareStateOutputPort("cloud_W", self._cloud)
-        fps = self.core.sim.scanner.camera_fps
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / fps, 0.0, self._line)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._take)
         self.update_ms = collections.deque(maxlen=4096)  # wall time of the tracker's updates
 
-    def _line(self, context, state):
-        if self.core.at_sweep_start:
-            sweeps = context.get_abstract_state(int(self._est)).get_value().sweeps
-            self.core.sim.rng = np.random.default_rng([self._seed, sweeps])
-            self.core.sim.set_meshes(self.scene.arrays_at_query(self._query.Eval(context)))
-        X_WC_true = RigidTransform(self._poses.Eval(context)[self._base].multiply(self.X_BC))
-        X_WC = RigidTransform(self._nav.Eval(context).multiply(self.X_BC))
-        done = self.core.image_line(context.get_time(), X_WC_true, X_WC)
-        if done is None:
-            return
-        from scanner.system import lines_to_world
-
-        t0 = time.perf_counter()
-        p_W = lines_to_world(*done)
-        p_W = p_W[self.self_filter.keep(p_W, query=self._query.Eval(context))]
-        state.get_mutable_abstract_state(int(self._cloud)).set_value(Cloud(p_W, context.get_time()))
+    def _take(self, context, state):
+        sweep = self._sweep.Eval(context)
         prev = context.get_abstract_state(int(self._est)).get_value()
+        if sweep.count <= prev.sweeps:
+            return
+        t0 = time.perf_counter()
+        p_W = sweep.p_W[self.self_filter.keep(sweep.p_W, query=self._query.Eval(context))]
+        state.get_mutable_abstract_state(int(self._cloud)).set_value(Cloud(p_W, sweep.t_s))
         held = self._held.HasValue(context) and self._held.Eval(context)[0] > 0.5
         if held:  # its estimate stands, the lines go on
-            est = dataclasses.replace(prev, sweeps=prev.sweeps + 1, reason="held")
+            est = dataclasses.replace(prev, sweeps=sweep.count, reason="held")
             state.get_mutable_abstract_state(int(self._est)).set_value(est)
             return
         res = self.tracker.update(p_W)
         est = Estimate(
             res.estimate.X_WO if res.found else prev.X_WO,
             bool(res.pose_known) if res.found else prev.pose_known,
-            context.get_time() if res.found else prev.t,
-            prev.sweeps + 1,
+            sweep.t_s if res.found else prev.t,
+            sweep.count,
             res.reason,
         )
         state.get_mutable_abstract_state(int(self._est)).set_value(est)

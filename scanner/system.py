@@ -1,35 +1,36 @@
-"""The scanner as a Drake system: a point cloud at the scan rate, line by line in time.
+"""The scanner as a Drake system, the one every sim uses: a sweep at the scan rate, line
+by line in time.
 
-``ScannerSystem`` images one laser line every camera frame (1 / fps s), with the sensor
-at the pose on its input port at that instant, so a moving sensor produces the motion
-distortion of the real one. When a sweep completes, its detections are triangulated
-(cone table by default) and published:
+:class:`ScannerSystem` images one laser line every camera frame (1 / fps s), with the
+sensor at its true pose at that instant, so a moving sensor produces the motion distortion
+of the real one; each line records the pose the navigation gives it (or the true one).
+When a sweep completes, its detections are triangulated (cone table by default) and its
+:class:`Sweep` published: the scan (raw detections with their steps, line times and
+poses: what deskewing needs), the points in C and, each line through its recorded pose,
+in W. The scene is placed where SceneGraph has it at each sweep's start, so objects that
+move between sweeps are seen where they are. The systems that use a sweep (the object
+tracker ``perception.object_estimate``, the map ``perception.scan_mapper``) read the
+``sweep`` port; the sweep in progress is in the context.
 
-- input ``X_WC`` (AbstractValue of RigidTransform): the camera frame in W;
-- output ``point_cloud`` (pydrake.perception.PointCloud, in the camera frame C, m): the
-  last complete sweep's valid points;
-- output ``scan`` (AbstractValue of ``scanner.simulate.Scan``): its raw detections with
-  their steps, line times and poses (what deskewing needs).
-
-The scene comes from ``scene_meshes(context)`` (legacy Open3D meshes in W), called at the
-start of every sweep, so objects that move between sweeps are seen where they are.
-
-:class:`ScannerCore` is the same without Drake, for scripts and tests.
+:class:`ScannerCore` is the same without Drake, for scripts and tests; :func:`sweep_core`
+the default sensor's; :func:`lines_to_world` a sweep's points in W.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import collections
+import dataclasses
+import time
 
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.perception import PointCloud
 from pydrake.systems.framework import LeafSystem
 
 from scanner.simulate import Scan, ScanSimulator
 from scanner.triangulation import Triangulator
+from uvms.scene_meshes import frame_poses
 
 
 def _concat_scans(lines: list[Scan]) -> Scan:
@@ -105,12 +106,21 @@ class ScannerCore:
         if self._k < len(self.steps):
             return None
         if self.batch:
-            ts = [p[0] for p in self._pending]
-            scan = self.sim.scan_lines(self.steps, [p[1] for p in self._pending], ts)
-            scan.X_WC = [p[2] if p[2] is not None else p[1] for p in self._pending]
-        else:
-            scan = _concat_scans(self._lines)
+            pending, self._k, self._lines, self._pending = self._pending, 0, [], []
+            return self.image_lines(pending)
+        scan = _concat_scans(self._lines)
         self._k, self._lines, self._pending = 0, [], []
+        out = self.tri.triangulate(self.method, scan.uv, scan.steps, scan.times)
+        return scan, out.points, out.ok
+
+    def image_lines(self, lines):
+        """A whole sweep at once: ``lines`` (t s, true X_WC, recorded X_WC or None) for
+        each of ``steps``, imaged from the true poses against the simulator's scene and
+        triangulated; the scan records the recorded poses. Returns (Scan, points_C (n,3)
+        m, ok (n,))."""
+        ts = [p[0] for p in lines]
+        scan = self.sim.scan_lines(self.steps, [p[1] for p in lines], ts)
+        scan.X_WC = [p[2] if p[2] is not None else p[1] for p in lines]
         out = self.tri.triangulate(self.method, scan.uv, scan.steps, scan.times)
         return scan, out.points, out.ok
 
@@ -160,39 +170,119 @@ def _to_world_kernel(R, t, line, p, out):
             out[i, j] = R[k, j, 0] * p[i, 0] + R[k, j, 1] * p[i, 1] + R[k, j, 2] * p[i, 2] + t[k, j]
 
 
-class ScannerSystem(LeafSystem):
-    """See the module docstring. ``scene_meshes(context)`` gives the meshes in W."""
+@dataclasses.dataclass(frozen=True)
+class SweepInProgress:
+    """The context's record of the sweep being imaged (immutable): ``count`` sweeps
+    finished before it; ``lines``: (t s, true X_WC, recorded X_WC or None) per line
+    imaged so far; ``X_WF``: SceneGraph's frames in W at its start (the scene it is ray
+    traced against; None: the simulator's own meshes)."""
 
-    def __init__(
-        self,
-        simulator: ScanSimulator,
-        triangulator: Triangulator,
-        steps,
-        scene_meshes: Callable | None = None,
-        method: str = "cone",
-    ):
+    count: int = 0
+    lines: tuple = ()
+    X_WF: dict | None = None
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
+
+@dataclasses.dataclass(frozen=True)
+class Sweep:
+    """A finished sweep (immutable): ``count`` sweeps so far (this one included), ``t_s``
+    its last line's time (s), ``scan`` its detections (``scanner.simulate.Scan``, each
+    line with its recorded pose), ``points_C`` (n, 3, m) and ``ok`` (n,) the
+    triangulation, ``p_W`` the valid points in W through each line's recorded pose (m),
+    ``X_WF`` SceneGraph's frames in W at its start (None without a scene)."""
+
+    count: int = 0
+    t_s: float = -1.0
+    scan: Scan | None = None
+    points_C: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    ok: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, bool))
+    p_W: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
+    X_WF: dict | None = None
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
+
+class ScannerSystem(LeafSystem):
+    """The scanner in a diagram, one laser line every camera frame (1 / fps s), the same
+    for every sim.
+
+    The camera's true pose comes from the plant (``camera``: (plant, body B, X_BC the
+    camera in B), input ``body_poses``) or from an ``X_WC`` input (AbstractValue of
+    RigidTransform, W); with a plant, input ``X_WB`` (optional: the navigation's pose of
+    B, W) gives each line's recorded pose (unconnected: the true one). With ``scene`` (a
+    ``uvms.scene_meshes.SceneMeshes``), input ``query`` places the scene at each sweep's
+    start; without, the simulator's own meshes stand. Sweep k's noise is drawn from
+    ``[seed, k]`` (seed None: the simulator's own generator).
+
+    Output ``sweep`` (AbstractValue of :class:`Sweep`): the last finished sweep, from the
+    state. The sweep in progress (its lines' times and poses, the scene's frames at its
+    start) is a :class:`SweepInProgress` in the state too: the system keeps no memory of
+    its own (the ray-casting scene is rebuilt at each sweep's end from the state)."""
+
+    def __init__(self, core: ScannerCore, camera=None, scene=None, seed: int | None = None):
         super().__init__()
-        self.core = ScannerCore(simulator, triangulator, steps, method)
-        self._scene_meshes = scene_meshes
-        fps = simulator.scanner.camera_fps
-        self._pose = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
-        self._cloud = self.DeclareAbstractState(AbstractValue.Make(PointCloud(0)))
-        self._scan = self.DeclareAbstractState(AbstractValue.Make(_concat_scans([])))
-        self.DeclareStateOutputPort("point_cloud", self._cloud)
-        self.DeclareStateOutputPort("scan", self._scan)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / fps, 0.0, self._line)
-        self.sweeps = 0
+        self.core, self._scene, self._seed = core, scene, seed
+        if camera is not None:
+            plant, body, X_BC = camera
+            self._body, self._X_BC = body.index(), RigidTransform(X_BC)
+            self._poses = self.DeclareAbstractInputPort(
+                "body_poses", plant.get_body_poses_output_port().Allocate()
+            )
+            self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        else:
+            self._poses = self._nav = None
+            self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
+        if scene is not None:
+            from pydrake.geometry import QueryObject
+
+            self._query = self.DeclareAbstractInputPort("query", AbstractValue.Make(QueryObject()))
+        self._progress = self.DeclareAbstractState(AbstractValue.Make(SweepInProgress()))
+        self._sweep = self.DeclareAbstractState(AbstractValue.Make(Sweep()))
+        self.DeclareStateOutputPort("sweep", self._sweep)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.line_period_s, 0.0, self._line)
+        self.sweep_ms = collections.deque(maxlen=4096)  # wall time of each sweep's imaging
+
+    @property
+    def line_period_s(self) -> float:
+        """The time between lines: one camera frame (s)."""
+        return 1.0 / self.core.sim.scanner.camera_fps
+
+    def _camera_poses(self, context):
+        """The camera's true pose and the pose the line records (None: the true one)."""
+        if self._poses is None:
+            return RigidTransform(self._X_WC.Eval(context)), None
+        X_WC = RigidTransform(self._poses.Eval(context)[self._body].multiply(self._X_BC))
+        if not self._nav.HasValue(context):
+            return X_WC, None
+        return X_WC, RigidTransform(self._nav.Eval(context).multiply(self._X_BC))
 
     def _line(self, context, state):
-        if self.core.at_sweep_start and self._scene_meshes is not None:
-            self.core.sim.set_meshes(self._scene_meshes(context))
-        X_WC = RigidTransform(self._pose.Eval(context))  # a copy: the cache is reused
-        done = self.core.image_line(context.get_time(), X_WC)
-        if done is None:
+        p = context.get_abstract_state(int(self._progress)).get_value()
+        X_WF = p.X_WF
+        if not p.lines and self._scene is not None:
+            X_WF = frame_poses(self._query.Eval(context))
+        lines = (*p.lines, (context.get_time(), *self._camera_poses(context)))
+        if len(lines) < len(self.core.steps):
+            state.get_mutable_abstract_state(int(self._progress)).set_value(
+                SweepInProgress(p.count, lines, X_WF)
+            )
             return
-        scan, points, ok = done
-        cloud = PointCloud(int(ok.sum()))
-        cloud.mutable_xyzs()[:] = points[ok].T
-        state.get_mutable_abstract_state(int(self._cloud)).set_value(cloud)
-        state.get_mutable_abstract_state(int(self._scan)).set_value(scan)
-        self.sweeps += 1
+        t0 = time.perf_counter()
+        if X_WF is not None:
+            self.core.sim.set_meshes(self._scene.arrays_at_poses(X_WF))
+        if self._seed is not None:
+            self.core.sim.rng = np.random.default_rng([self._seed, p.count])
+        scan, points_C, ok = self.core.image_lines(lines)
+        p_W = lines_to_world(scan, points_C, ok)
+        for a in (points_C, ok, p_W):
+            a.flags.writeable = False
+        self.sweep_ms.append(1e3 * (time.perf_counter() - t0))
+        state.get_mutable_abstract_state(int(self._sweep)).set_value(
+            Sweep(p.count + 1, context.get_time(), scan, points_C, ok, p_W, X_WF)
+        )
+        state.get_mutable_abstract_state(int(self._progress)).set_value(
+            SweepInProgress(p.count + 1)
+        )

@@ -121,8 +121,12 @@ def _velocity_control(builder, plant, h, sc, current):
     return vctrl
 
 
-def _perception(builder, plant, sg, h, sc, body_O, seed):
+def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
+    """The scanner (``scanner.system.ScannerSystem``) and the amphora's tracker, or the
+    true pose; both place what they see in W through the navigation's ``nav`` port."""
     from perception.object_estimate import ScanObjectEstimator, TrueObjectEstimator
+    from scanner.system import ScannerSystem, sweep_core
+    from uvms.scene_meshes import SceneMeshes
 
     p = sc.perception
     if isinstance(p, ScannerPerception):
@@ -131,18 +135,32 @@ def _perception(builder, plant, sg, h, sc, body_O, seed):
             h.base_body.body_frame(),
             plant.GetFrameByName("scanner_camera", h.vehicle),
         )
-        perc = builder.AddSystem(
-            ScanObjectEstimator(
-                plant, sg, sg.CreateDefaultContext(), X_BC, h.base_body, [h.vehicle, h.arm],
-                "amphora", p.rate_hz, p.fan_samples, p.pixel_noise_px, p.self_filter_padding_m,
+        sg_ctx = sg.CreateDefaultContext()
+        scanner = builder.AddSystem(
+            ScannerSystem(
+                sweep_core(p.rate_hz, fan_samples=p.fan_samples, pixel_noise_px=p.pixel_noise_px),
+                camera=(plant, h.base_body, X_BC),
+                scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
                 seed=seed + SCANNER_STREAM,
             )
+        )
+        scanner.set_name("scanner")
+        builder.Connect(plant.get_body_poses_output_port(), scanner.GetInputPort("body_poses"))
+        builder.Connect(sg.get_query_output_port(), scanner.GetInputPort("query"))
+        builder.Connect(nav, scanner.GetInputPort("X_WB"))
+        perc = builder.AddSystem(
+            ScanObjectEstimator(
+                plant, sg, sg_ctx, [h.vehicle, h.arm], "amphora", scanner.line_period_s,
+                p.self_filter_padding_m,
+            )
         )  # fmt: skip
+        builder.Connect(scanner.GetOutputPort("sweep"), perc.GetInputPort("sweep"))
         builder.Connect(sg.get_query_output_port(), perc.GetInputPort("query"))
     else:
         perc = builder.AddSystem(TrueObjectEstimator(plant, body_O, h.base_body))
+        builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
+        builder.Connect(nav, perc.GetInputPort("X_WB"))
     perc.set_name("perception")
-    builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
     return perc
 
 
@@ -222,8 +240,8 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         )
     )  # fmt: skip
     controller.set_name("task_priority")
-    perc = _perception(builder, plant, sg, h, sc, body_O, seed)
-    for port, system in ((nav, mission), (nav, controller), (nav, perc)):
+    perc = _perception(builder, plant, sg, h, sc, body_O, nav, seed)
+    for port, system in ((nav, mission), (nav, controller)):
         builder.Connect(port, system.GetInputPort("X_WB"))
     builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))
     builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))

@@ -51,12 +51,15 @@ from pydrake.systems.framework import DiagramBuilder
 from perception.scan_mapper import ScanMapper
 from planning.executive import ExecutiveConfig, WaypointExecutive, all_done
 from planning.path_follower import PathFollower
+from scanner.files import default_sensor
+from scanner.system import ScannerSystem, sweep_core
 from sims.obstacles_recorder import ObstaclesRecorder
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
+from uvms.scene_meshes import SceneMeshes
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
 FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
@@ -236,6 +239,7 @@ class ObstaclesDiagram(typing.NamedTuple):
     plant: object
     h: object
     idx: list  # the plant's position indices of GANTRY_JOINTS
+    scanner: ScannerSystem
     mapper: ScanMapper
     executive: WaypointExecutive
     recorder: ObstaclesRecorder
@@ -281,10 +285,18 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     setup = GantrySetup(X_WG, cell_m=sc.map_resolution_m)
     model = GantryPlanningModel(setup)
     model.pan_tilt = np.array(sc.pan_tilt_home_rad, float)
+    sensor = default_sensor()
+    sg_ctx = sg.CreateDefaultContext()
+    camera = plant.GetFrameByName("scanner_camera", h.instance)
+    scanner = ScannerSystem(
+        sweep_core(sc.scanner_rate_hz, fan_samples=sc.fan_samples, blind_range_m=sensor.range_min),
+        camera=(plant, camera.body(), camera.GetFixedPoseInBodyFrame()),
+        scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
+        seed=seed,
+    )
     mapper = ScanMapper(
-        plant, sg, sg.CreateDefaultContext(), h.instance, sc.map_resolution_m,
-        sc.shadow_depth_m, seed=seed, known_box=(setup.map_lower, setup.map_upper),
-        rate_hz=sc.scanner_rate_hz, fan_samples=sc.fan_samples,
+        plant, sg, sg_ctx, h.instance, sc.map_resolution_m, sensor.laser_exit(),
+        scanner.line_period_s, sc.shadow_depth_m, known_box=(setup.map_lower, setup.map_upper),
     )  # fmt: skip
     guard = None
     if sc.guard_unknown:
@@ -324,7 +336,8 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
             cfg,
         )
     )
-    builder.AddSystem(mapper)
+    builder.AddSystem(scanner).set_name("scanner")
+    builder.AddSystem(mapper).set_name("mapper")
     follower = builder.AddSystem(PathFollower(nq, idx, sc.control_period_s))
     recorder = builder.AddSystem(
         ObstaclesRecorder(
@@ -344,7 +357,9 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     builder.Connect(state, executive.GetInputPort("gantry_state"))
     builder.Connect(query, executive.GetInputPort("query"))
     builder.Connect(mapper.GetOutputPort("sweep"), executive.GetInputPort("sweep"))
-    builder.Connect(poses, mapper.GetInputPort("body_poses"))
+    builder.Connect(poses, scanner.GetInputPort("body_poses"))
+    builder.Connect(query, scanner.GetInputPort("query"))
+    builder.Connect(scanner.GetOutputPort("sweep"), mapper.GetInputPort("sweep"))
     builder.Connect(query, mapper.GetInputPort("query"))
     builder.Connect(state, follower.GetInputPort("gantry_state"))
     builder.Connect(executive.GetOutputPort("reference"), follower.GetInputPort("reference"))
@@ -360,7 +375,9 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
         vis = MeshcatVisualizer.AddToBuilder(
             builder, sg, meshcat, MeshcatVisualizerParams(publish_period=0.1)
         )
-    return ObstaclesDiagram(builder.Build(), plant, h, idx, mapper, executive, recorder, vis, cfg)
+    return ObstaclesDiagram(
+        builder.Build(), plant, h, idx, scanner, mapper, executive, recorder, vis, cfg
+    )
 
 
 def waypoint_poses(sc: ObstacleScenario) -> list[RigidTransform]:
@@ -454,7 +471,7 @@ def summarise(g: ObstaclesDiagram, sc: ObstacleScenario, seed: int, context, sta
         "map_voxels_final": len(m.voxels_W),
         "map_update_ms_median": _median(g.executive.map_update_ms),
         "sweeps": sweeps,
-        "scanner_ms_per_sweep_median": _median(g.mapper.timing_ms["scan"]),
+        "scanner_ms_per_sweep_median": _median(g.scanner.sweep_ms),
         "sim_time_s": t_end,
         "wall_time_s": wall,
         "real_time_factor": t_end / wall if wall > 0 else None,

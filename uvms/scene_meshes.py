@@ -127,8 +127,20 @@ class SceneMeshes:
         """As :meth:`at_query`, as (vertices (n,3) m in W, triangles (k,3) uint32) pairs:
         what a ray-casting scene takes, without copying meshes (half the time of a
         sweep's scene; ``scanner.simulate.mesh_scene`` takes either)."""
+        return self.arrays_at_poses({f: query.GetPoseInWorld(f) for f, _, _ in self._arrays})
+
+    def arrays_at_poses(self, X_WF: dict) -> list:
+        """As :meth:`arrays_at_query`, the frames placed by ``X_WF`` (FrameId ->
+        RigidTransform in W, e.g. :func:`frame_poses` of an earlier moment)."""
         out = []
         for frame, V, T in self._arrays:
-            X_WF = query.GetPoseInWorld(frame)
-            out.append((V @ X_WF.rotation().matrix().T + X_WF.translation(), T))
+            X = X_WF[frame]
+            out.append((V @ X.rotation().matrix().T + X.translation(), T))
         return out
+
+
+def frame_poses(query) -> dict:
+    """Every SceneGraph frame's pose in W (FrameId -> RigidTransform) from a QueryObject:
+    the scene of one moment, kept as plain values."""
+    inspector = query.inspector()
+    return {f: query.GetPoseInWorld(f) for f in inspector.GetAllFrameIds()}

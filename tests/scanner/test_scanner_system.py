@@ -10,7 +10,7 @@ from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from scanner.sensor import default_scanner
 from scanner.simulate import ScanSimulator
-from scanner.system import ScannerSystem
+from scanner.system import ScannerCore, ScannerSystem
 from scanner.triangulation import Triangulator
 
 SCANNER = default_scanner()
@@ -41,24 +41,26 @@ def test_scanner_system_publishes_one_cloud_per_sweep():
     b = DiagramBuilder()
     pose = b.AddSystem(MovingPose(0.3))
     sim = ScanSimulator(SCANNER, [_wall()], pixel_noise_px=0.0, fan_samples=400)
-    scanner = b.AddSystem(ScannerSystem(sim, Triangulator(SCANNER), STEPS, method="exact"))
+    core = ScannerCore(sim, Triangulator(SCANNER), STEPS, method="exact")
+    scanner = b.AddSystem(ScannerSystem(core))
     b.Connect(pose.get_output_port(), scanner.GetInputPort("X_WC"))
     d = b.Build()
     s = Simulator(d)
     period = len(STEPS) / SCANNER.camera_fps
     s.AdvanceTo(2 * period + 0.5 / SCANNER.camera_fps)
-    assert scanner.sweeps == 2
     ctx = scanner.GetMyContextFromRoot(s.get_context())
-    cloud = scanner.GetOutputPort("point_cloud").Eval(ctx)
-    scan = scanner.GetOutputPort("scan").Eval(ctx)
-    assert cloud.size() > 0.9 * len(scan.uv)
+    sweep = scanner.GetOutputPort("sweep").Eval(ctx)
+    assert sweep.count == 2
+    scan = sweep.scan
+    assert sweep.ok.sum() > 0.9 * len(scan.uv)
+    assert np.isclose(sweep.t_s, scan.line_times[-1])
     # The second sweep's lines were imaged at their own times and poses.
     assert np.allclose(np.diff(scan.line_times), 1 / SCANNER.camera_fps)
     assert np.isclose(scan.line_times[0], period)
     xs = np.array([X.translation()[0] for X in scan.X_WC])
     assert np.allclose(xs, 0.3 * scan.line_times)
     # In C the wall looks slanted by the motion; moved by each line's pose it is flat.
-    p_C = cloud.xyzs().T
+    p_C = sweep.points_C[sweep.ok]
     assert np.allclose(p_C[:, 2], 1.5, atol=1e-4)  # sliding along the wall keeps depth
     p_W = np.concatenate(
         [scan.p_C_true[scan.line == k] + scan.X_WC[k].translation() for k in range(len(STEPS))]
@@ -86,3 +88,42 @@ def test_lines_to_world_places_each_point_through_its_own_lines_pose():
     ok = rng.random(n) > 0.2
     expected = np.array([X_WC[k] @ p for k, p in zip(line, p_C, strict=True)])[ok]
     np.testing.assert_allclose(lines_to_world(scan, p_C, ok), expected, atol=1e-12)
+
+
+def test_scanner_system_keeps_its_sweep_in_the_context():
+    """The sweep in progress lives in the context: a second simulation of the built
+    diagram, from a fresh context, images the same noisy sweeps (noise of sweep k from
+    [seed, k]); another seed draws other noise; a context copied mid-sweep finishes the
+    same sweep as the original."""
+    b = DiagramBuilder()
+    pose = b.AddSystem(MovingPose(0.2))
+    sim = ScanSimulator(SCANNER, [_wall()], pixel_noise_px=0.5, fan_samples=300)
+    core = ScannerCore(sim, Triangulator(SCANNER), STEPS, method="exact")
+    scanner = b.AddSystem(ScannerSystem(core, seed=3))
+    b.Connect(pose.get_output_port(), scanner.GetInputPort("X_WC"))
+    d = b.Build()
+    period = len(STEPS) / SCANNER.camera_fps
+    t_end = 2 * period + 0.5 / SCANNER.camera_fps
+
+    def run(context=None, until=t_end):
+        s = Simulator(d, context) if context is not None else Simulator(d)
+        s.AdvanceTo(until)
+        ctx = scanner.GetMyContextFromRoot(s.get_context())
+        return s, scanner.GetOutputPort("sweep").Eval(ctx)
+
+    _, first = run()
+    _, again = run()
+    assert first.count == again.count == 2
+    np.testing.assert_array_equal(first.scan.uv, again.scan.uv)
+    np.testing.assert_array_equal(first.p_W, again.p_W)
+    # mid-sweep: a copy of the context goes on to the same sweep
+    s, _ = run(until=period + 4.5 / SCANNER.camera_fps)
+    copy = s.get_context().Clone()
+    _, a = run(s.get_mutable_context())
+    _, c = run(copy)
+    np.testing.assert_array_equal(a.scan.uv, c.scan.uv)
+    np.testing.assert_array_equal(a.scan.uv, first.scan.uv)
+    # another seed, other noise
+    scanner._seed = 4
+    _, other = run()
+    assert not np.array_equal(other.scan.uv[:, 0], first.scan.uv[:, 0])
