@@ -61,8 +61,8 @@ class ScanObjectEstimator(LeafSystem):
     (:class:`Cloud`: the sweep without the robot's own points).
 
     It looks for a new sweep every ``period_s`` (the scanner's line period: a sweep is
-    taken one line after it ends, as a consumer of a Drake state sees it). (The tracker's
-    memory is still kept by ``perception.objects.ObjectTracker``, not in the context.)"""
+    taken one line after it ends, as a consumer of a Drake state sees it, D-49). The
+    tracker's memory (``perception.objects.TrackMemory``) is in the state."""
 
     def __init__(
         self, plant, scene_graph, sg_context, robot_instances, object_name, period_s,
@@ -78,6 +78,7 @@ class ScanObjectEstimator(LeafSystem):
             scene_graph, sg_context, names, padding_m=self_filter_padding_m
         )
         self.tracker = ObjectTracker(object_name)
+        self._track = self.DeclareAbstractState(AbstractValue.Make(self.tracker.initial_memory()))
         self._sweep = self.DeclareAbstractInputPort("sweep", AbstractValue.Make(Sweep()))
         self._query = self.DeclareAbstractInputPort(
             "query", scene_graph.get_query_output_port().Allocate()
@@ -103,7 +104,9 @@ class ScanObjectEstimator(LeafSystem):
             est = dataclasses.replace(prev, sweeps=sweep.count, reason="held")
             state.get_mutable_abstract_state(int(self._est)).set_value(est)
             return
-        res = self.tracker.update(p_W)
+        memory = context.get_abstract_state(int(self._track)).get_value()
+        res, memory = self.tracker.track(memory, p_W)
+        state.get_mutable_abstract_state(int(self._track)).set_value(memory)
         est = Estimate(
             res.estimate.X_WO if res.found else prev.X_WO,
             bool(res.pose_known) if res.found else prev.pose_known,

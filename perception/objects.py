@@ -47,8 +47,24 @@ class TrackResult:
     clusters: int
 
 
+@dataclasses.dataclass(frozen=True)
+class TrackMemory:
+    """What a tracker remembers between clouds (immutable, so a Drake state can hold it):
+    the object's last pose X_WO (W; None: not held), whether the turn about its symmetry
+    axis is known, and the candidate turn being confirmed ((R_WO, agreeing updates) or
+    None)."""
+
+    X_WO: RigidTransform | None = None
+    axis_known: bool = False
+    candidate: tuple | None = None
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
+
 class ObjectTracker:
-    """Follows one library object (default the amphora)."""
+    """Follows one library object (default the amphora). :meth:`track` is the pure step
+    (memory, cloud) -> (result, memory); :meth:`update` keeps the memory itself."""
 
     def __init__(
         self,
@@ -61,62 +77,73 @@ class ObjectTracker:
         self.matcher = ModelMatcher(self.model, registration)
         self.seg_cfg = segmentation or SegmentationConfig()
         self.max_candidates = int(max_candidates)
-        self.X_WO: RigidTransform | None = None
-        self.axis_known = self.model.symmetry_axis is None
-        self._candidate = None
+        self.memory = self.initial_memory()
+
+    def initial_memory(self) -> TrackMemory:
+        """Nothing held; the turn known only for an object without a symmetry axis."""
+        return TrackMemory(axis_known=self.model.symmetry_axis is None)
+
+    @property
+    def X_WO(self) -> RigidTransform | None:
+        return self.memory.X_WO
+
+    @property
+    def axis_known(self) -> bool:
+        return self.memory.axis_known
 
     def reset(self) -> None:
         """Forget the object (re-acquire from scratch on the next update)."""
-        self.X_WO = None
-        self.axis_known = self.model.symmetry_axis is None
-        self._candidate = None
+        self.memory = self.initial_memory()
 
-    def _confirm(self, est) -> None:
+    def _confirm(self, m: TrackMemory, est) -> TrackMemory:
         """The turn about a symmetry axis counts as known once CONFIRM_SWEEPS successive
         updates determined it and agreed within CONFIRM_DEG (one sweep can be fooled by
         points that are not the object's, such as the robot's own near the handle)."""
-        if self.axis_known or not est.axis_angle_determined:
-            if not est.axis_angle_determined:
-                self._candidate = None if not self.axis_known else self._candidate
-            return
+        if m.axis_known or not est.axis_angle_determined:
+            if not est.axis_angle_determined and not m.axis_known:
+                return dataclasses.replace(m, candidate=None)
+            return m
         R = est.X_WO.rotation()
-        if self._candidate is not None:
-            R0, count = self._candidate
+        if m.candidate is not None:
+            R0, count = m.candidate
             if np.degrees(R0.inverse().multiply(R).ToAngleAxis().angle()) < CONFIRM_DEG:
-                self._candidate = (R, count + 1)
-                if count + 1 >= CONFIRM_SWEEPS:
-                    self.axis_known = True
-                return
-        self._candidate = (R, 1)
-        if CONFIRM_SWEEPS <= 1:
-            self.axis_known = True
+                return dataclasses.replace(
+                    m, candidate=(R, count + 1), axis_known=count + 1 >= CONFIRM_SWEEPS
+                )
+        return dataclasses.replace(m, candidate=(R, 1), axis_known=CONFIRM_SWEEPS <= 1)
 
     def update(self, points_W: np.ndarray) -> TrackResult:
+        """:meth:`track` from the tracker's own memory, which it then keeps."""
+        res, self.memory = self.track(self.memory, points_W)
+        return res
+
+    def track(self, m: TrackMemory, points_W: np.ndarray) -> tuple[TrackResult, TrackMemory]:
+        """One cloud (points in W, m) from memory ``m``: the result and the new memory."""
         t0 = time.perf_counter()
 
-        def done(found, est, reason, method, n):
-            known = bool(found and self.axis_known)
+        def done(found, est, reason, method, n, m):
+            known = bool(found and m.axis_known)
             g = grasp_poses(self.model, est.X_WO) if known and self.model.X_OG is not None else None
-            return TrackResult(
+            res = TrackResult(
                 found, est, known, g, reason, method, 1e3 * (time.perf_counter() - t0), n
             )
+            return res, m
 
         seg = segment(points_W, self.seg_cfg)
         if not seg.clusters:
             return done(
-                False, None, "; ".join(seg.warnings) or "no cluster above the seabed", "none", 0
+                False, None, "; ".join(seg.warnings) or "no cluster above the seabed", "none", 0, m
             )
         n = len(seg.clusters)
-        if self.X_WO is not None:
-            p = self.X_WO.translation()
+        if m.X_WO is not None:
+            p = m.X_WO.translation()
             d = [np.linalg.norm(c.mean(axis=0)[:2] - p[:2]) for c in seg.clusters]
             i = int(np.argmin(d))
             if d[i] < TRACK_GATE_M + np.max(self.model.extent):
-                est = self.matcher.estimate(seg.clusters[i], self.X_WO, seabed=seg.seabed)
+                est = self.matcher.estimate(seg.clusters[i], m.X_WO, seabed=seg.seabed)
                 if est.valid:
-                    self._confirm(est)
-                    self.X_WO = est.X_WO
-                    return done(True, est, "", "tracking", n)
+                    m = dataclasses.replace(self._confirm(m, est), X_WO=est.X_WO)
+                    return done(True, est, "", "tracking", n, m)
         # acquire
         best, reasons = None, []
         for c in seg.clusters[: self.max_candidates]:
@@ -126,12 +153,7 @@ class ObjectTracker:
             elif not est.valid:
                 reasons.append(est.reason)
         if best is None:
-            self.reset()
-            return done(
-                False, None, f"{self.model.name} not found ({'; '.join(reasons)})", "global", n
-            )
-        self.axis_known = self.model.symmetry_axis is None
-        self._candidate = None
-        self._confirm(best)
-        self.X_WO = best.X_WO
-        return done(True, best, "", "global", n)
+            why = f"{self.model.name} not found ({'; '.join(reasons)})"
+            return done(False, None, why, "global", n, self.initial_memory())
+        m = dataclasses.replace(self._confirm(self.initial_memory(), best), X_WO=best.X_WO)
+        return done(True, best, "", "global", n, m)

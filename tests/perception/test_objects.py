@@ -188,3 +188,25 @@ def test_tracker_confirms_the_turn_over_two_agreeing_sweeps():
     second = tracker.update(np.vstack([floor, trial_view("amphora", X_WO, seed=2)]))
     assert second.found and second.pose_known and second.grasp is not None
     assert _angle_deg(second.estimate.X_WO.rotation(), X_WO.rotation()) < 0.5
+
+
+def test_tracker_step_is_pure():
+    """track(memory, cloud) leaves its memory as it was: the same memory and cloud give
+    the same answer again (a second step from a changed memory would confirm the turn
+    at once), and the chain of steps is what the stateful update gives."""
+    X_WO = _placed("amphora", 0.8)
+    rng = np.random.default_rng(2)
+    floor = np.column_stack([rng.uniform(-1, 1, (20000, 2)), rng.normal(0, 0.003, 20000)])
+    clouds = [np.vstack([floor, trial_view("amphora", X_WO, seed=s)]) for s in (1, 2)]
+    tracker = ObjectTracker("amphora")
+    m0 = tracker.initial_memory()
+    r1, m1 = tracker.track(m0, clouds[0])
+    assert m0 == tracker.initial_memory() and m1.X_WO is not None and not m1.axis_known
+    r1_again, m1_again = tracker.track(m0, clouds[0])  # (Open3D's fit: equal to round-off)
+    assert r1_again.estimate.X_WO.IsNearlyEqualTo(r1.estimate.X_WO, 1e-9)
+    r2, m2 = tracker.track(m1, clouds[1])
+    assert r2.pose_known and m2.axis_known and not m1.axis_known
+    stateful = ObjectTracker("amphora")
+    stateful.update(clouds[0])
+    s2 = stateful.update(clouds[1])
+    assert s2.estimate.X_WO.IsNearlyEqualTo(r2.estimate.X_WO, 1e-9) and stateful.axis_known
