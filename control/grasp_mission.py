@@ -1,8 +1,9 @@
 """The two-stage grasp mission (paper sec. 5.3) as a pure step and a thin Drake system.
 
 What it decides: the mode (:class:`Mode`), the end-effector's target and how to reach it
-(:class:`ArmVehicleCommand`, which ``control.task_priority_system`` executes), the jaw,
-the weld command and whether the object is held. What it does not do: solve the
+(:class:`ArmVehicleCommand`, which ``control.task_priority_system`` executes), the jaw and
+whether it is closing on the object. Whether the jaw takes the handle is the world's
+(``uvms.gripper``): the mission learns it from the jaw's encoder. What it does not do: solve the
 task-priority QPs, estimate anything, or touch the plant.
 
 The mission's memory is one immutable :class:`Memory`; :func:`step` maps (memory,
@@ -18,8 +19,12 @@ transition, or ``None``; the first guard of the mode that fires wins. The modes:
   pose along the grasp frame's -z, within twice ``position_tolerance_m``;
 - ``grasp``: along z to the grasp pose, within ``grasp_tolerance_m`` for up to
   ``grasp_patience_s``, then within ``position_tolerance_m``;
-- ``close``: the jaw closes at ``jaw_rate_radps``, the weld command on; ``hold``
-  (``hold_s``); ``surface`` (up ``surface_m`` with the object); then ``done``;
+- ``close``: the jaw closes at ``jaw_rate_radps``; once it has had time to close
+  (``jaw_settle_s`` after the closing ramp), its encoder says whether it stopped on the
+  handle (above ``jaw_closed_rad`` by ``jaw_held_margin_rad``: ``hold``) or closed on
+  nothing (a miss: back to ``pre_grasp`` with the jaw open, up to
+  ``max_grasp_attempts`` closes, then ``failed``); ``hold`` (``hold_s``); ``surface``
+  (up ``surface_m`` with the object); then ``done``;
 - ``failed`` (time limit, could not rise) and ``abort`` -> ``aborted`` (the thrusters left
   cannot hold the grasp's X, Y, Z, M and N: straight up at ``abort_rise_mps``).
 
@@ -109,6 +114,12 @@ class MissionConfig:
     jaw_open_rad: float = param(0.5, low=0.0, high=1.0)
     jaw_closed_rad: float = param(0.05, low=0.0, high=1.0)
     jaw_rate_radps: float = param(0.5, low=0.0, open_low=True, high=5.0)
+    # Time after the closing ramp before the jaw's encoder is read, in seconds.
+    jaw_settle_s: float = param(0.5, low=0.0, high=10.0)
+    # The encoder above jaw_closed_rad by this means the jaw holds something, in rad.
+    jaw_held_margin_rad: float = param(0.05, low=0.0, open_low=True, high=1.0)
+    # Closes of the jaw the mission makes before it fails on missed handles.
+    max_grasp_attempts: int = param(3, low=1, high=100)
     # Rising speed of an abort, in m/s; its limit, in seconds; the depth it ends at, m (W z).
     abort_rise_mps: float = param(0.2, low=0.0, open_low=True, high=1.0)
     abort_limit_s: float = param(60.0, low=0.0, open_low=True, high=600.0)
@@ -159,13 +170,15 @@ class Geometry(typing.NamedTuple):
 
 class Observation(typing.NamedTuple):
     """One tick's inputs: t (s); X_WB: the navigation's vehicle pose (W); q_arm (4, rad);
-    estimate: :class:`Estimate`; health: thrusters available (n, bool) or None."""
+    estimate: :class:`Estimate`; health: thrusters available (n, bool) or None; jaw_rad:
+    the jaw's encoder (rad; None: no encoder, a close always holds)."""
 
     t: float
     X_WB: RigidTransform
     q_arm: np.ndarray
     estimate: Estimate
     health: np.ndarray | None
+    jaw_rad: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -206,7 +219,8 @@ class Memory:
     surfacing began (m); t_near: when the grasp first came within position_tolerance_m;
     patience_out; hold_reason; available (n, bool); abort_reason; fault_actions (name,
     action) pairs; grasp_record: (t s, position error m, angle error deg) at the grasp;
-    jaw (rad); weld: the weld command; rejected: fits rejected."""
+    jaw (rad); closing: the jaw closes on the object (from the close on); attempts: the
+    closes so far."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -233,7 +247,8 @@ class Memory:
     fault_actions: tuple = ()
     grasp_record: tuple | None = None
     jaw: float = 0.5
-    weld: bool = False
+    closing: bool = False
+    attempts: int = 0
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -302,10 +317,42 @@ def settled(m: Memory, obs: Observation, cfg: MissionConfig, errors) -> str | No
     return None
 
 
-def jaw_closed(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
-    if m.jaw <= cfg.jaw_closed_rad + 1e-9:
+def _jaw_done(m: Memory, obs: Observation, cfg: MissionConfig) -> bool:
+    """The jaw has had time to close: its ramp, then jaw_settle_s."""
+    ramp = (cfg.jaw_open_rad - cfg.jaw_closed_rad) / cfg.jaw_rate_radps
+    return m.jaw <= cfg.jaw_closed_rad + 1e-9 and obs.t - m.t_mode >= ramp + cfg.jaw_settle_s
+
+
+def _jaw_holds(obs: Observation, cfg: MissionConfig) -> bool:
+    return obs.jaw_rad is None or obs.jaw_rad > cfg.jaw_closed_rad + cfg.jaw_held_margin_rad
+
+
+def jaw_held(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """The jaw has closed and its encoder says it stopped on the handle."""
+    if not (_jaw_done(m, obs, cfg) and _jaw_holds(obs, cfg)):
+        return None
+    if obs.jaw_rad is None:
         return "jaw closed, amphora held"
-    return None
+    return f"jaw stopped at {obs.jaw_rad:.2f} rad on the handle: amphora held"
+
+
+def jaw_missed(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """The jaw closed on nothing, and closes are left: back off and try again."""
+    if not _jaw_done(m, obs, cfg) or _jaw_holds(obs, cfg):
+        return None
+    if m.attempts >= cfg.max_grasp_attempts:
+        return None
+    return (
+        f"jaw closed on nothing ({obs.jaw_rad:.2f} rad): missed the handle, attempt "
+        f"{m.attempts} of {cfg.max_grasp_attempts}; back to the pre-grasp"
+    )
+
+
+def jaw_missed_last(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
+    """The jaw closed on nothing at the last close allowed."""
+    if not _jaw_done(m, obs, cfg) or _jaw_holds(obs, cfg):
+        return None
+    return f"missed the handle {m.attempts} times"
 
 
 def hold_over(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
@@ -345,7 +392,11 @@ TRANSITIONS: dict = {
     Mode.APPROACH: ((pose_known, Mode.PRE_GRASP),),
     Mode.PRE_GRASP: ((settled, Mode.GRASP),),
     Mode.GRASP: ((settled, Mode.CLOSE),),
-    Mode.CLOSE: ((jaw_closed, Mode.HOLD),),
+    Mode.CLOSE: (
+        (jaw_held, Mode.HOLD),
+        (jaw_missed, Mode.PRE_GRASP),
+        (jaw_missed_last, Mode.FAILED),
+    ),
     Mode.HOLD: ((hold_over, Mode.SURFACE),),
     Mode.SURFACE: ((risen, Mode.DONE), (rise_too_slow, Mode.FAILED)),
     Mode.ABORT: ((at_surface, Mode.ABORTED), (abort_too_long, Mode.ABORTED)),
@@ -526,7 +577,9 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         )
         fired = _first(m, obs, cfg, m.mode, errors)
         if fired is not None and m.mode == Mode.GRASP:
-            m = dataclasses.replace(m, grasp_record=(obs.t, errors[0], errors[1]))
+            m = dataclasses.replace(
+                m, grasp_record=(obs.t, errors[0], errors[1]), attempts=m.attempts + 1
+            )
     if fired is not None:
         m = go(m, obs.t, fired[1], fired[0])
     return m, cmd
@@ -547,10 +600,13 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     fired = None
     if m.mode == Mode.CLOSE:
         m = dataclasses.replace(
-            m, jaw=max(cfg.jaw_closed_rad, m.jaw - cfg.jaw_rate_radps * cfg.period_s), weld=True
+            m, jaw=max(cfg.jaw_closed_rad, m.jaw - cfg.jaw_rate_radps * cfg.period_s), closing=True
         )
         cmd = dataclasses.replace(cmd, jaw=m.jaw)
         fired = _first(m, obs, cfg, m.mode)
+        if fired is not None and fired[1] == Mode.PRE_GRASP:  # a miss: open, aim afresh
+            m = dataclasses.replace(m, jaw=cfg.jaw_open_rad, closing=False, flip=None)
+            cmd = dataclasses.replace(cmd, jaw=m.jaw)
     elif m.mode == Mode.HOLD:
         fired = _first(m, obs, cfg, m.mode)
     elif m.mode == Mode.SURFACE:  # up until the held object has risen surface_m
@@ -599,13 +655,13 @@ def mission_geometry(plant, h, model, q_start, inspect_range_m, floor_z, prior_X
 class GraspMissionSystem(LeafSystem):
     """The mission in a diagram.
 
-    Inputs: ``plant_state`` (the plant's whole state: the arm's joint angles are read
-    from it), ``X_WB`` (AbstractValue of RigidTransform: the navigation's vehicle pose),
+    Inputs: ``plant_state`` (the plant's whole state: the arm's joint angles and the
+    jaw's encoder are read from it), ``X_WB`` (AbstractValue of RigidTransform: the navigation's vehicle pose),
     ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: 1
     available, 0 failed; unconnected: all available).
-    Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``weld`` (1: the
-    weld command, 0 or 1), ``object_held`` (1: 0 or 1; the tracker's enable is its
-    complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
+    Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``closing`` (1:
+    the jaw closes on the object, 0 or 1; ``uvms.gripper`` decides whether it takes it),
+    ``object_held`` (1: the same; the tracker's enable is its complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
     :class:`Memory`, for the summary and logs)."""
 
     def __init__(self, plant, h, cfg: MissionConfig, geo: Geometry):
@@ -614,6 +670,7 @@ class GraspMissionSystem(LeafSystem):
         self._cfg, self._geo = cfg, geo
         self._plant_ctx = plant.CreateDefaultContext()  # a cache for reading joint angles
         self._joints = [plant.GetJointByName(n, h.arm) for n in ("j1", "j2", "j3", "j4")]
+        self._jaw = plant.GetJointByName("jaw", h.arm)  # its encoder
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
@@ -627,10 +684,10 @@ class GraspMissionSystem(LeafSystem):
         self.DeclareStateOutputPort("command", self._cmd)
         self.DeclareStateOutputPort("memory", self._mem)
         self.DeclareVectorOutputPort(
-            "weld", 1, self._calc_weld, {self.abstract_state_ticket(self._mem)}
+            "closing", 1, self._calc_closing, {self.abstract_state_ticket(self._mem)}
         )
         self.DeclareVectorOutputPort(
-            "object_held", 1, self._calc_weld, {self.abstract_state_ticket(self._mem)}
+            "object_held", 1, self._calc_closing, {self.abstract_state_ticket(self._mem)}
         )
         self.DeclareAbstractOutputPort(
             "mode", lambda: AbstractValue.Make(Mode.APPROACH), self._calc_mode,
@@ -653,6 +710,7 @@ class GraspMissionSystem(LeafSystem):
             q_arm,
             self._est.Eval(context),
             health,
+            float(self._jaw.get_angle(self._plant_ctx)),
         )
 
     def _update(self, context, state):
@@ -664,8 +722,8 @@ class GraspMissionSystem(LeafSystem):
     def _memory(self, context) -> Memory:
         return context.get_abstract_state(int(self._mem)).get_value()
 
-    def _calc_weld(self, context, output):
-        output.SetFromVector([1.0 if self._memory(context).weld else 0.0])
+    def _calc_closing(self, context, output):
+        output.SetFromVector([1.0 if self._memory(context).closing else 0.0])
 
     def _calc_mode(self, context, output):
         output.set_value(self._memory(context).mode)

@@ -121,11 +121,13 @@ class ScanObjectEstimator(LeafSystem):
 class TrueObjectEstimator(LeafSystem):
     """The object's true pose relative to the vehicle as the estimate, placed in W through
     the navigation's vehicle pose (input ``X_WB``), as a perfect sensor on board would see
-    it. Inputs ``body_poses``, ``X_WB``, ``object_held`` (unused); outputs ``estimate``,
-    ``cloud_W`` (always empty)."""
+    it, its position moved by ``bias_m`` (m, W; a miscalibrated sensor). Inputs
+    ``body_poses``, ``X_WB``, ``object_held`` (unused); outputs ``estimate``, ``cloud_W``
+    (always empty)."""
 
-    def __init__(self, plant, object_body, base_body):
+    def __init__(self, plant, object_body, base_body, bias_m=(0.0, 0.0, 0.0)):
         super().__init__()
+        self._bias = np.asarray(bias_m, float)
         self._i, self._b = object_body.index(), base_body.index()
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
@@ -144,4 +146,6 @@ class TrueObjectEstimator(LeafSystem):
         poses = self._poses.Eval(context)
         X_BO = poses[self._b].InvertAndCompose(poses[self._i])
         X = RigidTransform(self._nav.Eval(context).multiply(X_BO))
+        if self._bias.any():
+            X.set_translation(X.translation() + self._bias)
         output.set_value(Estimate(X, True, context.get_time(), 1, ""))

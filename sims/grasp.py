@@ -11,9 +11,11 @@ advances time and writes the outputs. The boxes:
 - navigation: DVL and AHRS dead reckoning in the odometry frame
   (``perception.dead_reckoning``), or the truth; the mission and the scanner's lines know
   the vehicle only through it;
-- the mission (``control.grasp_mission``): the modes, the target, the jaw, the weld
-  command; the task-priority controller (``control.task_priority_system``): the
-  vehicle's body-velocity and the arm's joint references; the vehicle's velocity
+- the mission (``control.grasp_mission``): the modes, the target, the jaw (closing or
+  not); the gripper (``uvms.gripper``): whether the closing jaw captures the handle, from
+  the true poses (only then is the amphora welded to the hand), the jaw stopped on it;
+  the task-priority controller (``control.task_priority_system``): the vehicle's
+  body-velocity and the arm's joint references; the vehicle's velocity
   controller (MPC or PID, ``control.velocity_control``) over the thrusters, watched by
   the thruster monitor (``control.thruster_monitor``);
 - the recorder (``sims.grasp_recorder``): the truth the mission never sees, and the log.
@@ -21,6 +23,7 @@ advances time and writes the outputs. The boxes:
 Outputs: ``run.mcap`` (frames, the amphora's estimate and truth, clouds, mission states,
 commands, the resolved scenario), ``replay.html``, ``summary.json`` (``success``,
 ``time_to_grasp_s``, ``ee_error_at_grasp_mm``, ``ee_error_at_grasp_deg``,
+``capture_margin_mm``, ``grasp_attempts``,
 ``max_roll_pitch_deg`` (and per mode), ``collisions``, ``real_time_factor``). Randomised
 trials of it: ``sims.campaign``.
 """
@@ -45,6 +48,7 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import prepare_output_dir, write_replay, write_summary, yaml_dump
 from uvms.errors import SimulationError
+from uvms.gripper import GripperSystem
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
 CURRENT_STREAM, MONITOR_STREAM, NAVIGATION_STREAM, SCANNER_STREAM = 0, 0, 17, 0
@@ -63,11 +67,12 @@ class GraspDiagram(typing.NamedTuple):
     velocity_control: object
     monitor: object
     recorder: GraspRecorder
-    weld: object  # the constraint end-effector/amphora (switched on by the weld command)
+    weld: object  # the constraint end-effector/amphora (switched on when the jaw holds)
     rest: object  # the constraint tank/amphora (holds it where it lies until grasped)
     amphora: object
     X_WO: RigidTransform
     visualizer: object
+    gripper: GripperSystem
 
 
 def _navigation(builder, plant, h, sc, seed):
@@ -157,7 +162,7 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
         builder.Connect(scanner.GetOutputPort("sweep"), perc.GetInputPort("sweep"))
         builder.Connect(sg.get_query_output_port(), perc.GetInputPort("query"))
     else:
-        perc = builder.AddSystem(TrueObjectEstimator(plant, body_O, h.base_body))
+        perc = builder.AddSystem(TrueObjectEstimator(plant, body_O, h.base_body, p.bias_m))
         builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
         builder.Connect(nav, perc.GetInputPort("X_WB"))
     perc.set_name("perception")
@@ -252,8 +257,20 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     builder.Connect(
         controller.GetOutputPort("velocity_reference"), vctrl.GetInputPort("velocity_reference")
     )
+    gripper = builder.AddSystem(
+        GripperSystem(
+            plant, sc.gripper, ee.body(), ee.GetFixedPoseInBodyFrame(), body_O, X_OG,
+            cfg.jaw_open_rad,
+        )
+    )  # fmt: skip
+    gripper.set_name("gripper")
+    builder.Connect(plant.get_body_poses_output_port(), gripper.GetInputPort("body_poses"))
+    builder.Connect(mission.GetOutputPort("closing"), gripper.GetInputPort("closing"))
     builder.Connect(
-        controller.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(h.arm)
+        controller.GetOutputPort("arm_desired_state"), gripper.GetInputPort("arm_desired_state")
+    )
+    builder.Connect(
+        gripper.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(h.arm)
     )
     recorder = builder.AddSystem(
         GraspRecorder(plant, h, body_O, cfg.period_s, len(h.thruster_specs), log)
@@ -272,6 +289,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         (plant.get_state_output_port(h.arm), "arm_state"),
         (mission.GetOutputPort("command"), "command"),
         (nav, "X_WB_estimate"),
+        (gripper.GetOutputPort("capture"), "capture"),
     ):
         builder.Connect(port, recorder.GetInputPort(name))
     vis = None
@@ -281,7 +299,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         )
     return GraspDiagram(
         builder.Build(), plant, h, mission, controller, perc, nav_system, vctrl, monitor, recorder,
-        weld, rest, body_O, X_WO, vis,
+        weld, rest, body_O, X_WO, vis, gripper,
     )  # fmt: skip
 
 
@@ -301,19 +319,20 @@ def initialise(g: GraspDiagram, sc: GraspScenario, context) -> None:
     plant.SetConstraintActiveStatus(pctx, g.rest, True)
 
 
-def _weld_if_commanded(g: GraspDiagram, context) -> None:
-    """The one thing no port can do: switch the grasp's weld constraint on when the
-    mission's ``weld`` output asks for it (and the amphora's rest off)."""
+def _weld_if_held(g: GraspDiagram, context) -> None:
+    """The one thing no port can do: switch the grasp's weld constraint on (and the
+    amphora's rest off) when the gripper's ``held`` output says the closing jaw has
+    captured the handle (``uvms.gripper``, from the true poses)."""
     pctx = g.plant.GetMyMutableContextFromRoot(context)
-    weld = g.mission.GetOutputPort("weld").Eval(g.mission.GetMyContextFromRoot(context))[0]
-    if weld > 0.5 and not g.plant.GetConstraintActiveStatus(pctx, g.weld):
+    held = g.gripper.GetOutputPort("held").Eval(g.gripper.GetMyContextFromRoot(context))[0]
+    if held > 0.5 and not g.plant.GetConstraintActiveStatus(pctx, g.weld):
         g.plant.SetConstraintActiveStatus(pctx, g.weld, True)
         g.plant.SetConstraintActiveStatus(pctx, g.rest, False)
 
 
 def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
-    """1. initialise, 2. advance a mission period at a time (switching the weld when
-    commanded) until the mission ends or its limits have passed. Returns (simulator,
+    """1. initialise, 2. advance a mission period at a time (switching the weld when the
+    jaw holds the handle) until the mission ends or its limits have passed. Returns (simulator,
     status: "completed" or "interrupted", wall time s)."""
     sim = Simulator(g.diagram)
     ctx = sim.get_mutable_context()
@@ -335,7 +354,7 @@ def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
                 raise SimulationError(
                     f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
                 ) from e
-            _weld_if_commanded(g, ctx)
+            _weld_if_held(g, ctx)
             if progress and k % 50 == 0:
                 progress(f"t = {t:5.1f} s: {g.mission.GetOutputPort('mode').Eval(mctx).value}")
     except KeyboardInterrupt:
@@ -400,6 +419,10 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "ee_error_at_grasp_mm": rec.true_grasp[0] if rec.true_grasp else None,
         "ee_error_at_grasp_deg": rec.true_grasp[1] if rec.true_grasp else None,
         "ee_error_at_grasp_estimated_mm": 1e3 * gr[1] if gr else None,
+        "capture_margin_mm": 1e3 * rec.capture.margin_m if rec.capture else None,
+        "capture_tilt_deg": rec.capture.tilt_deg if rec.capture else None,
+        "captured": bool(rec.capture.captured) if rec.capture else False,
+        "grasp_attempts": m.attempts,
         "amphora_lifted_m": lifted,
         "max_roll_pitch_deg": float(np.degrees(rec.max_rp)),
         "max_roll_pitch_deg_by_state": {k: float(np.degrees(v)) for k, v in rec.rp_by_mode.items()},

@@ -16,6 +16,7 @@ from pydrake.systems.framework import LeafSystem
 from control.grasp_mission import ArmVehicleCommand, Memory, Mode
 from perception.grasp import HALF_TURN
 from perception.object_estimate import Cloud, Estimate
+from uvms.gripper import Capture
 
 CLOUD_EVERY = 5  # a cloud in the log every this many publishes
 STATE_PERIOD_S = 0.05  # the log's plant-state topics: 20 Hz
@@ -62,8 +63,9 @@ class GraspRecorder(LeafSystem):
     (command_N, thrust_N by name).
 
     Records (read by the summary; emptied when a simulation starts): ``true_grasp``
-    ((position error mm, angle error deg) of the hand at the first publish in ``close``),
-    ``z0`` (the amphora's z when first held, m), ``est_err`` ((t, mode, mm, deg,
+    ((position error mm, angle error deg) of the hand at the first publish of the last
+    ``close``), ``capture`` (the gripper's ``uvms.gripper.Capture`` then), ``z0`` (the
+    amphora's z when the jaw first closes on it, m), ``est_err`` ((t, mode, mm, deg,
     pose_known) while not held), ``max_rp`` and ``rp_by_mode`` (rad), ``collisions``
     and ``contact_log``."""
 
@@ -110,6 +112,9 @@ class GraspRecorder(LeafSystem):
         self._X_WB_est = self.DeclareAbstractInputPort(
             "X_WB_estimate", AbstractValue.Make(RigidTransform())
         )
+        self._capture = self.DeclareAbstractInputPort(
+            "capture", AbstractValue.Make(Capture(False, 0.0, 0.0, (0.0, 0.0, 0.0)))
+        )
         self._thruster_names = [s.name for s in h.thruster_specs]
         self._thruster_max = [float(s.max_thrust) for s in h.thruster_specs]
         self._joint_names = [
@@ -124,7 +129,8 @@ class GraspRecorder(LeafSystem):
         self._reset(None)
 
     def _reset(self, context):
-        self.true_grasp, self.z0, self.est_err = None, None, []
+        self.true_grasp, self.capture, self.z0, self.est_err = None, None, None, []
+        self._close_phase = None
         self.max_rp, self.rp_by_mode = 0.0, {}
         self.collisions, self.contact_log, self._in_contact = 0, [], False
         self._ticks = 0
@@ -142,7 +148,9 @@ class GraspRecorder(LeafSystem):
             from uvms.errors import SimulationError
 
             raise SimulationError(f"vehicle state is not finite at t = {t:.2f} s")
-        if m.mode == Mode.CLOSE and self.true_grasp is None:
+        if m.mode == Mode.CLOSE and self._close_phase != m.phase:  # a close begins
+            self._close_phase = m.phase
+            self.capture = self._capture.Eval(context)
             X_WE = poses[int(self._ee_body)].multiply(self._X_BE)
             X_WG = X_WO.multiply(self._X_OG)
             ang = min(  # the jaws are symmetric: the grasp frame or its half turn about z
@@ -151,10 +159,10 @@ class GraspRecorder(LeafSystem):
             )
             err_mm = 1e3 * np.linalg.norm(X_WE.translation() - X_WG.translation())
             self.true_grasp = (float(err_mm), float(np.degrees(ang)))
-        if m.weld and self.z0 is None:
+        if m.closing and self.z0 is None:
             self.z0 = float(X_WO.translation()[2])
         est = self._est.Eval(context)
-        if est.X_WO is not None and not m.weld:
+        if est.X_WO is not None and not m.closing:
             d_R = X_WO.rotation().inverse().multiply(est.X_WO.rotation())
             self.est_err.append(
                 (

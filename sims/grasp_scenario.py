@@ -19,6 +19,7 @@ from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, load_scenario, param
 from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
+from uvms.gripper import GripperConfig, jaw_on_handle_rad
 from uvms.plant import G500_THRUSTERS
 from uvms.thrusters import ThrusterFault
 
@@ -44,7 +45,11 @@ class ScannerPerception:
 
 @dataclasses.dataclass
 class TruthPerception:
-    """The object's true pose, as a perfect sensor on board would see it (fast tests)."""
+    """The object's true pose, as a perfect sensor on board would see it (fast tests),
+    offset by a fixed error where asked (a miscalibrated sensor, for tests of a miss)."""
+
+    # The estimate's position error, in metres (W).
+    bias_m: list[float] = param([0.0, 0.0, 0.0], low=-1.0, high=1.0, length=3)
 
 
 @dataclasses.dataclass
@@ -161,6 +166,8 @@ class GraspScenario:
     )
     velocity_control: MpcConfig | PidControl = dataclasses.field(default_factory=MpcConfig)
     mission: MissionConfig = dataclasses.field(default_factory=MissionConfig)
+    # The jaw and the amphora's handle: what the jaw captures (uvms.gripper).
+    gripper: GripperConfig = dataclasses.field(default_factory=GripperConfig)
     # Thrusters that lose power mid-run: [{name: SurgePort, t_s: 20.0}].
     thruster_faults: list[ThrusterFault] = dataclasses.field(default_factory=list)
     # Write replay.html (Meshcat) beside the log.
@@ -222,6 +229,12 @@ def validate(sc: GraspScenario, where: str) -> GraspScenario:
     m = sc.mission
     if m.jaw_closed_rad >= m.jaw_open_rad:
         raise ConfigError(f"{where}: field 'mission.jaw_closed_rad': must be below jaw_open_rad")
+    if jaw_on_handle_rad(sc.gripper, m.jaw_open_rad) <= m.jaw_closed_rad + m.jaw_held_margin_rad:
+        raise ConfigError(
+            f"{where}: field 'mission.jaw_held_margin_rad': the jaw on the handle "
+            f"({jaw_on_handle_rad(sc.gripper, m.jaw_open_rad):.3f} rad) must read above "
+            "jaw_closed_rad by more than it"
+        )
     if m.grasp_tolerance_m > m.position_tolerance_m:
         raise ConfigError(
             f"{where}: field 'mission.grasp_tolerance_m': must not exceed position_tolerance_m"

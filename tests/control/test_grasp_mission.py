@@ -1,7 +1,8 @@
 """The grasp mission's step function driven by synthetic observations, no simulator:
 every mode ends somewhere in a failing world, bad estimates never move the arm to the
 object, the settle time and the time limit hold, an uncontrollable thruster set aborts,
-and the grasp-stage fits move the object's position but not its rotation."""
+the grasp-stage fits move the object's position but not its rotation, and the jaw's
+encoder decides a hold or a miss, retried."""
 
 import dataclasses
 
@@ -84,7 +85,7 @@ def test_a_failing_world_ends_every_mode_in_a_terminal_one(mode, geo):
     surface): from every non-terminal mode the mission ends failed or aborted in bounded
     time, never done."""
     ticks = _run(
-        _at(mode, geo, weld=mode in (Mode.CLOSE, Mode.HOLD, Mode.SURFACE)),
+        _at(mode, geo, closing=mode in (Mode.CLOSE, Mode.HOLD, Mode.SURFACE)),
         lambda t, m: _obs(t),
         geo,
     )
@@ -198,3 +199,57 @@ def test_grasp_stage_fits_move_the_position_and_leave_the_rotation(geo):
     assert np.array_equal(m.X_WO_used.rotation().matrix(), R_before.matrix())
     assert np.linalg.norm(targets[-1] - targets[0]) == pytest.approx(0.02, abs=2e-3)
     assert m.resting.rejected >= 3  # the first ones were outliers until they agreed
+
+
+JAW_ON_HANDLE = 0.21  # rad: the encoder when the fingers stop on the bar (uvms.gripper)
+
+
+def _closing(m, t, jaw_rad, geo, cfg=CFG):
+    """Step a close from memory m with the jaw's encoder at jaw_rad until it decides."""
+    while m.mode == Mode.CLOSE:
+        m, cmd = step(m, _obs(t)._replace(jaw_rad=jaw_rad), cfg, geo)
+        t = round(t + cfg.period_s, 9)
+    return m, cmd, t
+
+
+def test_the_jaw_encoder_decides_the_hold(geo):
+    """A close is judged on the jaw's encoder once the jaw has had time to close (its
+    ramp and jaw_settle_s): stopped on the handle, hold; closed on nothing, back to the
+    pre-grasp with the jaw open and the tracking on, until max_grasp_attempts closes,
+    then failed with the reason."""
+    ramp = (CFG.jaw_open_rad - CFG.jaw_closed_rad) / CFG.jaw_rate_radps
+    m, _, t = _closing(_at(Mode.CLOSE, geo, attempts=1), 0.0, JAW_ON_HANDLE, geo)
+    assert m.mode == Mode.HOLD and m.closing and "on the handle" in m.events[-1][2]
+    assert t - CFG.period_s >= ramp + CFG.jaw_settle_s - 1e-9
+    m, cmd, _ = _closing(_at(Mode.CLOSE, geo, attempts=1), 0.0, CFG.jaw_closed_rad, geo)
+    assert m.mode == Mode.PRE_GRASP and not m.closing and m.jaw == CFG.jaw_open_rad
+    assert cmd.jaw == CFG.jaw_open_rad and "missed the handle, attempt 1 of 3" in m.events[-1][2]
+    m, _, _ = _closing(_at(Mode.CLOSE, geo, attempts=3), 0.0, CFG.jaw_closed_rad + 0.01, geo)
+    assert m.mode == Mode.FAILED and m.events[-1][2] == "missed the handle 3 times"
+
+
+def test_a_retry_after_a_miss_holds(geo):
+    """A world in which the hand reaches whatever target it is given (the vehicle put
+    where the hand, at the start joints, is on it) and the jaw closes on nothing at the
+    first close and on the handle at the second: pre-grasp, grasp, close, miss, pre-grasp,
+    grasp, close, hold; two attempts."""
+    X_WO = _X_WO_with_pre_grasp_at_hand(geo)
+    geo.kin.set_state(RigidTransform(), np.array(Q_START, float))
+    X_BE = geo.kin.X_WE
+    g = grasp_poses(geo.model, X_WO)
+
+    def world(t, m):
+        X_WT = g.X_WG if m.mode in (Mode.GRASP, Mode.CLOSE) else g.X_WP
+        jaw = CFG.jaw_closed_rad if m.attempts <= 1 else JAW_ON_HANDLE
+        obs = _obs(t, Estimate(X_WO, True, t, 1, ""), X=X_WT.multiply(X_BE.inverse()))
+        return obs._replace(jaw_rad=jaw)
+
+    ticks = _run(_at(Mode.PRE_GRASP, geo), world, geo, seconds=60.0)
+    modes = [m.mode for _, m, _ in ticks]
+    seen = [a for i, a in enumerate(modes) if i == 0 or a != modes[i - 1]]
+    assert seen[:8] == [
+        Mode.PRE_GRASP, Mode.GRASP, Mode.CLOSE, Mode.PRE_GRASP, Mode.GRASP, Mode.CLOSE,
+        Mode.HOLD, Mode.SURFACE,
+    ], seen  # fmt: skip
+    held = next(m for _, m, _ in ticks if m.mode == Mode.HOLD)
+    assert held.attempts == 2 and held.closing

@@ -30,6 +30,7 @@ def test_mission_grasps_and_surfaces(truth_run):
     assert states == ["pre_grasp", "grasp", "close", "hold", "surface", "done"]
     assert s["ee_error_at_grasp_mm"] < 10.0 and s["ee_error_at_grasp_deg"] < 3.0
     assert s["amphora_lifted_m"] > 0.8
+    assert s["captured"] and s["grasp_attempts"] == 1 and s["capture_margin_mm"] > 5.0
     assert s["max_roll_pitch_deg"] < 20.0
     assert s["real_time_factor"] > 0.0  # its goal is measured by a pinned run, not here
 
@@ -39,6 +40,26 @@ def _same_run(a: dict, b: dict) -> bool:
     return {k: v for k, v in a.items() if k not in wall} == {
         k: v for k, v in b.items() if k not in wall
     }
+
+
+def test_a_hand_20_mm_off_the_handle_gets_no_hold():
+    """A perception 20 mm off to the side of the fingers' line (W y, the handle's E y):
+    the jaw closes on nothing at every attempt (its encoder says so), the amphora is
+    never welded to the hand and stays on the floor, and the mission fails with the
+    reason after max_grasp_attempts closes."""
+    sc = load_grasp_scenario(
+        overrides=[
+            "perception=!TruthPerception {bias_m: [0.0, 0.02, 0.0]}", "replay=false",
+            "mission.max_time_s=120", "mission.max_grasp_attempts=2",
+        ]
+    )  # fmt: skip
+    s = run(sc, seed=0)
+    assert not s["success"] and s["final_state"] == "failed", s["events"][-3:]
+    assert s["grasp_attempts"] == 2 and not s["captured"]
+    assert s["capture_margin_mm"] < 0.0
+    assert s["events"][-1]["note"] == "missed the handle 2 times"
+    assert sum("missed the handle, attempt 1" in e["note"] for e in s["events"]) == 1
+    assert s["amphora_lifted_m"] is None or abs(s["amphora_lifted_m"]) < 0.01
 
 
 def test_a_run_is_a_function_of_scenario_and_seed(truth_run):
