@@ -38,6 +38,10 @@ class KnownSpace:
         self.shape = np.ceil((upper - self.lower) / self.cell).astype(int)
         self.grid = np.zeros(tuple(self.shape), dtype=bool)
 
+    def clear(self) -> None:
+        """Every cell unknown again."""
+        self.grid[:] = False
+
     def _keys(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Integer cells (n,3) of points (n,3) and the mask of those on the grid."""
         k = np.floor((p - self.lower) / self.cell).astype(np.int64)

@@ -39,6 +39,10 @@ class OccupancyMap:
             raise ConfigError("map resolution and max range must be positive")
         self.resolution = float(resolution)
         self.max_range_m = float(max_range_m)
+        self.clear()
+
+    def clear(self) -> None:
+        """Empty: every voxel unknown again."""
         self.tree = pyoctomap.OcTree(self.resolution)
         self.updates = 0
         self._shadow: set = set()  # integer voxel keys assumed solid behind seen surfaces

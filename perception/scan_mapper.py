@@ -81,8 +81,17 @@ class ScanMapper(LeafSystem):
         self._sweep = self.DeclareAbstractState(AbstractValue.Make(MapperSweep()))
         self.DeclareStateOutputPort("sweep", self._sweep)
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._take)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._clear)
         # wall time per sweep of each stage (ring buffers, for the summary)
         self.timing_ms = {k: collections.deque(maxlen=4096) for k in ("filter", "insert", "known")}
+
+    def _clear(self, context, state):
+        """A simulation starts: the map, the known space and the own voxels empty."""
+        self.map.clear()
+        self.known.clear()
+        self.own_voxels.clear()
+        for v in self.timing_ms.values():
+            v.clear()
 
     def _take(self, context, state):
         sweep = self._in.Eval(context)

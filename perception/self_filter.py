@@ -72,6 +72,10 @@ class OwnVoxels:
     def __init__(self, self_filter: SelfFilter, cell_m: float):
         self.self_filter = self_filter
         self.cell = float(cell_m)
+        self.clear()
+
+    def clear(self) -> None:
+        """Forget every voxel seen."""
         self._seen: set = set()  # voxel keys occupied at the last update
         self._born_near: set = set()  # of those, the ones that appeared near the robot
 

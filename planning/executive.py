@@ -206,6 +206,15 @@ class WaypointExecutive(LeafSystem):
             )
 
     def _start(self, context, state):
+        """A simulation starts: the planner's resources as built (an empty map, no plan,
+        the guard clear), then the first way-point planned from where the arm is."""
+        cfg = self.cfg
+        self.model.update_map(np.zeros((0, 3)), np.zeros(0))
+        self.model.pan_tilt = np.array(cfg.pan_tilt_home, float)
+        self.monitor.clear(q_hold=cfg.q_home)
+        if self.guard is not None:
+            self.guard.clear()
+        self.map_update_ms.clear()
         q, _ = self._q(context)
         m = self._next_goal(self._memory(context), context.get_time(), q)
         state.get_mutable_abstract_state(int(self._mem)).set_value(self._with_reference(m))

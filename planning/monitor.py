@@ -99,13 +99,17 @@ class ExecutionMonitor:
         self.latency_s, self.latency_per_iteration_s = latency_s, latency_per_iteration_s
         self.model = model
         self.goal_wait_s = float(goal_wait_s)
-        self._goal_blocked_t = 0.0  # s: when the goal was found in collision
-        self._goal_why = ""  # what it collided with
         self.guard = guard
         self.max_replans = int(max_replans)
         self.plan_iterations = int(plan_iterations)
         self.gantry_box = gantry_box
         self.seed = int(seed)
+        self.clear()
+
+    def clear(self, q_hold=None) -> None:
+        """As built: no goal, no path, no events (the arm held at q_hold, 8, or zeros)."""
+        self._goal_blocked_t = 0.0
+        self._goal_why = ""
         self.events: list[dict] = []
         self.plan_ms: list[float] = []  # wall time of RRT-Connect and simplification (bench)
         self.plan_iterations_used: list[int] = []  # RRT-Connect iterations per solved query
@@ -115,7 +119,7 @@ class ExecutionMonitor:
         self.t0 = 0.0  # s: when the path starts
         self.rate = 1.0  # the speed factor the path is played at
         self._tau, self._t_tau = 0.0, 0.0  # path time (s) at simulation time _t_tau (s)
-        self.q_hold = None
+        self.q_hold = None if q_hold is None else np.array(q_hold, float)
         self.goal = None
         self.goal_name = ""
         self.status = "holding"

@@ -74,6 +74,10 @@ class UnknownSpaceGuard:
         self.blind_m = float(blind_m)
         self.laser_C = np.asarray(laser_C, float)
         self._camera = model.plant.GetFrameByName("scanner_camera", model.instance)
+        self.clear()
+
+    def clear(self) -> None:
+        """As built: nothing waited on, allowed or assumed, no time waited."""
         self.state = "clear"
         self.blocked_point = None  # m, W: the unknown samples' centre, when not clear
         self.look_at = None  # m, W: where the scanner should look (kept while waiting)

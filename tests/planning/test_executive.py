@@ -63,3 +63,34 @@ def test_path_reference_clock():
     q, qd = PathReference(q_hold=np.ones(8)).at(5.0)
     np.testing.assert_array_equal(q, np.ones(8))
     np.testing.assert_array_equal(qd, np.zeros(8))
+
+
+WALL = {
+    "wall_time_s", "real_time_factor", "plan_time_ms_median", "map_update_ms_median",
+    "scanner_ms_per_sweep_median",
+}  # fmt: skip
+
+
+def _without_wall(s: dict) -> dict:
+    s = {k: v for k, v in s.items() if k not in WALL}
+    if s.get("guard"):
+        s["guard"] = {k: v for k, v in s["guard"].items() if k != "known_ms_per_sweep_median"}
+    return s
+
+
+def test_a_built_obstacles_diagram_simulates_twice_alike():
+    """The map, the known space, the monitor and the guard are cleared when a simulation
+    starts: a second simulation of one built diagram is the same run (with an obstacle,
+    so the map, replans and the guard's waits all take part)."""
+    from sims.obstacles import Obstacle, simulate, summarise
+
+    sc = _short_scenario()
+    sc.obstacles = [Obstacle("sphere", [-0.4, -0.1], [0.15])]
+    sc.max_time_s = 25.0
+    g = build(sc, seed=3)
+    runs = []
+    for _ in range(2):
+        sim, status, wall = simulate(g, sc)
+        runs.append(_without_wall(summarise(g, sc, 3, sim.get_context(), status, wall)))
+    assert runs[0]["sweeps"] > 50 and runs[0]["map_voxels_final"] > 0
+    assert runs[0] == runs[1]
