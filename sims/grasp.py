@@ -46,7 +46,7 @@ from sims.grasp_scenario import (
     ScannerPerception,
     validate,
 )
-from sims.outputs import prepare_output_dir, write_replay, write_summary, yaml_dump
+from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
 from uvms.gripper import GripperSystem
 
@@ -461,27 +461,10 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
     """One grasp: build, initialise, advance, summarise; seed: the scenario's
     random_seed if None. With ``out``: run.mcap, replay.html (if sc.replay), summary.json
     and scenario.yaml (the resolved scenario, to rerun the trial alone)."""
-    from uvms.log import McapLog
-
     seed = sc.random_seed if seed is None else int(seed)
     sc = validate(sc, "scenario")
-    meshcat = log = None
-    if out is not None:
-        out = prepare_output_dir(out)
-        (out / "scenario.yaml").write_text(yaml_dump(sc))
-        log = McapLog(out / "run.mcap")
-        log.write_json("/scenario", {"name": "grasp", "yaml": yaml_dump(sc), "seed": seed}, 0.0)
-        if sc.replay:
-            from pydrake.geometry import Meshcat
-
-            meshcat = Meshcat()
-    try:
-        g = build(sc, seed, meshcat, log)
-        sim, status, wall = simulate(g, sc, progress)
-    except BaseException:
-        if log is not None:
-            log.finish()  # what was logged stays readable
-        raise
+    out, log, meshcat = open_outputs(out, sc, "grasp", seed)
+    g, sim, status, wall = build_and_simulate(build, simulate, sc, seed, meshcat, log, progress)
     summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
         for (t, nu, nu_ref), ms in zip(

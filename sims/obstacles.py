@@ -31,9 +31,9 @@ scanner and its map ``perception.scan_mapper``, the executive that makes every d
 ``sims.obstacles_recorder``), :func:`simulate` initialises it and advances time,
 :func:`summarise` reads the systems.
 
-Outputs: ``run.mcap`` (frames, the end-effector, the map, clouds, plans, the monitor's
-events), ``replay.html``, ``ee_position.png`` (like the paper's Figure 13) and
-``summary.json`` (``collisions``, ``waypoints_reached``, ``waypoint_error_mm_max``,
+Outputs: ``run.mcap`` (the resolved scenario, frames, the end-effector, the map, clouds,
+plans, the monitor's events), ``scenario.yaml`` (reruns it alone), ``replay.html``,
+``ee_position.png`` (like the paper's Figure 13) and ``summary.json`` (``collisions``, ``waypoints_reached``, ``waypoint_error_mm_max``,
 ``replans``, ``replan_latency_s_median``, ``plan_time_ms_median``, ``real_time_factor``).
 Random layouts of it: ``sims.campaign``.
 """
@@ -54,7 +54,7 @@ from planning.path_follower import PathFollower
 from scanner.files import default_sensor
 from scanner.system import ScannerSystem, sweep_core
 from sims.obstacles_recorder import ObstaclesRecorder
-from sims.outputs import prepare_output_dir, write_replay, write_summary
+from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
@@ -502,25 +502,10 @@ def summarise(g: ObstaclesDiagram, sc: ObstacleScenario, seed: int, context, sta
 def run(sc: ObstacleScenario, seed: int | None = None, out=None, progress=None) -> dict:
     """One run: build, initialise, advance, summarise (seed: the scenario's random_seed
     if None); writes the outputs to ``out`` when given. Returns the summary."""
-    from uvms.log import McapLog
-
     seed = sc.random_seed if seed is None else int(seed)
     sc = validate(sc, "scenario")
-    meshcat = log = None
-    if out is not None:
-        out = prepare_output_dir(out)
-        log = McapLog(out / "run.mcap")
-        if sc.replay:
-            from pydrake.geometry import Meshcat
-
-            meshcat = Meshcat()
-    try:
-        g = build(sc, seed, meshcat, log)
-        sim, status, wall = simulate(g, sc, progress)
-    except BaseException:
-        if log is not None:
-            log.finish()  # what was logged stays readable
-        raise
+    out, log, meshcat = open_outputs(out, sc, "obstacles", seed)
+    g, sim, status, wall = build_and_simulate(build, simulate, sc, seed, meshcat, log, progress)
     summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
         mon = g.executive.monitor

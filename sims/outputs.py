@@ -1,6 +1,7 @@
 """A run's output folder: checked writable before the simulation starts.
 
-Every ``uvms sim NAME`` writes ``run.mcap``, ``replay.html`` and ``summary.json`` here.
+Every ``uvms sim NAME`` writes ``run.mcap``, ``replay.html`` and ``summary.json`` here
+(the grasp and the obstacles run also their resolved ``scenario.yaml``).
 """
 
 from __future__ import annotations
@@ -55,6 +56,42 @@ def write_replay(out: Path, visualizer, meshcat, look=None) -> None:
     visualizer.StopRecording()
     visualizer.PublishRecording()
     (out / "replay.html").write_text(meshcat.StaticHtml())
+
+
+def open_outputs(out, sc, name: str, seed: int):
+    """A run's outputs before it starts: (out, log, meshcat). With ``out``: the folder
+    proved writable, the resolved ``scenario.yaml`` (reruns the run alone), ``run.mcap``
+    opened with the scenario on ``/scenario``, and a Meshcat to record ``replay.html`` in
+    when ``sc.replay``; without: (None, None, None)."""
+    if out is None:
+        return None, None, None
+    from uvms.log import McapLog
+
+    out = prepare_output_dir(out)
+    text = yaml_dump(sc)
+    (out / "scenario.yaml").write_text(text)
+    log = McapLog(out / "run.mcap")
+    log.write_json("/scenario", {"name": name, "yaml": text, "seed": seed}, 0.0)
+    meshcat = None
+    if sc.replay:
+        from pydrake.geometry import Meshcat
+
+        meshcat = Meshcat()
+    return out, log, meshcat
+
+
+def build_and_simulate(build, simulate, sc, seed: int, meshcat, log, progress):
+    """``g = build(sc, seed, meshcat, log)``, then ``simulate(g, sc, progress)``; on any
+    failure the log is finished first, so what was logged stays readable. Returns (g,
+    simulator, status, wall time s)."""
+    try:
+        g = build(sc, seed, meshcat, log)
+        sim, status, wall = simulate(g, sc, progress)
+    except BaseException:
+        if log is not None:
+            log.finish()
+        raise
+    return g, sim, status, wall
 
 
 def summary_scalars(summary: dict, prefix: str = "") -> dict:
