@@ -88,7 +88,7 @@ def _reselect(pts: np.ndarray, planes: list, selected: list):
     """The two faces' points selected again from all points ``pts`` until the selection is
     stable: [(n, c, points)] per face, the normal oriented towards the sensor at the
     origin, or None if it does not settle within MAX_ROUNDS."""
-    masks = None
+    masks, seen = None, []
     sigmas = [_sigma(p @ n - c) for (n, c), p in zip(planes, selected, strict=True)]
     for _ in range(MAX_ROUNDS):
         r = [np.abs(pts @ n - c) for n, c in planes]
@@ -98,6 +98,18 @@ def _reselect(pts: np.ndarray, planes: list, selected: list):
             return None
         if masks is not None and all(np.array_equal(a, b) for a, b in zip(new, masks, strict=True)):
             break
+        cycle = next((k for k, old in enumerate(seen) if all(
+            np.array_equal(a, b) for a, b in zip(new, old, strict=True))), None)  # fmt: skip
+        if cycle is not None:
+            # the selection goes round a cycle (points on a threshold in and out): the
+            # points selected in every state of it, refitted
+            states = [*seen[cycle:], new]
+            masks = [np.logical_and.reduce([st[k] for st in states]) for k in range(2)]
+            if min(m.sum() for m in masks) < 3:
+                return None
+            planes = [_refit(pts[m]) for m in masks]
+            break
+        seen.append(new)
         masks = new
         planes = [_refit(pts[m]) for m in masks]
         sigmas = [_sigma(pts[m] @ n - c) for m, (n, c) in zip(masks, planes, strict=True)]
