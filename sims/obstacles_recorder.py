@@ -37,7 +37,7 @@ class ObstaclesRecorder(LeafSystem):
         self, plant, scene_graph, executive, mapper, instance, margin_m, period_s, log=None
     ):
         super().__init__()
-        self._plant, self._instance, self._log = plant, instance, log
+        self._log = log
         self._margin = float(margin_m)
         ee = plant.GetFrameByName("end_effector", instance)
         self._ee_body, self._X_BE = ee.body().index(), ee.GetFixedPoseInBodyFrame()
