@@ -365,6 +365,22 @@ def _bench_mpc(args) -> int:
     return 0
 
 
+def _bench_navigation(args) -> int:
+    from sims.benches.navigation import bench
+
+    r = bench(seeds=args.seeds, duration_s=args.duration, progress=None if args.json else _say)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(
+            f"filter step with a DVL ping {r['step_ms_dvl_median']:.3f} ms median (goal 0.2), "
+            f"p99 {r['step_ms_dvl_p99']:.3f} ms; sensors {r['sensors_read_ms_median']:.3f} ms; "
+            f"position error {1e3 * r['position_error_m_median']:.1f} mm median; "
+            f"consistency (3-sigma) {r['consistency_3sigma']:.3f} (goal 0.95)"
+        )
+    return 0 if r["goals_met"] else 1
+
+
 def _sim_obstacles(args) -> int:
     from sims.obstacles import load_scenario, run
 
@@ -988,6 +1004,18 @@ def parser() -> argparse.ArgumentParser:
     bmp.add_argument("--duration", type=float, default=50.0, help="simulated s")
     bmp.add_argument("--current", type=float, default=0.2, help="current speed, m/s")
     bmp.set_defaults(func=_bench_mpc)
+    bnv = benches.add_parser(
+        "navigation",
+        help="the navigation filter's step time, accuracy and 3-sigma consistency",
+        description="The EKF on the simulated gyro, AHRS, DVL and depth sensor along a "
+        "manoeuvring trajectory, --seeds runs of --duration s: step_ms_dvl_median and p99 "
+        "(a step with a DVL ping; goal 0.2 ms), sensors_read_ms_median, the position and "
+        "attitude errors and consistency_3sigma (goal 0.95). Exit 1 when a goal is missed.",
+    )
+    bnv.add_argument("--json", action="store_true", help="print JSON")
+    bnv.add_argument("--seeds", type=int, default=5)
+    bnv.add_argument("--duration", type=float, default=120.0, help="simulated s per seed")
+    bnv.set_defaults(func=_bench_navigation)
     bpl = benches.add_parser(
         "planning",
         help="RRT-Connect plan time on the gantry with 10 000-voxel maps",

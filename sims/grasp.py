@@ -8,9 +8,10 @@ advances time and writes the outputs. The boxes:
 - perception (``perception.object_estimate``): the ray-traced laser scanner sweeping at
   6 Hz and the amphora's tracker (``!ScannerPerception``), or the true pose
   (``!TruthPerception``);
-- navigation: DVL and AHRS dead reckoning in the odometry frame
-  (``perception.dead_reckoning``), or the truth; the mission and the scanner's lines know
-  the vehicle only through it;
+- navigation: the navigation filter on the simulated gyro, AHRS, DVL and depth sensor, in
+  the odometry frame (``perception.navigation_filter``), the error model of dead
+  reckoning (``perception.dead_reckoning``, for fast tests) or the truth; the mission and
+  the scanner's lines know the vehicle only through it;
 - the mission (``control.grasp_mission``): the modes, the target, the jaw (closing or
   not); the gripper (``uvms.gripper``): whether the closing jaw captures the handle, from
   the true poses (only then is the amphora welded to the hand), the jaw stopped on it;
@@ -42,6 +43,7 @@ from sims.grasp_recorder import GraspRecorder
 from sims.grasp_scenario import (
     FLOOR_Z_M,
     DeadReckoningNavigation,
+    FilterNavigation,
     GraspScenario,
     ScannerPerception,
     validate,
@@ -76,13 +78,28 @@ class GraspDiagram(typing.NamedTuple):
 
 
 def _navigation(builder, plant, h, sc, seed):
-    """The vehicle's pose estimate (output X_WB): dead reckoning or the truth."""
+    """The vehicle's pose estimate (output X_WB): the filter, the error model or the truth."""
     from perception.dead_reckoning import DeadReckoning
     from perception.navigation import load_navigation_config, scaled_noise
+    from perception.navigation_filter import NavigationFilter
     from perception.true_pose import TruePose
 
     nav_cfg = sc.navigation
-    if isinstance(nav_cfg, DeadReckoningNavigation):
+    if isinstance(nav_cfg, FilterNavigation):
+        sensors = load_navigation_config()
+        if nav_cfg.noise_scale != 1.0:
+            sensors = scaled_noise(sensors, nav_cfg.noise_scale)
+        nav = builder.AddSystem(
+            NavigationFilter(
+                plant, h.base_body, sensors, period=nav_cfg.period_s,
+                seed=seed + NAVIGATION_STREAM, use_fixes=nav_cfg.use_fixes,
+                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M,
+            )
+        )  # fmt: skip
+        builder.Connect(
+            plant.get_body_spatial_velocities_output_port(), nav.GetInputPort("body_velocities")
+        )
+    elif isinstance(nav_cfg, DeadReckoningNavigation):
         sensors = load_navigation_config()
         if nav_cfg.noise_scale != 1.0:
             sensors = scaled_noise(sensors, nav_cfg.noise_scale)
@@ -363,18 +380,27 @@ def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
 
 
 def _navigation_report(g: GraspDiagram) -> dict:
-    """The navigation estimate's error over the run: position (m) and attitude (deg)."""
+    """The navigation estimate's error over the run: position (m) and attitude (deg); for
+    the filter, its consistency (the fraction of its updates with the pose's normalised
+    error squared within the 3-sigma chi-square of 6 degrees of freedom)."""
+    from perception.navigation_filter import CHI2_6_3SIGMA
+
     errors = getattr(g.navigation, "errors", None)
     if not errors:
         return {"noise": False}
     e = np.array(errors)
-    return {
+    report = {
         "noise": True,
+        "model": type(g.navigation).__name__,
         "position_error_m_median": float(np.median(e[:, 1])),
         "position_error_m_max": float(e[:, 1].max()),
         "attitude_error_deg_median": float(np.degrees(np.median(e[:, 2]))),
         "attitude_error_deg_max": float(np.degrees(e[:, 2].max())),
+        "depth_error_m_max": float(np.abs(e[:, 3]).max()),
     }
+    if e.shape[1] > 4:
+        report["consistency_3sigma"] = float(np.mean(e[:, 4] <= CHI2_6_3SIGMA))
+    return report
 
 
 def _estimate_stats(rows) -> dict:

@@ -53,9 +53,27 @@ class TruthPerception:
 
 
 @dataclasses.dataclass
+class FilterNavigation:
+    """The navigation filter (``perception.navigation_filter``, D-53): an error-state EKF
+    on the simulated gyro, AHRS, DVL and depth sensor (and the floor markers' fixes where
+    taken), in the odometry frame by default (D-13)."""
+
+    # Update period, in seconds (the sensors are read on its ticks).
+    period_s: float = param(0.05, low=0.001, high=1.0)
+    # Take the floor markers' position fixes (their jumps move the world under a
+    # standing estimate).
+    use_fixes: bool = False
+    # Every noise level and drift of the Girona 500's navigation sensors times this.
+    noise_scale: float = param(1.0, low=0.0, high=100.0)
+    # The filter's process noise on the velocity (the vehicle's manoeuvres), in m/s^2 per
+    # square root of Hz.
+    accel_noise: float = param(0.05, low=0.0, open_low=True, high=10.0)
+
+
+@dataclasses.dataclass
 class DeadReckoningNavigation:
-    """DVL and AHRS dead reckoning with depth, in the odometry frame (no position fixes,
-    D-13): the error model of ``perception.dead_reckoning``."""
+    """The error of DVL and AHRS dead reckoning with depth, modelled, not estimated (the
+    fast option for tests; ``perception.dead_reckoning``), in the odometry frame (D-13)."""
 
     # Update period, in seconds.
     period_s: float = param(0.05, low=0.001, high=1.0)
@@ -161,8 +179,8 @@ class GraspScenario:
     perception: ScannerPerception | TruthPerception = dataclasses.field(
         default_factory=ScannerPerception
     )
-    navigation: DeadReckoningNavigation | TrueNavigation = dataclasses.field(
-        default_factory=DeadReckoningNavigation
+    navigation: FilterNavigation | DeadReckoningNavigation | TrueNavigation = dataclasses.field(
+        default_factory=FilterNavigation
     )
     velocity_control: MpcConfig | PidControl = dataclasses.field(default_factory=MpcConfig)
     mission: MissionConfig = dataclasses.field(default_factory=MissionConfig)
@@ -273,7 +291,7 @@ def trial_scenario(sc: GraspScenario, seed: int, k: int) -> tuple[GraspScenario,
     t.vehicle_start.xyz_m = [a + b for a, b in zip(sc.vehicle_start.xyz_m, offset, strict=True)]
     t.vehicle_start.yaw_rad = sc.vehicle_start.yaw_rad + uniform(rng, r.vehicle_dyaw_rad)
     noise = uniform(rng, r.navigation_noise_scale)
-    if isinstance(t.navigation, DeadReckoningNavigation):
+    if isinstance(t.navigation, FilterNavigation | DeadReckoningNavigation):
         t.navigation.noise_scale = sc.navigation.noise_scale * noise
     f = r.thruster_fault
     u, t_fault = float(rng.uniform()), uniform(rng, f.t_s)

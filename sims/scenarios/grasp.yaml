@@ -16,9 +16,10 @@ current:
 perception: !ScannerPerception   # or !TruthPerception {}
   rate_hz: 6.0
   fan_samples: 500
-navigation: !DeadReckoningNavigation   # or !TrueNavigation {}
+navigation: !FilterNavigation   # or !DeadReckoningNavigation {} (the error model), !TrueNavigation {}
   period_s: 0.05
   use_fixes: false
+  accel_noise: 0.05
 velocity_control: !MpcConfig     # or !PidControl {}
   horizon: 20
   dt: 0.1
