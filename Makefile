@@ -21,8 +21,10 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
 demo: $(STAMP)
 	$(VENV)/bin/uvms sim grasp --out $(OUT)
 
+# the tests on TEST_WORKERS processes (pytest-xdist), a file's tests on one of them
+TEST_WORKERS ?= 2
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
