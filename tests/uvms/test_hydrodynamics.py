@@ -136,7 +136,7 @@ def test_zero_thrust_heave_matches_reference_early():
     assert z == pytest.approx(z_ref, rel=0.01)
 
 
-def _single_body_sim(parts, time_step=0.01):
+def _single_body_sim(parts, time_step=0.01, current=(0.0, 0.0, 0.0)):
     params = derive(parts)
     b = DiagramBuilder()
     plant, _ = make_plant(b, time_step)
@@ -155,7 +155,7 @@ def _single_body_sim(parts, time_step=0.01):
     reg = HydroRegistry()
     reg.register(plant, body, params)
     plant.Finalize()
-    cur = b.AddSystem(OceanCurrent([0, 0, 0]))
+    cur = b.AddSystem(OceanCurrent(list(current)))
     finish_hydrodynamics(b, None, reg, plant, 1025.0, cur)
     d = b.Build()
     sim = Simulator(d)
@@ -175,6 +175,31 @@ def test_buoyant_body_rises_at_terminal_speed():
     w_terminal = (-b_ + np.sqrt(b_**2 - 4 * a * c)) / (2 * a)
     assert w_terminal > 0.1
     assert w == pytest.approx(w_terminal, rel=0.01)
+
+
+def test_a_neutrally_buoyant_body_comes_to_the_current_and_drifts_with_it():
+    """The current's terms checked against what water does, not against their formula: a
+    neutrally buoyant cylinder let go at rest in a 0.3 m/s current is carried to the
+    current's velocity (the drag acts on the velocity relative to the water), and once
+    there it feels no drag (its velocity stays, its position moves with the current).
+    A drag on the velocity over ground would hold it at rest."""
+    c = Cylinder(0.1, 0.6, (0, 0, 0), (1, 0, 0), 0.0)
+    c = Cylinder(0.1, 0.6, (0, 0, 0), (1, 0, 0), 1025.0 * c.volume)
+    v_c = np.array([0.24, -0.18, 0.0])
+    sim, plant, body, _ = _single_body_sim([c], current=v_c)
+    pc = plant.GetMyContextFromRoot(sim.get_mutable_context())
+    plant.SetFreeBodyPose(pc, body, RigidTransform([0, 0, -10.0]))
+    speeds = []
+    for t in (5.0, 60.0, 80.0):
+        sim.AdvanceTo(t)
+        speeds.append(plant.EvalBodySpatialVelocityInWorld(pc, body).translational())
+    assert np.linalg.norm(speeds[0]) > 0.05  # under way after 5 s
+    np.testing.assert_allclose(speeds[1], v_c, atol=0.01 * np.linalg.norm(v_c))
+    np.testing.assert_allclose(speeds[2], v_c, atol=0.005 * np.linalg.norm(v_c))
+    p0 = plant.EvalBodyPoseInWorld(pc, body).translation()
+    sim.AdvanceTo(90.0)
+    p1 = plant.EvalBodyPoseInWorld(pc, body).translation()
+    np.testing.assert_allclose(p1 - p0, 10.0 * v_c, atol=0.02)
 
 
 def _roll(rig):

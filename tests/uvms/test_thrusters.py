@@ -1,0 +1,78 @@
+"""The thrust allocation (uvms.thrusters.ThrusterAllocator) on the Girona 500's five
+thrusters: the wrench asked for is the wrench made, the least thrust that makes it,
+saturation kept with the wrench's direction, and lost thrusters left out."""
+
+import numpy as np
+import pytest
+
+from tests.conftest import Rig
+from uvms.errors import AllocationError
+from uvms.thrusters import ThrusterAllocator, allocation_matrix, controllable
+
+
+@pytest.fixture(scope="module")
+def specs():
+    return Rig(with_arm=False).h.thruster_specs
+
+
+def test_allocated_thrust_makes_the_wrench_with_the_least_thrust(specs):
+    """B f reproduces the controlled rows of random wrenches within capacity, and f is the
+    least-norm such thrust: any other adds a null-space part and is longer."""
+    alloc = ThrusterAllocator(specs)
+    B, rows = allocation_matrix(specs), alloc.controlled
+    Bc = B[rows]
+    null = np.linalg.svd(Bc)[2][len(rows) :].T  # the null space of B_c (n x (n - rank))
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        tau = np.zeros(6)
+        tau[rows] = rng.normal(0, 15.0, len(rows))
+        f, scaled = alloc.allocate(tau)
+        if scaled:
+            continue
+        np.testing.assert_allclose(B[rows] @ f, tau[rows], atol=1e-9)
+        assert np.all(np.abs(f) <= alloc.f_max + 1e-12)
+        for _ in range(5):
+            g = f + null @ rng.normal(size=null.shape[1])
+            np.testing.assert_allclose(Bc @ g, tau[rows], atol=1e-9)
+            assert np.linalg.norm(g) >= np.linalg.norm(f) - 1e-12
+
+
+def test_saturation_scales_the_wrench_and_keeps_its_direction(specs):
+    alloc = ThrusterAllocator(specs)
+    B, rows = allocation_matrix(specs), alloc.controlled
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        tau = np.zeros(6)
+        tau[rows] = rng.normal(0, 2000.0, len(rows))
+        f, scaled = alloc.allocate(tau)
+        assert scaled
+        assert np.max(np.abs(f) / alloc.f_max) == pytest.approx(1.0, abs=1e-12)
+        made = B[rows] @ f
+        cos = made @ tau[rows] / (np.linalg.norm(made) * np.linalg.norm(tau[rows]))
+        assert cos == pytest.approx(1.0, abs=1e-12)
+
+
+def test_a_lost_thruster_gets_nothing_and_the_rest_still_make_the_wrench(specs):
+    alloc = ThrusterAllocator(specs, controlled=(0, 1, 2, 5))
+    B = allocation_matrix(specs)
+    rows = alloc.controlled
+    rng = np.random.default_rng(2)
+    for lost in range(len(specs)):
+        available = np.ones(len(specs), bool)
+        available[lost] = False
+        ok = alloc.set_available(available)
+        assert ok == controllable(B, available, rows)
+        tau = np.zeros(6)
+        tau[rows] = rng.normal(0, 5.0, len(rows))
+        f, _ = alloc.allocate(tau)
+        assert abs(f[lost]) < 1e-9  # N
+        if ok:
+            np.testing.assert_allclose(B[rows] @ f, tau[rows], atol=1e-9)
+    alloc.reset()
+    assert alloc.available.all()
+
+
+def test_thrusters_that_cannot_make_the_wrench_are_refused(specs):
+    # the Girona 500 has no roll thruster: asking for K is refused, naming the rank
+    with pytest.raises(AllocationError, match="rank"):
+        ThrusterAllocator(specs, controlled=(0, 1, 2, 3, 4, 5))
