@@ -196,3 +196,33 @@ def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
     assert abs(turned - 5.0 * cfg.inspect_rate_radps) < 1e-9
     start = (bearings[0] - np.arctan2(d0[1], d0[0]) + np.pi) % (2 * np.pi) - np.pi
     assert abs(start) < np.radians(20)  # from the side it came (the camera looks a bit aside)
+
+
+def test_the_scanner_in_the_loop_finds_the_amphora_within_5_mm():
+    """The main job's perception, closed loop: the ray-traced scanner's sweeps, the self
+    filter and the tracker, on the true navigation (the perception's error alone). The
+    approach runs until the mission has the amphora's full pose; that pose is within 5 mm
+    and 1 deg of the truth (W)."""
+    from pydrake.systems.analysis import Simulator
+
+    from control.grasp_mission import Mode
+    from sims.grasp import initialise
+
+    sc = load_grasp_scenario(overrides=["navigation=!TrueNavigation {}", "replay=false"])
+    g = build(sc, seed=0)
+    sim = Simulator(g.diagram)
+    ctx = sim.get_mutable_context()
+    initialise(g, sc, ctx)
+    sim.Initialize()
+    mctx = g.mission.GetMyContextFromRoot(ctx)
+    t = 0.0
+    while g.mission.GetOutputPort("mode").Eval(mctx) == Mode.APPROACH and t < 20.0:
+        t += sc.mission.period_s
+        sim.AdvanceTo(t)
+    assert g.mission.GetOutputPort("mode").Eval(mctx) != Mode.APPROACH, "no full pose in 20 s"
+    est = g.perception.GetOutputPort("estimate").Eval(g.perception.GetMyContextFromRoot(ctx))
+    assert est.pose_known
+    err_mm = 1e3 * np.linalg.norm(est.X_WO.translation() - g.X_WO.translation())
+    R = g.X_WO.rotation().inverse().multiply(est.X_WO.rotation())
+    err_deg = np.degrees(R.ToAngleAxis().angle())
+    assert err_mm < 5.0 and err_deg < 1.0, (err_mm, err_deg)
