@@ -288,3 +288,34 @@ def test_a_pinned_process_runs_every_thread_on_one_core_of_its_own(tmp_path):
         second = subprocess.run([sys.executable, "-c", code], capture_output=True, env=env)
         assert json.loads(second.stdout)[0] not in (None, core)
     first.wait()
+
+
+# --- the acceptance campaigns (long: --runslow) -------------------------------------------
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [1, 1000])
+def test_the_grasp_campaign_meets_its_acceptance_figures(seed, tmp_path):
+    """25 randomised grasps, scanner in the loop, navigation filter: every one succeeds,
+    with the end-effector within 10 mm and 3 deg of the grasp on every trial, and the
+    navigation filter consistent (3-sigma) at least 95 % of every run."""
+    from sims.grasp_scenario import load_grasp_scenario
+
+    c = run_campaign(
+        load_grasp_scenario(overrides=["replay=false"]), 25, seed, out=tmp_path / "c",
+        dashboard=False, plot=False,
+    )  # fmt: skip
+    s = c.summary
+    assert s["success_rate"] == 1.0, s["failures"]
+    assert s["metrics"]["ee_error_at_grasp_mm"]["max"] <= 10.0
+    assert s["metrics"]["ee_error_at_grasp_deg"]["max"] <= 3.0
+    assert min(r["navigation.consistency_3sigma"] for r in c.rows) >= 0.95
+
+
+@pytest.mark.slow
+def test_the_obstacles_campaign_is_collision_free(tmp_path):
+    from sims.obstacles import load_scenario
+
+    c = run_campaign(
+        load_scenario(None, ["replay=false"]), 20, 0, out=tmp_path / "o", dashboard=False,
+        plot=False,
+    )  # fmt: skip
+    assert all(r["collisions"] == 0 for r in c.rows), [r["collisions"] for r in c.rows]
