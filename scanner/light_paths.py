@@ -1,6 +1,6 @@
 """Compiled light paths of the scanner, ray by ray: the scan simulator's inner loop (numba).
 
-Two kernels, each one pass over its rays with no array temporaries:
+Three kernels, each one pass over its rays with no array temporaries:
 
 - :func:`laser_rays_in_world`: the laser's rays r(alpha, 3) in water, each at its own
   mirror step (``LaserScanner.laser_rays``: the fan direction from the laser, the mirror's
@@ -9,7 +9,10 @@ Two kernels, each one pass over its rays with no array temporaries:
 - :func:`project_in_world`: the exact refractive projection of points in water to pixels
   (``LaserScanner.project_with_rays``: the safeguarded Newton solve of the flat port's
   inverse, the lens distortion, the image bounds), and the water segment in W from the
-  camera viewport to each point, for the occlusion test.
+  camera viewport to each point, for the occlusion test;
+- :func:`exact_points`: exact triangulation detection by detection (the root of the
+  camera and laser rays' signed distance over the fan angle, ``Triangulator.exact``'s
+  bracket and Illinois refinement), the fair compiled rival of the cone table.
 
 Each follows the numpy model of ``scanner.sensor`` and ``scanner.optics`` step for step;
 those stay the reference (and serve the calibration), and tests/scanner/test_light_paths.py holds
@@ -18,7 +21,7 @@ spent most of its time making and reading temporaries between the steps.
 
 Frames: C the camera (the sensor's frame), W the world; metres, radians.
 
-Not for: casting rays into the scene (``scanner.simulate``, Open3D) or triangulation.
+Not for: casting rays into the scene (``scanner.simulate``, Open3D).
 """
 
 from __future__ import annotations
@@ -80,6 +83,31 @@ def _to_water(ox, oy, oz, dx, dy, dz, port):
     return True, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz, wx, wy, wz
 
 
+@numba.njit(cache=True, inline="always")
+def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
+    """``LaserScanner.laser_rays`` of one fan angle alpha (rad) at one mirror step, in C:
+    (ok, point on the laser viewport's outer face (3), unit direction in water (3))."""
+    # the fan ray r(alpha, 0) = R_CL [sin alpha, 0, cos alpha] from the laser
+    sa, ca = np.sin(alpha), np.cos(alpha)
+    ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
+    ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
+    az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
+    # the mirror n.p = c at this step: n = R_CM Rx(rho step) z
+    st, ct = np.sin(rho * step), np.cos(rho * step)
+    nx = -R_CM[0, 1] * st + R_CM[0, 2] * ct
+    ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
+    nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
+    c = nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
+    dn = ax * nx + ay * ny + az * nz
+    s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / dn
+    if not (s > 0 and np.isfinite(s)):
+        return False, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan
+    return _to_water(
+        p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
+        ax - 2 * dn * nx, ay - 2 * dn * ny, az - 2 * dn * nz, port,
+    )  # fmt: skip
+
+
 @numba.njit(cache=True)
 def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, delta, port,
                   o_C, d_C, ok, o_W, d_W):  # fmt: skip
@@ -87,25 +115,9 @@ def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, d
         ok[i] = False
         for j in range(3):
             o_C[i, j] = d_C[i, j] = o_W[i, j] = d_W[i, j] = np.nan
-        # the fan ray r(alpha, 0) = R_CL [sin alpha, 0, cos alpha] from the laser
-        sa, ca = np.sin(alpha[i]), np.cos(alpha[i])
-        ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
-        ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
-        az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
-        # the mirror n.p = c at this step: n = R_CM Rx(rho step) z
-        st, ct = np.sin(rho * steps[i]), np.cos(rho * steps[i])
-        nx = -R_CM[0, 1] * st + R_CM[0, 2] * ct
-        ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
-        nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
-        c = nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
-        dn = ax * nx + ay * ny + az * nz
-        s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / dn
-        if not (s > 0 and np.isfinite(s)):
-            continue
-        good, px, py, pz, wx, wy, wz = _to_water(
-            p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
-            ax - 2 * dn * nx, ay - 2 * dn * ny, az - 2 * dn * nz, port,
-        )  # fmt: skip
+        good, px, py, pz, wx, wy, wz = _laser_ray(
+            steps[i], alpha[i], R_CL, p_CL, R_CM, p_CM, rho, delta, port
+        )
         if not good:
             continue
         ok[i] = True
@@ -115,6 +127,76 @@ def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, d
         for j in range(3):
             o_W[i, j] = R_WC[k, j, 0] * px + R_WC[k, j, 1] * py + R_WC[k, j, 2] * pz + p_WC[k, j]
             d_W[i, j] = R_WC[k, j, 0] * wx + R_WC[k, j, 1] * wy + R_WC[k, j, 2] * wz
+
+
+@numba.njit(cache=True, inline="always")
+def _ray_gap(o, d, step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
+    """(the signed distance (m) between the camera ray (o, d) and the laser ray at
+    (step, alpha), the camera ray's parameter t (m) of its nearest point); NaN without a
+    laser ray. As ``triangulation.nearest_on_camera_ray``."""
+    good, lx, ly, lz, ex, ey, ez = _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port)
+    if not good:
+        return np.nan, np.nan
+    wx, wy, wz = o[0] - lx, o[1] - ly, o[2] - lz
+    b = d[0] * ex + d[1] * ey + d[2] * ez
+    dd = d[0] * wx + d[1] * wy + d[2] * wz
+    e = ex * wx + ey * wy + ez * wz
+    t = (b * e - dd) / (1.0 - b * b)
+    cx, cy, cz = ey * d[2] - ez * d[1], ez * d[0] - ex * d[2], ex * d[1] - ey * d[0]
+    norm = np.sqrt(cx * cx + cy * cy + cz * cz)
+    return -(wx * cx + wy * cy + wz * cz) / norm, t
+
+
+@numba.njit(cache=True)
+def _exact_kernel(oc, dc, steps, R_CL, p_CL, R_CM, p_CM, rho, delta, port, fan, grid,
+                  iterations, r_min, r_max, out):  # fmt: skip
+    """``Triangulator.exact`` detection by detection: the fan angle where the camera ray
+    meets the laser ray bracketed on ``grid`` angles in [-fan, fan], then refined by the
+    Illinois method; out (n,3) m in C, NaN where none."""
+    for i in range(oc.shape[0]):
+        out[i, 0] = out[i, 1] = out[i, 2] = np.nan
+        o, d, st = oc[i], dc[i], steps[i]
+        if not (np.isfinite(o[0]) and np.isfinite(st)):
+            continue
+        a_lo = a_hi = f_lo = f_hi = np.nan
+        a_prev, g_prev = -fan, _ray_gap(o, d, st, -fan, R_CL, p_CL, R_CM, p_CM, rho, delta, port)[0]
+        for j in range(1, grid):
+            a = -fan + 2.0 * fan * j / (grid - 1)
+            g = _ray_gap(o, d, st, a, R_CL, p_CL, R_CM, p_CM, rho, delta, port)[0]
+            if np.isfinite(g) and np.isfinite(g_prev) and g * g_prev <= 0:
+                a_lo, a_hi, f_lo, f_hi = a_prev, a, g_prev, g
+                break
+            a_prev, g_prev = a, g
+        if not np.isfinite(a_lo):
+            continue
+        side = 0
+        for _ in range(iterations):
+            a_new = a_hi - f_hi * (a_hi - a_lo) / (f_hi - f_lo)
+            if not np.isfinite(a_new):
+                a_new = 0.5 * (a_lo + a_hi)
+            f_new = _ray_gap(o, d, st, a_new, R_CL, p_CL, R_CM, p_CM, rho, delta, port)[0]
+            if not np.isfinite(f_new):
+                f_new = 0.0
+            if f_new * f_hi > 0:  # the root is between a_lo and a_new
+                a_hi, f_hi = a_new, f_new
+                if side == 1:
+                    f_lo *= 0.5
+                side = 1
+            else:
+                a_lo, f_lo = a_new, f_new
+                if side == -1:
+                    f_hi *= 0.5
+                side = -1
+            if abs(a_hi - a_lo) < 1e-14 or abs(f_new) < 1e-13:
+                break
+        a_root = a_hi if abs(f_hi) < abs(f_lo) else a_lo
+        g, t = _ray_gap(o, d, st, a_root, R_CL, p_CL, R_CM, p_CM, rho, delta, port)
+        if not (t > 0 and abs(g) < 1e-6):
+            continue
+        px, py, pz = o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]
+        r = np.sqrt(px * px + py * py + pz * pz)
+        if r_min <= r <= r_max:
+            out[i, 0], out[i, 1], out[i, 2] = px, py, pz
 
 
 @numba.njit(cache=True, inline="always")
@@ -221,6 +303,23 @@ def laser_rays_in_world(scanner, steps, alpha, line, R_WC, p_WC):
         o_C, d_C, ok, o_W, d_W,
     )  # fmt: skip
     return o_C, d_C, ok, o_W, d_W
+
+
+def exact_points(scanner, oc, dc, steps, r_min, r_max, grid=24, iterations=60):
+    """Exact triangulation, compiled, detection by detection: the points (n,3, m, C; NaN
+    where none) where the camera rays in water (oc, dc: (n,3) m, unit; ``camera_rays``)
+    meet the laser's fan at mirror ``steps`` (n,), within r_min..r_max (m) of C."""
+    n = len(oc)
+    out = np.empty((n, 3))
+    R_CL, R_CM = scanner.X_CL.rotation().matrix(), scanner.X_CM.rotation().matrix()
+    _exact_kernel(
+        np.ascontiguousarray(oc, float), np.ascontiguousarray(dc, float),
+        np.asarray(steps, float), R_CL, scanner.X_CL.translation(), R_CM,
+        scanner.X_CM.translation(), float(scanner.rho), float(scanner.delta),
+        _port(scanner.laser_viewport), float(scanner.fan_half_angle), int(grid),
+        int(iterations), float(r_min), float(r_max), out,
+    )  # fmt: skip
+    return out
 
 
 def project_in_world(scanner, p_C, line, R_WC, p_WC, tolerance=0.0, iterations=60):

@@ -146,6 +146,21 @@ class Triangulator:
         ok_out[rows[good]] = True
         return Triangulation(points, ok_out, steps)
 
+    def exact_compiled(self, uv, steps) -> Triangulation:
+        """:meth:`exact`, detection by detection in compiled code
+        (``light_paths.exact_points``): the camera rays through the lens and the port,
+        then each detection's root on the laser's fan."""
+        from scanner.light_paths import exact_points
+
+        uv, steps = _as_detections(uv, steps)
+        oc, dc, ok = self.scanner.camera_rays(uv)
+        ok &= np.isfinite(steps)
+        if self.table is not None:
+            ok &= step_indices(self.table, steps) >= 0
+        s = np.where(ok, steps, np.nan)
+        points = exact_points(self.scanner, oc, dc, s, self.r_min, self.r_max)
+        return Triangulation(points, np.isfinite(points[:, 0]), steps)
+
     def exact_reference(self, uv, steps) -> Triangulation:
         """The paper's slow route, one detection at a time: minimise the distance between
         the camera ray and the laser ray over alpha (scipy ``minimize_scalar``, bounded)."""

@@ -180,8 +180,10 @@ def _bench_triangulation(args) -> int:
     else:
         print(
             f"cone {result['cone_points_per_s'] / 1e6:.1f} M points/s, plane "
-            f"{result['plane_points_per_s'] / 1e6:.1f} M/s, exact "
-            f"{result['exact_points_per_s']:.0f} /s; cone vs exact "
+            f"{result['plane_points_per_s'] / 1e6:.1f} M/s, exact (compiled) "
+            f"{result['exact_points_per_s'] / 1e6:.2f} M/s: cone_over_exact "
+            f"{result['cone_over_exact']:.1f} (goal 10); the paper's route "
+            f"{result['exact_reference_points_per_s']:.0f} /s; cone vs exact "
             f"{result['cone_rms_dev_mm']:.4f} mm RMS"
         )
     return 0
@@ -1035,8 +1037,9 @@ def parser() -> argparse.ArgumentParser:
         help="points/s and agreement of cone-table, plane and exact triangulation",
         description="Simulates one full sweep of the default sensor over a floor and a "
         "wall (0.5-5 m) and triangulates the same detections with every method: "
-        "cone_points_per_s, plane_points_per_s, exact_points_per_s (one core), "
-        "cone_over_exact, cone_rms_dev_mm and cone_max_dev_mm (mm, against exact), "
+        "cone_points_per_s, plane_points_per_s, exact_points_per_s (compiled, one "
+        "detection at a time, one core), cone_over_exact (against it), "
+        "exact_reference_points_per_s (the paper's minimisation), cone_rms_dev_mm and cone_max_dev_mm (mm, against exact), "
         "sensor_peak_points_per_s.",
     )
     bt.add_argument("--json", action="store_true", help="print JSON")

@@ -126,6 +126,24 @@ def test_exact_reference_agrees_with_vectorised_exact(band):
     assert np.abs(ref.points - truth).max() < 1e-6
 
 
+def test_compiled_exact_agrees_with_vectorised_exact(band):
+    """The compiled per-detection route (the cone table's fair rival in ``uvms bench
+    triangulation``) and the vectorised one find the same points, refuse the same bad
+    detections and the same out-of-range points."""
+    steps, tri = band
+    uv, st, truth = _detections(steps, 4000, seed=8)
+    exact, compiled = tri.exact(uv, st), tri.exact_compiled(uv, st)
+    assert compiled.ok.mean() > 0.99
+    np.testing.assert_array_equal(compiled.ok, exact.ok)
+    assert np.abs(compiled.points[compiled.ok] - exact.points[exact.ok]).max() < 1e-9
+    assert np.abs(compiled.points[compiled.ok] - truth[compiled.ok]).max() < 1e-7
+    uv_bad = np.array([[np.nan, 500.0], [-5.0, 100.0], [300.0, 2000.0], uv[0], uv[1]])
+    st_bad = np.array([st[0], st[0], st[0], steps[-1] + 50, np.nan])
+    assert not tri.exact_compiled(uv_bad, st_bad).ok.any()
+    far = _detections(steps, 200, seed=7, r_lo=12.0, r_hi=20.0)
+    assert not tri.exact_compiled(far[0], far[1]).ok.any()
+
+
 def test_bad_detections_are_invalid_never_wrong(band):
     steps, tri = band
     uv, st, _ = _detections(steps, 10, seed=6)
