@@ -44,6 +44,22 @@ class VehicleParameters:
     net_buoyancy_N: float
 
 
+def with_model_error(
+    p: VehicleParameters, added_mass_factor: float = 1.0, damping_factor: float = 1.0
+) -> VehicleParameters:
+    """The parameters a controller's model takes when it is wrong by a stated amount: the
+    added mass times added_mass_factor, the linear and quadratic damping times
+    damping_factor (the rigid body, thrusters and buoyancy as they are)."""
+    M_A = p.M_A * added_mass_factor
+    return dataclasses.replace(
+        p,
+        M=p.M_RB + M_A,
+        M_A=M_A,
+        D_lin=p.D_lin * damping_factor,
+        parts=[(H, np.asarray(d) * damping_factor) for H, d in p.parts],
+    )
+
+
 def _H(X_BP):
     """Twist at the part's origin, in its frame, from the twist at Bo in B."""
     R, p = X_BP.rotation().matrix(), X_BP.translation()

@@ -7,7 +7,8 @@ in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnect
 ``reference`` function of time given at construction), ``thruster_health`` (n: 1 available,
 0 failed; unconnected: all available; a change reconfigures the MPC or the allocation).
 Output ``thrust_command`` (n, N), held between control periods (``period``, s). Each
-update records its solve time and (t, nu, nu_ref) in ring buffers of ``RECORDS``.
+update records the time of its whole control step (ms: the MPC's relinearisation and QP,
+or the PID's law and allocation) and (t, nu, nu_ref) in ring buffers of ``RECORDS``.
 (The MPC's warm start and linearisation are still kept by its core, not in the context.)
 """
 
@@ -65,11 +66,7 @@ class VehicleVelocityController(LeafSystem):
                 ok = self.core.set_available(available)
                 self.reconfigurations.append((t, available.copy(), bool(ok)))
         t0 = time.perf_counter()
-        if self.kind == "mpc":
-            f = self.core.solve(nu, ref, nu_c)
-            self.solve_ms.append(self.core.last_solve_ms)
-        else:
-            f = self.core.solve(nu, ref, R_WB)
-            self.solve_ms.append(1e3 * (time.perf_counter() - t0))
+        f = self.core.solve(nu, ref, nu_c if self.kind == "mpc" else R_WB)
+        self.solve_ms.append(1e3 * (time.perf_counter() - t0))
         self.log.append((t, nu, np.asarray(ref, float)))
         state.get_mutable_vector(self._cmd).SetFromVector(f)

@@ -354,15 +354,19 @@ def _bench_control(args) -> int:
 def _bench_mpc(args) -> int:
     from sims.benches.mpc import bench
 
-    result = bench(duration=args.duration, current_mps=args.current)
+    result = bench(duration=args.duration, current_mps=args.current, current_info=args.current_info)
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         m, p = result["mpc"], result["pid"]
+        ratios = ", ".join(
+            f"{k} {v:.2f}" for k, v in result["mpc_over_pid_rms_by_current_info"].items()
+        )
         print(
-            f"MPC solve {m['solve_ms_median']:.2f} ms median (goal 5); RMS velocity error "
-            f"MPC {m['rms']['all']:.4f}, PID {p['rms']['all']:.4f} "
-            f"(ratio {result['mpc_over_pid_rms']:.2f})"
+            f"MPC step {m['step_ms_median']:.2f} ms median (goal 5), PID step "
+            f"{p['step_ms_median']:.2f} ms; RMS velocity error MPC {m['rms']['all']:.4f}, PID "
+            f"{p['rms']['all']:.4f}: mpc_over_pid_rms {result['mpc_over_pid_rms']:.2f} "
+            f"(current known by {result['current_info']}; by information: {ratios})"
         )
     return 0
 
@@ -997,11 +1001,17 @@ def parser() -> argparse.ArgumentParser:
     bc.set_defaults(func=_bench_control)
     bmp = benches.add_parser(
         "mpc",
-        help="vehicle MPC against PID velocity tracking under a current, same run",
+        help="vehicle MPC against PID velocity tracking under a current, same information",
         description="The Girona 500 tracks steps in surge, sway, heave and yaw rate against "
-        "a current (default 0.2 m/s), with the MPC and then the PID. Prints the RMS errors, "
-        "mpc_over_pid_rms and the MPC's solve_ms (median, p95) and linearize_ms.",
+        "a current (default 0.2 m/s), with the MPC (its model's added mass +15 %, damping "
+        "-15 %) and the PID, both knowing the current as --current-info says (the DVL's "
+        "water track, none, or the truth; all three are run). Prints the RMS errors, "
+        "mpc_over_pid_rms and both controllers' whole step times (median, p95).",
     )
+    bmp.add_argument(
+        "--current-info", dest="current_info", default="water_track",
+        choices=["water_track", "none", "truth"], help="the headline's current information",
+    )  # fmt: skip
     bmp.add_argument("--json", action="store_true", help="print JSON")
     bmp.add_argument("--duration", type=float, default=50.0, help="simulated s")
     bmp.add_argument("--current", type=float, default=0.2, help="current speed, m/s")

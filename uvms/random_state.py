@@ -11,7 +11,7 @@ import numpy as np
 
 # Stream tags: each stochastic system keys its draws [seed, tag, k], so that no two systems
 # of one run draw the same numbers.
-NAVIGATION, THRUSTER_MONITOR, CURRENT = 1, 2, 3
+NAVIGATION, THRUSTER_MONITOR, CURRENT, CURRENT_INFORMATION = 1, 2, 3, 4
 
 
 def tick_index(t: float, period: float) -> int:

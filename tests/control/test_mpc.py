@@ -92,10 +92,15 @@ def test_mpc_damps_the_pitch_with_the_heave_thrusters():
 
 
 def test_mpc_beats_pid_under_current_in_one_short_run():
-    """A shortened bench: surge and sway steps, 0.2 m/s current."""
+    """A shortened bench (surge and sway steps, 0.2 m/s current), fair: the MPC's model
+    wrong by 15 %, the current known from the DVL's water track. The MPC still tracks
+    better than the PID, and better with the water track than knowing nothing of the
+    current (the information is used)."""
     from sims.benches.mpc import bench
 
     r = bench(duration=20.0)
     assert r["mpc"]["failures"] == 0
     assert r["mpc_over_pid_rms"] < 1.0
-    assert r["mpc"]["solve_ms_median"] < 20.0  # loose: timing belongs to the bench
+    by = r["mpc_over_pid_rms_by_current_info"]
+    assert by["water_track"] < by["none"]
+    assert r["mpc"]["step_ms_median"] < 50.0  # loose: timing belongs to the bench
