@@ -422,8 +422,8 @@ def _bench_planning(args) -> int:
         print(json.dumps(r, indent=2))
     else:
         print(
-            f"RRT-Connect {r['rrt_connect_ms']['median']:.0f} ms median (goal 200), "
-            f"p95 {r['rrt_connect_ms']['p95']:.0f} ms; whole query "
+            f"RRT-Connect {r['rrt_connect_ms_median']:.0f} ms median over every query "
+            f"(goal 200), p95 {r['rrt_connect_ms_all_queries']['p95']:.0f} ms; whole query "
             f"{r['query_ms']['median']:.0f} ms; {r['solved']}/{r['queries']} solved on "
             f"{r['maps']} maps of at least {r['map_voxels']} voxels; "
             f"{r['state_checks_per_s']:.0f} checks/s"

@@ -22,6 +22,10 @@ from perception.map_collision import MapCollision, VoxelMapChecker
 from perception.object_models import object_model
 from perception.occupancy import OccupancyMap
 
+# ms: a sweep into the map; the planner's collision map (the voxel grid) updated with the
+# whole map of about 10 000 voxels
+GOALS = {"insert_ms": 50.0, "grid_update_ms": 50.0}
+
 
 def gantry_checker():
     from pydrake.multibody.parsing import Parser
@@ -125,7 +129,7 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
     t = time.perf_counter()
     free = [grid.config_free(q) for q in qs]
     grid_checks = len(qs) / (time.perf_counter() - t)
-    return {
+    result = {
         "benchmark": "mapping",
         "resolution_m": 0.05,
         "insert_points": int(np.median(sizes)),
@@ -142,8 +146,12 @@ def bench(seed: int = 0, max_boxes: int = 300, progress=None) -> dict:
         "grid_checks_per_s": grid_checks,
         "grid_free_fraction": float(np.mean(free)),
         "grid_robot_samples": grid.samples,
-        "goals": {"insert_ms": 50.0, "update_ms_10000_voxels": 50.0},
+        "goals": GOALS,
     }
+    result["goals_met"] = {
+        k: result[k] <= v for k, v in GOALS.items()
+    }  # the planner's route is the voxel grid (planning.gantry)
+    return result
 
 
 class _NullChecker:

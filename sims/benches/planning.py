@@ -27,6 +27,10 @@ def random_voxels(rng, n, cell, box_lo, box_hi):
     return (keys + 0.5) * cell
 
 
+CHECK_SAMPLES = 2000  # random configurations timed for the state checks per second
+GOALS = {"rrt_connect_ms_median": 200.0, "solved_rate": 0.9}
+
+
 def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
     """One random map and its queries: (voxels, grid update ms, per-query lists, checks/s)."""
     from planning.gantry import PlanningError
@@ -48,21 +52,19 @@ def _one_map(model, sc, rng, queries, voxels, seed, progress, label):
             continue
         if model.config_free(q):  # IK accepts goals within the planning padding; not here
             goals.append(q)
+    # state checks on fresh random configurations within the joint limits (none repeated)
+    qs = rng.uniform(model.lower, model.upper, (CHECK_SAMPLES, len(model.lower)))
     t = time.perf_counter()
-    n = 0
-    for q in goals:
+    for q in qs:
         model.config_free(q)
-        n += 1
-    for _ in range(500):
-        model.config_free(goals[0])
-        n += 1
-    checks = n / (time.perf_counter() - t)
-    out = {"rrt": [], "simp": [], "total": [], "any": [], "ok": 0, "checked": 0}
+    checks = len(qs) / (time.perf_counter() - t)
+    out = {"rrt": [], "simp": [], "total": [], "any": [], "every": [], "ok": 0, "checked": 0}
     out["queries"] = len(goals) - 1
     box = gantry_box(sc, model)
     for k in range(len(goals) - 1):
         r = plan(model, goals[k], goals[k + 1], gantry_box=box, seed=seed)
         out["any"].append(r.rrt_ms if r.ok else r.plan_ms)  # a failure counts its time
+        out["every"].append(r.plan_ms)
         if r.ok:
             out["ok"] += 1
             out["rrt"].append(r.rrt_ms)
@@ -80,9 +82,11 @@ def bench(
     """``maps`` random maps of at least ``voxels`` voxels, ``queries`` queries on each;
     the figures pool every map's queries (one map's clutter alone moves the median by
     an order of magnitude: 8 to 200 ms seen), and ``per_map`` gives each map's.
-    ``rrt_connect_ms`` is over the solved queries; ``rrt_connect_ms_all_queries`` counts
-    an unsolved one at the time it took to fail (the 1 s limit, or less for a start or
-    goal in collision)."""
+    The headline ``rrt_connect_ms_median`` (and ``rrt_connect_ms_all_queries``) counts an
+    unsolved query at the time it took to fail (the 1 s limit, or less for a start or goal
+    in collision), beside ``solved_rate``; ``rrt_connect_ms`` is over the solved ones.
+    ``query_ms`` is every query's whole time (``query_ms_solved``: the solved ones).
+    ``state_checks_per_s``: fresh random configurations within the joint limits."""
     from planning.gantry import GantryPlanningModel, GantrySetup
     from sims.obstacles import ObstacleScenario
 
@@ -95,7 +99,8 @@ def bench(
     def stats(a):
         return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95))} if a else None
 
-    pooled = {"rrt": [], "simp": [], "total": [], "any": [], "ok": 0, "checked": 0, "queries": 0}
+    pooled = {"rrt": [], "simp": [], "total": [], "any": [], "every": [], "ok": 0, "checked": 0}
+    pooled["queries"] = 0
     per_map, n_voxels, update_ms, rates = [], [], [], []
     for m in range(maps):
         rng = np.random.default_rng([seed, m])
@@ -111,19 +116,27 @@ def bench(
             {"map_voxels": nv, "solved": out["ok"], "queries": out["queries"],
              "rrt_connect_ms": stats(out["rrt"])}
         )  # fmt: skip
-    return {
+    result = {
         "benchmark": "planning",
         "maps": maps,
         "map_voxels": int(min(n_voxels)),
         "grid_update_ms": float(np.median(update_ms)),
         "queries": pooled["queries"],
         "solved": pooled["ok"],
+        "solved_rate": pooled["ok"] / max(1, pooled["queries"]),
         "paths_free_on_recheck": int(pooled["checked"]),
+        "rrt_connect_ms_median": stats(pooled["any"])["median"],
         "rrt_connect_ms": stats(pooled["rrt"]),
         "rrt_connect_ms_all_queries": stats(pooled["any"]),
         "simplify_ms": stats(pooled["simp"]),
-        "query_ms": stats(pooled["total"]),
+        "query_ms": stats(pooled["every"]),
+        "query_ms_solved": stats(pooled["total"]),
         "state_checks_per_s": float(np.median(rates)),
         "per_map": per_map,
-        "goals": {"rrt_connect_ms_median": 200.0},
+        "goals": GOALS,
     }
+    result["goals_met"] = {
+        "rrt_connect_ms_median": result["rrt_connect_ms_median"] <= GOALS["rrt_connect_ms_median"],
+        "solved_rate": result["solved_rate"] >= GOALS["solved_rate"],
+    }
+    return result
