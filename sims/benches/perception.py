@@ -8,7 +8,7 @@ would. The cloud (in W) goes through ``perception`` as it would in a run:
 
 - pose trials (the amphora): ``ObjectTracker.update`` on the sweep (global fit), then on a
   second sweep from a viewpoint 5 cm and 2 degrees on (tracking: ``update_ms`` is the
-  whole update, segmentation included);
+  whole update, segmentation included; its pose scored as ``tracking_error_*``);
 - recognition trials (every object in turn): ``Recognizer.recognize`` on the largest
   cluster.
 
@@ -16,7 +16,9 @@ Pose error: translation of O (mm) and rotation (deg). The amphora is symmetric a
 axis but for its handle; when the estimator says the rotation about the axis is not
 determined (handle unseen), the rotation error counts only the axis' tilt, and the trial
 counts in ``axis_undetermined_rate``. ``false_axis_determined`` counts trials that claimed
-the rotation known and were more than 2 degrees off: it must be zero.
+the rotation known and were more than 2 degrees off: it must be zero. A trial that finds
+nothing counts against ``found_rate`` (and ``tracking_found_rate``), and the goals need
+both at least 0.95 (``goals_met``).
 """
 
 import time
@@ -129,7 +131,8 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
     amphora = object_model("amphora")
     tracker = ObjectTracker("amphora")
     mm, deg, upd, glob, ranges = [], [], [], [], []
-    found, undetermined, false_det = 0, 0, 0
+    t_mm, t_deg = [], []
+    found, undetermined, false_det, tracked = 0, 0, 0, 0
     t_start = time.perf_counter()
     for k in range(pose_trials):
         rng = np.random.default_rng([seed, 1, k])
@@ -156,6 +159,12 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         p2, p2_true = scanner.sweep(meshes, X_WC2, seed=10_000 + k)
         res2 = tracker.update(occlude(p2, surface_distance(p2_true, [obj]) < 1e-3, X_WC2, rng))
         upd.append(res2.time_ms)
+        if res2.found:  # the tracking update scored as the first sweep is
+            tracked += 1
+            k2 = bool(res2.estimate.axis_angle_determined)
+            e2 = pose_errors(res2.estimate.X_WO, X_WO, amphora.symmetry_axis, k2)
+            t_mm.append(e2[0])
+            t_deg.append(e2[1])
         if progress:
             progress(f"pose {k + 1}/{pose_trials}: {e_mm:.1f} mm {e_deg:.2f} deg")
     recognizer = Recognizer()
@@ -178,12 +187,15 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         if progress:
             progress(f"recognition {k + 1}/{trials}: {name} -> {got}")
     n = max(found, 1)
-    return {
+    result = {
         "benchmark": "perception",
         "pose_trials": pose_trials,
         "found_rate": found / max(pose_trials, 1),
         "pose_error_mm": distribution(mm),
         "pose_error_deg": distribution(deg),
+        "tracking_found_rate": tracked / max(pose_trials, 1),
+        "tracking_error_mm": distribution(t_mm),
+        "tracking_error_deg": distribution(t_deg),
         "axis_undetermined_rate": undetermined / n,
         "false_axis_determined": int(false_det),
         "update_ms": distribution(upd),
@@ -194,10 +206,36 @@ def bench(trials: int = 100, pose_trials: int = 50, seed: int = 0, progress=None
         "recognition_confusion": confusion,
         "recognition_ms": distribution(rec_ms),
         "wall_s": time.perf_counter() - t_start,
-        "goals": {
-            "pose_error_mm_p95": 5.0,
-            "pose_error_deg_p95": 2.0,
-            "update_ms_median": 100.0,
-            "recognition_accuracy": 0.95,
-        },
+        "goals": GOALS,
+    }
+    result["goals_met"] = goals_met(result)
+    return result
+
+
+# The pose and tracking errors' goals hold over every trial: a trial that finds nothing
+# is a failure (found rates at least FOUND_RATE), the p95 over those found.
+FOUND_RATE = 0.95
+GOALS = {
+    "found_rate": FOUND_RATE,
+    "pose_error_mm_p95": 5.0,
+    "pose_error_deg_p95": 2.0,
+    "tracking_found_rate": FOUND_RATE,
+    "tracking_error_mm_p95": 5.0,
+    "update_ms_median": 100.0,
+    "recognition_accuracy": 0.95,
+}
+
+
+def goals_met(r: dict) -> dict:
+    def p(key, stat):
+        return r[key][stat] if r[key] else float("inf")
+
+    return {
+        "found_rate": r["found_rate"] >= GOALS["found_rate"],
+        "pose_error_mm_p95": p("pose_error_mm", "p95") <= GOALS["pose_error_mm_p95"],
+        "pose_error_deg_p95": p("pose_error_deg", "p95") <= GOALS["pose_error_deg_p95"],
+        "tracking_found_rate": r["tracking_found_rate"] >= GOALS["tracking_found_rate"],
+        "tracking_error_mm_p95": p("tracking_error_mm", "p95") <= GOALS["tracking_error_mm_p95"],
+        "update_ms_median": p("update_ms", "median") <= GOALS["update_ms_median"],
+        "recognition_accuracy": r["recognition_accuracy"] >= GOALS["recognition_accuracy"],
     }
