@@ -11,6 +11,7 @@ from uvms.current import OceanCurrent
 from uvms.frames import p_flu_from_frd
 from uvms.models import generate
 from uvms.plant import (
+    FIXED_SCENE_MODELS,
     HydroRegistry,
     add_gantry_arm,
     add_scene_object,
@@ -51,6 +52,10 @@ def test_uvms_steps_one_second_without_warnings(with_arm, capfd):
     ["tank", "gantry_tank", "seabed", "amphora", "box", "cup", "sphere", "prism", "chessboard"],
 )
 def test_scene_steps_one_second_without_warnings(scene, capfd):
+    """Each scene model loads and steps 1 s in a 0.1 m/s current (W x) without warnings;
+    a fixed scene stays put, and a free object moves as water would move it: up or down
+    as its buoyancy exceeds its weight or not, and downstream unless it tumbles (the
+    chessboard plate tips and glides)."""
     b = DiagramBuilder()
     plant, _ = make_plant(b, 0.01)
     reg = HydroRegistry()
@@ -62,6 +67,19 @@ def test_scene_steps_one_second_without_warnings(scene, capfd):
     sim = Simulator(b.Build())
     sim.AdvanceTo(1.0)
     assert "warn" not in capfd.readouterr().err.lower()
+    ctx = plant.GetMyContextFromRoot(sim.get_context())
+    x = plant.GetPositionsAndVelocities(ctx)
+    assert np.all(np.isfinite(x))
+    if scene in FIXED_SCENE_MODELS:
+        assert plant.num_positions() == 0
+        return
+    body, hb = reg.entries[0]
+    v = plant.EvalBodySpatialVelocityInWorld(ctx, body).translational()
+    net_up_N = (1025.0 * hb.params.volume - hb.params.mass) * 9.81
+    assert np.sign(v[2]) == np.sign(net_up_N) and abs(v[2]) > 1e-3, (v, net_up_N)
+    R = plant.EvalBodyPoseInWorld(ctx, body).rotation()
+    if np.degrees(R.ToAngleAxis().angle()) < 10.0:  # not gliding as a tumbling plate does
+        assert v[0] > 1e-3, v  # carried downstream by the current
 
 
 def test_gantry_arm_steps_and_tracks_a_joint_target(capfd):
