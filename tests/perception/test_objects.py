@@ -26,10 +26,23 @@ def _placed(name, yaw, xy=(0.2, -0.1)):
     return RigidTransform(RollPitchYaw(0, 0, yaw), [xy[0], xy[1], base])
 
 
+def mesh_samples(name, n, rng):
+    """n points drawn uniformly on the object's mesh (O): fresh ones, not the model's own
+    samples that the matcher registers."""
+    mesh = object_model(name).mesh
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.triangles)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    k = rng.choice(len(f), n, p=area / area.sum())
+    r1, r2 = np.sqrt(rng.random(n)), rng.random(n)
+    return (1 - r1)[:, None] * a[k] + (r1 * (1 - r2))[:, None] * b[k] + (r1 * r2)[:, None] * c[k]
+
+
 def trial_view(name, X_WO, keep=lambda p_O: np.ones(len(p_O), bool), noise=0.0003, seed=0):
-    """Model surface samples above z = 5 cm (the seabed band), moved to X_WO."""
+    """Fresh surface samples of the model above z = 7 cm (the seabed band), moved to X_WO,
+    with white noise (m)."""
     rng = np.random.default_rng(seed)
-    p_O = object_model(name).points
+    p_O = mesh_samples(name, len(object_model(name).points), rng)
     p_O = p_O[keep(p_O)]
     p_W = X_WO.multiply(p_O.T).T
     p_W = p_W[p_W[:, 2] > 0.07]
