@@ -28,16 +28,57 @@ def band(request, rays):
     return steps, Triangulator(SCANNER, table, rays)
 
 
+def traced_laser_ray(step, alpha):
+    """One laser ray in water (exit point o, unit direction d, in C), traced from the
+    sensor's parameters alone, written apart from ``LaserScanner.laser_rays``: the mirror
+    turned by pydrake's rotation, Snell's law in its angle form at each face of the port."""
+    from pydrake.math import RotationMatrix
+
+    s = SCANNER
+    d = s.X_CL.rotation().matrix() @ np.array([np.sin(alpha), 0.0, np.cos(alpha)])
+    o = s.X_CL.translation()
+    R_CM = s.X_CM.rotation().multiply(RotationMatrix.MakeXRotation(s.rho * step)).matrix()
+    n = R_CM[:, 2]
+    t = (n @ s.X_CM.translation() + s.delta - n @ o) / (n @ d)
+    o, d = o + t * d, d - 2 * (d @ n) * n
+    port = s.laser_viewport
+    m = port.normal / np.linalg.norm(port.normal)
+    for plane, n1, n2 in (
+        (port.distance, port.n_air, port.n_glass),
+        (port.distance + port.thickness, port.n_glass, port.n_water),
+    ):
+        o = o + (plane - m @ o) / (m @ d) * d
+        tangent = d - (d @ m) * m
+        sin_1 = np.linalg.norm(tangent)
+        sin_2 = n1 / n2 * sin_1
+        d = np.sqrt(1 - sin_2**2) * m + (sin_2 / sin_1 if sin_1 > 0 else 0.0) * tangent
+    return o, d
+
+
 def _detections(steps, n, seed, r_lo=0.5, r_hi=5.0):
-    """Exact detections of laser points at ranges r_lo..r_hi (m): pixels, steps, points."""
+    """Detections of laser points at ranges r_lo..r_hi (m), the points traced apart from
+    the sensor model's own laser rays (``traced_laser_ray``): pixels, steps, points."""
     rng = np.random.default_rng(seed)
     st = rng.choice(steps, n)
     alpha = rng.uniform(-SCANNER.fan_half_angle, SCANNER.fan_half_angle, n)
-    o, d, ok = SCANNER.laser_rays(st, alpha)
+    rays = [traced_laser_ray(k, a) for k, a in zip(st, alpha, strict=True)]
+    o, d = np.array([r[0] for r in rays]), np.array([r[1] for r in rays])
     r = rng.uniform(r_lo, r_hi, n)
     p = o + (r - np.linalg.norm(o, axis=1))[:, None] * d
     uv, seen = SCANNER.project(p)
     return uv[seen], st[seen], p[seen]
+
+
+def test_the_laser_rays_agree_with_an_independent_trace():
+    rng = np.random.default_rng(9)
+    st = rng.uniform(SCANNER.step_min, SCANNER.step_max, 200)
+    alpha = rng.uniform(-SCANNER.fan_half_angle, SCANNER.fan_half_angle, 200)
+    o, d, ok = SCANNER.laser_rays(st, alpha)
+    assert ok.all()
+    for i in range(len(st)):
+        o_t, d_t = traced_laser_ray(st[i], alpha[i])
+        np.testing.assert_allclose(o[i], o_t, atol=1e-12)
+        np.testing.assert_allclose(d[i], d_t, atol=1e-12)
 
 
 def test_projection_inverts_back_projection():
