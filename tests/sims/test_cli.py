@@ -119,3 +119,20 @@ def test_scan_pass_bad_settings_exit_2_before_simulating(tmp_path, capsys):
     bad.write_text("speed_mps: fast\n")
     assert main(["sim", "scan-pass", "--out", str(tmp_path / "o"), "--scenario", str(bad)]) == 2
     assert "speed_mps" in capsys.readouterr().err
+
+
+def test_station_keeping_holds_for_60_s_where_no_control_drifts_away():
+    """Scored over 50 s after a 10 s settle against the default 0.2 m/s current: within the
+    goal (0.05 m RMS); with every gain zero (the buoyancy feed-forward alone) the vehicle
+    drifts at least ten times further."""
+    from sims.station_keep import load_scenario, run
+
+    held = run(load_scenario(None, ["duration_s=60", "settle_s=10"]), 0, None, replay=False)
+    assert held["status"] == "completed"
+    assert held["position_error_m_rms"] < held["goals"]["position_error_m_rms"]
+    zero = [f"gains.{g}={v}" for g, v in (
+        ("position", 0.0), ("yaw", 0.0), ("velocity_p", [0, 0, 0]), ("velocity_i", [0, 0, 0]),
+        ("yaw_p", 0.0), ("yaw_i", 0.0),
+    )]  # fmt: skip
+    loose = run(load_scenario(None, ["duration_s=60", "settle_s=10", *zero]), 0, None, replay=False)
+    assert loose["position_error_m_rms"] > 10 * held["position_error_m_rms"], (held, loose)
