@@ -43,7 +43,9 @@ class MpcConfig:
     relinearize_every: solves between linearisations; degraded_rp_weight,
     degraded_moment_weight: the roll/pitch-rate and moment weights once a thruster is
     lost. The pitch rate's weight (50) with no moment penalty makes the heave thrusters
-    damp the vehicle's lightly damped pitch (docs/decisions.md, D-24)."""
+    damp the vehicle's lightly damped pitch (docs/decisions.md, D-24). current_info:
+    what the MPC knows of the water current (``control.current_information``: the DVL's
+    water track, none, or the simulator's truth)."""
 
     horizon: int = param(20, low=1, high=200)
     dt: float = param(0.1, low=0.0, open_low=True, high=1.0)
@@ -54,6 +56,7 @@ class MpcConfig:
     relinearize_every: int = param(10, low=1, high=1000)
     degraded_rp_weight: float = param(50.0, low=0.0, high=1e6)
     degraded_moment_weight: float = param(0.0, low=0.0, high=1e3)
+    current_info: str = param("water_track", choices=("water_track", "none", "truth"))
 
 
 def zero_order_hold(A, B, c, dt):

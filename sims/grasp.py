@@ -119,7 +119,8 @@ def _navigation(builder, plant, h, sc, seed):
     return nav
 
 
-def _velocity_control(builder, plant, h, sc, current):
+def _velocity_control(builder, plant, h, sc, current, seed):
+    from control.current_information import CurrentInformation
     from control.mpc import MpcConfig, VehicleMpc, VelocityPid
     from control.vehicle_model import lumped_vehicle
     from control.velocity_control import VehicleVelocityController
@@ -138,7 +139,13 @@ def _velocity_control(builder, plant, h, sc, current):
         VehicleVelocityController(core, len(h.thruster_specs), period, kind=sc.control_kind)
     )
     builder.Connect(plant.get_state_output_port(h.vehicle), vctrl.GetInputPort("vehicle_state"))
-    builder.Connect(current.get_output_port(), vctrl.GetInputPort("current"))
+    # what the controller knows of the current (the PID uses none of it)
+    info = vc.current_info if isinstance(vc, MpcConfig) else "none"
+    known = builder.AddSystem(CurrentInformation(info, seed=seed))
+    known.set_name("current_information")
+    builder.Connect(current.get_output_port(), known.GetInputPort("current"))
+    builder.Connect(plant.get_state_output_port(h.vehicle), known.GetInputPort("vehicle_state"))
+    builder.Connect(known.get_output_port(), vctrl.GetInputPort("current"))
     builder.Connect(vctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
     return vctrl
 
@@ -239,7 +246,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         OceanCurrent(c.velocity_mps, c.sigma_mps, c.mu_per_s, seed=seed + CURRENT_STREAM)
     )
     finish_hydrodynamics(builder, h, h.registry, plant, 1025.0, current)
-    vctrl = _velocity_control(builder, plant, h, sc, current)
+    vctrl = _velocity_control(builder, plant, h, sc, current, seed)
     h.thrusters.set_faults(sc.thruster_faults)
     monitor = builder.AddSystem(
         ThrusterMonitor(h.thruster_specs, sc.time_step_s, seed=seed + MONITOR_STREAM)

@@ -231,6 +231,7 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     X_WT = pose(sc.target_xyz_m, (0, 0, sc.target_yaw_rad))
     vehicle_state = plant.get_state_output_port(h.vehicle)
     if isinstance(sc.velocity_control, MpcConfig):
+        from control.current_information import CurrentInformation
         from control.mpc import VehicleMpc
         from control.station_keeping import PositionLoop
         from control.vehicle_model import lumped_vehicle
@@ -243,7 +244,10 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
         builder.Connect(vehicle_state, loop.get_input_port())
         builder.Connect(loop.get_output_port(), ctrl.GetInputPort("velocity_reference"))
         builder.Connect(vehicle_state, ctrl.GetInputPort("vehicle_state"))
-        builder.Connect(current.get_output_port(), ctrl.GetInputPort("current"))
+        known = builder.AddSystem(CurrentInformation(cfg.current_info, seed=sc.random_seed))
+        builder.Connect(current.get_output_port(), known.GetInputPort("current"))
+        builder.Connect(vehicle_state, known.GetInputPort("vehicle_state"))
+        builder.Connect(known.get_output_port(), ctrl.GetInputPort("current"))
     else:
         core = StationKeepingCore(
             sc.gains, ThrusterAllocator(h.thruster_specs), net_buoyancy, sc.control_period_s

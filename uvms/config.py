@@ -61,13 +61,16 @@ def _safe_load(text: str):
     return yaml.load(text, Loader=_TagLoader)
 
 
-def param(default, *, low=None, high=None, open_low=False, length=None, item_length=None):
+def param(
+    default, *, low=None, high=None, open_low=False, length=None, item_length=None, choices=None
+):
     """A dataclass field with its valid range: ``low``/``high`` bound a number or every
     number of a (nested) list (``open_low``: the low bound itself is not valid);
     ``length``: a list's number of items; ``item_length``: each item's, for a list of
-    lists. ``default`` may be a list (copied for each object)."""
+    lists; ``choices``: the valid values of a string. ``default`` may be a list (copied
+    for each object)."""
     meta = {"low": low, "high": high, "open_low": open_low, "length": length}
-    meta["item_length"] = item_length
+    meta["item_length"], meta["choices"] = item_length, choices
     if isinstance(default, list):
         import copy
 
@@ -195,7 +198,8 @@ def loads_yaml(text: str, schema: type[T], where: str = "<string>") -> T:
 def check_values(obj, where: str, path: str = "") -> None:
     """Raise ConfigError naming ``where`` and the dotted field if a number in the dataclass
     ``obj`` (nested dataclasses and lists included) is not finite, or lies outside the
-    range its :func:`param` declares, or a list has the wrong length."""
+    range its :func:`param` declares, a list has the wrong length, or a string is not
+    one of its choices."""
     for f in dataclasses.fields(obj):
         value = getattr(obj, f.name)
         name = f"{path}.{f.name}" if path else f.name
@@ -225,6 +229,11 @@ def _check_items(value, meta, where, name, top=False) -> None:
                 )
             _check_items(item, meta, where, f"{name}[{i}]")
         return
+    choices = meta.get("choices")
+    if isinstance(value, str) and choices is not None and value not in choices:
+        raise ConfigError(
+            f"{where}: field '{name}': must be one of {', '.join(choices)}, got {value!r}"
+        )
     if isinstance(value, bool) or not isinstance(value, int | float):
         return
     if not math.isfinite(value):

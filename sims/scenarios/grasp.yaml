@@ -23,6 +23,7 @@ navigation: !FilterNavigation   # or !DeadReckoningNavigation {} (the error mode
 velocity_control: !MpcConfig     # or !PidControl {}
   horizon: 20
   dt: 0.1
+  current_info: water_track      # the DVL's water track; or none, truth (the simulator's)
 mission:
   max_time_s: 120.0
   position_tolerance_m: 0.01   # at the grasp (twice it at the pre-grasp)
