@@ -257,8 +257,7 @@ def _log_export(args) -> int:
     out = prepare_output_dir(args.out)
     run = open_run(args.log)
     topics = args.topic or sorted(run.topics)
-    for topic in topics:
-        df = run.table(topic)
+    for topic, df in run.tables(topics).items():  # one pass over the log
         name = topic.strip("/").replace("/", "__") or "root"
         path = out / f"{name}.{args.format}"
         if args.format == "csv":

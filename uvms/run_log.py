@@ -114,54 +114,65 @@ class RunLog:
     def read(self, topic: str) -> Iterator[tuple[float, object]]:
         """(t in s, decoded message) of ``topic`` in log order: a dict for JSON, the
         protobuf message otherwise."""
+        for _, t, msg in self.read_many([topic]):
+            yield t, msg
+
+    def read_many(self, topics) -> Iterator[tuple[str, float, object]]:
+        """(topic, t in s, decoded message) of every message of ``topics``, in log order,
+        in one pass over the file (each chunk decompressed once)."""
         from mcap_protobuf.decoder import DecoderFactory
 
-        factory = DecoderFactory()
-        if not self.truncated:  # indexed: only the chunks that hold the topic
-            from mcap.reader import make_reader
+        factory, wanted, decoders = DecoderFactory(), set(topics), {}
 
-            decoder = None
-            with open(self.path, "rb") as f:
-                for schema, ch, m in make_reader(f).iter_messages(topics=[topic]):
-                    if ch.message_encoding == "json":
-                        yield m.log_time * 1e-9, json.loads(m.data)
-                        continue
-                    decoder = decoder or factory.decoder_for(ch.message_encoding, schema)
-                    yield m.log_time * 1e-9, decoder(m.data)
-            return
-        decoders = {}
-        for schema, ch, rec in _messages(self.path, {}):
-            if ch.topic != topic:
-                continue
+        def decode(schema, ch, data):
             if ch.message_encoding == "json":
-                yield rec.log_time * 1e-9, json.loads(rec.data)
-                continue
+                return json.loads(data)
             if ch.id not in decoders:
                 decoders[ch.id] = factory.decoder_for(ch.message_encoding, schema)
-            yield rec.log_time * 1e-9, decoders[ch.id](rec.data)
+            return decoders[ch.id](data)
+
+        if not self.truncated:  # indexed: only the chunks that hold the topics
+            from mcap.reader import make_reader
+
+            with open(self.path, "rb") as f:
+                for schema, ch, m in make_reader(f).iter_messages(topics=sorted(wanted)):
+                    yield ch.topic, m.log_time * 1e-9, decode(schema, ch, m.data)
+            return
+        for schema, ch, rec in _messages(self.path, {}):
+            if ch.topic in wanted:
+                yield ch.topic, rec.log_time * 1e-9, decode(schema, ch, rec.data)
 
     def table(self, topic: str):
         """``topic`` as a pandas DataFrame indexed by ``t_s`` (see the module docstring)."""
+        return self.tables([topic])[topic]
+
+    def tables(self, topics=None) -> dict:
+        """{topic: its :meth:`table`} of ``topics`` (default: every topic), read in one pass."""
         import pandas as pd
 
-        if topic not in self.topics:
-            known = ", ".join(sorted(self.topics))
-            raise UserError(f"{self.path}: no topic {topic!r} (topics: {known})")
-        rows, times, blocks = [], [], []
-        for t, msg in self.read(topic):
+        topics = sorted(self.topics) if topics is None else list(topics)
+        for topic in topics:
+            if topic not in self.topics:
+                known = ", ".join(sorted(self.topics))
+                raise UserError(f"{self.path}: no topic {topic!r} (topics: {known})")
+        rows = {t: ([], [], []) for t in topics}  # (rows, times, blocks)
+        for topic, t, msg in self.read_many(topics):
+            r, times, blocks = rows[topic]
             block = _block(msg)
             if block is None:
-                rows.append(_row(msg))
+                r.append(_row(msg))
                 times.append(t)
             else:
                 blocks.append(block.set_index(pd.Index(np.full(len(block), t), name="t_s")))
-        index = pd.Index(times, name="t_s")
-        df = pd.concat(blocks) if blocks else pd.DataFrame(rows, index=index)
-        if {"qw", "qx", "qy", "qz"} <= set(df.columns):
-            df["roll_rad"], df["pitch_rad"], df["yaw_rad"] = rpy_from_quaternions(
-                df[["qw", "qx", "qy", "qz"]].to_numpy(float)
-            )
-        return df
+        out = {}
+        for topic, (r, times, blocks) in rows.items():
+            df = pd.concat(blocks) if blocks else pd.DataFrame(r, index=pd.Index(times, name="t_s"))
+            if {"qw", "qx", "qy", "qz"} <= set(df.columns):
+                df["roll_rad"], df["pitch_rad"], df["yaw_rad"] = rpy_from_quaternions(
+                    df[["qw", "qx", "qy", "qz"]].to_numpy(float)
+                )
+            out[topic] = df
+        return out
 
 
 def rpy_from_quaternions(q: np.ndarray):

@@ -1,6 +1,7 @@
 """``uvms bench log``: how fast a run's log becomes tables (uvms.run_log), on one core:
-a grasp's ``/vehicle/pose`` (a row a message) and ``/cloud/world`` (a row a point), and
-the whole log exported to Parquet; the figures scaled to a 100 MB log."""
+a grasp's ``/vehicle/pose`` (a row a message) and ``/cloud/world`` (a row a point), read
+together in one pass (``RunLog.tables``; each alone too, for the record), and the whole
+log exported to Parquet; the figures scaled to a 100 MB log (open and read)."""
 
 from __future__ import annotations
 
@@ -9,6 +10,8 @@ import time
 from pathlib import Path
 
 from uvms.run_log import open_run
+
+TOPICS = ("/vehicle/pose", "/cloud/world")
 
 
 def bench(log: str | Path | None = None, progress=None) -> dict:
@@ -27,20 +30,21 @@ def bench(log: str | Path | None = None, progress=None) -> dict:
         t0 = time.perf_counter()
         r = open_run(log)
         open_s = time.perf_counter() - t0
-        tables = {}
-        for topic in ("/vehicle/pose", "/cloud/world"):
+        t0 = time.perf_counter()
+        dfs = r.tables(TOPICS)  # one pass for both
+        read_s = time.perf_counter() - t0
+        tables = {t: {"rows": len(df)} for t, df in dfs.items()}
+        for topic in TOPICS:  # each alone, for the record
             t0 = time.perf_counter()
-            df = r.table(topic)
-            s = time.perf_counter() - t0
-            tables[topic] = {"rows": len(df), "s": s, "rows_per_s": len(df) / s if s else None}
+            r.table(topic)
+            tables[topic]["alone_s"] = time.perf_counter() - t0
         t0 = time.perf_counter()
         out = Path(d) / "export"
         out.mkdir()
-        for topic in r.topics:
-            name = topic.strip("/").replace("/", "__")
-            r.table(topic).to_parquet(out / f"{name}.parquet")
+        for topic, df in r.tables().items():
+            df.to_parquet(out / f"{topic.strip('/').replace('/', '__')}.parquet")
         export_s = time.perf_counter() - t0
-    tables_s = open_s + sum(t["s"] for t in tables.values())
+    tables_s = open_s + read_s
     rows = sum(t["rows"] for t in tables.values())
     return {
         "benchmark": "log",
@@ -49,6 +53,7 @@ def bench(log: str | Path | None = None, progress=None) -> dict:
         "messages": r.messages,
         "open_s": open_s,
         "tables": tables,
+        "tables_read_s": read_s,
         "table_rows_per_s": rows / tables_s,
         "tables_s_per_100_mb": tables_s * 100.0 / size_mb,
         "export_s": export_s,
