@@ -11,6 +11,8 @@ deciding what to track (``control.grasp_mission``).
 Units SI, angles in rad; poses in W; the vehicle's velocities in B.
 """
 
+import collections
+import time
 import typing
 
 import numpy as np
@@ -159,13 +161,18 @@ def body_twist(plant, plant_context, base_body) -> np.ndarray:
     return np.concatenate([R_BW.multiply(V_W.translational()), R_BW.multiply(V_W.rotational())])
 
 
+RECORDS = 100_000  # step times kept: 10 000 s at 10 Hz
+
+
 class TaskPrioritySystem(LeafSystem):
     """Inputs: ``command`` (AbstractValue of ArmVehicleCommand), ``plant_state`` (the
     plant's whole state), ``X_WB`` (AbstractValue of RigidTransform: the navigation's
     vehicle pose). Outputs: ``velocity_reference`` (6: [u v w p q r], B) and
     ``arm_desired_state`` (10), from the discrete state, updated every cfg.period_s at
     ``offset_s`` (s; 0 in the grasp: a discrete update at the mission's own instants acts
-    on the command the mission's unrestricted update decided then, D-18)."""
+    on the command the mission's unrestricted update decided then, D-18). ``step_ms``
+    keeps (t s, wall-clock ms) of the last ``RECORDS`` updates (the whole step: kinematics,
+    tasks, every QP level), for the log only."""
 
     def __init__(
         self, plant, h, cfg: MissionConfig, kin, floor_z: float, q_start, jaw, offset_s: float
@@ -189,11 +196,14 @@ class TaskPrioritySystem(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareStateOutputPort("velocity_reference", self._vref)
         self.DeclareStateOutputPort("arm_desired_state", self._qref)
+        self.step_ms = collections.deque(maxlen=RECORDS)
 
     def _initialise(self, context, state):
         self.controllers.clear()  # a new simulation starts cold, as the first one did
+        self.step_ms.clear()
 
     def _update(self, context, state):
+        t0 = time.perf_counter()
         self._plant.SetPositionsAndVelocities(self._plant_ctx, self._x.Eval(context))
         q_arm = np.array([j.get_angle(self._plant_ctx) for j in self._joints])
         v_B = body_twist(self._plant, self._plant_ctx, self._base)
@@ -208,3 +218,4 @@ class TaskPrioritySystem(LeafSystem):
         state.get_mutable_vector(self._qref).SetFromVector(s.qref)
         state.get_mutable_vector(self._vref).SetFromVector(vref)
         state.get_mutable_vector(self._integral).SetFromVector([*s.ee_integral, s.phase])
+        self.step_ms.append((context.get_time(), 1e3 * (time.perf_counter() - t0)))

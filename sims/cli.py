@@ -43,6 +43,20 @@ def _progress(t: float, total: float) -> None:
         print(file=sys.stderr)
 
 
+def _write_plots(args) -> None:
+    """The run's figures (``uvms log plot``) in OUT/plots, unless --no-plots; a plot that
+    fails is reported, and the run's outputs stay."""
+    if getattr(args, "no_plots", False):
+        return
+    from sims.log_plots import plot_run
+
+    try:
+        made = plot_run(Path(args.out) / "run.mcap", Path(args.out) / "plots")
+        print(f"wrote {args.out}/plots/: {', '.join(made)}")
+    except Exception as e:  # noqa: BLE001 - the run is done; its plots are an extra
+        print(f"uvms: warning: no plots ({type(e).__name__}: {e})", file=sys.stderr)
+
+
 def _sim_station_keep(args) -> int:
     from sims.station_keep import load_scenario, run
 
@@ -63,6 +77,7 @@ def _sim_station_keep(args) -> int:
         )
     )
     print(f"wrote {args.out}/run.mcap, summary.json" + ("" if args.no_replay else ", replay.html"))
+    _write_plots(args)
     return 0 if summary["status"] == "completed" else 1
 
 
@@ -408,6 +423,7 @@ def _sim_obstacles(args) -> int:
     print(json.dumps({k: s[k] for k in keys}, indent=2))
     extra = ", run.mcap, ee_position.png" + (", replay.html" if sc.replay else "")
     print(f"wrote {args.out}/summary.json{extra}")
+    _write_plots(args)
     return 0 if s["collisions"] == 0 else 1
 
 
@@ -460,6 +476,7 @@ def _sim_grasp(args) -> int:
     print(json.dumps({k: s[k] for k in keys}, indent=2))
     extra = ", run.mcap, scenario.yaml" + (", replay.html" if sc.replay else "")
     print(f"wrote {args.out}/summary.json{extra}")
+    _write_plots(args)
     return 0 if s["success"] else 1
 
 
@@ -617,6 +634,7 @@ def parser() -> argparse.ArgumentParser:
         "--set-file", dest="set_file", action="append", metavar="FILE", help=SET_FILE_HELP
     )
     sk.add_argument("--duration", type=float, help="simulated time, s (overrides the scenario)")
+    sk.add_argument("--no-plots", action="store_true", help="skip the plots (uvms log plot)")
     sk.add_argument("--no-replay", action="store_true", help="skip replay.html (Meshcat)")
     sk.set_defaults(func=_sim_station_keep)
     sg = sims.add_parser(
@@ -643,6 +661,7 @@ def parser() -> argparse.ArgumentParser:
     _campaign_options(sg)
     sg.add_argument("--perception", choices=["scanner", "truth"], help="override the scenario")
     sg.add_argument("--control", choices=["mpc", "pid"], help="vehicle velocity control")
+    sg.add_argument("--no-plots", action="store_true", help="skip the plots (uvms log plot)")
     sg.add_argument("--no-replay", action="store_true", help="skip replay.html")
     sg.set_defaults(func=_sim_grasp)
     so = sims.add_parser(
@@ -666,6 +685,7 @@ def parser() -> argparse.ArgumentParser:
     )
     _campaign_options(so)
     so.add_argument("--cycles", type=int, help="cycles through the way-points (default 3)")
+    so.add_argument("--no-plots", action="store_true", help="skip the plots (uvms log plot)")
     so.add_argument("--no-replay", action="store_true", help="skip replay.html")
     so.set_defaults(func=_sim_obstacles)
     sd = sims.add_parser(

@@ -507,6 +507,8 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
                 "/velocity_control/solve",
                 {"kind": g.velocity_control.kind, "solve_ms": ms, "nu_B": nu, "nu_ref_B": nu_ref}, t,
             )  # fmt: skip
+        for t, ms in g.controller.step_ms:  # the task-priority steps (wall-clock)
+            log.write_json("/task_priority/step", {"step_ms": ms}, t)
         log.write_json("/summary", summary, summary["sim_time_s"])
         log.finish()
     if out is not None:

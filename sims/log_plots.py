@@ -11,7 +11,13 @@ log too), as PNG with units and frames on the axes.
 - ``estimate.png`` (grasp): the amphora estimate's position error against the truth (mm);
 - ``thrusters.png``: each thruster's command and produced thrust (N) with its limits;
 - ``end_effector_position.png`` (obstacles): x, y, z of the hand over time (the paper's
-  Figure 13), the monitor's replans as vertical lines.
+  Figure 13), the monitor's replans as vertical lines;
+- ``solve_times.png`` (grasp): the wall-clock time of each step of the vehicle's velocity
+  controller (the MPC's relinearisation and QP, or the PID) and of the task-priority
+  controller (ms, log scale), the modes shaded.
+
+``uvms sim grasp``, ``station-keep`` and ``obstacles`` write them beside their log
+(``--no-plots`` skips them).
 """
 
 from __future__ import annotations
@@ -228,6 +234,26 @@ def _obstacles(run, out, plt):
     return _save(fig, out, "end_effector_position.png", plt)
 
 
+def _solve_times(run, out, plt, spans):
+    fig, ax = plt.subplots(figsize=(10, 4))
+    _shade(ax, spans)
+    for topic, col, label in (
+        ("/velocity_control/solve", "solve_ms", "vehicle velocity control step"),
+        ("/task_priority/step", "step_ms", "task-priority step"),
+    ):
+        if topic in run.topics:
+            df = run.table(topic)
+            med = float(np.median(df[col]))
+            ax.plot(df.index, df[col], lw=0.8, label=f"{label} (median {med:.2f} ms)")
+    ax.set_yscale("log")
+    ax.set_xlabel("t (s)")
+    ax.set_ylabel("wall-clock time (ms)")
+    ax.set_title("controller step times (wall clock)")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=8, loc="upper right")
+    return _save(fig, out, "solve_times.png", plt)
+
+
 def plot_run(path, out) -> list[str]:
     """Write the run's figures to the folder ``out``; returns their file names."""
     from sims.outputs import prepare_output_dir
@@ -248,6 +274,8 @@ def plot_run(path, out) -> list[str]:
         made.append(_thrusters(run, out, plt))
     if sim == "obstacles" and "/end_effector/pose" in run.topics:
         made.append(_obstacles(run, out, plt))
+    if {"/velocity_control/solve", "/task_priority/step"} & set(run.topics):
+        made.append(_solve_times(run, out, plt, spans))
     return made
 
 

@@ -56,6 +56,8 @@ def test_short_station_keep_run_writes_outputs(tmp_path):
     assert s["status"] == "completed"
     assert s["position_error_m_rms"] < 0.05
     assert (out / "replay.html").stat().st_size > 100_000
+    assert (out / "plots" / "track.png").stat().st_size > 10_000  # written with the run
+    assert (out / "plots" / "thrusters.png").stat().st_size > 10_000
     log = summarize(out / "run.mcap")
     assert log["topics"]["/vehicle/pose"] >= 100
     assert log["summary"]["position_error_m_rms"] == s["position_error_m_rms"]

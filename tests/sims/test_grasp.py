@@ -96,7 +96,7 @@ def test_two_processes_pinned_to_one_core_agree(tmp_path):
     apart from its wall-time figures."""
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "sims.cli", "sim", "grasp", "--perception", "truth"]
-    cmd += ["--no-replay", "--seed", "2", "--set", "mission.max_time_s=6"]
+    cmd += ["--no-replay", "--no-plots", "--seed", "2", "--set", "mission.max_time_s=6"]
     core = str(min(os.sched_getaffinity(0)))
     outs = []
     for k in range(2):

@@ -11,7 +11,9 @@ from uvms.run_log import open_run
 @pytest.fixture(scope="module")
 def grasp_log(tmp_path_factory):
     out = tmp_path_factory.mktemp("grasp")
-    code = main(["sim", "grasp", "--out", str(out), "--perception", "truth", "--no-replay"])
+    code = main(
+        ["sim", "grasp", "--out", str(out), "--perception", "truth", "--no-replay", "--no-plots"]
+    )
     assert code == 0
     return out / "run.mcap"
 
@@ -47,13 +49,33 @@ def test_the_grasp_log_holds_joints_hand_target_thrusts_and_events_at_their_rate
 
 def test_log_plot_draws_each_figure_of_a_grasp(grasp_log, tmp_path):
     assert main(["log", "plot", str(grasp_log), "--out", str(tmp_path)]) == 0
-    for name in ("track.png", "end_effector.png", "estimate.png", "thrusters.png"):
+    for name in (
+        "track.png",
+        "end_effector.png",
+        "estimate.png",
+        "thrusters.png",
+        "solve_times.png",
+    ):
         assert _drawn(tmp_path / name), name
 
 
 def test_log_plot_draws_a_station_keeping_run_with_its_target(tmp_path):
     run = tmp_path / "sk"
-    assert main(["sim", "station-keep", "--out", str(run), "--duration", "5", "--no-replay"]) == 0
+    assert (
+        main(
+            [
+                "sim",
+                "station-keep",
+                "--out",
+                str(run),
+                "--duration",
+                "5",
+                "--no-replay",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
     assert main(["log", "plot", str(run / "run.mcap"), "--out", str(tmp_path / "p")]) == 0
     assert _drawn(tmp_path / "p" / "track.png") and _drawn(tmp_path / "p" / "thrusters.png")
     assert not (tmp_path / "p" / "end_effector.png").exists()  # no arm target to plot
@@ -65,7 +87,7 @@ def test_log_compare_puts_two_controllers_side_by_side_with_their_differences(tm
     runs = []
     for name, vc in (("pid", "!CascadePid {}"), ("mpc", "!MpcConfig {}")):
         out = tmp_path / name
-        args = ["sim", "station-keep", "--out", str(out), "--duration", "12", "--no-replay",
+        args = ["sim", "station-keep", "--out", str(out), "--duration", "12", "--no-replay", "--no-plots",
                 "--set", f"velocity_control={vc}", "--set", "settle_s=4.0"]  # fmt: skip
         assert main(args) == 0
         runs.append(out)

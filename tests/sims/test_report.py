@@ -46,7 +46,7 @@ def _not_blank(png, min_std=10.0) -> bool:
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     out = tmp_path_factory.mktemp("sk")
-    assert main(["sim", "station-keep", "--out", str(out), "--duration", "6"]) == 0
+    assert main(["sim", "station-keep", "--out", str(out), "--duration", "6", "--no-plots"]) == 0
     return out
 
 

@@ -20,7 +20,21 @@ from uvms.run_log import CampaignLog, open_run, recover, rpy_from_quaternions
 @pytest.fixture(scope="module")
 def station_keep_log(tmp_path_factory):
     out = tmp_path_factory.mktemp("sk")
-    assert main(["sim", "station-keep", "--out", str(out), "--duration", "3", "--no-replay"]) == 0
+    assert (
+        main(
+            [
+                "sim",
+                "station-keep",
+                "--out",
+                str(out),
+                "--duration",
+                "3",
+                "--no-replay",
+                "--no-plots",
+            ]
+        )
+        == 0
+    )
     return out / "run.mcap"
 
 
