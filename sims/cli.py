@@ -401,6 +401,18 @@ def _bench_navigation(args) -> int:
     return 0 if r["goals_met"] else 1
 
 
+def _bench_imaging(args) -> int:
+    from sims.benches.imaging import bench
+
+    r = bench(seed=args.seed, progress=None if args.json else _say)
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        for tilt, ranges in r["loop_model_holds_at_m"].items():
+            print(f"the loop's detection model holds at {tilt} for ranges (m): {ranges}")
+    return 0
+
+
 def _sim_obstacles(args) -> int:
     from sims.obstacles import load_scenario, run
 
@@ -1035,6 +1047,17 @@ def parser() -> argparse.ArgumentParser:
     bmp.add_argument("--duration", type=float, default=50.0, help="simulated s")
     bmp.add_argument("--current", type=float, default=0.2, help="current speed, m/s")
     bmp.set_defaults(func=_bench_mpc)
+    bim = benches.add_parser(
+        "imaging",
+        help="the loop's detection noise against rendered line images and the detector",
+        description="Lines on a wall at 0.5 to 4 m and 0 or 45 degrees, rendered "
+        "(attenuation, speckle, back-scatter, exposure, shot noise) and detected: per range "
+        "and tilt found_rate, sigma_px, outlier_rate, against the loop's Gaussian 0.2 px "
+        "with every row found (loop_model_holds).",
+    )
+    bim.add_argument("--json", action="store_true", help="print JSON")
+    bim.add_argument("--seed", type=int, default=0)
+    bim.set_defaults(func=_bench_imaging)
     bnv = benches.add_parser(
         "navigation",
         help="the navigation filter's step time, accuracy and 3-sigma consistency",
