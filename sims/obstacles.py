@@ -349,6 +349,7 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
             sc.collision_margin_m,
             sc.control_period_s,
             log,
+            idx=idx,
         )
     )
     state, poses, query = (
@@ -370,6 +371,8 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     builder.Connect(query, recorder.GetInputPort("query"))
     builder.Connect(executive.GetOutputPort("memory"), recorder.GetInputPort("memory"))
     builder.Connect(mapper.GetOutputPort("sweep"), recorder.GetInputPort("sweep"))
+    builder.Connect(state, recorder.GetInputPort("gantry_state"))
+    builder.Connect(executive.GetOutputPort("reference"), recorder.GetInputPort("reference"))
     vis = None
     if meshcat is not None:
         vis = MeshcatVisualizer.AddToBuilder(

@@ -4,7 +4,10 @@ publishes every control period and only reads its ports.
 At each publish it measures the truth the executive never sees (the robot's geometry
 closer than ``margin_m`` to the tank or an obstacle, from SceneGraph's signed distances:
 a collision is counted when one begins) and keeps the end-effector's track; with a log it
-writes the gantry's frames (``/tf``), ``/end_effector/pose`` (W) and, every third sweep
+writes the gantry's frames (``/tf``), ``/end_effector/pose`` (W), ``/arm/joints`` (the
+gantry's joint positions, m or rad, and velocities, in GANTRY_JOINTS order), the
+executive's ``/arm/reference`` (the joints' reference and its rate, the pan-tilt's aim,
+rad) and, every third sweep
 the planner's map is assembled from, ``/map/occupied`` (the voxels' centres, W) and
 ``/cloud/world`` (the sweep's filtered points, W). Not for: deciding anything
 (``planning.executive``), or the summary's layout (``sims.obstacles``). Units m, s.
@@ -28,15 +31,22 @@ def collision_pairs(query, robot_ids, margin_m) -> list[tuple[str, str]]:
 
 
 class ObstaclesRecorder(LeafSystem):
-    """Inputs ``body_poses``, ``query`` (the plant's and SceneGraph's), ``memory`` (the
-    executive's), ``sweep`` (the mapper's). After a run: ``collisions`` (count),
+    """Inputs ``body_poses``, ``query``, ``gantry_state`` (the plant's and SceneGraph's),
+    ``memory``, ``reference`` (the executive's), ``sweep`` (the mapper's); ``idx`` the
+    plant's position indices of the gantry's joints. After a run: ``collisions`` (count),
     ``collision_log`` (t s and the first pairs of each, the first COLLISION_LOG),
     ``ee_trace`` ((t s, x, y, z m W) per publish)."""
 
     def __init__(
-        self, plant, scene_graph, executive, mapper, instance, margin_m, period_s, log=None
-    ):
+        self, plant, scene_graph, executive, mapper, instance, margin_m, period_s, log=None,
+        idx=None,
+    ):  # fmt: skip
         super().__init__()
+        self._idx, self._nq = list(idx or []), plant.num_positions()
+        self._state = self.DeclareVectorInputPort("gantry_state", plant.num_multibody_states())
+        self._reference = self.DeclareVectorInputPort(
+            "reference", executive.GetOutputPort("reference").size()
+        )
         self._log = log
         self._margin = float(margin_m)
         ee = plant.GetFrameByName("end_effector", instance)
@@ -83,6 +93,18 @@ class ObstaclesRecorder(LeafSystem):
             return
         self._log.write_frames(t, {name: poses[b] for name, b in self._bodies.items()})
         self._log.write_pose("/end_effector/pose", t, X_WE)
+        if self._idx and self._state.HasValue(context):
+            x = self._state.Eval(context)
+            q, v = x[: self._nq], x[self._nq :]
+            self._log.write_json(
+                "/arm/joints", {"q": q[self._idx], "v": v[self._idx]}, t
+            )  # rad or m, rad/s or m/s
+        if self._reference.HasValue(context):
+            r = self._reference.Eval(context)
+            n = (len(r) - 2) // 2  # q (n), qd (n), pan-tilt (2)
+            self._log.write_json(
+                "/arm/reference", {"q": r[:n], "qd": r[n : 2 * n], "pan_tilt_rad": r[2 * n :]}, t
+            )
         m = self._memory.Eval(context)
         if m.maps > self._maps_logged:
             self._maps_logged = m.maps

@@ -257,6 +257,7 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     ctrl.set_name("station_keeping")
     builder.Connect(ctrl.get_output_port(), h.thrusters.GetInputPort("thrust_command"))
     rec = builder.AddSystem(RunRecorder(plant, h, log, X_WT, sc.log_period_s))
+    rec.velocity_control = ctrl if isinstance(sc.velocity_control, MpcConfig) else None
     builder.Connect(vehicle_state, rec.GetInputPort("vehicle_state"))
     builder.Connect(h.thrusters.GetOutputPort("thrust"), rec.GetInputPort("thrust"))
     builder.Connect(ctrl.get_output_port(), rec.GetInputPort("thrust_command"))
@@ -323,6 +324,13 @@ def run(
         wall = time.perf_counter() - t_wall
         summary = summarize(sc, rec, ctx.get_time(), wall, status, seed)
         if log:
+            vc = rec.velocity_control
+            if vc is not None:  # the MPC's updates (wall-clock step times), as the grasp's
+                for (t_k, nu, nu_ref), ms in zip(vc.log, vc.solve_ms, strict=False):
+                    log.write_json(
+                        "/velocity_control/solve",
+                        {"kind": "mpc", "solve_ms": ms, "nu_B": nu, "nu_ref_B": nu_ref}, t_k,
+                    )  # fmt: skip
             log.write_json("/summary", summary, ctx.get_time())
     finally:
         if log:

@@ -308,6 +308,15 @@ def test_sim_obstacles_short_run(tmp_path):
     for f in ("run.mcap", "ee_position.png", "summary.json"):
         assert (tmp_path / f).stat().st_size > 0
     assert json.loads((tmp_path / "summary.json").read_text())["waypoints_total"] == 2
+    from uvms.run_log import open_run
+
+    run_log = open_run(tmp_path / "run.mcap")
+    joints, ref = run_log.table("/arm/joints"), run_log.table("/arm/reference")
+    assert len(joints) > 100 and len(ref) == len(joints)  # every control period
+    # the gantry follows its reference: joints within 5 cm / 0.05 rad of it at the end
+    q = joints[[f"q[{i}]" for i in range(8)]].to_numpy()[-1]
+    q_ref = ref[[f"q[{i}]" for i in range(8)]].to_numpy()[-1]
+    assert np.abs(q - q_ref).max() < 0.05
 
 
 def test_sim_obstacles_goal_inside_an_obstacle_goes_on(tmp_path):
