@@ -85,30 +85,21 @@ def _navigation(builder, plant, h, sc, seed):
     from perception.true_pose import TruePose
 
     nav_cfg = sc.navigation
-    if isinstance(nav_cfg, FilterNavigation):
+    if isinstance(nav_cfg, FilterNavigation | DeadReckoningNavigation):
         sensors = load_navigation_config()
         if nav_cfg.noise_scale != 1.0:
             sensors = scaled_noise(sensors, nav_cfg.noise_scale)
-        nav = builder.AddSystem(
-            NavigationFilter(
-                plant, h.base_body, sensors, period=nav_cfg.period_s,
-                seed=seed + NAVIGATION_STREAM, use_fixes=nav_cfg.use_fixes,
-                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M,
+        common = dict(period=nav_cfg.period_s, seed=seed + NAVIGATION_STREAM)
+        if isinstance(nav_cfg, FilterNavigation):
+            system = NavigationFilter(
+                plant, h.base_body, sensors, use_fixes=nav_cfg.use_fixes,
+                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M, **common,
+            )  # fmt: skip
+        else:
+            system = DeadReckoning(
+                plant, h.base_body, sensors, use_fixes=nav_cfg.use_fixes, **common
             )
-        )  # fmt: skip
-        builder.Connect(
-            plant.get_body_spatial_velocities_output_port(), nav.GetInputPort("body_velocities")
-        )
-    elif isinstance(nav_cfg, DeadReckoningNavigation):
-        sensors = load_navigation_config()
-        if nav_cfg.noise_scale != 1.0:
-            sensors = scaled_noise(sensors, nav_cfg.noise_scale)
-        nav = builder.AddSystem(
-            DeadReckoning(
-                plant, h.base_body, sensors, period=nav_cfg.period_s,
-                seed=seed + NAVIGATION_STREAM, use_fixes=nav_cfg.use_fixes,
-            )
-        )  # fmt: skip
+        nav = builder.AddSystem(system)
         builder.Connect(
             plant.get_body_spatial_velocities_output_port(), nav.GetInputPort("body_velocities")
         )
