@@ -78,10 +78,14 @@ def test_a_run_is_a_function_of_scenario_and_seed(truth_run):
     assert not _same_run(other, again)
 
 
-def test_a_built_diagram_simulates_twice_alike():
+@pytest.mark.parametrize(
+    "navigation", ["!FilterNavigation {}", "!DeadReckoningNavigation {}", "!TrueNavigation {}"]
+)
+def test_a_built_diagram_simulates_twice_alike(navigation):
+    """Each navigation, the filter with its sensors' states and draws too."""
     from sims.grasp import simulate, summarise
 
-    sc = load_grasp_scenario(overrides=[*TRUTH, "mission.max_time_s=4"])
+    sc = load_grasp_scenario(overrides=[*TRUTH, "mission.max_time_s=4", f"navigation={navigation}"])
     g = build(sc, 3)
     runs = []
     for _ in range(2):
