@@ -32,6 +32,9 @@ def test_mission_grasps_and_surfaces(truth_run):
     assert s["amphora_lifted_m"] > 0.8
     assert s["captured"] and s["grasp_attempts"] == 1 and s["capture_margin_mm"] > 5.0
     assert s["max_roll_pitch_deg"] < 20.0
+    nav = s["navigation"]  # the navigation filter on its sensors, in the loop
+    assert nav["model"] == "NavigationFilter" and nav["consistency_3sigma"] >= 0.95
+    assert 0.0 < nav["position_error_m_median"] < 0.05
     assert s["real_time_factor"] > 0.0  # its goal is measured by a pinned run, not here
 
 
