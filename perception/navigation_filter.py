@@ -18,7 +18,8 @@ with covariance P (16 x 16).
 
 No truth enters the filter except at its start, where the odometry frame is defined: the
 position is the true start (frame ``odom``), the attitude the first AHRS reading. The
-system's outputs are ``X_WB`` (the estimate) and ``covariance`` (6 x 6, [dtheta, dp],
+system's outputs are ``X_WB`` (the estimate, carried from its last update to the present
+with its velocity and the gyro's rate) and ``covariance`` (6 x 6, [dtheta, dp],
 rad and m: Drake's spatial ordering). ``errors`` keeps the last ``ERROR_RECORDS`` (t,
 horizontal position error m, attitude error rad, depth error m, the pose's normalised
 error squared) against the truth, for the summary only.
@@ -151,7 +152,9 @@ def inject(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     x = x.copy()
     x[P_W] += dx[DP]
     x[V_W] += dx[DV]
-    x[R_WB] = (exp_so3(dx[DTH].copy()) @ x[R_WB].reshape(3, 3)).ravel()
+    R = exp_so3(dx[DTH].copy()) @ x[R_WB].reshape(3, 3)
+    U, _, Vt = np.linalg.svd(R)  # the nearest rotation: no drift off SO(3)
+    x[R_WB] = (U @ Vt).ravel()
     x[B_G] += dx[DBG]
     x[B_A] += dx[DBA]
     x[SCALE] += dx[DS]
@@ -227,6 +230,7 @@ def step(x, dtheta_B, rpy, v_D, depth, p_fix, dt, c):
 
 
 _NONE3 = np.full(3, np.nan)
+_WARM_UP = nav_sensors.Readings(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.zeros(3))
 
 
 def filter_step(x: np.ndarray, readings: nav_sensors.Readings, dt: float, c: np.ndarray):
@@ -284,6 +288,8 @@ class NavigationFilter(LeafSystem):
         self._cfg, self._dt, self._seed = cfg, float(period), int(seed)
         self._use_fixes, self._floor_z = bool(use_fixes), floor_z
         self._c, self._mount = params(cfg, accel_noise), nav_sensors.dvl_mount(cfg)
+        # compiled (or read from numba's cache) now, not in a timed run's first update
+        filter_step(initial_state(np.zeros(3), np.zeros(3), cfg), _WARM_UP, self._dt, self._c)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )
@@ -292,11 +298,12 @@ class NavigationFilter(LeafSystem):
         )
         self._x = self.DeclareDiscreteState(SIZE)
         self._s = self.DeclareDiscreteState(nav_sensors.SENSOR_STATE_SIZE)
+        self._t = self.DeclareDiscreteState(1)  # s: the time of the last update
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareAbstractOutputPort(
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
-            prerequisites_of_calc={self.discrete_state_ticket(self._x)},
+            prerequisites_of_calc={self.time_ticket(), self.xd_ticket()},
         )  # fmt: skip
         self.DeclareVectorOutputPort(
             "covariance", BasicVector(36), self._calc_cov,
@@ -318,6 +325,7 @@ class NavigationFilter(LeafSystem):
         rpy0 = rpy0 + nav_sensors.white_sigma(self._cfg) * rng.standard_normal(3)
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(initial_state(p, rpy0, self._cfg))
+        state.get_mutable_vector(self._t).SetFromVector([context.get_time()])
 
     def _update(self, context, state):
         t, dt = context.get_time(), self._dt
@@ -330,15 +338,19 @@ class NavigationFilter(LeafSystem):
         x = filter_step(context.get_discrete_state(self._x).value(), readings, dt, self._c)
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(x)
+        state.get_mutable_vector(self._t).SetFromVector([t])
         e, nees = pose_error(x, R, p)
         self.errors.append(
             (t, float(np.linalg.norm(e[3:5])), float(np.linalg.norm(e[:3])), float(e[5]), nees)
         )
 
     def _calc_pose(self, context, output):
+        """The estimate carried from its last update to now with its velocity and the
+        gyro's last rate (as a navigator publishes between its updates, D-56)."""
         x = context.get_discrete_state(self._x).value()
-        R = RotationMatrix(x[R_WB].reshape(3, 3))
-        output.set_value(RigidTransform(R, x[P_W]))
+        tau = context.get_time() - context.get_discrete_state(self._t).value()[0]
+        R = x[R_WB].reshape(3, 3) @ exp_so3(x[W_B] * tau)
+        output.set_value(RigidTransform(RotationMatrix(R), x[P_W] + x[V_W] * tau))
 
     def _calc_cov(self, context, output):
         output.SetFromVector(pose_covariance(context.get_discrete_state(self._x).value()).ravel())

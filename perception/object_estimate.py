@@ -55,7 +55,11 @@ class ScanObjectEstimator(LeafSystem):
 
     Inputs: ``sweep`` (``scanner.system.Sweep``: the scanner's last sweep, its points in W
     through the navigation's poses), ``query`` (SceneGraph's: the robot where it is, for
-    the self filter), ``object_held`` (1: nonzero stops the tracking: a held, moving
+    the self filter), ``X_WB`` and ``body_poses`` (the navigation's vehicle pose and the
+    plant's: the self filter places the robot where the navigation has it, as the
+    robot's own kinematics would, so that a navigation error moves the robot's geometry
+    with its points; ``base_body`` the vehicle's; unconnected or without it: the robot
+    where it is, D-56), ``object_held`` (1: nonzero stops the tracking: a held, moving
     object would be re-acquired from scratch every sweep for nothing; unconnected:
     tracking). Outputs: ``estimate`` (:class:`Estimate`, its time the sweep's), ``cloud_W``
     (:class:`Cloud`: the sweep without the robot's own points).
@@ -66,7 +70,7 @@ class ScanObjectEstimator(LeafSystem):
 
     def __init__(
         self, plant, scene_graph, sg_context, robot_instances, object_name, period_s,
-        self_filter_padding_m=0.03,
+        self_filter_padding_m=0.03, base_body=None,
     ):  # fmt: skip
         from perception.objects import ObjectTracker
         from perception.self_filter import SelfFilter
@@ -84,6 +88,11 @@ class ScanObjectEstimator(LeafSystem):
             "query", scene_graph.get_query_output_port().Allocate()
         )
         self._held = self.DeclareVectorInputPort("object_held", 1)
+        self._base = None if base_body is None else base_body.index()
+        self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        self._poses = self.DeclareAbstractInputPort(
+            "body_poses", plant.get_body_poses_output_port().Allocate()
+        )
         self._est = self.DeclareAbstractState(AbstractValue.Make(Estimate()))
         self._cloud = self.DeclareAbstractState(AbstractValue.Make(Cloud()))
         self.DeclareStateOutputPort("estimate", self._est)
@@ -91,13 +100,24 @@ class ScanObjectEstimator(LeafSystem):
         self.DeclarePeriodicUnrestrictedUpdateEvent(period_s, 0.0, self._take)
         self.update_ms = collections.deque(maxlen=4096)  # wall time of the tracker's updates
 
+    def _in_true_frame(self, context, p_W):
+        """The points (n,3, the navigation's W) where the robot's true geometry sees them:
+        moved by X_WB_true X_WB_est^-1, which puts the robot where the navigation has it."""
+        if self._base is None or not (
+            self._nav.HasValue(context) and self._poses.HasValue(context)
+        ):
+            return p_W
+        X = self._poses.Eval(context)[self._base].multiply(self._nav.Eval(context).inverse())
+        return p_W @ X.rotation().matrix().T + X.translation()
+
     def _take(self, context, state):
         sweep = self._sweep.Eval(context)
         prev = context.get_abstract_state(int(self._est)).get_value()
         if sweep.count <= prev.sweeps:
             return
         t0 = time.perf_counter()
-        p_W = sweep.p_W[self.self_filter.keep(sweep.p_W, query=self._query.Eval(context))]
+        p_W = sweep.p_W[self.self_filter.keep(self._in_true_frame(context, sweep.p_W),
+                                              query=self._query.Eval(context))]  # fmt: skip
         state.get_mutable_abstract_state(int(self._cloud)).set_value(Cloud(p_W, sweep.t_s))
         held = self._held.HasValue(context) and self._held.Eval(context)[0] > 0.5
         if held:  # its estimate stands, the lines go on

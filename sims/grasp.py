@@ -171,11 +171,13 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
         perc = builder.AddSystem(
             ScanObjectEstimator(
                 plant, sg, sg_ctx, [h.vehicle, h.arm], "amphora", scanner.line_period_s,
-                p.self_filter_padding_m,
+                p.self_filter_padding_m, base_body=h.base_body,
             )
         )  # fmt: skip
         builder.Connect(scanner.GetOutputPort("sweep"), perc.GetInputPort("sweep"))
         builder.Connect(sg.get_query_output_port(), perc.GetInputPort("query"))
+        builder.Connect(nav, perc.GetInputPort("X_WB"))
+        builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
     else:
         perc = builder.AddSystem(TrueObjectEstimator(plant, body_O, h.base_body, p.bias_m))
         builder.Connect(plant.get_body_poses_output_port(), perc.GetInputPort("body_poses"))
