@@ -402,10 +402,24 @@ def dask_client(client, scheduler, workers, dashboard):
         cluster.close()
 
 
+def _in_a_callback(frame) -> bool:
+    """Whether ``frame`` runs in a garbage-collector callback (Dask's) or a finaliser, where
+    an exception is printed with its traceback and ignored."""
+    import gc
+
+    codes = {getattr(getattr(cb, "__func__", cb), "__code__", None) for cb in gc.callbacks}
+    while frame is not None:
+        if frame.f_code in codes or frame.f_code.co_name == "__del__":
+            return True
+        frame = frame.f_back
+    return False
+
+
 class _StopOnSignal:
     """While active (in the main thread): SIGINT and SIGTERM set the flag and raise
-    KeyboardInterrupt. The flag stays set where the exception is swallowed (Python raises it
-    wherever the main thread is, a gc callback of Dask's included, which ignores it)."""
+    KeyboardInterrupt, except inside a gc callback (Dask's) or a finaliser, where Python
+    would print it and ignore it: there the flag alone stops the campaign's loop, which
+    looks at it every 0.5 s."""
 
     def __init__(self):
         import threading
@@ -418,6 +432,8 @@ class _StopOnSignal:
 
     def _handler(self, signum, frame):
         self._flag.set()
+        if _in_a_callback(frame):  # Python would print and ignore it: the loop sees the flag
+            return
         raise KeyboardInterrupt
 
     def __enter__(self):
