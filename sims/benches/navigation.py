@@ -19,10 +19,10 @@ import numpy as np
 from perception import nav_sensors as ns
 from perception import navigation_filter as nf
 from perception.navigation import load_navigation_config
+from sims.grasp_scenario import FLOOR_Z_M  # the CIRS tank's floor (m, W)
 from uvms.so3 import rotation_from_rpy, rpy_from_rotation, rpy_rate_to_world
 
 GOALS = {"step_ms_dvl_median": 0.2, "consistency_3sigma": 0.95}
-FLOOR_Z_M = -5.0  # the CIRS tank's floor (m, W)
 PERIOD_S = 0.05
 
 

@@ -9,12 +9,12 @@ import pytest
 from perception import nav_sensors as ns
 from perception import navigation_filter as nf
 from perception.navigation import load_navigation_config, scaled_noise
+from sims.benches.navigation import FLOOR_Z_M as FLOOR_Z
 from sims.benches.navigation import truth
 from uvms.so3 import exp_so3, log_so3, rpy_from_rotation
 
 CFG = load_navigation_config()
 DT = 0.05
-FLOOR_Z = -5.0
 
 
 def run_filter(seed, duration_s=60.0, floor_z=FLOOR_Z, cfg=CFG, dvl_off=None):
