@@ -16,8 +16,9 @@ pytestmark = pytest.mark.skipif(
     reason="no chromium on this machine: `make setup` installs Debian's chromium with "
     "apt-get (as root or with sudo); without it these pages are not opened",
 )
+# read at load: a --virtual-time-budget stalls Chromium for minutes on an animated WebGL page
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--enable-unsafe-swiftshader",
-         "--enable-logging=stderr", "--v=0", "--virtual-time-budget=6000"]  # fmt: skip
+         "--enable-logging=stderr", "--v=0"]  # fmt: skip
 
 
 def _open(url: str, tmp_path, name: str):
