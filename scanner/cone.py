@@ -198,5 +198,5 @@ def fit_plane(points: np.ndarray) -> Plane:
     if len(points) < 3:
         raise ConeFitError("need at least 3 points for a plane")
     centroid = points.mean(axis=0)
-    n = np.linalg.svd(points - centroid)[2][2]
+    n = np.linalg.svd(points - centroid, full_matrices=False)[2][2]
     return Plane(n, float(n @ centroid))

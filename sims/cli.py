@@ -561,7 +561,13 @@ def _calibrate_make_dataset(args) -> int:
         return 0
     from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
 
-    spec = DatasetSpec(camera_views=args.views, plane_views=args.planes, laser_steps=args.steps)
+    spec = DatasetSpec(
+        camera_views=args.views,
+        plane_views=args.planes,
+        laser_steps=args.steps,
+        validation_views=args.validation,
+        glass_sigma_m=args.glass_sigma_mm * 1e-3,
+    )
     out = make_scanner_dataset(args.out, args.seed, default_sensor(), spec)
     print(f"wrote scanner calibration dataset {out} (manifest.json; truth in ground_truth/)")
     return 0
@@ -579,13 +585,49 @@ def _calibrate_arm(args) -> int:
     return 0
 
 
+def _calibrate_check(args) -> int:
+    from scanner.calibration.dataset import check_scanner_dataset, load_scanner_dataset
+
+    problems = check_scanner_dataset(args.dataset)
+    for kind, text in problems:
+        print(f"{kind}: {text}", file=sys.stderr)
+    if problems:
+        print(f"{args.dataset}: {len(problems)} problems; the calibration would stop on them",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    ds = load_scanner_dataset(args.dataset)
+    counts = ", ".join(
+        f"{len(ds.select(m, u))} {m} {u}"
+        for m, u in (("air", "camera"), ("air", "plane"), ("water", "camera"),
+                     ("water", "plane"), ("water", "validation"))
+    )  # fmt: skip
+    glass = ", ".join(f"{k} {g.thickness_m * 1e3:.3f} +- {g.sigma_m * 1e3:.3f} mm"
+                      for k, g in ds.glass.items()) or "none (design values)"  # fmt: skip
+    truth = "yes" if ds.truth() is not None else "no (errors will be absent)"
+    print(f"{args.dataset}: ready. views: {counts}; glass readings: {glass}; ground truth: {truth}")
+    return 0
+
+
 def _calibrate_scanner(args) -> int:
+    from scanner.calibration.dataset import check_scanner_dataset
     from scanner.calibration.pipeline import calibrate_scanner
 
+    problems = check_scanner_dataset(args.dataset)
+    if problems:
+        for kind, text in problems:
+            print(f"{kind}: {text}", file=sys.stderr)
+        print(f"{args.dataset}: {len(problems)} problems (uvms calibrate check lists them); "
+              "nothing calibrated", file=sys.stderr)  # fmt: skip
+        return 2
     report = calibrate_scanner(args.dataset, args.out)
-    if "errors" in report:
-        print(json.dumps({"errors": report["errors"], "goals_met": report["goals_met"]}, indent=2))
-    print(f"wrote {args.out}/calibration.yaml, cones.npz, report.json, residuals.png")
+    shown = {k: report[k] for k in ("errors", "goals_met") if k in report}
+    if "validation" in report:
+        shown["validation"] = {k: v for k, v in report["validation"].items() if k != "per_view"}
+    shown["warnings"] = len(report["observability"]["warnings"])
+    print(json.dumps(shown, indent=2))
+    print(
+        f"wrote {args.out}/calibration.yaml, cones.npz, report.json, residuals.png, validation.png"
+    )
     return 0
 
 
@@ -830,6 +872,10 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
     md.add_argument("--planes", type=int, default=24, help="projection-plane poses per medium")
     md.add_argument("--steps", type=int, default=21, help="mirror steps imaged per plane")
+    md.add_argument("--validation", type=int, default=20,
+                    help="under-water validation planes at 0.5 to 2.5 m (never calibrated on)")  # fmt: skip
+    md.add_argument("--glass-sigma-mm", type=float, default=0.02,
+                    help="1-sigma of the glass thickness readings written to the manifest")  # fmt: skip
     md.add_argument("--system", choices=["auv", "gantry"], default="auv", help="(arm) which robot")
     md.add_argument("--poses", type=int, default=30, help="(arm) marker poses")
     md.add_argument("--scans", type=int, default=2, help="(arm) scans of the arm for the check")
@@ -844,6 +890,16 @@ def parser() -> argparse.ArgumentParser:
     cs.add_argument("dataset", help="dataset folder (with manifest.json)")
     cs.add_argument("--out", required=True, help="output folder")
     cs.set_defaults(func=_calibrate_scanner)
+    cc = cals.add_parser(
+        "check",
+        help="check a scanner dataset before calibrating it",
+        description="Lists what is missing or inconsistent in a scanner calibration dataset "
+        "(files named in its manifest, fields outside their units' plausible ranges, too few "
+        "views for a step; scanner/calibration/README.md gives the format) and exits 2 when "
+        "anything is; reads no pixels, so it takes seconds.",
+    )
+    cc.add_argument("dataset", help="dataset folder (with manifest.json)")
+    cc.set_defaults(func=_calibrate_check)
     ca = cals.add_parser(
         "arm",
         help="the scanner-to-arm calibration of sec. 4.2",

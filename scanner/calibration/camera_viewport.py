@@ -42,6 +42,7 @@ from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import check_view_spread, find_corners
+from scanner.calibration.observability import covariance, weak_directions
 from scanner.optics import FlatViewport
 
 # Bounds of the viewport's unknowns: tilts (rad), distance (m), glass thickness (m).
@@ -68,19 +69,11 @@ def _pose_from(x6) -> tuple[np.ndarray, np.ndarray]:
     return Rotation.from_rotvec(x6[:3]).as_matrix(), x6[3:]
 
 
-def standard_errors(sol, k: int, observations: int) -> np.ndarray:
-    """1-sigma of the first k unknowns of a scipy ``least_squares`` solution, marginal
-    over the others: sqrt(diag((J^T J)^-1) s^2), s^2 the residuals' variance on
-    ``observations`` independent rows (a perpendicular offset from a ray is 2 numbers in
-    3, a distance along a known ray 1). The spread the data allow if their errors were
-    independent; structured errors (the under-water corners' are) leave more."""
-    J = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    dof = observations - J.shape[1]
-    if dof <= 0:
-        return np.full(k, np.nan)
-    s2 = 2.0 * sol.cost / dof
-    cov = np.linalg.pinv(J.T @ J) * s2
-    return np.sqrt(np.maximum(np.diag(cov)[:k], 0.0))
+# Where the glass thickness's data-only 1-sigma exceeds this many times its reading's, the
+# data add under 1 % to the reading's information: the thickness is held at the reading.
+FIX_GLASS_RATIO = 10.0
+NAMES = ["normal_x", "normal_y", "distance", "glass_thickness"]
+UNITS = {"normal_deg": "deg", "distance_mm": "mm", "glass_thickness_mm": "mm"}
 
 
 @dataclasses.dataclass
@@ -91,11 +84,20 @@ class ViewportResult:
     poses: list  # X_CO per used view
     used: list
     rejected: list
-    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma (standard_errors)
+    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, as calibrated
     solver: dict = dataclasses.field(default_factory=dict)  # converged, evaluations, message
+    glass: dict = dataclasses.field(default_factory=dict)  # the thickness: reading, use
+    data_sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, thickness free
+    weak: list = dataclasses.field(default_factory=list)  # weak_directions, thickness free
 
 
-def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> ViewportResult:
+def calibrate_camera_viewport(
+    views, board, camera, nominal: FlatViewport, glass=None
+) -> ViewportResult:
+    """The viewport's normal and distance from under-water chessboard views, with its glass
+    thickness from ``glass`` (a ``GlassReading``, m): held at the reading where the data add
+    nothing to it (``FIX_GLASS_RATIO``), else free with the reading as a prior. ``glass``
+    None: held at the design value, unmeasured."""
     found, rejected = find_corners(views, board, "camera viewport")
     obj = board.corners_O()
     K, D = camera.camera_matrix, camera.distortion_coefficients
@@ -106,56 +108,101 @@ def calibrate_camera_viewport(views, board, camera, nominal: FlatViewport) -> Vi
         x_poses.append(np.concatenate([r.ravel(), t.ravel()]))
     check_view_spread([x[:3] for x in x_poses], "camera viewport")
     V, n = len(found), len(obj)
+    t_r = glass.thickness_m if glass is not None else nominal.thickness
 
     def viewport_of(g):
         return dataclasses.replace(
             nominal, normal=tilt_normal(nominal.normal, g[:2]), distance=g[2], thickness=g[3]
         )
 
-    def residual(x):
-        vp = viewport_of(x[:4])
+    def offsets(g, x_views):
+        vp = viewport_of(g)
         out = []
         for k in range(V):
-            R, t = _pose_from(x[4 + 6 * k : 10 + 6 * k])
+            R, t = _pose_from(x_views[6 * k : 6 * k + 6])
             out.append(_ray_offsets(vp, d_air[k], obj @ R.T + t).ravel())
         return np.concatenate(out)
 
-    sparsity = lil_matrix((V * n * 3, 4 + 6 * V), dtype=int)
-    sparsity[:, :4] = 1
-    for k in range(V):
-        sparsity[k * n * 3 : (k + 1) * n * 3, 4 + 6 * k : 10 + 6 * k] = 1
-    x0 = np.concatenate([[0.0, 0.0, nominal.distance, nominal.thickness], *x_poses])
-    lo = np.full(len(x0), -np.inf)
-    hi = np.full(len(x0), np.inf)
-    lo[:4], hi[:4] = VIEWPORT_LOWER, VIEWPORT_UPPER
-    sol = least_squares(
-        residual,
-        x0,
-        jac_sparsity=sparsity,
-        bounds=(lo, hi),
-        xtol=1e-15,
-        ftol=1e-15,
-        gtol=1e-15,
-        max_nfev=300,
-    )
-    vp = viewport_of(sol.x[:4])
-    res = sol.fun.reshape(V, n, 3)
+    def solve(free_t: bool, prior_weight: float = 0.0):
+        """free_t: the thickness an unknown, with its prior row (weighted into the
+        offsets' units by prior_weight, m); else held at t_r."""
+        k = 4 if free_t else 3
+
+        def residual(x):
+            g = x[:4] if free_t else np.r_[x[:3], t_r]
+            r = offsets(g, x[k:])
+            if free_t:
+                r = np.r_[r, prior_weight * (x[3] - t_r) / glass.sigma_m]
+            return r
+
+        rows = V * n * 3 + (1 if free_t else 0)
+        sparsity = lil_matrix((rows, k + 6 * V), dtype=int)
+        sparsity[:, :k] = 1
+        for j in range(V):
+            sparsity[j * n * 3 : (j + 1) * n * 3, k + 6 * j : k + 6 * j + 6] = 1
+        x0 = np.concatenate([[0.0, 0.0, nominal.distance, t_r][:k], *x_poses])
+        lo = np.full(len(x0), -np.inf)
+        hi = np.full(len(x0), np.inf)
+        lo[:k], hi[:k] = VIEWPORT_LOWER[:k], VIEWPORT_UPPER[:k]
+        return least_squares(
+            residual, x0, jac_sparsity=sparsity, bounds=(lo, hi),
+            xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=300,
+        )  # fmt: skip
+
+    sol = solve(free_t=False)
+    # What the data alone say of the thickness: its Jacobian column at the solution.
+    g, xv, h = np.r_[sol.x[:3], t_r], sol.x[3:], 1e-5
+    col = (offsets(g + [0, 0, 0, h], xv) - offsets(g - [0, 0, 0, h], xv)) / (2 * h)
+    J = sol.jac.toarray()
+    J_free = np.column_stack([J[:, :3], col, J[:, 3:]])
+    cov = covariance(J_free, sol.cost, 2 * V * n)
+    se_data = np.sqrt(np.maximum(np.diag(cov)[:4], 0.0))
+    data_sigma = _sigma_dict(se_data)
+    weak = weak_directions(cov[:4, :4], [f"camera_viewport.{p}" for p in NAMES])
+    if glass is None:
+        mode = "design"
+    elif se_data[3] > FIX_GLASS_RATIO * glass.sigma_m:
+        mode = "fixed"
+    else:
+        mode = "prior"
+    if mode == "prior":
+        s = np.sqrt(2.0 * sol.cost / max(2 * V * n - len(sol.x), 1))  # the offsets' 1-sigma, m
+        sol = solve(free_t=True, prior_weight=s)
+        g, xv = sol.x[:4], sol.x[4:]
+        se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, 2 * V * n + 1))[:4], 0.0))
+    else:
+        se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, 2 * V * n))[:3], 0.0))
+        # the reading's own spread, carried into the distance along the valley
+        sg = glass.sigma_m if glass is not None else float("nan")
+        slope = cov[2, 3] / cov[3, 3] if cov[3, 3] > 0 else 0.0
+        se = np.r_[se[:2], np.hypot(se[2], slope * sg) if glass is not None else se[2], sg]
+    vp = viewport_of(g)
+    res = sol.fun[: V * n * 3].reshape(V, n, 3)
     per_view = np.sqrt(np.mean(np.sum(res**2, axis=2), axis=1))
     poses = []
     for k in range(V):
-        R, t = _pose_from(sol.x[4 + 6 * k : 10 + 6 * k])
+        R, t = _pose_from(xv[6 * k : 6 * k + 6])
         poses.append(RigidTransform(RotationMatrix(R), t))
     rms = float(np.sqrt(np.mean(np.sum(res**2, axis=2))))
-    se = standard_errors(sol, 4, 2 * V * n)
-    sigma = {
+    glass_report = {
+        "mode": mode,
+        "reading_mm": t_r * 1e3,
+        "reading_sigma_mm": glass.sigma_m * 1e3 if glass is not None else None,
+        "data_sigma_mm": float(se_data[3] * 1e3),
+        "estimate_mm": float(g[3] * 1e3),
+    }
+    return ViewportResult(
+        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected,
+        _sigma_dict(se), solver_report(sol), glass_report, data_sigma, weak,
+    )  # fmt: skip
+
+
+def _sigma_dict(se) -> dict:
+    return {
         "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
         "distance_mm": float(se[2] * 1e3),
         "glass_thickness_mm": float(se[3] * 1e3),
     }
-    return ViewportResult(
-        vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected, sigma,
-        solver_report(sol),
-    )  # fmt: skip
 
 
 def solver_report(sol) -> dict:

@@ -1,23 +1,11 @@
 """Scanner calibration datasets: made from a "true" sensor like the real thing, and read
 back with every check a person would want before calibrating.
 
-Folder format (``FORMAT``)::
-
-    DATASET/
-      manifest.json        what was taken: the chessboard, and one entry per view
-      nominal.yaml         the sensor's design values (initial guesses only)
-      air/board_NNN.png    in-air chessboard views (camera intrinsics, sec. 4.1.1)
-      air/plane_NNN.png    the projection plane's chessboard, laser off (its pose)
-      air/plane_NNN_laser.npz   laser detections on that plane, laser on (sec. 4.1.2):
-                           uv (n,2) px, step (n,), time_s (n,), end (n,): 0 line body,
-                           1 and 2 the fan's two ends
-      water/...            the same under water (sec. 4.1.3 and 4.1.4)
-      ground_truth/        truth.yaml (the true sensor), poses.json; never read by the
-                           calibration
-
-manifest.json: ``{"format", "kind": "scanner", "water_index", "chessboard": {cols, rows,
-square_m}, "views": [{"image", "medium": "air"|"water", "use": "camera"|"plane",
-"laser": path or null, "steps": [...], "time_s"}]}``.
+The folder's format (``FORMAT``: the manifest's fields, file names, units, what each
+step reads) is scanner/calibration/README.md: a rendered dataset and a real scanner's are
+the same folder. A rendered one also has validation planes under water at 0.5 to 2.5 m that
+the calibration never reads, the glass thicknesses as a caliper would read them, and
+``ground_truth/`` (the true sensor, every view's true pose).
 
 Noise: images carry shot and read noise (``scanner.calibration.chessboard``); laser
 detections 0.2 px (1 sigma) along the rows, the fan ends 0.5 px in both directions (a
@@ -168,28 +156,74 @@ def _plane_mesh(X_CO: RigidTransform, size=1.6):
     return m.transform(X_CO.GetAsMatrix4())
 
 
+def _render_plane(out, name, laser, sensor, board, X, steps, t, spec, rng, seed, rays, noise):
+    """One projection plane at X_CO: its chessboard image (laser off) written to ``name``
+    and its laser detections (lines and fan ends at ``steps``) to ``laser``."""
+    from scanner.simulate import ScanSimulator
+
+    img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
+    cv2.imwrite(str(out / name), img)
+    sim = ScanSimulator(
+        sensor, [_plane_mesh(X)], pixel_noise_px=spec.laser_noise_px, fan_samples=900, seed=seed
+    )
+    scan = sim.scan(RigidTransform(), steps, t0=t + 1.0)
+    uv, st, tt, end = [scan.uv], [scan.steps], [scan.times], [np.zeros(len(scan.uv), int)]
+    for j, s in enumerate(steps):
+        e_uv, _, which = sim.line_ends(int(s), RigidTransform())
+        e_uv = e_uv + rng.normal(0, spec.end_noise_px, e_uv.shape)
+        uv.append(e_uv)
+        st.append(np.full(len(e_uv), s))
+        tt.append(np.full(len(e_uv), t + 1.0 + j / sensor.camera_fps))
+        end.append(which + 1)
+    np.savez_compressed(
+        out / laser,
+        uv=np.concatenate(uv),
+        step=np.concatenate(st),
+        time_s=np.concatenate(tt),
+        end=np.concatenate(end),
+    )
+
+
+def glass_readings(truth: LaserScanner, sigma_m: float, rng) -> dict:
+    """The viewports' glass thicknesses as a caliper reads them: the truth plus a normal
+    error of 1-sigma ``sigma_m`` (m), for the manifest's ``glass``."""
+    return {
+        name: {"thickness_m": float(vp.thickness + rng.normal(0.0, sigma_m)), "sigma_m": sigma_m}
+        for name, vp in (
+            ("camera_viewport", truth.camera_viewport),
+            ("laser_viewport", truth.laser_viewport),
+        )
+    }
+
+
 @dataclasses.dataclass
 class DatasetSpec:
     """camera_views: chessboard views per medium. plane_views: projection-plane poses per
     medium. laser_steps: mirror steps imaged on each plane (spread over the range).
     laser_noise_px, end_noise_px: 1-sigma detection noise; image_noise: shot and read
-    noise in the images (off: only 8-bit quantisation, for noise-free checks)."""
+    noise in the images (off: only 8-bit quantisation, for noise-free checks).
+    plane_range_m: the projection planes' distances from the camera, m.
+    glass_sigma_m: 1-sigma of the glass thickness readings (a caliper's, m).
+    validation_views: under-water planes at ``validation_range_m`` (m from the camera)
+    that the calibration never reads, for the end-to-end accuracy."""
 
     camera_views: int = 16
     plane_views: int = 24  # the laser position's 1-sigma: 0.55 mm with 12, 0.44 mm with 24
     laser_steps: int = 21
+    plane_range_m: tuple = (0.7, 1.3)
     water_index: float = 1.3401
     laser_noise_px: float = LASER_NOISE_PX
     end_noise_px: float = END_NOISE_PX
     image_noise: bool = True
+    glass_sigma_m: float = 2e-5
+    validation_views: int = 20
+    validation_range_m: tuple = (0.5, 2.5)
 
 
 def make_scanner_dataset(
     out, seed: int, nominal: LaserScanner, spec: DatasetSpec | None = None, progress=True
 ) -> Path:
     """Render a scanner calibration dataset into ``out`` (see the module docstring)."""
-    from scanner.simulate import ScanSimulator
-
     spec = spec or DatasetSpec()
     out = Path(out)
     try:
@@ -231,33 +265,12 @@ def make_scanner_dataset(
             poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
             t += 5.0
         for k in range(spec.plane_views):
-            X = _board_pose_in_view(sensor, board, rng, (0.7, 1.3), 25)
-            img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
+            X = _board_pose_in_view(sensor, board, rng, spec.plane_range_m, 25)
             name = f"{medium}/plane_{k:03d}.png"
-            cv2.imwrite(str(out / name), img)
-            sim = ScanSimulator(
-                sensor,
-                [_plane_mesh(X)],
-                pixel_noise_px=spec.laser_noise_px,
-                fan_samples=900,
-                seed=seed * 1000 + k,
-            )
-            scan = sim.scan(RigidTransform(), steps, t0=t + 1.0)
-            uv, st, tt, end = [scan.uv], [scan.steps], [scan.times], [np.zeros(len(scan.uv), int)]
-            for j, s in enumerate(steps):
-                e_uv, _, which = sim.line_ends(int(s), RigidTransform())
-                e_uv = e_uv + rng.normal(0, spec.end_noise_px, e_uv.shape)
-                uv.append(e_uv)
-                st.append(np.full(len(e_uv), s))
-                tt.append(np.full(len(e_uv), t + 1.0 + j / sensor.camera_fps))
-                end.append(which + 1)
             laser = f"{medium}/plane_{k:03d}_laser.npz"
-            np.savez_compressed(
-                out / laser,
-                uv=np.concatenate(uv),
-                step=np.concatenate(st),
-                time_s=np.concatenate(tt),
-                end=np.concatenate(end),
+            seed_k = seed * 1000 + k
+            _render_plane(
+                out, name, laser, sensor, board, X, steps, t, spec, rng, seed_k, rays, noise
             )
             views.append(
                 {
@@ -271,12 +284,37 @@ def make_scanner_dataset(
             )
             poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
             t += 10.0
+    # Validation planes under water, never read by the calibration: their own generator, so
+    # that the calibration views of a seed do not depend on how many there are.
+    vrng = np.random.default_rng([seed, 2])
+    if spec.validation_views and progress:
+        print("  rendering validation planes ...", file=sys.stderr, flush=True)
+    rays = pixel_rays(truth, 2)
+    for k in range(spec.validation_views):
+        X = _board_pose_in_view(truth, board, vrng, spec.validation_range_m, 25)
+        name = f"water/validation_{k:03d}.png"
+        laser = f"water/validation_{k:03d}_laser.npz"
+        seed_k = seed * 1000 + 500 + k
+        _render_plane(out, name, laser, truth, board, X, steps, t, spec, vrng, seed_k, rays, noise)
+        views.append(
+            {
+                "image": name,
+                "medium": "water",
+                "use": "validation",
+                "laser": laser,
+                "steps": steps.tolist(),
+                "time_s": t,
+            }
+        )
+        poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
+        t += 10.0
     manifest = {
         "format": FORMAT,
         "kind": "scanner",
         "water_index": spec.water_index,
         "chessboard": {"cols": board.cols, "rows": board.rows, "square_m": board.square},
         "nominal_sensor": "nominal.yaml",
+        "glass": glass_readings(truth, spec.glass_sigma_m, np.random.default_rng([seed, 1])),
         "views": views,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1))
@@ -289,9 +327,18 @@ class View:
     image: np.ndarray
     path: Path
     medium: str
-    use: str
+    use: str  # "camera", "plane" or "validation"
     laser: dict | None
     time_s: float
+    plane_C: np.ndarray | None = None  # a validation plane measured by other means: n, d (m)
+
+
+@dataclasses.dataclass
+class GlassReading:
+    """A viewport's glass thickness as measured (m), with its 1-sigma (m)."""
+
+    thickness_m: float
+    sigma_m: float
 
 
 @dataclasses.dataclass
@@ -301,6 +348,7 @@ class ScannerDataset:
     nominal: LaserScanner
     water_index: float
     views: list
+    glass: dict  # viewport name -> GlassReading; absent: the design value, unmeasured
 
     def select(self, medium: str, use: str) -> list:
         return [v for v in self.views if v.medium == medium and v.use == use]
@@ -309,6 +357,15 @@ class ScannerDataset:
         """The true sensor, if the dataset has one (for the report's errors only)."""
         path = self.root / "ground_truth" / "truth.yaml"
         return LaserScanner.from_file(path) if path.is_file() else None
+
+    def true_poses(self) -> dict | None:
+        """X_CO of every view by image name, if the dataset has ground truth."""
+        path = self.root / "ground_truth" / "poses.json"
+        if not path.is_file():
+            return None
+        return {
+            p["image"]: RigidTransform(np.array(p["X_CO"])) for p in json.loads(path.read_text())
+        }
 
 
 def read_manifest(root: Path, fmt: str, kind: str) -> tuple[Path, dict]:
@@ -328,55 +385,185 @@ def read_manifest(root: Path, fmt: str, kind: str) -> tuple[Path, dict]:
     return mpath, m
 
 
-def load_scanner_dataset(root) -> ScannerDataset:
-    """Read and check a dataset: a missing or unreadable file, or a manifest that
-    disagrees with the files, is a clear error naming them."""
-    root = Path(root)
+# Plausible ranges of the manifest's quantities, in its units (SI): a value outside is
+# most likely in another unit (a chessboard square of 40: millimetres).
+RANGES = {
+    "water_index": (1.0, 1.6),
+    "chessboard.square_m": (0.003, 0.5),
+    "thickness_m": (0.001, 0.06),
+    "sigma_m": (1e-7, 0.005),
+    "plane_C.d_m": (0.05, 20.0),
+}
+# What each calibration step reads (views of a medium and use), at least.
+NEEDED = {
+    ("air", "camera"): (4, "1 in-air camera"),
+    ("air", "plane"): (4, "2 in-air laser (with their laser detections)"),
+    ("water", "camera"): (3, "3 camera viewport"),
+    ("water", "plane"): (3, "3 camera viewport and 4 laser viewport"),
+}
+
+
+def _in_range(problems, where, key, value):
+    lo, hi = RANGES[key]
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        problems.append(("inconsistent", f"{where}: {value!r} is not a number"))
+        return None
+    if not (lo <= v <= hi):
+        problems.append(
+            ("unit", f"{where} = {v:g}: outside {lo:g} to {hi:g} (SI units: m; is it in mm?)")
+        )
+        return None
+    return v
+
+
+def _read_laser(lp: Path):
+    with np.load(lp) as f:
+        return {k: f[k] for k in ("uv", "step", "time_s", "end")}
+
+
+def _scan_dataset(root: Path, load_images: bool):
+    """Read a dataset folder, collecting every problem as (kind, text), kind one of
+    "missing", "unreadable", "inconsistent", "unit". Returns (dataset or None, problems)."""
     mpath, m = read_manifest(root, FORMAT, "scanner")
+    problems = []
     try:
         cb = m["chessboard"]
-        board = Chessboard(int(cb["cols"]), int(cb["rows"]), float(cb["square_m"]))
-        nominal = LaserScanner.from_file(root / m["nominal_sensor"])
+        cols, rows = int(cb["cols"]), int(cb["rows"])
+        square = _in_range(
+            problems, "manifest chessboard.square_m", "chessboard.square_m", cb["square_m"]
+        )
+        nominal_path = root / m["nominal_sensor"]
         entries = m["views"]
-    except KeyError as e:
+    except (KeyError, TypeError) as e:
         raise ConfigError(f"{mpath}: missing field {e}") from e
-    views, missing, unreadable = [], [], []
-    for v in entries:
-        path = root / v["image"]
-        if not path.is_file():
-            missing.append(v["image"])
+    if not nominal_path.is_file():
+        problems.append(("missing", f"{m['nominal_sensor']} (the design sensor, nominal_sensor)"))
+        return None, problems
+    nominal = LaserScanner.from_file(nominal_path)
+    water = m.get("water_index", nominal.camera_viewport.n_water)
+    water = _in_range(problems, "manifest water_index", "water_index", water)
+    glass = {}
+    for name, g in (m.get("glass") or {}).items():
+        if name not in ("camera_viewport", "laser_viewport") or not isinstance(g, dict):
+            problems.append(("inconsistent", f"manifest glass.{name}: not a viewport's reading"))
             continue
-        img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-        if img is None:
-            unreadable.append(v["image"])
+        t = _in_range(
+            problems, f"manifest glass.{name}.thickness_m", "thickness_m", g.get("thickness_m")
+        )
+        sg = _in_range(problems, f"manifest glass.{name}.sigma_m", "sigma_m", g.get("sigma_m"))
+        if t is not None and sg is not None:
+            glass[name] = GlassReading(t, sg)
+    cam = nominal.camera
+    views = []
+    for j, v in enumerate(entries):
+        where = f"manifest views[{j}] ({v.get('image', '?')})"
+        medium, use = v.get("medium"), v.get("use")
+        if medium not in ("air", "water") or use not in ("camera", "plane", "validation"):
+            problems.append(("inconsistent", f"{where}: medium {medium!r}, use {use!r}"))
+            continue
+        if use == "validation" and medium != "water":
+            problems.append(("inconsistent", f"{where}: validation planes are under water"))
+            continue
+        path = root / str(v.get("image", ""))
+        if not path.is_file():
+            problems.append(("missing", str(v.get("image"))))
+            continue
+        img = None
+        if load_images:
+            img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+            if img is None:
+                problems.append(("unreadable", f"{v['image']} (not an image)"))
+                continue
+        elif cv2.haveImageReader(str(path)) is False:
+            problems.append(("unreadable", f"{v['image']} (not an image)"))
             continue
         laser = None
-        if v.get("laser"):
+        if use in ("plane", "validation"):
+            if not v.get("laser"):
+                problems.append(("inconsistent", f"{where}: a {use} view without its laser file"))
+                continue
             lp = root / v["laser"]
             if not lp.is_file():
-                missing.append(v["laser"])
+                problems.append(("missing", v["laser"]))
                 continue
             try:
-                with np.load(lp) as f:
-                    laser = {k: f[k] for k in ("uv", "step", "time_s", "end")}
+                laser = _read_laser(lp)
             except (OSError, KeyError, ValueError):
-                unreadable.append(v["laser"])
+                problems.append(("unreadable", f"{v['laser']} (needs uv, step, time_s, end)"))
                 continue
             listed = set(v.get("steps", []))
             found = set(np.unique(laser["step"]).astype(int).tolist())
             if found - listed:
-                raise ConfigError(
-                    f"{lp}: steps {sorted(found - listed)[:5]} not listed in the manifest"
+                problems.append(
+                    (
+                        "inconsistent",
+                        f"{lp}: steps {sorted(found - listed)[:5]} not listed in the manifest",
+                    )
                 )
-        if v["medium"] not in ("air", "water") or v["use"] not in ("camera", "plane"):
-            raise ConfigError(f"{mpath}: view {v['image']}: bad medium or use")
-        views.append(View(img, path, v["medium"], v["use"], laser, float(v.get("time_s", 0.0))))
+            off = set(s for s in found if not nominal.step_min <= s <= nominal.step_max)
+            if off:
+                problems.append(
+                    ("inconsistent", f"{lp}: steps {sorted(off)[:5]} outside the sensor's "
+                     f"{nominal.step_min} to {nominal.step_max}")
+                )  # fmt: skip
+            uv = np.asarray(laser["uv"], float)
+            if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) != len(laser["step"]):
+                problems.append(("inconsistent", f"{lp}: uv is not (n, 2) beside step (n,)"))
+            elif len(uv) and not (
+                np.all(uv >= -1)
+                and np.all(uv[:, 0] <= cam.image_width)
+                and np.all(uv[:, 1] <= cam.image_height)
+            ):
+                problems.append(
+                    (
+                        "unit",
+                        f"{lp}: uv outside the {cam.image_width} x {cam.image_height} image (px)",
+                    )
+                )
+        plane_C = None
+        if v.get("plane_C") is not None:
+            try:
+                n = np.asarray(v["plane_C"]["normal"], float)
+                d = _in_range(problems, f"{where} plane_C.d_m", "plane_C.d_m", v["plane_C"]["d_m"])
+            except (KeyError, TypeError, ValueError):
+                problems.append(("inconsistent", f"{where}: plane_C needs normal (3) and d_m"))
+                continue
+            if n.shape != (3,) or abs(np.linalg.norm(n) - 1.0) > 1e-3:
+                problems.append(("inconsistent", f"{where}: plane_C.normal is not a unit 3-vector"))
+            elif d is not None:
+                plane_C = np.concatenate([n, [d]])
+        views.append(View(img, path, medium, use, laser, float(v.get("time_s", 0.0)), plane_C))
+    if not load_images:
+        for (medium, use), (least, step) in NEEDED.items():
+            have = sum(1 for v in views if v.medium == medium and v.use == use)
+            if have < least:
+                problems.append(
+                    ("missing", f"{medium} {use} views: {have}, step {step} needs at least {least}")
+                )
+    if problems or square is None or water is None:
+        return None, problems
+    board = Chessboard(cols, rows, square)
+    return ScannerDataset(root, board, nominal, water, views, glass), problems
+
+
+def check_scanner_dataset(root) -> list:
+    """Every problem of a dataset folder, without reading its images' pixels: (kind,
+    text) pairs, kind "missing", "unreadable", "inconsistent" or "unit". Empty: ready."""
+    return _scan_dataset(Path(root), load_images=False)[1]
+
+
+def load_scanner_dataset(root) -> ScannerDataset:
+    """Read and check a dataset: a missing or unreadable file, or a manifest that
+    disagrees with the files, is a clear error naming them."""
+    root = Path(root)
+    ds, problems = _scan_dataset(root, load_images=True)
+    missing = [t for k, t in problems if k == "missing"]
     if missing:
         raise ModelNotFoundError(
             f"{root}: files named in the manifest are missing: {', '.join(missing[:8])}"
         )
-    if unreadable:
-        raise ConfigError(f"{root}: unreadable files: {', '.join(unreadable[:8])}")
-    return ScannerDataset(
-        root, board, nominal, float(m.get("water_index", nominal.camera_viewport.n_water)), views
-    )
+    if problems:
+        raise ConfigError(f"{root}: " + "; ".join(t for _, t in problems[:8]))
+    return ds

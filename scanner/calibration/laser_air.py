@@ -46,7 +46,8 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import CalibrationError, find_corners
-from scanner.calibration.camera_viewport import solver_report, standard_errors
+from scanner.calibration.camera_viewport import solver_report
+from scanner.calibration.observability import covariance, weak_directions
 from scanner.camera import PinholeCamera
 from scanner.optics import normalize
 
@@ -109,6 +110,8 @@ class LaserAirResult:
     solver: dict = dataclasses.field(default_factory=dict)  # converged, evaluations, message
     camera: PinholeCamera | None = None  # the camera after the joint refinement
     camera_change: dict = dataclasses.field(default_factory=dict)  # refined minus step 1
+    weak: list = dataclasses.field(default_factory=list)  # weak_directions of the refinement
+    laser_position_covariance_mm2: list = dataclasses.field(default_factory=list)  # in C
 
     def applied_to(self, sensor, **changes):
         """``sensor`` (a LaserScanner) with this step's camera, laser and mirror."""
@@ -283,6 +286,8 @@ def calibrate_laser_in_air(views, board, camera, nominal, board_corners=None) ->
         info["solver"],
         info["camera"],
         info.get("camera_change", {}),
+        info["weak"],
+        info["laser_position_covariance_mm2"],
     )
 
 
@@ -360,6 +365,11 @@ MAX_JOINT_POINTS = 40000
 
 INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 N_LASER = 13  # the laser model's unknowns (``refine_in_air``'s)
+UNKNOWNS = [
+    "laser_rotation_x", "laser_rotation_y", "laser_rotation_z",
+    "laser_position_x", "laser_position_y", "laser_position_z", "fan_half_angle",
+    "mirror_axis_a", "mirror_axis_b", "mirror_position_y", "mirror_position_z", "rho", "delta",
+]  # fmt: skip
 
 
 def _camera_of(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
@@ -498,13 +508,20 @@ def refine_jointly(
     r1 = sheet_residuals(m, pts[body], steps[body])
     r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body])
     # the residuals are in their sigmas: the 1-sigma of the laser's pose from the data
-    se = standard_errors(sol, first_view, len(sol.fun))
+    cov = covariance(sol.jac, sol.cost, len(sol.fun))[:first_view, :first_view]
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    names = [f"laser_air.{n}" for n in UNKNOWNS] + [f"camera.{n}" for n in INTRINSICS[:n_cam]]
     info = {
+        "weak": weak_directions(cov, names),
+        "laser_position_covariance_mm2": (cov[3:6, 3:6] * 1e6).tolist(),
         "sigma": {
             "laser_position_mm": float(np.linalg.norm(se[3:6]) * 1e3),
             "laser_rotation_deg": float(np.degrees(np.linalg.norm(se[:3]))),
             "rho_rel": float(se[11]),
             "delta_mm": float(se[12] * 1e3),
+            "fan_half_angle_deg": float(np.degrees(se[6])),
+            "mirror_axis_deg": float(np.degrees(np.hypot(se[7], se[8]))),
+            "mirror_position_mm": float(np.hypot(se[9], se[10]) * 1e3),
         },
         "solver": solver_report(sol),
         "camera": cam,

@@ -29,9 +29,9 @@ from scanner.calibration.camera_viewport import (
     VIEWPORT_LOWER,
     VIEWPORT_UPPER,
     refractive_pnp,
-    standard_errors,
     tilt_normal,
 )
+from scanner.calibration.observability import covariance, weak_directions
 from scanner.triangulation import nearest_on_camera_ray
 
 MAX_POINTS = 20000  # detections used in the fit (a seeded subset)
@@ -46,7 +46,10 @@ class LaserViewportResult:
     used: list
     rejected: list
     points: int
-    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma (standard_errors)
+    sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, as calibrated
+    glass: dict = dataclasses.field(default_factory=dict)  # the thickness: reading, use
+    data_sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, thickness free
+    weak: list = dataclasses.field(default_factory=list)  # weak_directions, thickness free
 
 
 def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
@@ -67,9 +70,15 @@ def _gap(model, steps, alpha, oc, dc):
     return ok, t, np.nan_to_num(g, nan=1.0)
 
 
-def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> LaserViewportResult:
+def calibrate_laser_viewport(
+    views, board, model, nominal_viewport, seed=0, glass=None
+) -> LaserViewportResult:
     """``model``: the sensor with its camera, camera viewport and in-air laser calibrated
-    (its laser viewport is the starting guess, replaced by ``nominal_viewport``)."""
+    (its laser viewport is the starting guess, replaced by ``nominal_viewport``). The glass
+    thickness is held at ``glass`` (a ``GlassReading``, m), or at the design value when
+    None; the report says what the data alone would give it."""
+    if glass is not None:
+        nominal_viewport = dataclasses.replace(nominal_viewport, thickness=glass.thickness_m)
     found, rejected = find_corners(views, board, "laser viewport planes")
     obj = board.corners_O()
     stars, steps, ocs, dcs, plane_rms = [], [], [], [], []
@@ -99,9 +108,12 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
     if len(np.unique(step)) < 3:
         raise CalibrationError("laser viewport: laser lines at fewer than 3 mirror steps")
 
-    def with_viewport(x):
+    def with_viewport(x, thickness=nominal_viewport.thickness):
         vp = dataclasses.replace(
-            nominal_viewport, normal=tilt_normal(nominal_viewport.normal, x[:2]), distance=x[2]
+            nominal_viewport,
+            normal=tilt_normal(nominal_viewport.normal, x[:2]),
+            distance=x[2],
+            thickness=thickness,
         )
         return dataclasses.replace(model, laser_viewport=vp)
 
@@ -117,10 +129,11 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
         alpha = np.where(better, a, alpha)
     state = {"alpha": solve_alpha(m0, step, oc, dc, alpha, iterations=10)}
 
-    def residual(x):
-        m = with_viewport(x)
+    def residual(x, thickness=nominal_viewport.thickness, keep=True):
+        m = with_viewport(x, thickness)
         a = solve_alpha(m, step, oc, dc, state["alpha"], iterations=3)
-        state["alpha"] = a
+        if keep:
+            state["alpha"] = a
         ok, t, _ = _gap(m, step, a, oc, dc)
         pent = oc + t[:, None] * dc
         r = np.where(ok[:, None], pent - star, 0.01)
@@ -141,10 +154,33 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
     m = with_viewport(sol.x)
     state["alpha"] = solve_alpha(m, step, oc, dc, state["alpha"], iterations=8)
     r = residual(sol.x).reshape(-1, 3)
-    se = standard_errors(sol, 3, len(star))  # each offset lies along its camera ray
+    # each offset lies along its camera ray: one observation per detection
+    t0, h = nominal_viewport.thickness, 1e-5
+    col = (residual(sol.x, t0 + h, keep=False) - residual(sol.x, t0 - h, keep=False)) / (2 * h)
+    cov_free = covariance(np.column_stack([sol.jac, col]), sol.cost, len(star))
+    se_free = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
+    se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, len(star))), 0.0))
+    sg = glass.sigma_m if glass is not None else float("nan")
+    slope = cov_free[2, 3] / cov_free[3, 3] if cov_free[3, 3] > 0 else 0.0
+    names = ["normal_x", "normal_y", "distance", "glass_thickness"]
     sigma = {
         "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
-        "distance_mm": float(se[2] * 1e3),
+        "distance_mm": float(
+            np.hypot(se[2], slope * sg) * 1e3 if glass is not None else se[2] * 1e3
+        ),
+        "glass_thickness_mm": float(sg * 1e3),
+    }
+    data_sigma = {
+        "normal_deg": float(np.degrees(np.hypot(se_free[0], se_free[1]))),
+        "distance_mm": float(se_free[2] * 1e3),
+        "glass_thickness_mm": float(se_free[3] * 1e3),
+    }
+    glass_report = {
+        "mode": "fixed" if glass is not None else "design",
+        "reading_mm": t0 * 1e3,
+        "reading_sigma_mm": sg * 1e3 if glass is not None else None,
+        "data_sigma_mm": data_sigma["glass_thickness_mm"],
+        "estimate_mm": t0 * 1e3,
     }
     return LaserViewportResult(
         m.laser_viewport,
@@ -155,4 +191,7 @@ def calibrate_laser_viewport(views, board, model, nominal_viewport, seed=0) -> L
         rejected,
         len(star),
         sigma,
+        glass_report,
+        data_sigma,
+        weak_directions(cov_free, [f"laser_viewport.{p}" for p in names]),
     )

@@ -12,7 +12,15 @@ Writes, only when every step has succeeded (a failed calibration leaves no resul
   1-sigma from the data (``sigma``: what their residuals allow, if independent; with
   step 1's intrinsics taken as exact), and, when the dataset has ground truth, the error
   of every recovered parameter under ``errors``;
-- ``residuals.png``: the residuals of every step.
+- ``residuals.png``: the residuals of every step; ``validation.png``: the validation
+  planes' errors against their distance.
+
+The glass thicknesses are measured inputs (the manifest's ``glass`` readings, with their
+1-sigma): each viewport's is held at its reading where the data add nothing to it, and the
+report says which (``steps.*.glass``). ``observability`` lists, with a warning line each,
+what the data do not determine (``scanner.calibration.observability``), and
+``validation`` judges the whole calibration on planes it never read
+(``scanner.calibration.validation``). Goals are in ``goals`` and ``goals_met``.
 
 Errors of the laser pose are given after aligning the mirror's zero angle with the truth's
 (``laser_air`` explains why that one angle is a convention, not a measurement); the
@@ -39,7 +47,9 @@ from scanner.calibration.camera_viewport import calibrate_camera_viewport
 from scanner.calibration.dataset import load_scanner_dataset
 from scanner.calibration.laser_air import calibrate_laser_in_air
 from scanner.calibration.laser_viewport import calibrate_laser_viewport
+from scanner.calibration.observability import THRESHOLDS, judge
 from scanner.calibration.results import write_results
+from scanner.calibration.validation import validate
 from scanner.cone_table import ConeTable
 from scanner.sensor import LaserScanner
 
@@ -112,18 +122,86 @@ def parameter_errors(est, truth) -> dict:
     }
 
 
+# Goals on the errors against ground truth (absolute values at most these).
 GOALS = {
     "fx_rel": 1e-3,
     "fy_rel": 1e-3,
     "camera_viewport_normal_deg": 0.05,
     "laser_viewport_normal_deg": 0.05,
-    "camera_viewport_distance_mm": 0.1,
-    "laser_viewport_distance_mm": 0.1,
-    "camera_glass_thickness_mm": 0.1,
     "rho_rel": 1e-3,
     "laser_position_mm": 0.5,
     "laser_rotation_deg": 0.05,
 }
+# End to end (validation planes): the RMS, and its ratio to the true sensor's, at most.
+VALIDATION_GOALS = {"plane_rms_mm": 0.3, "ratio_to_true_sensor": 1.5}
+LASER_POSITION_SIGMA_GOAL_MM = 0.3
+
+
+def truth_errors(model, truth, report: dict) -> dict:
+    """The report's ``errors``: ``parameter_errors`` of the calibrated ``model`` against the
+    true sensor, with the laser position's 1-sigma from the data beside its error."""
+    errors = parameter_errors(model, truth)
+    errors["laser_position_sigma_mm"] = report["steps"]["laser_air"]["sigma"]["laser_position_mm"]
+    return errors
+
+
+def goals(report: dict) -> tuple[dict, dict]:
+    """(goals, whether each is met) for what the report holds: the parameter errors and
+    the laser position within 3 of its sigma (ground truth), the laser position's 1-sigma,
+    the validation planes."""
+    spec, met = {}, {}
+    errors = report.get("errors")
+    if errors is not None:
+        for k, v in GOALS.items():
+            spec[k], met[k] = v, bool(abs(errors[k]) <= v)
+        spec["laser_position_within_3_sigma"] = 3.0
+        met["laser_position_within_3_sigma"] = bool(
+            errors["laser_position_mm"] <= 3.0 * errors["laser_position_sigma_mm"]
+        )
+    spec["laser_position_sigma_mm"] = LASER_POSITION_SIGMA_GOAL_MM
+    met["laser_position_sigma_mm"] = bool(
+        report["steps"]["laser_air"]["sigma"]["laser_position_mm"] <= LASER_POSITION_SIGMA_GOAL_MM
+    )
+    val = report.get("validation")
+    for k, v in VALIDATION_GOALS.items():
+        if val is not None and k in val:
+            spec[f"validation.{k}"], met[f"validation.{k}"] = v, bool(val[k] <= v)
+    return spec, met
+
+
+SIGMA_UNITS = {
+    "laser_position_mm": "mm", "laser_rotation_deg": "deg", "rho_rel": "rel", "delta_mm": "mm",
+    "fan_half_angle_deg": "deg", "mirror_axis_deg": "deg", "mirror_position_mm": "mm",
+    "fx_rel": "rel", "fy_rel": "rel", "cx_px": "px", "cy_px": "px",
+    "normal_deg": "deg", "distance_mm": "mm", "glass_thickness_mm": "mm",
+}  # fmt: skip
+
+
+def _glass_source(g: dict) -> str:
+    if g["mode"] == "design":
+        return f"the design value {g['reading_mm']:.3f} mm (unmeasured)"
+    how = {"fixed": "held fixed", "prior": "as a prior"}[g["mode"]]
+    return f"the reading {g['reading_mm']:.3f} +- {g['reading_sigma_mm']:.3f} mm ({how})"
+
+
+def _glass_text(g: dict) -> str:
+    return f"{g['estimate_mm']:.3f} mm, {_glass_source(g)}; the data alone: 1-sigma {g['data_sigma_mm']:.3g} mm"
+
+
+def observability_warnings(la, cvp, lvp) -> list:
+    """``observability.judge`` over the steps that fit: as calibrated, except the glass,
+    judged by what the data alone say of it (its value comes from its reading)."""
+    out = judge("laser_air", la.sigma, SIGMA_UNITS, la.weak)
+    for step, r in (("camera_viewport", cvp), ("laser_viewport", lvp)):
+        sigma = dict(r.sigma, glass_thickness_mm=r.data_sigma["glass_thickness_mm"])
+        source = _glass_source(r.glass)
+        taken = {"glass_thickness_mm": source, f"{step}.glass_thickness": source}
+        out += judge(step, sigma, SIGMA_UNITS, r.weak, taken)
+    return out
+
+
+def warning_text(w: dict) -> str:
+    return f"{w['step']}: {w['what']}: {w['reason']}; taken from {w['taken_from']}"
 
 
 def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> dict:
@@ -157,16 +235,24 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         ds.board,
         camera,
         ds.nominal.camera_viewport,
+        glass=ds.glass.get("camera_viewport"),
     )
-    _say(progress, f"    ray offset RMS {cvp.rms_m * 1e3:.3f} mm")
+    _say(progress, f"    ray offset RMS {cvp.rms_m * 1e3:.3f} mm; glass {_glass_text(cvp.glass)}")
     model = la.applied_to(
         ds.nominal, camera_viewport=cvp.viewport, name=f"{ds.nominal.name}_calibrated"
     )
     _say(progress, "4/5 laser viewport")
     lvp = calibrate_laser_viewport(
-        ds.select("water", "plane"), ds.board, model, ds.nominal.laser_viewport
+        ds.select("water", "plane"),
+        ds.board,
+        model,
+        ds.nominal.laser_viewport,
+        glass=ds.glass.get("laser_viewport"),
     )
-    _say(progress, f"    star-to-pentagon RMS {lvp.rms_m * 1e3:.3f} mm")
+    _say(
+        progress,
+        f"    star-to-pentagon RMS {lvp.rms_m * 1e3:.3f} mm; glass {_glass_text(lvp.glass)}",
+    )
     model = dataclasses.replace(model, laser_viewport=lvp.viewport)
     # The cone table is fitted for the model as its file will hold it (exactly what a user
     # loads back): write it, read it.
@@ -180,6 +266,18 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     steps = model.steps if cone_steps is None else np.asarray(cone_steps)
     _say(progress, f"5/5 cone table ({len(steps)} steps)")
     table = ConeTable.build(model, steps, progress=progress)
+    truth = ds.truth()
+    validation = None
+    if ds.select("water", "validation"):
+        _say(
+            progress, f"validation on {len(ds.select('water', 'validation'))} planes not read above"
+        )
+        validation = validate(ds, model, table, truth)
+        v = validation
+        _say(progress, f"    plane RMS {v['plane_rms_mm']:.3f} mm, lines' mean offsets RMS "
+             f"{v['line_bias_rms_mm']:.3f} mm" + (f"; true sensor {v['plane_rms_mm_true_sensor']:.3f}"
+             f" and {v['line_bias_rms_mm_true_sensor']:.3f} mm" if truth else ""))  # fmt: skip
+    warnings = observability_warnings(la, cvp, lvp)
     report = {
         "dataset": str(ds.root),
         "steps": {
@@ -195,6 +293,8 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "line_end_rms_mm": la.rms_end_m * 1e3,
                 "plane_pnp_rms_px": la.plane_rms_px,
                 "sigma": la.sigma,
+                "weak_directions": la.weak,
+                "laser_position_covariance_mm2": la.laser_position_covariance_mm2,
                 "solver": la.solver,
                 "camera_change": la.camera_change,
                 "used": la.used,
@@ -204,6 +304,9 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "ray_offset_rms_mm": cvp.rms_m * 1e3,
                 "per_view_rms_mm": [r * 1e3 for r in cvp.per_view_rms_m],
                 "sigma": cvp.sigma,
+                "glass": cvp.glass,
+                "data_sigma": cvp.data_sigma,
+                "weak_directions": cvp.weak,
                 "solver": cvp.solver,
                 "used": cvp.used,
                 "rejected": cvp.rejected,
@@ -214,7 +317,9 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "plane_pnp_rms_mm": [r * 1e3 for r in lvp.plane_rms_m],
                 "points": lvp.points,
                 "sigma": lvp.sigma,
-                "glass_thickness": "design value (not observable, see laser_viewport.py)",
+                "glass": lvp.glass,
+                "data_sigma": lvp.data_sigma,
+                "weak_directions": lvp.weak,
             },
             "cones": {
                 "steps": int(len(table.a)),
@@ -222,14 +327,16 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "rms_plane_mm_max": float(table.rms_plane.max() * 1e3),
             },
         },
+        "observability": {"thresholds": THRESHOLDS, "warnings": warnings},
         "wall_time_s": time.perf_counter() - started,
     }
-    truth = ds.truth()
+    if validation is not None:
+        report["validation"] = validation
+    for w in warnings:
+        _say(progress, "warning: " + warning_text(w))
     if truth is not None:
-        errors = parameter_errors(model, truth)
-        report["errors"] = errors
-        report["goals"] = GOALS
-        report["goals_met"] = {k: bool(abs(errors[k]) <= v) for k, v in GOALS.items()}
+        report["errors"] = truth_errors(model, truth, report)
+    report["goals"], report["goals_met"] = goals(report)
     write_results(
         out,
         {
@@ -239,6 +346,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 json.dumps(report, indent=2, default=float) + "\n"
             ),
             "residuals.png": lambda p: _plot(p, cam, la, cvp, lvp),
+            **({"validation.png": lambda p: _plot_validation(p, validation)} if validation else {}),
         },
     )
     return report
@@ -262,6 +370,31 @@ def _plot(path, cam, la, cvp, lvp) -> None:
     ax[1, 0].set(title="3. camera viewport: ray offset RMS per view", ylabel="mm")
     ax[1, 1].bar(["before", "after"], [lvp.rms_before_m * 1e3, lvp.rms_m * 1e3])
     ax[1, 1].set(title="4. laser viewport: star-to-pentagon RMS", ylabel="mm")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def _plot_validation(path, v: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = sorted(v["per_view"], key=lambda r: r["distance_m"])
+    d = [r["distance_m"] for r in rows]
+    fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
+    ax.plot(d, [r["rms_mm"] for r in rows], "o-", label="calibrated sensor")
+    if "rms_mm_true_sensor" in rows[0]:
+        ax.plot(d, [r["rms_mm_true_sensor"] for r in rows], "s--", label="true sensor")
+    ax.plot(d, [abs(r["mean_mm"]) for r in rows], "^:", label="|mean offset|, calibrated")
+    ax.set(
+        xlabel="plane distance from the camera (m)",
+        ylabel="distance of the points from the plane (mm)",
+        title=f"validation: {v['planes']} planes never calibrated on ({', '.join(v['plane_source'])})",
+    )
+    ax.grid(alpha=0.3)
+    ax.legend()
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -15,7 +15,7 @@ from scanner.calibration.pipeline import calibrate_scanner
 from scanner.files import default_sensor
 from uvms.errors import ConfigError, ModelNotFoundError
 
-SMALL = dict(camera_views=8, plane_views=6, laser_steps=9)
+SMALL = dict(camera_views=8, plane_views=6, laser_steps=9, validation_views=4)
 CONE_STEPS = np.arange(-20, 21)
 
 
@@ -29,6 +29,7 @@ def clean(tmp_path_factory):
         laser_noise_px=0.0,
         end_noise_px=0.0,
         image_noise=False,
+        validation_views=3,
     )
     make_scanner_dataset(root / "ds", 11, default_sensor(), spec, progress=False)
     return root, load_scanner_dataset(root / "ds")
@@ -36,10 +37,26 @@ def clean(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def noisy(tmp_path_factory):
+    """A small noisy dataset (``ds``, with its ground truth) calibrated as a user's would
+    be: a copy without ``ground_truth/`` (``user``), calibrated into ``out``."""
     root = tmp_path_factory.mktemp("noisy")
     make_scanner_dataset(root / "ds", 12, default_sensor(), DatasetSpec(**SMALL), progress=False)
-    report = calibrate_scanner(root / "ds", root / "out", progress=False, cone_steps=CONE_STEPS)
+    shutil.copytree(root / "ds", root / "user", ignore=shutil.ignore_patterns("ground_truth"))
+    report = calibrate_scanner(root / "user", root / "out", progress=False, cone_steps=CONE_STEPS)
     return root, report
+
+
+def _with_truth(root, report):
+    """The report as the calibration writes it with the ground truth beside the data."""
+    from scanner.calibration.pipeline import goals, truth_errors
+    from scanner.sensor import LaserScanner
+
+    model = LaserScanner.from_file(root / "out" / "calibration.yaml")
+    report = dict(
+        report, errors=truth_errors(model, load_scanner_dataset(root / "ds").truth(), report)
+    )
+    report["goals"], report["goals_met"] = goals(report)
+    return report
 
 
 # Each step alone, given the true upstream parameters, on noise-free detections (the
@@ -106,30 +123,58 @@ def clean_viewport(clean):
 
     _, ds = clean
     views = ds.select("water", "camera") + ds.select("water", "plane")
-    return calibrate_camera_viewport(views, ds.board, ds.truth().camera, ds.nominal.camera_viewport)
+    glass = ds.glass["camera_viewport"]
+    return calibrate_camera_viewport(
+        views, ds.board, ds.truth().camera, ds.nominal.camera_viewport, glass=glass
+    )
 
 
 def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport):
+    """The views do not determine the glass (its data-only 1-sigma is tens of mm, along a
+    near-null direction with the distance): it is held at the caliper's reading, and the
+    report says so and names the direction."""
     _, ds = clean
     tv = ds.truth().camera_viewport
     vp = clean_viewport.viewport
     assert np.degrees(np.arccos(min(1.0, vp.normal @ tv.normal))) < 0.15
-    # the glass holds here because the solve starts at the design value, which the true
-    # sensor's perturbs by 0.3 mm (1 sigma): the views do not determine it
-    # (camera_viewport.py); the bound checks the solve does not walk it off
-    assert abs(vp.thickness - tv.thickness) < 0.4e-3  # small set; the full one: 0.06 mm
+    reading = ds.glass["camera_viewport"]
+    assert clean_viewport.glass["mode"] == "fixed"
+    assert vp.thickness == reading.thickness_m
+    assert abs(reading.thickness_m - tv.thickness) < 5 * reading.sigma_m  # drawn at 0.02 mm
+    assert clean_viewport.glass["data_sigma_mm"] > 10 * reading.sigma_m * 1e3
+    weak = [set(d["parameters"]) for d in clean_viewport.weak]
+    assert {"camera_viewport.distance", "camera_viewport.glass_thickness"} in weak
+
+
+def test_step3_a_loose_reading_is_a_prior_that_the_data_combine_with(clean, clean_viewport):
+    """A reading as loose as the data (1-sigma s, the data's own s too) is taken as a prior:
+    the thickness is free, and its 1-sigma is what two independent measures of one
+    quantity give together, s / sqrt(2)."""
+    from scanner.calibration.camera_viewport import calibrate_camera_viewport
+    from scanner.calibration.dataset import GlassReading
+
+    _, ds = clean
+    s = clean_viewport.glass["data_sigma_mm"] * 1e-3
+    reading = GlassReading(ds.glass["camera_viewport"].thickness_m, s)
+    views = ds.select("water", "camera") + ds.select("water", "plane")
+    r = calibrate_camera_viewport(
+        views, ds.board, ds.truth().camera, ds.nominal.camera_viewport, glass=reading
+    )
+    assert r.glass["mode"] == "prior"
+    assert r.sigma["glass_thickness_mm"] == pytest.approx(s / np.sqrt(2) * 1e3, rel=0.1)
 
 
 def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
     """Under-water chessboards do not determine the glass thickness (its 1-sigma is tens
     of mm), and the distance follows the thickness's error at about 0.16 mm per mm
-    (camera_viewport.py): with the glass held near its design value (0.26 mm off on this
-    set), the distance lands within 0.2 mm on noise-free views. It did not while a third
-    of the under-water boards were cut by the image's edge and lost (several mm off):
-    the dataset now keeps every board in view."""
+    (camera_viewport.py): with the glass held at the caliper's reading (0.02 mm, 1
+    sigma), the distance lands within 0.08 mm on noise-free views (0.022 mm here; 0.2 mm
+    with the design value, 0.26 mm off). It did not while a third of the under-water
+    boards were cut by the image's edge and lost (several mm off): the dataset now keeps
+    every board in view."""
     _, ds = clean
     tv = ds.truth().camera_viewport
-    assert abs(clean_viewport.viewport.distance - tv.distance) < 0.2e-3
+    assert abs(clean_viewport.viewport.distance - tv.distance) < 0.08e-3
 
 
 def test_step4_laser_viewport_noise_free(clean):
@@ -153,7 +198,8 @@ def test_noisy_small_dataset_calibrates(noisy):
     well-conditioned parameters stay near their goals; the viewport distances and the
     laser position, which need the full dataset (uvms calibrate make-dataset defaults),
     stay within a few millimetres."""
-    _, report = noisy
+    root, report = noisy
+    report = _with_truth(root, report)
     e = report["errors"]
     assert abs(e["fx_rel"]) < 1e-3 and abs(e["fy_rel"]) < 1e-3
     assert abs(e["rho_rel"]) < 1e-3
@@ -161,6 +207,7 @@ def test_noisy_small_dataset_calibrates(noisy):
     assert e["camera_viewport_normal_deg"] < 0.3 and e["laser_viewport_normal_deg"] < 0.3
     assert abs(e["camera_viewport_distance_mm"]) < 6 and abs(e["laser_viewport_distance_mm"]) < 6
     assert e["laser_position_mm"] < 5
+    assert report["goals_met"]["laser_position_within_3_sigma"], e
     # the viewports' 1-sigma from the data are reported, positive and finite
     for step in ("camera_viewport", "laser_viewport"):
         sigma = report["steps"][step]["sigma"]
@@ -172,7 +219,7 @@ def test_standard_errors_match_the_spread_of_repeated_fits():
     estimates over many noisy repeats of a nonlinear fit (y = a exp(-b x) + c)."""
     from scipy.optimize import least_squares
 
-    from scanner.calibration.camera_viewport import standard_errors
+    from scanner.calibration.observability import standard_errors
 
     rng = np.random.default_rng(3)
     x = np.linspace(0.0, 4.0, 60)
@@ -296,3 +343,100 @@ def test_dataset_laser_points_lie_on_the_true_sheets_and_boards(clean):
         body = v.laser["end"] == 0
         r = sheet_residuals(truth, p[body], v.laser["step"][body])
         assert np.abs(r).max() < 1e-6
+
+
+def test_true_sensor_puts_noise_free_validation_points_on_their_planes(clean):
+    """The validation's two routes agree where they must: noise-free detections through
+    the true sensor's own cone tables lie on the true planes to the cone model's error,
+    a calibration that is the truth scores 1.0 against it, and a camera viewport 2 mm off
+    shows in the lines' mean offsets."""
+    import dataclasses
+
+    from scanner.calibration.validation import validate
+
+    _, ds = clean
+    truth = ds.truth()
+    v = validate(ds, truth, None, truth)
+    assert v["planes"] == 3 and v["plane_source"] == ["ground_truth"]
+    assert v["plane_rms_mm"] < 0.05 and v["ratio_to_true_sensor"] == pytest.approx(1.0)
+    assert v["distance_m"][0] >= 0.5 and v["distance_m"][1] <= 2.5
+    off = dataclasses.replace(
+        truth,
+        camera_viewport=dataclasses.replace(
+            truth.camera_viewport, distance=truth.camera_viewport.distance + 2e-3
+        ),
+    )
+    assert validate(ds, off, None, truth)["line_bias_rms_mm"] > 10 * v["line_bias_rms_mm"]
+
+
+def test_weak_directions_name_the_parameters_a_fit_cannot_separate():
+    """Two unknowns that enter a model only through their sum are one near-null
+    direction, named with both; a third, independent one is not in it."""
+    from scanner.calibration.observability import covariance, judge, weak_directions
+
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, 200)
+    J = np.column_stack([np.ones_like(x), np.ones_like(x) * (1 + 1e-4 * x), x])
+    cov = covariance(J, 0.5 * 200 * 0.01**2, 200)
+    weak = weak_directions(cov, ["a", "b", "c"])
+    assert len(weak) == 1 and set(weak[0]["parameters"]) == {"a", "b"}
+    assert weak[0]["correlation"] > 0.999
+    assert weak_directions(covariance(J[:, [0, 2]], 0.01, 200), ["a", "c"]) == []
+    w = judge(
+        "s", {"a_mm": 5.0, "c_mm": 0.01}, {"a_mm": "mm", "c_mm": "mm"}, weak, {"a": "a gauge"}
+    )
+    assert [x["what"] for x in w] == ["a_mm", "a and b"] or [x["what"] for x in w] == [
+        "a_mm",
+        "b and a",
+    ]
+    assert w[1]["taken_from"] == "a gauge"
+
+
+def test_a_dataset_without_ground_truth_calibrates_and_validates_on_its_chessboards(noisy):
+    """The noisy fixture is a user's dataset: no ground truth, so no errors, and its
+    validation planes placed by their own chessboards. Placed by the truth instead, the
+    same points give the same figures within the chessboards' own error."""
+    from scanner.calibration.validation import validate
+    from scanner.cone_table import ConeTable
+    from scanner.sensor import LaserScanner
+
+    root, report = noisy
+    assert not (root / "user" / "ground_truth").exists()
+    assert "errors" not in report and "laser_position_within_3_sigma" not in report["goals_met"]
+    v = report["validation"]
+    assert v["plane_source"] == ["chessboard"] and "plane_rms_mm_true_sensor" not in v
+    assert v["planes"] == SMALL["validation_views"]
+    assert (root / "out" / "validation.png").stat().st_size > 10_000
+    ds = load_scanner_dataset(root / "ds")
+    model = LaserScanner.from_file(root / "out" / "calibration.yaml")
+    table = ConeTable.load(root / "out" / "cones.npz", model)
+    t = validate(ds, model, table, ds.truth())
+    assert t["plane_source"] == ["ground_truth"]
+    assert v["plane_rms_mm"] == pytest.approx(t["plane_rms_mm"], rel=0.2)
+    assert t["ratio_to_true_sensor"] < 1.5
+
+
+def test_check_lists_a_missing_image_and_a_field_in_the_wrong_unit(noisy, tmp_path, capsys):
+    from scanner.calibration.dataset import check_scanner_dataset
+    from sims.cli import main
+
+    root, _ = noisy
+    assert check_scanner_dataset(root / "ds") == []
+    assert main(["calibrate", "check", str(root / "ds")]) == 0
+    assert "ready" in capsys.readouterr().out
+    ds = _copy(root / "ds", tmp_path / "bad")
+    (ds / "water" / "plane_002.png").unlink()
+    m = json.loads((ds / "manifest.json").read_text())
+    m["chessboard"]["square_m"] = 40.0  # millimetres
+    m["glass"]["camera_viewport"]["thickness_m"] = 12.0
+    (ds / "manifest.json").write_text(json.dumps(m))
+    problems = check_scanner_dataset(ds)
+    kinds = {(k, t.split(":")[0].split(" =")[0]) for k, t in problems}
+    assert ("missing", "water/plane_002.png") in kinds
+    assert ("unit", "manifest chessboard.square_m") in kinds
+    assert ("unit", "manifest glass.camera_viewport.thickness_m") in kinds
+    assert main(["calibrate", "check", str(ds)]) == 2
+    err = capsys.readouterr().err
+    assert "water/plane_002.png" in err and "square_m = 40" in err
+    assert main(["calibrate", "scanner", str(ds), "--out", str(tmp_path / "o")]) == 2
+    assert not (tmp_path / "o").exists()
