@@ -8,23 +8,23 @@ scipy's least squares estimates the viewport and every board pose together (with
 Jacobian's sparsity: each pose touches only its own corners). The first guesses are the
 design viewport and OpenCV's in-air ``solvePnP`` of each view.
 
-What the data determine (``sigma`` in the report, from the Jacobian at the solution;
-rendered dataset of ``make-dataset --seed 3``, 0.039 mm ray-offset RMS): the normal to
-0.02 deg; the glass thickness not at all (1-sigma 66 mm: started 1 mm off, the solve
-leaves it 1 mm off, at the same cost to a micrometre); the distance given the thickness
-(1-sigma 0.49 mm; started 1 mm off, it comes back), but it follows the thickness's error
-at about 0.16 mm per mm (hence 11 mm with both free). The thickness returned is the design
-value, and its small error in the report is the design's tolerance, not a measurement.
-Earlier, with exact corners plus 0.06 px of noise, the detector's RMS on
-rendered boards, 28 under-water views, the true intrinsics; 4 seeds:
-normal 0.015 deg RMS, distance 0.44 mm, thickness 0.34 mm. At first order a flat port only
-shifts the viewpoint along the axis, which the board poses absorb; the distance and the
-glass show only in the wide-angle rays, like the lens's radial distortion. With step 1's
-intrinsics instead of the true ones the distance is 1.07 mm RMS off. A joint bundle of
-steps 1 and 3 (intrinsics free) was tried: it left the thickness 4 mm RMS off; with the
-thickness measured it brought the synthetic distance error to 0.10-0.13 mm RMS, but on two
-rendered datasets it did worse than this step (0.34 and 0.54 mm against 0.15 and 0.29),
-the under-water corners' errors being structured, not independent, so it is not used.
+The glass thickness is a measured input (the manifest's caliper reading with its 1-sigma):
+the views hardly determine it. On the rendered dataset of ``make-dataset --seed 3``
+(0.039 mm ray-offset RMS) its 1-sigma from the data alone is 66 mm, along a near-null
+direction with the distance (started 1 mm off, the solve leaves it 1 mm off, at the same
+cost to a micrometre), and the distance follows the thickness's error at about 0.16 mm
+per mm (11 mm with both free); given the thickness, the distance's 1-sigma is 0.49 mm
+and the normal's 0.02 deg. So the thickness is held at its reading when the data's own
+1-sigma exceeds ``FIX_GLASS_RATIO`` times the reading's, else it is free with the
+reading as a prior row; the result says which (``glass``) and what the data alone give
+(``data_sigma``, ``weak``). At first order a flat port only shifts the viewpoint along the
+axis, which the board poses absorb; the distance and the glass show only in the
+wide-angle rays, like the lens's radial distortion. With step 1's intrinsics instead of
+the true ones the distance is 1.07 mm RMS off. A joint bundle of steps 1 and 3
+(intrinsics free) was tried: with the thickness measured it brought the synthetic
+distance error to 0.10-0.13 mm RMS, but on two rendered datasets it did worse than this
+step (0.34 and 0.54 mm against 0.15 and 0.29), the under-water corners' errors being
+structured, not independent, so it is not used.
 
 ``refractive_pnp`` is the same error with the viewport fixed: the pose of a pattern seen
 under water (used for the laser's projection planes and the arm's marker).

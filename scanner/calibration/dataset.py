@@ -208,8 +208,10 @@ class DatasetSpec:
     that the calibration never reads, for the end-to-end accuracy."""
 
     camera_views: int = 16
-    plane_views: int = 24  # the laser position's 1-sigma: 0.55 mm with 12, 0.44 mm with 24
-    laser_steps: int = 21
+    plane_views: int = 24
+    # the laser position's 1-sigma on seed 0 (24 planes): 0.29 mm with 81 steps, 0.24 with
+    # 101; 0.45 and 0.36 mm with 21 and 41 on seed 7
+    laser_steps: int = 101
     plane_range_m: tuple = (0.7, 1.3)
     water_index: float = 1.3401
     laser_noise_px: float = LASER_NOISE_PX

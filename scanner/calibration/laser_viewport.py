@@ -11,10 +11,12 @@ With the camera, its viewport and the in-air laser model fixed:
 - the laser viewport's normal and distance minimise the sum of squared star-to-pentagon
   offsets over all detections (scipy least squares, bounded).
 
-The laser glass thickness is kept at its design value: a millimetre more glass moves the
-refracted sheet by only 0.01 to 0.05 mm at 1 m (mostly a uniform offset that the laser's
-position absorbs), so 0.2 px detections cannot measure it, and for the same reason an
-error in it costs the triangulation next to nothing.
+The laser glass thickness is held at its measured reading (the manifest's ``glass``), or
+at the design value without one: a millimetre more glass moves the refracted sheet by only
+0.01 to 0.05 mm at 1 m (mostly a uniform offset that the laser's position absorbs), so 0.2
+px detections hardly measure it (the data's own 1-sigma, reported as ``data_sigma``, is
+near a millimetre, along a near-null direction with the distance), and for the same
+reason an error in it costs the triangulation next to nothing.
 """
 
 from __future__ import annotations

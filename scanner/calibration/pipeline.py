@@ -133,7 +133,7 @@ GOALS = {
     "laser_rotation_deg": 0.05,
 }
 # End to end (validation planes): the RMS, and its ratio to the true sensor's, at most.
-VALIDATION_GOALS = {"plane_rms_mm": 0.3, "ratio_to_true_sensor": 1.5}
+VALIDATION_GOALS = {"plane_rms_mm": 0.3, "line_bias_rms_mm": 0.3, "ratio_to_true_sensor": 1.5}
 LASER_POSITION_SIGMA_GOAL_MM = 0.3
 
 
@@ -211,9 +211,19 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     started = time.perf_counter()
     ds = load_scanner_dataset(dataset)
     _say(progress, f"dataset {ds.root}: {len(ds.views)} views")
+    clock = [started]
+    step_s = {}
+
+    def lap(name):
+        now = time.perf_counter()
+        step_s[name] = now - clock[0]
+        clock[0] = now
+
+    lap("read")
     _say(progress, "1/5 in-air camera")
     cam = calibrate_camera_in_air(ds.select("air", "camera") + ds.select("air", "plane"), ds.board)
     _say(progress, f"    reprojection RMS {cam.rms_px:.3f} px over {len(cam.used)} views")
+    lap("camera_air")
     _say(progress, "2/5 in-air laser and mirror")
     la = calibrate_laser_in_air(
         ds.select("air", "plane"),
@@ -229,6 +239,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         f"principal point moved by ({la.camera_change['cx_px']:+.2f}, "
         f"{la.camera_change['cy_px']:+.2f}) px",
     )
+    lap("laser_air")
     _say(progress, "3/5 camera viewport")
     cvp = calibrate_camera_viewport(
         ds.select("water", "camera") + ds.select("water", "plane"),
@@ -241,6 +252,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     model = la.applied_to(
         ds.nominal, camera_viewport=cvp.viewport, name=f"{ds.nominal.name}_calibrated"
     )
+    lap("camera_viewport")
     _say(progress, "4/5 laser viewport")
     lvp = calibrate_laser_viewport(
         ds.select("water", "plane"),
@@ -264,8 +276,10 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     steps = model.steps if cone_steps is None else np.asarray(cone_steps)
+    lap("laser_viewport")
     _say(progress, f"5/5 cone table ({len(steps)} steps)")
     table = ConeTable.build(model, steps, progress=progress)
+    lap("cones")
     truth = ds.truth()
     validation = None
     if ds.select("water", "validation"):
@@ -277,6 +291,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         _say(progress, f"    plane RMS {v['plane_rms_mm']:.3f} mm, lines' mean offsets RMS "
              f"{v['line_bias_rms_mm']:.3f} mm" + (f"; true sensor {v['plane_rms_mm_true_sensor']:.3f}"
              f" and {v['line_bias_rms_mm_true_sensor']:.3f} mm" if truth else ""))  # fmt: skip
+    lap("validation")
     warnings = observability_warnings(la, cvp, lvp)
     report = {
         "dataset": str(ds.root),
@@ -329,6 +344,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         },
         "observability": {"thresholds": THRESHOLDS, "warnings": warnings},
         "wall_time_s": time.perf_counter() - started,
+        "step_wall_time_s": step_s,
     }
     if validation is not None:
         report["validation"] = validation
