@@ -396,6 +396,7 @@ RANGES = {
     "sigma_m": (1e-7, 0.005),
     "plane_C.d_m": (0.05, 20.0),
 }
+UV_MARGIN_PX = 10.0  # a detection's noise may carry it this far past the image's border
 # What each calibration step reads (views of a medium and use), at least.
 NEEDED = {
     ("air", "camera"): (4, "1 in-air camera"),
@@ -514,16 +515,17 @@ def _scan_dataset(root: Path, load_images: bool):
             if uv.ndim != 2 or uv.shape[1] != 2 or len(uv) != len(laser["step"]):
                 problems.append(("inconsistent", f"{lp}: uv is not (n, 2) beside step (n,)"))
             elif len(uv) and not (
-                np.all(uv >= -1)
-                and np.all(uv[:, 0] <= cam.image_width)
-                and np.all(uv[:, 1] <= cam.image_height)
+                np.all(uv >= -UV_MARGIN_PX)
+                and np.all(uv[:, 0] <= cam.image_width - 1 + UV_MARGIN_PX)
+                and np.all(uv[:, 1] <= cam.image_height - 1 + UV_MARGIN_PX)
             ):
                 problems.append(
-                    (
-                        "unit",
-                        f"{lp}: uv outside the {cam.image_width} x {cam.image_height} image (px)",
-                    )
-                )
+                    ("unit", f"{lp}: uv outside the {cam.image_width} x {cam.image_height} image (px)")
+                )  # fmt: skip
+            elif len(uv) > 10 and np.ptp(uv[:, 1]) < 2.0:
+                problems.append(
+                    ("unit", f"{lp}: uv spans under 2 rows: normalised coordinates, not pixels?")
+                )  # fmt: skip
         plane_C = None
         if v.get("plane_C") is not None:
             try:

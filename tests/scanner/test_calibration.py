@@ -194,19 +194,21 @@ def test_step4_laser_viewport_noise_free(clean):
 
 
 def test_noisy_small_dataset_calibrates(noisy):
-    """0.2 px detections on a small dataset (8 boards, 6 planes, 9 steps per medium): the
-    well-conditioned parameters stay near their goals; the viewport distances and the
-    laser position, which need the full dataset (uvms calibrate make-dataset defaults),
-    stay within a few millimetres."""
+    """0.2 px detections on a small dataset (8 boards, 6 planes, 9 steps per medium), the
+    glass from its caliper readings: the well-conditioned parameters stay near their
+    goals; the viewport distances within 1.5 mm (0.43 and 0.63 mm here; 6 mm was the
+    bound while the glass was the design value) and the laser position within 3 of its
+    1-sigma from the data (1.07 mm on this small set; 0.24 mm on the default dataset)."""
     root, report = noisy
     report = _with_truth(root, report)
     e = report["errors"]
     assert abs(e["fx_rel"]) < 1e-3 and abs(e["fy_rel"]) < 1e-3
     assert abs(e["rho_rel"]) < 1e-3
-    assert e["laser_rotation_deg"] < 0.1
-    assert e["camera_viewport_normal_deg"] < 0.3 and e["laser_viewport_normal_deg"] < 0.3
-    assert abs(e["camera_viewport_distance_mm"]) < 6 and abs(e["laser_viewport_distance_mm"]) < 6
-    assert e["laser_position_mm"] < 5
+    assert e["laser_rotation_deg"] < 0.08
+    assert e["camera_viewport_normal_deg"] < 0.1 and e["laser_viewport_normal_deg"] < 0.1
+    assert abs(e["camera_viewport_distance_mm"]) < 1.5
+    assert abs(e["laser_viewport_distance_mm"]) < 1.5
+    assert e["laser_position_mm"] < 3 * e["laser_position_sigma_mm"] < 4.0
     assert report["goals_met"]["laser_position_within_3_sigma"], e
     # the viewports' 1-sigma from the data are reported, positive and finite
     for step in ("camera_viewport", "laser_viewport"):
@@ -430,7 +432,12 @@ def test_check_lists_a_missing_image_and_a_field_in_the_wrong_unit(noisy, tmp_pa
     m["chessboard"]["square_m"] = 40.0  # millimetres
     m["glass"]["camera_viewport"]["thickness_m"] = 12.0
     (ds / "manifest.json").write_text(json.dumps(m))
+    with np.load(ds / "air" / "plane_001_laser.npz") as f:
+        laser = dict(f)
+    laser["uv"] = laser["uv"] / 1000.0  # not pixels
+    np.savez(ds / "air" / "plane_001_laser.npz", **laser)
     problems = check_scanner_dataset(ds)
+    assert any(k == "unit" and "plane_001_laser.npz" in t for k, t in problems), problems
     kinds = {(k, t.split(":")[0].split(" =")[0]) for k, t in problems}
     assert ("missing", "water/plane_002.png") in kinds
     assert ("unit", "manifest chessboard.square_m") in kinds
