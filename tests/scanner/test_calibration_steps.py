@@ -1,0 +1,209 @@
+"""The scanner calibration's steps (sec. 4.1), each alone on a small noise-free rendered
+dataset given the true upstream parameters: each recovers its parameters almost exactly,
+the glass is taken from its reading (or combined with it as a prior), and the validation
+planes' true-sensor points lie on their planes. The chain on noisy data, the checks and
+a user's dataset without ground truth: test_calibration.py."""
+
+import json
+
+import numpy as np
+import pytest
+
+from scanner.calibration.camera_air import calibrate_camera_in_air
+from scanner.calibration.dataset import DatasetSpec, load_scanner_dataset, make_scanner_dataset
+from scanner.files import default_sensor
+
+
+@pytest.fixture(scope="module")
+def clean(tmp_path_factory):
+    root = tmp_path_factory.mktemp("clean")
+    spec = DatasetSpec(
+        camera_views=12,
+        plane_views=6,
+        laser_steps=9,
+        laser_noise_px=0.0,
+        end_noise_px=0.0,
+        image_noise=False,
+        validation_views=3,
+    )
+    make_scanner_dataset(root / "ds", 11, default_sensor(), spec, progress=False)
+    return root, load_scanner_dataset(root / "ds")
+
+
+# Each step alone, given the true upstream parameters, on noise-free detections (the
+# images are still 8-bit, and the chessboard corners carry the detector's floor, about
+# 0.05 px in air and up to 0.1 px under water, where refraction bends the squares' edges).
+
+
+def test_step1_camera_noise_free(clean):
+    _, ds = clean
+    truth = ds.truth()
+    cam = calibrate_camera_in_air(ds.select("air", "camera") + ds.select("air", "plane"), ds.board)
+    # 11 boards: the goal (0.1 %) holds; the full dataset does about 0.015 %.
+    assert abs(cam.camera.fx / truth.camera.fx - 1) < 1e-3
+    assert abs(cam.camera.fy / truth.camera.fy - 1) < 1e-3
+    assert cam.rms_px < 0.12
+
+
+def test_step2_laser_in_air_noise_free(clean):
+    from scanner.calibration.laser_air import calibrate_laser_in_air
+    from scanner.calibration.pipeline import parameter_errors
+
+    _, ds = clean
+    truth = ds.truth()
+    la = calibrate_laser_in_air(ds.select("air", "plane"), ds.board, truth.camera, ds.nominal)
+    assert la.rms_sheet_m < 5e-5
+    e = parameter_errors(la.applied_to(truth), truth)
+    assert abs(e["rho_rel"]) < 2e-4
+    assert e["laser_position_mm"] < 0.5
+    assert e["laser_rotation_deg"] < 0.03
+    assert e["mirror_axis_deg"] < 0.02
+
+
+def test_step2_joint_refinement_recovers_the_principal_point(clean):
+    """Steps 1 and 2 as one bundle adjustment: started from a camera whose principal point
+    is (1.0, -0.7) px off (step 1's was 0.9 px off on a full dataset), the laser lines
+    and the chessboards bring it back, and the laser with it; with the camera held, the
+    laser takes the error (1.4 mm)."""
+    import dataclasses
+
+    from scanner.calibration.camera_air import find_corners
+    from scanner.calibration.laser_air import calibrate_laser_in_air
+    from scanner.calibration.pipeline import parameter_errors
+
+    _, ds = clean
+    truth = ds.truth()
+    off = dataclasses.replace(truth.camera, cx=truth.camera.cx + 1.0, cy=truth.camera.cy - 0.7)
+    planes = ds.select("air", "plane")
+    held = calibrate_laser_in_air(planes, ds.board, off, ds.nominal)
+    corners = [c for _, c in find_corners(ds.select("air", "camera"), ds.board, "test")[0]]
+    joint = calibrate_laser_in_air(planes, ds.board, off, ds.nominal, board_corners=corners)
+    assert held.camera is off and not held.camera_change
+    e_held = parameter_errors(held.applied_to(truth), truth)
+    e_joint = parameter_errors(joint.applied_to(truth), truth)
+    assert e_held["laser_position_mm"] > 0.8  # the premise: the offset matters
+    assert abs(e_joint["cx_px"]) < 0.2 and abs(e_joint["cy_px"]) < 0.2
+    assert e_joint["laser_position_mm"] < 0.5
+    assert abs(joint.camera_change["cx_px"] + 1.0) < 0.2  # reported as moved
+    assert joint.sigma["cx_px"] > 0
+
+
+@pytest.fixture(scope="module")
+def clean_viewport(clean):
+    from scanner.calibration.camera_viewport import calibrate_camera_viewport
+
+    _, ds = clean
+    views = ds.select("water", "camera") + ds.select("water", "plane")
+    glass = ds.glass["camera_viewport"]
+    return calibrate_camera_viewport(
+        views, ds.board, ds.truth().camera, ds.nominal.camera_viewport, glass=glass
+    )
+
+
+def test_step3_camera_viewport_normal_and_glass_noise_free(clean, clean_viewport):
+    """The views do not determine the glass (its data-only 1-sigma is tens of mm, along a
+    near-null direction with the distance): it is held at the caliper's reading, and the
+    report says so and names the direction."""
+    _, ds = clean
+    tv = ds.truth().camera_viewport
+    vp = clean_viewport.viewport
+    assert np.degrees(np.arccos(min(1.0, vp.normal @ tv.normal))) < 0.15
+    reading = ds.glass["camera_viewport"]
+    assert clean_viewport.glass["mode"] == "fixed"
+    assert vp.thickness == reading.thickness_m
+    assert abs(reading.thickness_m - tv.thickness) < 5 * reading.sigma_m  # drawn at 0.02 mm
+    assert clean_viewport.glass["data_sigma_mm"] > 10 * reading.sigma_m * 1e3
+    weak = [set(d["parameters"]) for d in clean_viewport.weak]
+    assert {"camera_viewport.distance", "camera_viewport.glass_thickness"} in weak
+
+
+def test_step3_a_loose_reading_is_a_prior_that_the_data_combine_with(clean, clean_viewport):
+    """A reading as loose as the data (1-sigma s, the data's own s too) is taken as a prior:
+    the thickness is free, and its 1-sigma is what two independent measures of one
+    quantity give together, s / sqrt(2)."""
+    from scanner.calibration.camera_viewport import calibrate_camera_viewport
+    from scanner.calibration.dataset import GlassReading
+
+    _, ds = clean
+    s = clean_viewport.glass["data_sigma_mm"] * 1e-3
+    reading = GlassReading(ds.glass["camera_viewport"].thickness_m, s)
+    views = ds.select("water", "camera") + ds.select("water", "plane")
+    r = calibrate_camera_viewport(
+        views, ds.board, ds.truth().camera, ds.nominal.camera_viewport, glass=reading
+    )
+    assert r.glass["mode"] == "prior"
+    assert r.sigma["glass_thickness_mm"] == pytest.approx(s / np.sqrt(2) * 1e3, rel=0.1)
+
+
+def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
+    """Under-water chessboards do not determine the glass thickness (its 1-sigma is tens
+    of mm), and the distance follows the thickness's error at about 0.16 mm per mm
+    (camera_viewport.py): with the glass held at the caliper's reading (0.02 mm, 1
+    sigma), the distance lands within 0.08 mm on noise-free views (0.022 mm here; 0.2 mm
+    with the design value, 0.26 mm off). It did not while a third of the under-water
+    boards were cut by the image's edge and lost (several mm off): the dataset now keeps
+    every board in view."""
+    _, ds = clean
+    tv = ds.truth().camera_viewport
+    assert abs(clean_viewport.viewport.distance - tv.distance) < 0.08e-3
+
+
+def test_step4_laser_viewport_noise_free(clean):
+    import dataclasses
+
+    from scanner.calibration.laser_viewport import calibrate_laser_viewport
+
+    _, ds = clean
+    truth = ds.truth()
+    model = dataclasses.replace(truth, laser_viewport=ds.nominal.laser_viewport)
+    lvp = calibrate_laser_viewport(
+        ds.select("water", "plane"), ds.board, model, ds.nominal.laser_viewport
+    )
+    tl = truth.laser_viewport
+    assert np.degrees(np.arccos(min(1.0, lvp.viewport.normal @ tl.normal))) < 0.03
+    assert abs(lvp.viewport.distance - tl.distance) < 0.1e-3
+
+
+def test_dataset_laser_points_lie_on_the_true_sheets_and_boards(clean):
+    """The rendered data are consistent: with the true sensor and the true plane poses, the
+    noise-free laser points lie on the boards' planes and on the model's sheets."""
+    from pydrake.math import RigidTransform
+
+    from scanner.calibration.laser_air import sheet_residuals
+
+    root, ds = clean
+    truth = ds.truth().in_air()
+    poses = json.loads((root / "ds" / "ground_truth" / "poses.json").read_text())
+    X_of = {p["image"]: RigidTransform(np.array(p["X_CO"])) for p in poses}
+    for v in ds.select("air", "plane"):
+        X = X_of[f"air/{v.path.name}"]
+        n = X.rotation().matrix()[:, 2]
+        d = truth.camera.rays(v.laser["uv"])
+        p = ((n @ X.translation()) / (d @ n))[:, None] * d
+        body = v.laser["end"] == 0
+        r = sheet_residuals(truth, p[body], v.laser["step"][body])
+        assert np.abs(r).max() < 1e-6
+
+
+def test_true_sensor_puts_noise_free_validation_points_on_their_planes(clean):
+    """The validation's two routes agree where they must: noise-free detections through
+    the true sensor's own cone tables lie on the true planes to the cone model's error,
+    a calibration that is the truth scores 1.0 against it, and a camera viewport 2 mm off
+    shows in the lines' mean offsets."""
+    import dataclasses
+
+    from scanner.calibration.validation import validate
+
+    _, ds = clean
+    truth = ds.truth()
+    v = validate(ds, truth, None, truth)
+    assert v["planes"] == 3 and v["plane_source"] == ["ground_truth"]
+    assert v["plane_rms_mm"] < 0.05 and v["ratio_to_true_sensor"] == pytest.approx(1.0)
+    assert v["distance_m"][0] >= 0.5 and v["distance_m"][1] <= 2.5
+    off = dataclasses.replace(
+        truth,
+        camera_viewport=dataclasses.replace(
+            truth.camera_viewport, distance=truth.camera_viewport.distance + 2e-3
+        ),
+    )
+    assert validate(ds, off, None, truth)["line_bias_rms_mm"] > 10 * v["line_bias_rms_mm"]
