@@ -11,7 +11,10 @@ pose X_WC(t_k) it is given:
 3. as a line detector would, the line is resampled at every image row it crosses: between
    neighbouring fan samples on the same surface (no depth jump: a gap much wider than the
    gaps beside it), the fan angle is interpolated to the row
-   and its ray cast again, so the detection lies exactly on the scene;
+   and its ray cast again, so the detection lies exactly on the scene; where neighbours
+   straddle a depth jump, the edge of each surface is found between them (bisection of
+   the fan angle) and the rows up to it are imaged too: a ray that hits a surface is
+   imaged, whatever lies beyond its edge;
 4. Gaussian pixel noise (``pixel_noise_px``, 1 sigma, along the image rows, the direction
    the detector measures) is added to the detections.
 
@@ -37,6 +40,7 @@ from uvms.errors import ConfigError
 OCCLUSION_TOLERANCE = 1e-3  # m: a camera ray may hit the scene this much before the point
 SURFACE_JUMP = 0.005  # m: a gap this wide between fan samples may be a depth jump ...
 JUMP_RATIO = 4.0  # ... if it is also this many times wider than the gaps beside it
+EDGE_BISECTIONS = 16  # halvings of a jump's fan interval: the edge to 1/65536 of a sample
 
 
 @dataclasses.dataclass
@@ -230,7 +234,14 @@ class ScanSimulator:
         jump = (gap_f > SURFACE_JUMP) & (gap_f > JUMP_RATIO * np.minimum(before, after))
         pair = same & seen[:-1] & seen[1:] & np.isfinite(gap) & ~jump
         idx = np.flatnonzero(pair)
+        a0, a1, lp = al[idx], al[idx + 1], li[idx]
         v0, v1 = uv[idx, 1], uv[idx + 1, 1]
+        edges = self._edge_pairs(steps, R_all, p_all, al, li, p_C, uv, seen, same & jump)
+        if edges is not None:
+            a0, a1, v0, v1, lp = (np.concatenate([x, e]) for x, e in zip(
+                (a0, a1, v0, v1, lp), edges, strict=True))  # fmt: skip
+            order = np.lexsort((a0, lp))  # by line, then along the fan
+            a0, a1, v0, v1, lp = a0[order], a1[order], v0[order], v1[order], lp[order]
         first = np.ceil(np.minimum(v0, v1))
         count = (np.floor(np.maximum(v0, v1)) - first + 1).astype(int)
         count[v0 == v1] = 0
@@ -238,19 +249,53 @@ class ScanSimulator:
         if count.sum() == 0:
             e = np.zeros((0, 3))
             return np.zeros(0, int), np.zeros((0, 2)), e, e
-        which = np.repeat(np.arange(len(idx)), count)
+        which = np.repeat(np.arange(len(v0)), count)
         offset = np.arange(len(which)) - np.repeat(np.cumsum(count) - count, count)
         rows = first[which] + offset
         f = (rows - v0[which]) / (v1[which] - v0[which])
-        i = idx[which]
-        alpha_r = al[i] + f * (al[i + 1] - al[i])
-        line_r = li[i]
+        alpha_r = a0[which] + f * (a1[which] - a0[which])
+        line_r = lp[which]
         per_row = _LinePoses(R_all, p_all, line_r)
         p_C, p_W = self._lit_many(steps[line_r], alpha_r, per_row)
         uv, seen = self._seen_many(p_C, per_row)
         if seen.all():
             return line_r, uv, p_C, p_W
         return line_r[seen], uv[seen], p_C[seen], p_W[seen]
+
+    def _edge_pairs(self, steps, R_all, p_all, al, li, p_C, uv, seen, jumps):
+        """Where neighbouring fan samples k, k+1 of a line straddle a depth jump (``jumps``
+        over the pairs), the fan angle of the surface's edge on each side, found by
+        bisection (``EDGE_BISECTIONS``): a mid-ray belongs to the side whose sample its
+        lit point is nearer (a ray that hits nothing, to the side that hit nothing). Returns
+        the pairs (alpha0, alpha1, v0, v1, line) from each seen sample to its side's edge,
+        so that the rows up to the edge are imaged too; None where there is no jump."""
+        k = np.flatnonzero(jumps)
+        if len(k) == 0:
+            return None
+        lo, hi = al[k].copy(), al[k + 1].copy()
+        pA, pB = p_C[k], p_C[k + 1]
+        poses = _LinePoses(R_all, p_all, li[k])
+        for _ in range(EDGE_BISECTIONS):
+            mid = 0.5 * (lo + hi)
+            pm, _ = self._lit_many(steps[li[k]], mid, poses)
+            dA = np.linalg.norm(pm - pA, axis=1)
+            dB = np.linalg.norm(pm - pB, axis=1)
+            hitm = np.isfinite(pm[:, 0])
+            on_a = np.where(
+                hitm,
+                np.nan_to_num(dA, nan=np.inf) <= np.nan_to_num(dB, nan=np.inf),
+                ~np.isfinite(pA[:, 0]),
+            )
+            lo, hi = np.where(on_a, mid, lo), np.where(on_a, hi, mid)
+        out = []
+        for sample, edge_alpha, side in ((k, lo, 0), (k + 1, hi, 1)):
+            pe, _ = self._lit_many(steps[li[k]], edge_alpha, poses)
+            uv_e, seen_e = self._seen_many(pe, poses)
+            use = seen[sample] & seen_e
+            a = (al[sample], edge_alpha) if side == 0 else (edge_alpha, al[sample])
+            v = (uv[sample, 1], uv_e[:, 1]) if side == 0 else (uv_e[:, 1], uv[sample, 1])
+            out.append((a[0][use], a[1][use], v[0][use], v[1][use], li[k][use]))
+        return tuple(np.concatenate([o[j] for o in out]) for j in range(5))
 
     def scan_lines(self, steps, poses: list[RigidTransform], times) -> Scan:
         """A :class:`Scan` of the lines ``steps[k]`` imaged at ``times[k]`` (s) from

@@ -173,3 +173,20 @@ def test_scanner_core_batch_is_the_line_by_line_sweep():
         Xa.IsExactlyEqualTo(Xb) for Xa, Xb in zip(a.X_WC, b.X_WC, strict=True)
     )  # the navigation's poses recorded in both
     assert not a.X_WC[1].IsExactlyEqualTo(RigidTransform(RollPitchYaw(0, 0.002, 0), [0.003, 0, 0]))
+
+
+def test_a_line_is_imaged_up_to_the_edge_of_the_surface_it_lights():
+    """A ray that hits the box is imaged whatever lies beyond the box's edge: with fan
+    samples 3 mm apart on the box, each line's points on its front face (z = 1 m) reach
+    the face's top and bottom edges (y = -/+0.1 m) to within a row of the image, not to
+    within a sample."""
+    wall, box = _wall_and_box()
+    sim = ScanSimulator(SCANNER, [wall, box], pixel_noise_px=0.0, fan_samples=150, seed=1)
+    s = sim.scan(RigidTransform(), np.arange(-400, 401, 100))
+    row_m = 1.0 / SCANNER.camera.fy  # one image row at 1 m, m
+    front = np.abs(s.p_C_true[:, 2] - 1.0) < 1e-6
+    lines = [k for k in np.unique(s.line) if (front & (s.line == k)).sum() > 20]
+    assert len(lines) >= 5
+    for k in lines:
+        y = s.p_C_true[front & (s.line == k), 1]
+        assert y.min() < -0.1 + 1.5 * row_m and y.max() > 0.1 - 1.5 * row_m, (k, y.min(), y.max())
