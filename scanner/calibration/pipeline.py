@@ -406,7 +406,7 @@ def _plot_validation(path, v: dict) -> None:
     ax.plot(d, [abs(r["mean_mm"]) for r in rows], "^:", label="|mean offset|, calibrated")
     ax.set(
         xlabel="plane distance from the camera (m)",
-        ylabel="distance of the points from the plane (mm)",
+        ylabel="the points' distance from the true plane, RMS (mm)",
         title=f"validation: {v['planes']} planes never calibrated on ({', '.join(v['plane_source'])})",
     )
     ax.grid(alpha=0.3)
