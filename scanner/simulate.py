@@ -236,7 +236,9 @@ class ScanSimulator:
         idx = np.flatnonzero(pair)
         a0, a1, lp = al[idx], al[idx + 1], li[idx]
         v0, v1 = uv[idx, 1], uv[idx + 1, 1]
-        edges = self._edge_pairs(steps, R_all, p_all, al, li, p_C, uv, seen, same & jump)
+        # a straddling pair with neither sample seen adds no row: not bisected
+        straddle = same & jump & (seen[:-1] | seen[1:])
+        edges = self._edge_pairs(steps, R_all, p_all, al, li, p_C, uv, seen, straddle)
         if edges is not None:
             a0, a1, v0, v1, lp = (np.concatenate([x, e]) for x, e in zip(
                 (a0, a1, v0, v1, lp), edges, strict=True))  # fmt: skip
@@ -272,7 +274,7 @@ class ScanSimulator:
         k = np.flatnonzero(jumps)
         if len(k) == 0:
             return None
-        lo, hi = al[k].copy(), al[k + 1].copy()
+        lo, hi = al[k], al[k + 1]
         pA, pB = p_C[k], p_C[k + 1]
         poses = _LinePoses(R_all, p_all, li[k])
         for _ in range(EDGE_BISECTIONS):

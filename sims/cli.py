@@ -585,12 +585,16 @@ def _calibrate_arm(args) -> int:
     return 0
 
 
+def _print_problems(problems) -> None:
+    for kind, text in problems:
+        print(f"{kind}: {text}", file=sys.stderr)
+
+
 def _calibrate_check(args) -> int:
     from scanner.calibration.dataset import check_scanner_dataset, load_scanner_dataset
 
     problems = check_scanner_dataset(args.dataset)
-    for kind, text in problems:
-        print(f"{kind}: {text}", file=sys.stderr)
+    _print_problems(problems)
     if problems:
         print(f"{args.dataset}: {len(problems)} problems; the calibration would stop on them",
               file=sys.stderr)  # fmt: skip
@@ -614,8 +618,7 @@ def _calibrate_scanner(args) -> int:
 
     problems = check_scanner_dataset(args.dataset)
     if problems:
-        for kind, text in problems:
-            print(f"{kind}: {text}", file=sys.stderr)
+        _print_problems(problems)
         print(f"{args.dataset}: {len(problems)} problems (uvms calibrate check lists them); "
               "nothing calibrated", file=sys.stderr)  # fmt: skip
         return 2

@@ -73,7 +73,6 @@ def _pose_from(x6) -> tuple[np.ndarray, np.ndarray]:
 # data add under 1 % to the reading's information: the thickness is held at the reading.
 FIX_GLASS_RATIO = 10.0
 NAMES = ["normal_x", "normal_y", "distance", "glass_thickness"]
-UNITS = {"normal_deg": "deg", "distance_mm": "mm", "glass_thickness_mm": "mm"}
 
 
 @dataclasses.dataclass
@@ -157,7 +156,7 @@ def calibrate_camera_viewport(
     J_free = np.column_stack([J[:, :3], col, J[:, 3:]])
     cov = covariance(J_free, sol.cost, 2 * V * n)
     se_data = np.sqrt(np.maximum(np.diag(cov)[:4], 0.0))
-    data_sigma = _sigma_dict(se_data)
+    data_sigma = sigma_dict(se_data)
     weak = weak_directions(cov[:4, :4], [f"camera_viewport.{p}" for p in NAMES])
     if glass is None:
         mode = "design"
@@ -193,11 +192,13 @@ def calibrate_camera_viewport(
     }
     return ViewportResult(
         vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected,
-        _sigma_dict(se), solver_report(sol), glass_report, data_sigma, weak,
+        sigma_dict(se), solver_report(sol), glass_report, data_sigma, weak,
     )  # fmt: skip
 
 
-def _sigma_dict(se) -> dict:
+def sigma_dict(se) -> dict:
+    """The report's 1-sigma of a viewport from those of its unknowns se (4): the two
+    tilts (rad), the distance and the glass thickness (m)."""
     return {
         "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
         "distance_mm": float(se[2] * 1e3),

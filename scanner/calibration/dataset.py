@@ -156,11 +156,13 @@ def _plane_mesh(X_CO: RigidTransform, size=1.6):
     return m.transform(X_CO.GetAsMatrix4())
 
 
-def _render_plane(out, name, laser, sensor, board, X, steps, t, spec, rng, seed, rays, noise):
-    """One projection plane at X_CO: its chessboard image (laser off) written to ``name``
-    and its laser detections (lines and fan ends at ``steps``) to ``laser``."""
+def _render_plane(out, stem, medium, use, sensor, board, X, steps, t, spec, rng, seed, rays, noise):
+    """One projection plane at X_CO: its chessboard image (laser off) written to
+    ``stem``.png and its laser detections (lines and fan ends at ``steps``) to
+    ``stem``_laser.npz; returns its manifest entry."""
     from scanner.simulate import ScanSimulator
 
+    name, laser = f"{stem}.png", f"{stem}_laser.npz"
     img = render_board(sensor, board, X, rng, rays=rays, background_dn=170.0, **noise)
     cv2.imwrite(str(out / name), img)
     sim = ScanSimulator(
@@ -182,6 +184,8 @@ def _render_plane(out, name, laser, sensor, board, X, steps, t, spec, rng, seed,
         time_s=np.concatenate(tt),
         end=np.concatenate(end),
     )
+    return {"image": name, "medium": medium, "use": use, "laser": laser,
+            "steps": steps.tolist(), "time_s": t}  # fmt: skip
 
 
 def glass_readings(truth: LaserScanner, sigma_m: float, rng) -> dict:
@@ -268,47 +272,26 @@ def make_scanner_dataset(
             t += 5.0
         for k in range(spec.plane_views):
             X = _board_pose_in_view(sensor, board, rng, spec.plane_range_m, 25)
-            name = f"{medium}/plane_{k:03d}.png"
-            laser = f"{medium}/plane_{k:03d}_laser.npz"
-            seed_k = seed * 1000 + k
-            _render_plane(
-                out, name, laser, sensor, board, X, steps, t, spec, rng, seed_k, rays, noise
-            )
-            views.append(
-                {
-                    "image": name,
-                    "medium": medium,
-                    "use": "plane",
-                    "laser": laser,
-                    "steps": steps.tolist(),
-                    "time_s": t,
-                }
-            )
-            poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
+            view = _render_plane(
+                out, f"{medium}/plane_{k:03d}", medium, "plane", sensor, board, X, steps, t,
+                spec, rng, seed * 1000 + k, rays, noise,
+            )  # fmt: skip
+            views.append(view)
+            poses.append({"image": view["image"], "X_CO": X.GetAsMatrix4().tolist()})
             t += 10.0
     # Validation planes under water, never read by the calibration: their own generator, so
     # that the calibration views of a seed do not depend on how many there are.
     vrng = np.random.default_rng([seed, 2])
     if spec.validation_views and progress:
         print("  rendering validation planes ...", file=sys.stderr, flush=True)
-    rays = pixel_rays(truth, 2)
-    for k in range(spec.validation_views):
+    for k in range(spec.validation_views):  # rays: the last medium's, water, the truth's
         X = _board_pose_in_view(truth, board, vrng, spec.validation_range_m, 25)
-        name = f"water/validation_{k:03d}.png"
-        laser = f"water/validation_{k:03d}_laser.npz"
-        seed_k = seed * 1000 + 500 + k
-        _render_plane(out, name, laser, truth, board, X, steps, t, spec, vrng, seed_k, rays, noise)
-        views.append(
-            {
-                "image": name,
-                "medium": "water",
-                "use": "validation",
-                "laser": laser,
-                "steps": steps.tolist(),
-                "time_s": t,
-            }
-        )
-        poses.append({"image": name, "X_CO": X.GetAsMatrix4().tolist()})
+        view = _render_plane(
+            out, f"water/validation_{k:03d}", "water", "validation", truth, board, X, steps, t,
+            spec, vrng, seed * 1000 + 500 + k, rays, noise,
+        )  # fmt: skip
+        views.append(view)
+        poses.append({"image": view["image"], "X_CO": X.GetAsMatrix4().tolist()})
         t += 10.0
     manifest = {
         "format": FORMAT,
@@ -479,7 +462,7 @@ def _scan_dataset(root: Path, load_images: bool):
             if img is None:
                 problems.append(("unreadable", f"{v['image']} (not an image)"))
                 continue
-        elif cv2.haveImageReader(str(path)) is False:
+        elif not cv2.haveImageReader(str(path)):
             problems.append(("unreadable", f"{v['image']} (not an image)"))
             continue
         laser = None

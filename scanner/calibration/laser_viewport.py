@@ -28,9 +28,11 @@ from scipy.optimize import least_squares
 
 from scanner.calibration.camera_air import CalibrationError, find_corners
 from scanner.calibration.camera_viewport import (
+    NAMES,
     VIEWPORT_LOWER,
     VIEWPORT_UPPER,
     refractive_pnp,
+    sigma_dict,
     tilt_normal,
 )
 from scanner.calibration.observability import covariance, weak_directions
@@ -164,19 +166,9 @@ def calibrate_laser_viewport(
     se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, len(star))), 0.0))
     sg = glass.sigma_m if glass is not None else float("nan")
     slope = cov_free[2, 3] / cov_free[3, 3] if cov_free[3, 3] > 0 else 0.0
-    names = ["normal_x", "normal_y", "distance", "glass_thickness"]
-    sigma = {
-        "normal_deg": float(np.degrees(np.hypot(se[0], se[1]))),
-        "distance_mm": float(
-            np.hypot(se[2], slope * sg) * 1e3 if glass is not None else se[2] * 1e3
-        ),
-        "glass_thickness_mm": float(sg * 1e3),
-    }
-    data_sigma = {
-        "normal_deg": float(np.degrees(np.hypot(se_free[0], se_free[1]))),
-        "distance_mm": float(se_free[2] * 1e3),
-        "glass_thickness_mm": float(se_free[3] * 1e3),
-    }
+    d_se = np.hypot(se[2], slope * sg) if glass is not None else se[2]
+    sigma = sigma_dict([se[0], se[1], d_se, sg])
+    data_sigma = sigma_dict(se_free)
     glass_report = {
         "mode": "fixed" if glass is not None else "design",
         "reading_mm": t0 * 1e3,
@@ -195,5 +187,5 @@ def calibrate_laser_viewport(
         sigma,
         glass_report,
         data_sigma,
-        weak_directions(cov_free, [f"laser_viewport.{p}" for p in names]),
+        weak_directions(cov_free, [f"laser_viewport.{p}" for p in NAMES]),
     )

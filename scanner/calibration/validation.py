@@ -46,8 +46,9 @@ class _ConePoints:
 
 def _plane_of(view, ds, model, true_poses):
     """(n, c, source): the plane n . p = c (m) in C of a validation view."""
-    if true_poses is not None and view.path.relative_to(ds.root).as_posix() in true_poses:
-        X = true_poses[view.path.relative_to(ds.root).as_posix()]
+    name = view.path.relative_to(ds.root).as_posix()
+    if true_poses is not None and name in true_poses:
+        X = true_poses[name]
         n = X.rotation().matrix()[:, 2]
         return n, float(n @ X.translation()), "ground_truth"
     if view.plane_C is not None:
@@ -66,12 +67,21 @@ def _plane_of(view, ds, model, true_poses):
 MIN_LINE_POINTS = 50  # a laser line's points for its mean offset to count
 
 
-def line_bias_rms(e: np.ndarray, steps: np.ndarray) -> tuple[float, int]:
-    """(RMS of the lines' mean offsets e (m), lines counted): the systematic part of a
+def line_means(e: np.ndarray, steps: np.ndarray) -> list:
+    """The mean offset (m) of every laser line (one mirror step) of one plane with at
+    least ``MIN_LINE_POINTS`` offsets e (m; NaN where none): the systematic part of the
     plane's error, the detection noise averaged out along each line."""
-    means = [np.nanmean(e[steps == s]) for s in np.unique(steps)
-             if np.isfinite(e[steps == s]).sum() >= MIN_LINE_POINTS]  # fmt: skip
-    return (float(np.sqrt(np.mean(np.square(means)))) if means else float("nan")), len(means)
+    out = []
+    for s in np.unique(steps):
+        ei = e[steps == s]
+        if np.isfinite(ei).sum() >= MIN_LINE_POINTS:
+            out.append(float(np.nanmean(ei)))
+    return out
+
+
+def _rms_mm(x) -> float:
+    x = np.asarray(x, float)
+    return float(np.sqrt(np.nanmean(x**2)) * 1e3) if np.isfinite(x).any() else float("nan")
 
 
 def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
@@ -85,54 +95,40 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     if not views:
         return None
     true_poses = ds.true_poses()
-    calibrated = _ConePoints(model, table)
-    true = _ConePoints(truth) if truth is not None else None
-    per_view, d_cal, d_true, sources = [], [], [], set()
-    lines_cal, lines_true, lines_step = [], [], []
+    sensors = {"": _ConePoints(model, table)}
+    if truth is not None:
+        sensors["_true_sensor"] = _ConePoints(truth)
+    per_view, sources = [], set()
+    offsets = {k: [] for k in sensors}
+    means = {k: [] for k in sensors}
     for v in views:
         body = v.laser["end"] == 0
         uv, st = v.laser["uv"][body], v.laser["step"][body].astype(int)
         n, c, source = _plane_of(v, ds, model, true_poses)
         sources.add(source)
-        p = calibrated(uv, st)
-        e = p @ n - c
-        row = {
-            "image": v.path.name,
-            "distance_m": c,
-            "points": int(np.isfinite(e).sum()),
-            "found_fraction": float(np.isfinite(e).mean()) if len(e) else 0.0,
-            "rms_mm": float(np.sqrt(np.nanmean(e**2)) * 1e3),
-            "mean_mm": float(np.nanmean(e) * 1e3),
-        }
-        d_cal.append(e[np.isfinite(e)])
-        lines_cal.append(e), lines_step.append(st + 100_000 * len(per_view))
-        if truth is not None:
-            et = true(uv, st) @ n - c
-            row["rms_mm_true_sensor"] = float(np.sqrt(np.nanmean(et**2)) * 1e3)
-            d_true.append(et[np.isfinite(et)])
-            lines_true.append(et)
+        row = {"image": v.path.name, "distance_m": c}
+        for k, points in sensors.items():
+            e = points(uv, st) @ n - c
+            offsets[k].append(e[np.isfinite(e)])
+            means[k] += line_means(e, st)
+            row[f"rms_mm{k}"] = _rms_mm(e)
+            if k == "":
+                row["points"] = int(np.isfinite(e).sum())
+                row["found_fraction"] = float(np.isfinite(e).mean()) if len(e) else 0.0
+                row["mean_mm"] = float(np.nanmean(e) * 1e3)
         per_view.append(row)
-    line_ids = np.concatenate(lines_step)
-    bias, lines = line_bias_rms(np.concatenate(lines_cal), line_ids)
-    e = np.concatenate(d_cal)
+    d = [r["distance_m"] for r in per_view]
     out = {
         "planes": len(views),
         "plane_source": sorted(sources),
-        "points": int(len(e)),
-        "distance_m": [
-            min(r["distance_m"] for r in per_view),
-            max(r["distance_m"] for r in per_view),
-        ],
-        "plane_rms_mm": float(np.sqrt(np.mean(e**2)) * 1e3),
-        "lines": lines,
-        "line_bias_rms_mm": bias * 1e3,
+        "points": int(sum(len(e) for e in offsets[""])),
+        "distance_m": [min(d), max(d)],
+        "lines": len(means[""]),
         "per_view": per_view,
     }
+    for k in sensors:
+        out[f"plane_rms_mm{k}"] = _rms_mm(np.concatenate(offsets[k]))
+        out[f"line_bias_rms_mm{k}"] = _rms_mm(means[k])
     if truth is not None:
-        et = np.concatenate(d_true)
-        out["plane_rms_mm_true_sensor"] = float(np.sqrt(np.mean(et**2)) * 1e3)
-        out["line_bias_rms_mm_true_sensor"] = (
-            line_bias_rms(np.concatenate(lines_true), line_ids)[0] * 1e3
-        )
         out["ratio_to_true_sensor"] = out["plane_rms_mm"] / out["plane_rms_mm_true_sensor"]
     return out
