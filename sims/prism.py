@@ -221,6 +221,9 @@ def _summary(sc, seed, results, poses, model, truth, wall_s) -> dict:
                 "angle_error_deg_std": a_std,
                 "edge_mm": [m.edge_mm for m in ok],
                 "angle_deg": [m.angle_deg for m in ok],
+                # per pose: the points of the end cap that bounds the ridge at its (low,
+                # high) end, 0 where no cap is in view and the faces' points end it
+                "cap_points": [list(m.cap_points) for m in ok],
             }
         methods[name] = entry
     cone = methods["cone"]

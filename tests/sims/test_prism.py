@@ -52,23 +52,87 @@ def test_cone_is_as_good_as_exact_and_plane_is_worse(summary):
     assert plane["angle_error_deg_mean"] > 5 * cone["angle_error_deg_mean"]
 
 
-def test_measurement_of_an_ideal_prism_cloud():
-    """Points sampled on the prism's two faces: the measurement finds 64 deg and 200 mm."""
-    X_CP = prism_poses(PrismScenario(poses=1), seed=0)[0]
-    rng = np.random.default_rng(0)
+def _prism_cloud(X_CP, n_face=20000, n_cap=6000, noise_m=0.0, seed=0):
+    """Points sampled uniformly on the prism's two faces and on each end cap the sensor at
+    the origin of C sees, in C (m); each moved along its camera ray by Gaussian noise of
+    ``noise_m`` (m, 1-sigma), as the scanner's detection noise moves it. Also returns which
+    points are the caps'."""
+    rng = np.random.default_rng(seed)
     h = 0.1 * np.tan(np.radians(58.0))
+    R, p = X_CP.rotation().matrix(), X_CP.translation()
     pts = []
     for sign in (-1, 1):  # face from the base corner (sign 0.1, 0) to the apex (0, h)
-        a, b = rng.uniform(0, 1, 20000), rng.uniform(-0.1, 0.1, 20000)
+        a, b = rng.uniform(0, 1, n_face), rng.uniform(-0.1, 0.1, n_face)
         x, z = sign * 0.1 * (1 - a), h * a
         pts.append(np.column_stack([x, b, z]))
-    p_P = np.concatenate(pts)
-    p_C = p_P @ X_CP.rotation().matrix().T + X_CP.translation()
-    center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
-    m = measure_prism(p_C, center, 0.16)
-    assert m.ok
+    caps = [np.zeros(2 * n_face, dtype=bool)]
+    for y in (-0.1, 0.1):  # a cap is seen when the sensor is on its outer side
+        if (R[:, 1] * np.sign(y)) @ (-(p + R @ [0, y, 0])) <= 0:
+            continue
+        a, b = rng.uniform(0, 1, (2, 4 * n_cap))
+        x, z = (2 * a - 1) * 0.1, b * h
+        inside = np.abs(x) <= 0.1 * (1 - b)
+        pts.append(np.column_stack([x[inside], np.full(inside.sum(), y), z[inside]]))
+        caps.append(np.ones(inside.sum(), dtype=bool))
+    p_C = np.concatenate(pts) @ R.T + p
+    p_C += rng.normal(0, noise_m, (len(p_C), 1)) * p_C / np.linalg.norm(p_C, axis=1)[:, None]
+    return p_C, np.concatenate(caps)
+
+
+def _center(X_CP):
+    return X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
+
+
+def test_measurement_of_an_ideal_prism_cloud():
+    """Points sampled on the prism's two faces: the measurement finds 64 deg and 200 mm
+    (the ends are the outermost points when there is no noise)."""
+    X_CP = prism_poses(PrismScenario(poses=1, max_tilt_deg=0.0), seed=0)[0]
+    p_C, _ = _prism_cloud(X_CP, n_cap=0)
+    m = measure_prism(p_C, _center(X_CP), 0.16)
+    assert m.ok and m.cap_points == (0, 0)
     assert m.angle_deg == pytest.approx(64.0, abs=1e-3)
-    assert m.edge_mm == pytest.approx(200.0, abs=0.3)
+    assert m.edge_mm == pytest.approx(200.0, abs=0.02)
+
+
+def _pose_with_a_cap_in_view():
+    for X_CP in prism_poses(PrismScenario(poses=10), seed=0):
+        if _prism_cloud(X_CP, n_face=10, n_cap=10)[1].any():
+            return X_CP
+    raise AssertionError("no pose of seed 0 shows a cap")
+
+
+def test_an_end_cap_in_view_does_not_stretch_the_edge():
+    """A pose with an end cap in view, the points moved along their camera rays by 2 mm
+    of noise (the scanner's at 2 m): the cap's plane is found and bounds the ridge, so no
+    cap point near a face's plane is taken for the face (which stretched the edge by 0.4
+    to 0.8 mm on the scanner's clouds); the faces' angle is the same as without the cap."""
+    X_CP = _pose_with_a_cap_in_view()
+    p_C, cap = _prism_cloud(X_CP, noise_m=0.002)
+    assert cap.sum() > 1000
+    m = measure_prism(p_C, _center(X_CP), 0.16)
+    assert m.ok, m.reason
+    assert max(m.cap_points) > 0.9 * cap.sum() and min(m.cap_points) == 0
+    assert m.edge_mm == pytest.approx(200.0, abs=0.1)
+    bare = measure_prism(p_C[~cap], _center(X_CP), 0.16)  # the same points without the cap
+    assert m.angle_deg == pytest.approx(bare.angle_deg, abs=0.002)
+
+
+def test_the_noise_along_the_ridge_does_not_stretch_the_edge():
+    """The faces alone (no cap), the ridge the most tilted towards the sensor of seed 0's
+    poses (10 deg), the scanner's density of points and its noise at 2 m (3 mm along the
+    camera rays, so 0.5 to 0.8 mm along the ridge): the ends are where the faces' blurred
+    density falls to half, not a quantile of the points, which the noise carries past the
+    ends (that gave 0.16 to 0.38 mm too long on these clouds)."""
+    poses = prism_poses(PrismScenario(poses=10), seed=0)
+    X_CP = max(poses, key=lambda X: abs(X.rotation().matrix()[:, 1] @ X.translation()) / np.linalg.norm(X.translation()))  # fmt: skip
+    edges = []
+    for seed in range(4):
+        p_C, _ = _prism_cloud(X_CP, n_face=80000, n_cap=0, noise_m=0.003, seed=seed)
+        m = measure_prism(p_C, _center(X_CP), 0.16)
+        assert m.ok and m.cap_points == (0, 0)
+        edges.append(m.edge_mm)
+    assert np.mean(edges) == pytest.approx(200.0, abs=0.08)
+    assert np.max(np.abs(np.array(edges) - 200.0)) < 0.2
 
 
 def test_bad_prism_scenario_exits_2(tmp_path, capsys):
