@@ -302,6 +302,43 @@ def sheet_residuals(model, pts, steps):
     return np.sum((pts - q) * rn, axis=1)
 
 
+@dataclasses.dataclass
+class SheetMoments:
+    """The points of each mirror step reduced to what their distances to any plane need:
+    for step s (``steps``), the points' count N, centroid c (m) and the square root L (3,3)
+    of their scatter about it, so that the sum over its points of (n . p - k)^2 is
+    |L^T n|^2 + N (n . c - k)^2 for every plane n . p = k."""
+
+    steps: np.ndarray
+    count: np.ndarray
+    centroid: np.ndarray
+    root: np.ndarray
+
+    @classmethod
+    def of(cls, pts, steps) -> SheetMoments:
+        u, inv = np.unique(steps, return_inverse=True)
+        count = np.bincount(inv).astype(float)
+        centroid = np.stack([np.bincount(inv, pts[:, i]) for i in range(3)], axis=1)
+        centroid /= count[:, None]
+        d = pts - centroid[inv]
+        scatter = np.zeros((len(u), 3, 3))
+        np.add.at(scatter, inv, d[:, :, None] * d[:, None, :])
+        w, q = np.linalg.eigh(scatter)
+        return cls(u, count, centroid, q * np.sqrt(np.maximum(w, 0.0))[:, None, :])
+
+    def residuals(self, model) -> np.ndarray:
+        """(4 per step, m) whose squares sum, step by step, to those of ``sheet_residuals``
+        of the points: the same least-squares cost and Jacobian product J^T J."""
+        R = model.X_CL.rotation().matrix()
+        ln, lo = R[:, 1], model.X_CL.translation()
+        mn, mc = model.mirror_plane(self.steps.astype(float))
+        rn = ln[None] - 2 * (mn @ ln)[:, None] * mn
+        k = lo @ rn.T - 2 * (mn @ lo - mc) * np.sum(mn * rn, axis=1)
+        spread = np.einsum("sij,si->sj", self.root, rn)
+        offset = np.sqrt(self.count) * (np.sum(self.centroid * rn, axis=1) - k)
+        return np.column_stack([spread, offset]).ravel()
+
+
 def _end_residuals(model, pts, steps, ends):
     """Offsets (n,3) of end points from their steps' modelled end rays (after the mirror)."""
     alpha = np.where(ends == 1, -model.fan_half_angle, model.fan_half_angle)
@@ -340,9 +377,11 @@ def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3, delta_prior:
     # The prior in the data's units: (delta - design) / its sigma, times the sheet noise.
     sigma = 1e-4  # m, about the sheet residuals at 0.2 px
 
+    moments = SheetMoments.of(pts[body], steps[body])
+
     def residual(x):
         m = unpack(x)
-        r1 = sheet_residuals(m, pts[body], steps[body])
+        r1 = moments.residuals(m)
         r2 = _end_residuals(m, pts[~body], steps[~body], ends[~body]).ravel() * end_weight
         prior = (x[12] - delta_prior) / DELTA_PRIOR_M * sigma
         return np.concatenate([r1, r2, [prior]])
@@ -370,6 +409,30 @@ UNKNOWNS = [
     "laser_position_x", "laser_position_y", "laser_position_z", "fan_half_angle",
     "mirror_axis_a", "mirror_axis_b", "mirror_position_y", "mirror_position_z", "rho", "delta",
 ]  # fmt: skip
+
+
+def block_jacobian(residual, x, f0, shared, blocks):
+    """The forward-difference Jacobian (dense, with scipy's "2-point" steps: the same
+    numbers as ``least_squares``' own) of ``residual`` at ``x``, ``f0 = residual(x)``. The
+    columns ``shared`` touch every row; each block (columns, rows) touches only its rows,
+    and no two blocks share a row, so the i-th column of every block is perturbed in one
+    evaluation: len(shared) + the blocks' width evaluations instead of one per column."""
+    sign = np.where(x >= 0, 1.0, -1.0)
+    h = np.sqrt(np.finfo(float).eps) * sign * np.maximum(1.0, np.abs(x))
+    dx = (x + h) - x
+    J = np.zeros((len(f0), len(x)))
+    for j in shared:
+        x1 = x.copy()
+        x1[j] = x[j] + h[j]
+        J[:, j] = (residual(x1) - f0) / dx[j]
+    for i in range(len(blocks[0][0]) if blocks else 0):
+        cols = np.array([c[i] for c, _ in blocks])
+        x1 = x.copy()
+        x1[cols] = x[cols] + h[cols]
+        df = residual(x1) - f0
+        for c, rows in blocks:
+            J[rows, c[i]] = df[rows] / dx[c[i]]
+    return J
 
 
 def _camera_of(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
@@ -489,13 +552,36 @@ def refine_jointly(
         return np.concatenate([r1, r2, *corner_residuals(x, cam), prior])
 
     x0 = np.concatenate([np.zeros(12), [model.delta], np.zeros(n_cam), *x_views, *x_boards])
+    # The residuals' rows per pose: its sheet points, its end points (3 rows each), its
+    # corners (2 rows each), in the order ``residual`` stacks them.
+    n_body, n_end, n_obj = int(body.sum()), int((~body).sum()), len(obj)
+    end_rows = n_body + 3 * np.arange(n_end)  # the first of each end point's rows
+    corner_start = n_body + 3 * n_end
+    blocks = []
+    for k in range(V + N):
+        rows = [corner_start + 2 * n_obj * k + np.arange(2 * n_obj)]
+        if k < V:
+            ends_k = end_rows[view_of[~body] == k]
+            rows += [np.flatnonzero(view_of[body] == k), (ends_k[:, None] + np.arange(3)).ravel()]
+        blocks.append((first_view + 6 * k + np.arange(6), np.concatenate(rows)))
+    last = {}
+
+    def cached_residual(x):
+        if last.get("x") is None or not np.array_equal(last["x"], x):
+            last["x"], last["f"] = x.copy(), residual(x)
+        return last["f"]
+
+    def jacobian(x):
+        return block_jacobian(residual, x, cached_residual(x), range(first_view), blocks)
+
     # Exact trust-region steps on the dense Jacobian. Given the Jacobian's sparsity,
     # scipy takes inexact LSMR steps, and those stopped at the 100-evaluation limit
     # unconverged (36 plane poses: laser position 1.12 mm off); exact steps converge in a
     # few evaluations (there: 4, in 19 s; 1.01 mm off, against a 1-sigma of 0.29 mm).
     sol = least_squares(
-        residual,
+        cached_residual,
         x0,
+        jac=jacobian,
         tr_solver="exact",
         x_scale="jac",
         xtol=1e-12,
