@@ -4,9 +4,10 @@ chessboard views with the in-air intrinsics held fixed.
 For every corner, the pixel's ray is refracted through both interfaces of the viewport
 (normal, distance, glass thickness); the error is the perpendicular offset of the board's
 corner (placed by its view's pose) from that ray, a 3-vector in metres (Figure 7).
-scipy's least squares estimates the viewport and every board pose together (with the
-Jacobian's sparsity: each pose touches only its own corners). The first guesses are the
-design viewport and OpenCV's in-air ``solvePnP`` of each view.
+scipy's least squares estimates the viewport and every board pose together (exact
+trust-region steps; the Jacobian block by block, each pose touching only its own corners:
+``jacobian``). The first guesses are the design viewport and OpenCV's in-air ``solvePnP``
+of each view.
 
 The glass thickness is a measured input (the manifest's caliper reading with its 1-sigma):
 the views hardly determine it. On the rendered dataset of ``make-dataset --seed 3``
@@ -38,10 +39,10 @@ import cv2
 import numpy as np
 from pydrake.math import RigidTransform, RotationMatrix
 from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import check_view_spread, find_corners
+from scanner.calibration.jacobian import least_squares_blockwise
 from scanner.calibration.observability import covariance, weak_directions
 from scanner.optics import FlatViewport
 
@@ -134,25 +135,24 @@ def calibrate_camera_viewport(
                 r = np.r_[r, prior_weight * (x[3] - t_r) / glass.sigma_m]
             return r
 
-        rows = V * n * 3 + (1 if free_t else 0)
-        sparsity = lil_matrix((rows, k + 6 * V), dtype=int)
-        sparsity[:, :k] = 1
-        for j in range(V):
-            sparsity[j * n * 3 : (j + 1) * n * 3, k + 6 * j : k + 6 * j + 6] = 1
+        # each view's pose touches only its corners' offsets
+        blocks = [
+            (k + 6 * j + np.arange(6), np.arange(j * n * 3, (j + 1) * n * 3)) for j in range(V)
+        ]
         x0 = np.concatenate([[0.0, 0.0, nominal.distance, t_r][:k], *x_poses])
         lo = np.full(len(x0), -np.inf)
         hi = np.full(len(x0), np.inf)
         lo[:k], hi[:k] = VIEWPORT_LOWER[:k], VIEWPORT_UPPER[:k]
-        return least_squares(
-            residual, x0, jac_sparsity=sparsity, bounds=(lo, hi),
-            xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=300,
+        return least_squares_blockwise(
+            residual, x0, range(k), blocks, bounds=(lo, hi),
+            xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=100,
         )  # fmt: skip
 
     sol = solve(free_t=False)
     # What the data alone say of the thickness: its Jacobian column at the solution.
     g, xv, h = np.r_[sol.x[:3], t_r], sol.x[3:], 1e-5
     col = (offsets(g + [0, 0, 0, h], xv) - offsets(g - [0, 0, 0, h], xv)) / (2 * h)
-    J = sol.jac.toarray()
+    J = sol.jac
     J_free = np.column_stack([J[:, :3], col, J[:, 3:]])
     cov = covariance(J_free, sol.cost, 2 * V * n)
     se_data = np.sqrt(np.maximum(np.diag(cov)[:4], 0.0))

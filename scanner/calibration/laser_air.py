@@ -47,6 +47,7 @@ from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import CalibrationError, find_corners
 from scanner.calibration.camera_viewport import solver_report
+from scanner.calibration.jacobian import least_squares_blockwise
 from scanner.calibration.observability import covariance, weak_directions
 from scanner.camera import PinholeCamera
 from scanner.optics import normalize
@@ -411,30 +412,6 @@ UNKNOWNS = [
 ]  # fmt: skip
 
 
-def block_jacobian(residual, x, f0, shared, blocks):
-    """The forward-difference Jacobian (dense, with scipy's "2-point" steps: the same
-    numbers as ``least_squares``' own) of ``residual`` at ``x``, ``f0 = residual(x)``. The
-    columns ``shared`` touch every row; each block (columns, rows) touches only its rows,
-    and no two blocks share a row, so the i-th column of every block is perturbed in one
-    evaluation: len(shared) + the blocks' width evaluations instead of one per column."""
-    sign = np.where(x >= 0, 1.0, -1.0)
-    h = np.sqrt(np.finfo(float).eps) * sign * np.maximum(1.0, np.abs(x))
-    dx = (x + h) - x
-    J = np.zeros((len(f0), len(x)))
-    for j in shared:
-        x1 = x.copy()
-        x1[j] = x[j] + h[j]
-        J[:, j] = (residual(x1) - f0) / dx[j]
-    for i in range(len(blocks[0][0]) if blocks else 0):
-        cols = np.array([c[i] for c, _ in blocks])
-        x1 = x.copy()
-        x1[cols] = x[cols] + h[cols]
-        df = residual(x1) - f0
-        for c, rows in blocks:
-            J[rows, c[i]] = df[rows] / dx[c[i]]
-    return J
-
-
 def _camera_of(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
     """``camera`` with its intrinsics moved by c (9): fx, fy relative; cx, cy px; the
     distortion coefficients absolute."""
@@ -564,25 +541,15 @@ def refine_jointly(
             ends_k = end_rows[view_of[~body] == k]
             rows += [np.flatnonzero(view_of[body] == k), (ends_k[:, None] + np.arange(3)).ravel()]
         blocks.append((first_view + 6 * k + np.arange(6), np.concatenate(rows)))
-    last = {}
-
-    def cached_residual(x):
-        if last.get("x") is None or not np.array_equal(last["x"], x):
-            last["x"], last["f"] = x.copy(), residual(x)
-        return last["f"]
-
-    def jacobian(x):
-        return block_jacobian(residual, x, cached_residual(x), range(first_view), blocks)
-
     # Exact trust-region steps on the dense Jacobian. Given the Jacobian's sparsity,
     # scipy takes inexact LSMR steps, and those stopped at the 100-evaluation limit
     # unconverged (36 plane poses: laser position 1.12 mm off); exact steps converge in a
     # few evaluations (there: 4, in 19 s; 1.01 mm off, against a 1-sigma of 0.29 mm).
-    sol = least_squares(
-        cached_residual,
+    sol = least_squares_blockwise(
+        residual,
         x0,
-        jac=jacobian,
-        tr_solver="exact",
+        range(first_view),
+        blocks,
         x_scale="jac",
         xtol=1e-12,
         ftol=1e-12,

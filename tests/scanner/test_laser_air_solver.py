@@ -10,7 +10,8 @@ from pydrake.math import RigidTransform, RotationMatrix
 from scipy.optimize._numdiff import approx_derivative
 from scipy.spatial.transform import Rotation
 
-from scanner.calibration.laser_air import SheetMoments, block_jacobian, sheet_residuals
+from scanner.calibration.jacobian import block_jacobian
+from scanner.calibration.laser_air import SheetMoments, sheet_residuals
 from scanner.files import default_sensor
 
 
