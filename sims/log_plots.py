@@ -92,13 +92,19 @@ def _asof(left, right, cols):
     return pd.merge_asof(a, b, on="t_s").set_index("t_s")
 
 
-def _angle_deg(a, b) -> np.ndarray:
+def _angle_deg(a, b, half_turn: bool = False) -> np.ndarray:
+    """The rotation angle (deg) between the orientations of ``a`` and ``b``'s ``_ref``
+    columns; ``half_turn``: the smaller of it and the angle to ``b`` turned by a half turn
+    about its own z (the jaws' symmetry: ``perception.grasp.HALF_TURN``)."""
     qa = a[["qw", "qx", "qy", "qz"]].to_numpy(float).copy()
     qb = b[["qw_ref", "qx_ref", "qy_ref", "qz_ref"]].to_numpy(float).copy()
     qa /= np.linalg.norm(qa, axis=1, keepdims=True)
     qb /= np.linalg.norm(qb, axis=1, keepdims=True)
-    dot = np.clip(np.abs(np.sum(qa * qb, axis=1)), 0.0, 1.0)
-    return np.degrees(2 * np.arccos(dot))
+    dot = np.abs(np.sum(qa * qb, axis=1))
+    if half_turn:  # qb times (0, 0, 0, 1), the half turn about z, as (w, x, y, z)
+        w, x, y, z = qb.T
+        dot = np.maximum(dot, np.abs(np.sum(qa * np.stack([-z, y, -x, w], axis=1), axis=1)))
+    return np.degrees(2 * np.arccos(np.clip(dot, 0.0, 1.0)))
 
 
 def _track(run, sim, out, plt):
@@ -134,30 +140,31 @@ def _track(run, sim, out, plt):
     return _save(fig, out, "track.png", plt)
 
 
-def _errors(a, b):
+def _errors(a, b, half_turn: bool = False):
     """Position (mm) and angle (deg) errors between the poses ``a`` and ``b`` (tables), at
     the sparser one's times (the other's latest at or before: the same instant where the
-    sparser rate divides the other)."""
+    sparser rate divides the other); ``half_turn`` as in ``_angle_deg`` (the same either
+    way round: a half turn is its own inverse)."""
     if len(a) > len(b):
         a, b = b, a
     m = _asof(a, b, ["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]).dropna()
     d = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_ref", "y_m_ref", "z_m_ref"]].to_numpy()
-    return m.index, 1e3 * np.linalg.norm(d, axis=1), _angle_deg(m, m)
+    return m.index, 1e3 * np.linalg.norm(d, axis=1), _angle_deg(m, m, half_turn)
 
 
 def _end_effector(run, out, plt, spans):
     fig, (a, b) = plt.subplots(2, 1, figsize=(11, 7), sharex=True)
     for ax in (a, b):
         _shade(ax, spans)
-    pairs = [("/end_effector/estimate", "/end_effector/target", "k",
+    pairs = [("/end_effector/estimate", "/end_effector/target", "k", False,
               "tracked: the hand to its target, as the mission sees them (odom)")]  # fmt: skip
     if {"/end_effector/pose", "/grasp/truth"} <= set(run.topics):
-        pairs.append(("/end_effector/pose", "/grasp/truth", "tab:red",
-                      "true: the hand to the amphora's grasp frame (W)"))  # fmt: skip
-    for pose, target, colour, label in pairs:
+        pairs.append(("/end_effector/pose", "/grasp/truth", "tab:red", True,
+                      "true: the hand to the amphora's grasp frame or its half turn (W)"))  # fmt: skip
+    for pose, target, colour, symmetric, label in pairs:
         if not {pose, target} <= set(run.topics):
             continue
-        t, mm, deg = _errors(run.table(pose), run.table(target))
+        t, mm, deg = _errors(run.table(pose), run.table(target), symmetric)
         a.semilogy(t, mm + 1e-3, color=colour, lw=1.2, label=label)
         b.plot(t, deg, color=colour, lw=1.2)
     a.set_ylabel("position error (mm)")

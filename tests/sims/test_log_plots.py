@@ -99,3 +99,37 @@ def test_log_compare_puts_two_controllers_side_by_side_with_their_differences(tm
     assert row["difference"][1] == mpc["position_error_m_rms"] - pid["position_error_m_rms"]
     assert "`position_error_m_rms`" in (tmp_path / "c" / "compare.md").read_text()
     assert _drawn(tmp_path / "c" / "compare_track.png")
+
+
+def test_the_true_hand_angle_counts_the_jaws_half_turn_as_the_same_grasp():
+    """Against Drake on random orientations: the angle between two, and with the jaws'
+    symmetry the smaller of that and the angle to the second turned a half turn about its
+    z (``perception.grasp.HALF_TURN``): 0 between a frame and its half turn."""
+    import pandas as pd
+    from pydrake.common.eigen_geometry import Quaternion
+    from pydrake.math import RotationMatrix
+
+    from perception.grasp import HALF_TURN
+    from sims.log_plots import _angle_deg
+
+    rng = np.random.default_rng(3)
+    Ra, Rb = ([RotationMatrix(Quaternion(q / np.linalg.norm(q))) for q in rng.normal(size=(50, 4))] for _ in range(2))  # fmt: skip
+    cols = ["qw", "qx", "qy", "qz"]
+
+    def table(A, B):
+        qa = [R.ToQuaternion().wxyz() for R in A]
+        qb = [R.ToQuaternion().wxyz() for R in B]
+        return pd.DataFrame(np.hstack([qa, qb]), columns=cols + [f"{c}_ref" for c in cols])
+
+    def angle(A, B):
+        return np.degrees(
+            [a.inverse().multiply(b).ToAngleAxis().angle() for a, b in zip(A, B, strict=True)]
+        )
+
+    Rh = [R @ HALF_TURN.rotation() for R in Rb]
+    m = table(Ra, Rb)
+    np.testing.assert_allclose(_angle_deg(m, m), angle(Ra, Rb), atol=1e-6)
+    np.testing.assert_allclose(_angle_deg(m, m, half_turn=True), np.minimum(angle(Ra, Rb), angle(Ra, Rh)), atol=1e-6)  # fmt: skip
+    h = table(Rb, Rh)
+    np.testing.assert_allclose(_angle_deg(h, h), 180.0, atol=1e-6)
+    np.testing.assert_allclose(_angle_deg(h, h, half_turn=True), 0.0, atol=1e-5)
