@@ -78,8 +78,9 @@ class StationKeepScenario:
     time_step_s: float = param(0.01, low=1e-4, high=0.05)
     # The controller's period, in seconds.
     control_period_s: float = param(0.05, low=0.001, high=1.0)
-    # The log's period, in seconds.
-    log_period_s: float = param(0.1, low=0.001, high=10.0)
+    # The log's period (the plant's state, the thrusts, the current) and the summary's
+    # sampling, in seconds.
+    log_period_s: float = param(0.05, low=0.001, high=10.0)
     # The errors are scored after this time, in seconds.
     settle_s: float = param(10.0, low=0.0, high=36000.0)
     # Mount the ECA ARM 5E (held at zero by its PD).
