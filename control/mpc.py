@@ -81,6 +81,7 @@ class VehicleMpc:
         self.solves = 0
         self.failures = 0
         self.last_solve_ms = 0.0
+        self.last_status = ""  # OSQP's, and "rejected: ..." where its answer was not used
         self.last_linearize_ms = 0.0
         self._lin = None
         N, n, m = self.cfg.horizon, self.n, self.m
@@ -116,6 +117,7 @@ class VehicleMpc:
         self.f_prev = np.zeros(self.m)
         self.f_max = np.asarray(self.p.f_max, float).copy()
         self.solves = self.failures = 0
+        self.last_status = ""
         self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
 
     def _cost(self, q, moment_weight) -> np.ndarray:
@@ -229,6 +231,7 @@ class VehicleMpc:
             self.f_prev = f
         else:
             self.failures += 1
+        self.last_status = r.status if ok else f"rejected: {r.status} (the last command held)"
         self.last_solve_ms = 1e3 * (time.perf_counter() - t)
         return self.f_prev.copy()
 

@@ -86,14 +86,15 @@ def tracking_step(
     s: TrackingState, cmd: ArmVehicleCommand, X_WB, q_arm, v_B, cfg, kin, controller_for
 ):
     """One control period: (state, command, vehicle pose X_WB (W), arm angles q_arm (4,
-    rad), the vehicle's measured twist v_B (6, B)) -> (state, velocity reference (6, B)).
+    rad), the vehicle's measured twist v_B (6, B)) -> (state, velocity reference (6, B),
+    the task-priority controller's ControlOutput, None where the command tracks nothing).
 
     controller_for(max_speed, fine) gives the :class:`TaskPriorityController` of that
     hierarchy (made once, so its QPs warm-start). The end-effector integral restarts with
     each mission phase and acts only within ee_integral_zone_m of the target (D-6)."""
     qref = np.array(s.qref, float)
     integral = np.zeros(3) if cmd.phase != s.phase else np.array(s.ee_integral, float)
-    vref = np.zeros(6)
+    vref, out = np.zeros(6), None
     if cmd.kind == "track":
         kin.set_state(X_WB, q_arm)
         e_p = cmd.X_WT.translation() - kin.X_WE.translation()
@@ -124,7 +125,7 @@ def tracking_step(
         if cmd.kind == "rise":
             vref = np.asarray(cmd.v_B, float)
     qref[4] = cmd.jaw
-    return TrackingState(qref, integral, cmd.phase), vref
+    return TrackingState(qref, integral, cmd.phase), vref, out
 
 
 class ControllerCache:
@@ -211,11 +212,12 @@ class TaskPrioritySystem(LeafSystem):
         s = TrackingState(
             context.get_discrete_state(self._qref).get_value(), ip[:3], int(round(ip[3]))
         )
-        s, vref = tracking_step(
+        s, vref, out = tracking_step(
             s, self._cmd.Eval(context), RigidTransform(self._nav.Eval(context)), q_arm, v_B,
             self._cfg, self._kin, self.controllers,
         )  # fmt: skip
         state.get_mutable_vector(self._qref).SetFromVector(s.qref)
         state.get_mutable_vector(self._vref).SetFromVector(vref)
         state.get_mutable_vector(self._integral).SetFromVector([*s.ee_integral, s.phase])
-        self.step_ms.append((context.get_time(), 1e3 * (time.perf_counter() - t0)))
+        status = "idle" if out is None else ("solved" if out.ok else "; ".join(out.reasons))
+        self.step_ms.append((context.get_time(), 1e3 * (time.perf_counter() - t0), status))

@@ -8,7 +8,9 @@ in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnect
 0 failed; unconnected: all available; a change reconfigures the MPC or the allocation).
 Output ``thrust_command`` (n, N), held between control periods (``period``, s). Each
 update records the time of its whole control step (ms: the MPC's relinearisation and QP,
-or the PID's law and allocation) and (t, nu, nu_ref) in ring buffers of ``RECORDS``.
+or the PID's law and allocation), its status (the MPC's QP status, "rejected: ..." where
+its answer was not used; "ok" for the PID) and (t, nu, nu_ref) in ring buffers of
+``RECORDS``.
 (The MPC's warm start and linearisation are still kept by its core, not in the context.)
 """
 
@@ -39,6 +41,7 @@ class VehicleVelocityController(LeafSystem):
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
         self.DeclareStateOutputPort("thrust_command", self._cmd)
         self.solve_ms = collections.deque(maxlen=RECORDS)
+        self.status = collections.deque(maxlen=RECORDS)
         self.log = collections.deque(maxlen=RECORDS)  # (t, nu, nu_ref)
 
     def _initialise(self, context, state):
@@ -48,6 +51,7 @@ class VehicleVelocityController(LeafSystem):
         self._available[:] = True
         self.reconfigurations.clear()
         self.solve_ms.clear()
+        self.status.clear()
         self.log.clear()
 
     def _update(self, context, state):
@@ -68,5 +72,6 @@ class VehicleVelocityController(LeafSystem):
         t0 = time.perf_counter()
         f = self.core.solve(nu, ref, nu_c if self.kind == "mpc" else R_WB)
         self.solve_ms.append(1e3 * (time.perf_counter() - t0))
+        self.status.append(getattr(self.core, "last_status", "") or "ok")
         self.log.append((t, nu, np.asarray(ref, float)))
         state.get_mutable_vector(self._cmd).SetFromVector(f)

@@ -33,6 +33,9 @@ def test_the_grasp_log_holds_joints_hand_target_thrusts_and_events_at_their_rate
         assert run.topics[topic] >= 19 * span, topic  # at least 20 Hz
     solves = run.table("/velocity_control/solve")
     assert len(solves) >= 9 * span and (solves["solve_ms"] >= 0).all()  # each 10 Hz update
+    assert solves["status"].eq("solved").mean() > 0.99  # OSQP's own word, each update
+    steps = run.table("/task_priority/step")
+    assert {"solved", "idle"} <= set(steps["status"]) and len(steps) == len(solves)
     joints = run.table("/arm/joints")
     assert {f"q_rad[{i}]" for i in range(4)} <= set(joints.columns)
     events = run.table("/mission/events")
