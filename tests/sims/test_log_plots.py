@@ -136,3 +136,34 @@ def test_the_true_hand_angle_counts_the_jaws_half_turn_as_the_same_grasp():
     h = table(Rb, Rh)
     np.testing.assert_allclose(_angle_deg(h, h), 180.0, atol=1e-6)
     np.testing.assert_allclose(_angle_deg(h, h, half_turn=True), 0.0, atol=1e-5)
+
+
+def test_the_foxglove_layout_names_what_a_grasp_log_holds(grasp_log):
+    """docs/foxglove_layout.json against a grasp's log: each 3D topic is logged (the
+    scanner's cloud where the scanner perceives; this log's perception is the truth), the
+    frame it follows is in /tf, each plot path resolves to a number in the first message of
+    its topic, and the log panel reads the foxglove.Log topic."""
+    import json
+    import re
+    from pathlib import Path
+
+    layout = json.loads((Path(__file__).parents[2] / "docs" / "foxglove_layout.json").read_text())
+    run = open_run(grasp_log)
+    panels = layout["configById"]
+    three_d = next(v for k, v in panels.items() if k.startswith("3D!"))
+    assert set(three_d["topics"]) - {"/cloud/world"} <= set(run.topics)
+    frames = set(run.table("/tf")["child_frame_id"])
+    assert three_d["followTf"] in frames
+    paths = [p["value"] for k, v in panels.items() if k.startswith("Plot!") for p in v["paths"]]
+    assert paths
+    for path in paths:
+        topic = next(
+            t for t in sorted(run.topics, key=len, reverse=True) if path.startswith(t + ".")
+        )
+        _, msg = next(iter(run.read(topic)))
+        for name, index in re.findall(r"([A-Za-z_]\w*)(?:\[(\d+)\])?", path[len(topic) + 1 :]):
+            msg = msg[name] if isinstance(msg, dict) else getattr(msg, name)
+            msg = msg[int(index)] if index else msg
+        assert isinstance(msg, float | int), path
+    logs = [v["topicToRender"] for k, v in panels.items() if k.startswith("Log!")]
+    assert logs and all(run.topics.get(t, 0) > 0 for t in logs)
