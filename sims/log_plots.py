@@ -8,7 +8,8 @@ log too), as PNG with units and frames on the axes.
   time, as tracked (its estimate to its target, in the mission's "odom" frame) and as
   true (the hand to the amphora's grasp frame, W), the modes shaded, the jaw's closing
   marked;
-- ``estimate.png`` (grasp): the amphora estimate's position error against the truth (mm);
+- ``estimate.png`` (grasp): the amphora estimate's position error against the truth (mm)
+  until the jaw closes (the estimate is not updated after);
 - ``thrusters.png``: each thruster's command and produced thrust (N) with its limits;
 - ``end_effector_position.png`` (obstacles): x, y, z of the hand over time (the paper's
   Figure 13), the monitor's replans as vertical lines;
@@ -191,11 +192,19 @@ def _estimate(run, out, plt, spans):
     )
     fig, ax = plt.subplots(figsize=(11, 4))
     _shade(ax, spans)
-    ax.plot(m.index, err, ".-", color="k", ms=3, lw=0.8)
+    # from the jaw's closing on, the estimate is no longer updated (the summary's
+    # estimate_error stops there too): the curve stops at the first close
+    close = min((t0 for t0, _, mode in spans if mode == "close"), default=np.inf)
+    keep = m.index < close
+    ax.plot(m.index[keep], err[keep], ".-", color="k", ms=3, lw=0.8)
+    if np.isfinite(close):
+        ax.axvline(
+            close, color="tab:red", ls="--", lw=1.2, label="jaw closes: estimate no longer updated"
+        )
     ax.set_yscale("log")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("position error (mm)")
-    ax.set_title("the amphora's estimate against its true pose (W)")
+    ax.set_title("the amphora's estimate (odom) against its true pose (W)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=5, loc="upper right")
     return _save(fig, out, "estimate.png", plt)
