@@ -93,7 +93,7 @@ def _asof(left, right, cols):
     return pd.merge_asof(a, b, on="t_s").set_index("t_s")
 
 
-def _angle_deg(a, b, half_turn: bool = False) -> np.ndarray:
+def angle_deg(a, b, half_turn: bool = False) -> np.ndarray:
     """The rotation angle (deg) between the orientations of ``a`` and ``b``'s ``_ref``
     columns; ``half_turn``: the smaller of it and the angle to ``b`` turned by a half turn
     about its own z (the jaws' symmetry: ``perception.grasp.HALF_TURN``)."""
@@ -144,13 +144,13 @@ def _track(run, sim, out, plt):
 def _errors(a, b, half_turn: bool = False):
     """Position (mm) and angle (deg) errors between the poses ``a`` and ``b`` (tables), at
     the sparser one's times (the other's latest at or before: the same instant where the
-    sparser rate divides the other); ``half_turn`` as in ``_angle_deg`` (the same either
+    sparser rate divides the other); ``half_turn`` as in ``angle_deg`` (the same either
     way round: a half turn is its own inverse)."""
     if len(a) > len(b):
         a, b = b, a
     m = _asof(a, b, ["x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"]).dropna()
     d = m[["x_m", "y_m", "z_m"]].to_numpy() - m[["x_m_ref", "y_m_ref", "z_m_ref"]].to_numpy()
-    return m.index, 1e3 * np.linalg.norm(d, axis=1), _angle_deg(m, m, half_turn)
+    return m.index, 1e3 * np.linalg.norm(d, axis=1), angle_deg(m, m, half_turn)
 
 
 def _end_effector(run, out, plt, spans):

@@ -113,7 +113,7 @@ def test_the_true_hand_angle_counts_the_jaws_half_turn_as_the_same_grasp():
     from pydrake.math import RotationMatrix
 
     from perception.grasp import HALF_TURN
-    from sims.log_plots import _angle_deg
+    from sims.log_plots import angle_deg
 
     rng = np.random.default_rng(3)
     Ra, Rb = ([RotationMatrix(Quaternion(q / np.linalg.norm(q))) for q in rng.normal(size=(50, 4))] for _ in range(2))  # fmt: skip
@@ -131,11 +131,11 @@ def test_the_true_hand_angle_counts_the_jaws_half_turn_as_the_same_grasp():
 
     Rh = [R @ HALF_TURN.rotation() for R in Rb]
     m = table(Ra, Rb)
-    np.testing.assert_allclose(_angle_deg(m, m), angle(Ra, Rb), atol=1e-6)
-    np.testing.assert_allclose(_angle_deg(m, m, half_turn=True), np.minimum(angle(Ra, Rb), angle(Ra, Rh)), atol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(angle_deg(m, m), angle(Ra, Rb), atol=1e-6)
+    np.testing.assert_allclose(angle_deg(m, m, half_turn=True), np.minimum(angle(Ra, Rb), angle(Ra, Rh)), atol=1e-6)  # fmt: skip
     h = table(Rb, Rh)
-    np.testing.assert_allclose(_angle_deg(h, h), 180.0, atol=1e-6)
-    np.testing.assert_allclose(_angle_deg(h, h, half_turn=True), 0.0, atol=1e-5)
+    np.testing.assert_allclose(angle_deg(h, h), 180.0, atol=1e-6)
+    np.testing.assert_allclose(angle_deg(h, h, half_turn=True), 0.0, atol=1e-5)
 
 
 def test_the_foxglove_layout_names_what_a_grasp_log_holds(grasp_log):
