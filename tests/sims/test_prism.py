@@ -37,6 +37,8 @@ def test_prism_run_writes_its_outputs(summary):
     # the noise-free figures beside the noisy ones, and the true pose to redo it from
     assert set(on_disk["noise_free"]) == {"cone", "exact", "plane"}
     assert on_disk["noise_free"]["cone"]["measured"] == 1
+    (caps,) = on_disk["methods"]["cone"]["cap_points"]  # per pose: the (low, high) ends' caps
+    assert len(caps) == 2 and min(caps) >= 0
     (pose,) = on_disk["true_poses_C"]
     assert 0.8 <= np.linalg.norm(pose["xyz_m"]) <= 2.0 and len(pose["rpy_rad"]) == 3
     assert on_disk["reconstruction_sensor"] == "true model"
