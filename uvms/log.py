@@ -1,7 +1,9 @@
 """Run logs: MCAP files with Foxglove protobuf schemas (and JSON for plain records).
 
 ``McapLog`` writes a run's messages; it is finished on any exit (exception, Ctrl-C,
-SIGTERM), so a run that is interrupted still leaves a valid file with its summary.
+SIGTERM), so a run that is interrupted still leaves a valid file with its summary. A
+Ctrl-C or SIGTERM that arrives while a record is being written is held until the record
+is written (``_Whole``): the writer is never left half-way through a chunk.
 ``summarize`` reads a log back for ``uvms log summary`` (``uvms.run_log`` reads any).
 
 Topics used by the simulations: ``/tf`` (foxglove.FrameTransforms), ``/vehicle/pose``
@@ -11,8 +13,11 @@ N), ``/current`` (JSON, m/s), ``/scenario`` and ``/summary`` (JSON records).
 
 from __future__ import annotations
 
+import _signal
 import json
+import os
 import signal
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +41,40 @@ def _set_pose(msg_pose, X) -> None:
     msg_pose.position.x, msg_pose.position.y, msg_pose.position.z = (float(v) for v in p)
     msg_pose.orientation.w, msg_pose.orientation.x = q.w(), q.x()
     msg_pose.orientation.y, msg_pose.orientation.z = q.y(), q.z()
+
+
+class _Whole:
+    """Within it, SIGINT and SIGTERM are held and delivered on leaving it, to the handler
+    that was in place (the main thread only: signals reach no other). Through ``_signal``,
+    the C module under ``signal``: 0.7 us a call against 6 (a run writes thousands of
+    records a second)."""
+
+    SIGNALS = (int(signal.SIGINT), int(signal.SIGTERM))
+
+    def __enter__(self):
+        self.held, self.old = [], None
+        if threading.current_thread() is threading.main_thread():
+            # a handler set from C (getsignal None) cannot be put back: left alone
+            self.old = {s: h for s in self.SIGNALS if (h := _signal.getsignal(s)) is not None}
+            for s in self.old:
+                _signal.signal(s, self._hold)
+        return self
+
+    def _hold(self, signum, frame):
+        self.held.append((signum, frame))
+
+    def __exit__(self, *exc):
+        if self.old is None:
+            return False
+        for s, handler in self.old.items():
+            _signal.signal(s, handler)
+        for signum, frame in self.held[:1]:  # one delivery: the first signal held
+            handler = self.old[signum]
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
+                os.kill(os.getpid(), signum)
+        return False
 
 
 class McapLog:
@@ -71,16 +110,19 @@ class McapLog:
         return self._channels[topic]
 
     def write_proto(self, topic: str, message, t: float) -> None:
-        cid = self._channel(topic, message)
-        self._w.add_message(
-            cid, log_time=ns(t), data=message.SerializeToString(), publish_time=ns(t)
-        )
+        data = message.SerializeToString()
+        with _Whole():
+            cid = self._channel(topic, message)
+            self._w.add_message(cid, log_time=ns(t), data=data, publish_time=ns(t))
 
     def write_json(self, topic: str, record: dict, t: float) -> None:
         data = json.dumps(record, default=_jsonable).encode()
-        if topic not in self._channels:  # the schema from the first record, as JSON has it
-            self._channel(topic, record=json.loads(data))
-        self._w.add_message(self._channels[topic], log_time=ns(t), data=data, publish_time=ns(t))
+        with _Whole():
+            if topic not in self._channels:  # the schema from the first record, as JSON has it
+                self._channel(topic, record=json.loads(data))
+            self._w.add_message(
+                self._channels[topic], log_time=ns(t), data=data, publish_time=ns(t)
+            )
 
     def write_frames(self, t: float, frames: dict[str, object], parent: str = "world") -> None:
         """``frames``: child frame name -> X_parent_child (RigidTransform)."""
@@ -137,10 +179,11 @@ class McapLog:
         self.write_proto(topic, msg, t)
 
     def finish(self) -> None:
-        if not self._finished:
-            self._finished = True
-            self._w.finish()
-            self._file.close()
+        with _Whole():
+            if not self._finished:
+                self._finished = True
+                self._w.finish()
+                self._file.close()
 
     def __enter__(self):
         return self
