@@ -209,8 +209,9 @@ def test_an_interrupted_campaign_resumed_gives_the_table_of_an_uninterrupted_one
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert subprocess.run(_cli(whole), capture_output=True).returncode in (0, 1)
     p = subprocess.Popen(
-        _cli(cut), stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True
-    )
+        _cli(cut), stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # not inherited ignored
+    )  # fmt: skip
     deadline = time.monotonic() + 120
     while not list(cut.glob("trials/*/trial.json")) and time.monotonic() < deadline:
         time.sleep(0.05)

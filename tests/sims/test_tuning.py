@@ -100,8 +100,11 @@ def test_an_interrupted_study_resumes_to_the_trials_and_the_best_of_an_uninterru
     space = _space(tmp_path)
     whole, cut = tmp_path / "whole", tmp_path / "cut"
     assert subprocess.run(_cli(space, whole, 4), capture_output=True).returncode == 0
+    # the study with SIGINT's default disposition, whatever the test's process inherited
+    # (a process born ignoring SIGINT goes on ignoring it, Python too)
     p = subprocess.Popen(_cli(space, cut, 4), stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                         start_new_session=True)  # fmt: skip
+                         start_new_session=True,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))  # fmt: skip
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and not (cut / "candidates" / "1").is_dir():
         time.sleep(0.05)

@@ -72,33 +72,41 @@ def test_every_topic_is_a_table_indexed_by_time(station_keep_log):
         np.testing.assert_allclose(base["x_m"].to_numpy()[:5], pose["x_m"].to_numpy()[:5])
 
 
+_SIGNAL_IN_A_WRITE = """
+import os, signal, sys
+from uvms.log import McapLog
+log = McapLog(sys.argv[1])
+add, done = log._w.add_message, []
+def add_then_signal(*a, **k):
+    if len(done) == 50:
+        os.kill(os.getpid(), signal.SIGINT)  # Python runs its handler at its next step
+    add(*a, **k)
+    done.append(1)
+log._w.add_message = add_then_signal
+try:
+    for k in range(100):
+        log.write_json("/thrusters", {"command_N": [float(k)] * 5}, 0.1 * k)
+except KeyboardInterrupt:
+    print("interrupted after", len(done))
+log.write_json("/summary", {"status": "interrupted"}, 5.1)
+log.finish()
+"""
+
+
 def test_a_ctrl_c_in_the_middle_of_a_write_waits_for_the_record(tmp_path):
-    """SIGINT sent to the process while the writer is inside a record (here: in the mcap
-    writer's add_message, as a chunk is being finished) is delivered as KeyboardInterrupt
-    only once the record is whole; the log then finishes readable, every record in it."""
-    import os
-    import signal
-
-    from uvms.log import McapLog
-
+    """SIGINT sent to a process while its writer is inside a record (in the mcap writer's
+    add_message, where a chunk is finished) is delivered as KeyboardInterrupt only once the
+    record is whole; the log then finishes readable, every record in it. (In a process of
+    its own: a signal reaches a process's main thread, which a test worker's test may not
+    run in.)"""
     path = tmp_path / "run.mcap"
-    log = McapLog(path)
-    add = log._w.add_message
-    done = []
-
-    def add_then_signal(*a, **k):
-        if len(done) == 50:
-            os.kill(os.getpid(), signal.SIGINT)  # Python runs its handler at the next step
-        add(*a, **k)
-        done.append(1)
-
-    log._w.add_message = add_then_signal
-    with pytest.raises(KeyboardInterrupt):
-        for k in range(100):
-            log.write_json("/thrusters", {"command_N": [float(k)] * 5}, 0.1 * k)
-    assert len(done) == 51  # the record being written when the signal came was finished
-    log.write_json("/summary", {"status": "interrupted"}, 5.1)
-    log.finish()
+    r = subprocess.run(
+        [sys.executable, "-c", _SIGNAL_IN_A_WRITE, str(path)],
+        capture_output=True, text=True, timeout=120,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["interrupted", "after", "51"]  # the record in hand finished
     run = open_run(path)
     assert not run.truncated and run.topics["/thrusters"] == 51
     assert run.summary == {"status": "interrupted"}
