@@ -249,6 +249,8 @@ class PidGains:
 class VelocityPid:
     """The PID alternative: wrench [X Y Z . . N] from the velocity errors, allocated."""
 
+    last_status = "ok"  # no solver to fail: the MPC's counterpart, for the records
+
     def __init__(self, allocator, net_buoyancy_N: float, dt: float, gains: PidGains | None = None):
         self.alloc, self.net = allocator, float(net_buoyancy_N)
         self.dt = float(dt)

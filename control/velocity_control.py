@@ -72,6 +72,15 @@ class VehicleVelocityController(LeafSystem):
         t0 = time.perf_counter()
         f = self.core.solve(nu, ref, nu_c if self.kind == "mpc" else R_WB)
         self.solve_ms.append(1e3 * (time.perf_counter() - t0))
-        self.status.append(getattr(self.core, "last_status", "") or "ok")
+        self.status.append(self.core.last_status)
         self.log.append((t, nu, np.asarray(ref, float)))
         state.get_mutable_vector(self._cmd).SetFromVector(f)
+
+    def solve_records(self) -> list[tuple[float, dict]]:
+        """(t in s, record) of every update kept: the kind, the step's wall-clock time
+        (``solve_ms``), its status and the body velocity and its reference (m/s, rad/s,
+        B), as the sims log them on ``/velocity_control/solve``."""
+        return [
+            (t, {"kind": self.kind, "solve_ms": ms, "status": status, "nu_B": nu, "nu_ref_B": nu_ref})
+            for (t, nu, nu_ref), ms, status in zip(self.log, self.solve_ms, self.status, strict=True)
+        ]  # fmt: skip

@@ -493,12 +493,8 @@ def run(sc: GraspScenario, seed: int | None = None, out=None, progress=None) -> 
     g, sim, status, wall = build_and_simulate(build, simulate, sc, seed, meshcat, log, progress)
     summary = summarise(g, sc, seed, sim.get_context(), status, wall)
     if log is not None:
-        vc = g.velocity_control
-        for (t, nu, nu_ref), ms, status in zip(vc.log, vc.solve_ms, vc.status, strict=False):
-            log.write_json(  # the velocity controller's updates (wall-clock solve times)
-                "/velocity_control/solve",
-                {"kind": vc.kind, "solve_ms": ms, "status": status, "nu_B": nu, "nu_ref_B": nu_ref}, t,
-            )  # fmt: skip
+        for t, record in g.velocity_control.solve_records():  # wall-clock step times
+            log.write_json("/velocity_control/solve", record, t)
         for t, ms, status in g.controller.step_ms:  # the task-priority steps (wall-clock)
             log.write_json("/task_priority/step", {"step_ms": ms, "status": status}, t)
         log.write_json("/summary", summary, summary["sim_time_s"])

@@ -251,10 +251,10 @@ def measure_prism(
     e = np.cross(f1.n, f2.n)
     e /= np.linalg.norm(e)
     x0 = np.linalg.solve(np.array([f1.n, f2.n, e]), np.array([f1.c, f2.c, 0.0]))
-    along = [(pts[f.mask] - x0) @ e for f in faces]
-    if sum(len(u) for u in along) < 1000:
+    along = (pts[f1.mask | f2.mask] - x0) @ e  # the faces' points' positions along it, m
+    if len(along) < 1000:
         return PrismMeasurement(angle, reason="too few points on the faces")
-    mid = float(np.median(np.concatenate(along)))
+    mid = float(np.median(along))
     ends, cap_points = [], [0, 0]
     for side, sign in enumerate((1.0, -1.0)):  # the low end, then the high end
         cap = next((c for c in caps if sign * ((pts[c.mask] - x0) @ e).mean() < sign * mid), None)
@@ -262,8 +262,7 @@ def measure_prism(
             ends.append((cap.c - cap.n @ x0) / (cap.n @ e))
             cap_points[side] = int(cap.mask.sum())
         else:
-            u = sign * np.concatenate(along)
-            ends.append(sign * _density_edge(u, max(f.sigma for f in faces)))
+            ends.append(sign * _density_edge(sign * along, max(f.sigma for f in faces)))
     edge = ends[1] - ends[0]
     return PrismMeasurement(
         float(angle),

@@ -327,11 +327,8 @@ def run(
         if log:
             vc = rec.velocity_control
             if vc is not None:  # the MPC's updates (wall-clock step times), as the grasp's
-                for (t_k, nu, nu_ref), ms, status in zip(vc.log, vc.solve_ms, vc.status, strict=False):  # fmt: skip
-                    log.write_json(
-                        "/velocity_control/solve",
-                        {"kind": "mpc", "solve_ms": ms, "status": status, "nu_B": nu, "nu_ref_B": nu_ref}, t_k,
-                    )  # fmt: skip
+                for t_k, record in vc.solve_records():
+                    log.write_json("/velocity_control/solve", record, t_k)
             log.write_json("/summary", summary, ctx.get_time())
     finally:
         if log:
