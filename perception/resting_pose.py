@@ -124,10 +124,11 @@ class RestingPose:
         if tilted or (full and self._off(p, R, fit[2], self._fits)):
             self.rejected += 1
             self._outliers.append((fit, tilted))
-            # a run with a tilted fit in it must be TILT_RUN times as long
-            n = self.min_fits
+            # a run as long as the window's fits; with a tilted fit in it TILT_RUN times
+            # min_fits, if longer
+            n = max(self.min_fits, len(self._fits))
             if any(t for _, t in self._outliers[-n:]):
-                n *= TILT_RUN
+                n = max(n, self.min_fits * TILT_RUN)
             run = [f for f, _ in self._outliers[-n:]]
             if len(run) == n and not any(
                 self._off(*f, run) or self._tilted(f[1], run) for f in run

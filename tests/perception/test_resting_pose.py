@@ -97,10 +97,12 @@ def test_a_consistent_run_of_outliers_replaces_the_window():
     assert not f.add(_at(moved - 0.001))  # the third: the window is theirs
     np.testing.assert_allclose(f.position, moved, atol=0.0015)
     assert f.add(_at(moved))
-    # the same for a turn: three agreeing turned fits take over the rotation
+    # the same for a turn, once the run is as long as the window's four fits
     turned = (0.0, 0.0, np.radians(5.0))
     for _ in range(3):
         assert not f.add(_at(moved, turned))
+    assert _deg(f.rotation, RotationMatrix()) < 1e-6
+    assert not f.add(_at(moved, turned))
     assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 1e-6
     with pytest.raises(ConfigError):
         RestingPose(window=2, min_fits=3)
@@ -125,7 +127,7 @@ def test_an_axis_tilted_fit_is_rejected_even_without_its_rotation():
         tilt = np.radians(12.0 + k)
         assert not f.add(_at([0.06, 0.0, 0.0], (0.0, tilt, 0.4)), rotation_known=False)
     assert np.linalg.norm(f.position) < 0.002
-    for _ in range(3):
+    for _ in range(5):  # as many as the window holds
         assert not f.add(_at([0.0, 0.02, 0.0], R0.vector()), rotation_known=False)
     np.testing.assert_allclose(f.position, [0.0, 0.02, 0.0], atol=1e-9)
     # a window that was wrong from the start does not stay for ever: four times the run
@@ -138,8 +140,28 @@ def test_an_axis_tilted_fit_is_rejected_even_without_its_rotation():
     g = RestingPose(window=5, min_fits=3)
     for _ in range(5):
         g.add(_at([0, 0, 0], R0.vector()))
-    for _ in range(3):
+    for _ in range(5):
         g.add(_at([0.06, 0.0, 0.0], (0.0, 0.25, 0.4)), rotation_known=False)
     assert g.position[0] > 0.05
     with pytest.raises(ConfigError):
         RestingPose(outlier_tilt_deg=-1.0)
+
+
+def test_a_short_run_does_not_overturn_a_full_window():
+    """Trial 5 of --seed 1: 15 fits agreeing within 0.6 deg, then the tracker's turn
+    jumped 2.6 deg and four fits in a row agreed on it; they took the window over and the
+    hand closed 13 mm from the handle. A run must be as long as the window's fits."""
+    rng = np.random.default_rng(5)
+    R_true = RollPitchYaw(0.0, 0.0, 2.32)
+    truth = np.array([1.49, 0.42, -5.0])
+    f = RestingPose(window=15, outlier_m=0.015, outlier_deg=1.0, min_fits=3, axis_O=[0, 0, 1])
+    for _ in range(15):
+        rpy = R_true.vector() + np.radians(rng.normal(0, 0.2, 3))
+        assert f.add(_at(truth + rng.normal(0, 0.002, 3), rpy))
+    turned = R_true.vector() + np.radians([0.0, 0.0, 2.6])
+    for _ in range(14):
+        assert not f.add(_at(truth + rng.normal(0, 0.002, 3), turned))
+        assert _deg(f.rotation, R_true.ToRotationMatrix()) < 0.3
+    # the fifteenth outweighs the window: the object was turned
+    assert not f.add(_at(truth, turned))
+    assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 0.1
