@@ -15,8 +15,9 @@ pose X_WC(t_k) it is given:
    straddle a depth jump, the edge of each surface is found between them (bisection of
    the fan angle) and the rows up to it are imaged too: a ray that hits a surface is
    imaged, whatever lies beyond its edge;
-4. Gaussian pixel noise (``pixel_noise_px``, 1 sigma, along the image rows, the direction
-   the detector measures) is added to the detections.
+4. the detector's noise, losses and outliers are put on the exact detections
+   (``scanner.imaging``; by default Gaussian pixel noise of ``pixel_noise_px``, 1 sigma,
+   along the image rows, the direction the detector measures).
 
 Each detection keeps its step, its line's time and its true point in C and in W, so a
 moving sensor produces the motion distortion that ``perception`` corrects. Everything is
@@ -34,6 +35,7 @@ import numpy as np
 import open3d as o3d
 from pydrake.math import RigidTransform
 
+from scanner.imaging import GaussianImaging
 from scanner.light_paths import laser_rays_in_world, project_in_world
 from uvms.errors import ConfigError
 
@@ -124,7 +126,7 @@ class ScanSimulator:
     Args:
         scanner: the sensor model (the "true" sensor).
         meshes: legacy Open3D triangle meshes in W.
-        pixel_noise_px: 1-sigma detection noise, pixels.
+        pixel_noise_px: 1-sigma detection noise, pixels (the default imaging's).
         fan_samples: laser rays cast per line before the per-row resampling.
         blind_range_m: lit points nearer than this to the laser's exit (m) are not
             detected (None: all are). The camera is focused for the working range; a line
@@ -132,6 +134,8 @@ class ScanSimulator:
             wide blur that a line detector's width test rejects. Without it such points
             are triangulated on the cone model's far root, metres off.
         seed: for the noise.
+        imaging: how exact detections become the detector's (``scanner.imaging``);
+            None: Gaussian noise of pixel_noise_px on every one.
     """
 
     def __init__(
@@ -142,12 +146,14 @@ class ScanSimulator:
         fan_samples: int = 1500,
         seed: int = 0,
         blind_range_m: float | None = None,
+        imaging=None,
     ):
         if pixel_noise_px < 0:
             raise ConfigError(f"pixel noise must be >= 0 px, got {pixel_noise_px}")
         self.scanner = scanner
         self.set_meshes(meshes)
         self.pixel_noise_px = float(pixel_noise_px)
+        self.imaging = imaging if imaging is not None else GaussianImaging(pixel_noise_px)
         self.fan_samples = int(fan_samples)
         self.blind_range_m = blind_range_m
         self.rng = np.random.default_rng(seed)
@@ -305,17 +311,15 @@ class ScanSimulator:
         steps = np.asarray(steps, dtype=int)
         times = np.asarray(times, float)
         line, uv_true, p_C, p_W = self.lines(steps, poses)
-        n = len(line)
-        uv = uv_true.copy()
-        uv[:, 0] += self.rng.normal(0.0, self.pixel_noise_px, n)
+        kept, uv = self.imaging.detect(line, uv_true, np.linalg.norm(p_C, axis=1), self.rng)
         return Scan(
-            uv=uv,
-            steps=steps[line].astype(float),
-            times=times[line],
-            line=line,
-            p_C_true=p_C,
-            p_W_true=p_W,
-            uv_true=uv_true,
+            uv=uv[kept],
+            steps=steps[line[kept]].astype(float),
+            times=times[line[kept]],
+            line=line[kept],
+            p_C_true=p_C[kept],
+            p_W_true=p_W[kept],
+            uv_true=uv_true[kept],
             line_steps=steps,
             line_times=times,
             X_WC=list(poses),
@@ -351,19 +355,21 @@ class ScanSimulator:
             parts.append((k, int(step), t, uv, p_C, p_W))
         n = sum(len(p[3]) for p in parts)
         uv_true = np.concatenate([p[3] for p in parts]) if n else np.zeros((0, 2))
-        noise = self.rng.normal(0.0, self.pixel_noise_px, n)
-        uv_noisy = uv_true.copy()
-        uv_noisy[:, 0] += noise
+        line = np.concatenate([np.full(len(p[3]), p[0]) for p in parts]) if n else np.zeros(0, int)
+        p_C = np.concatenate([p[4] for p in parts]) if n else np.zeros((0, 3))
+        kept, uv = self.imaging.detect(line, uv_true, np.linalg.norm(p_C, axis=1), self.rng)
         return Scan(
-            uv=uv_noisy,
-            steps=np.concatenate([np.full(len(p[3]), p[1]) for p in parts]) if n else np.zeros(0),
-            times=np.concatenate([np.full(len(p[3]), p[2]) for p in parts]) if n else np.zeros(0),
-            line=np.concatenate([np.full(len(p[3]), p[0]) for p in parts])
+            uv=uv[kept],
+            steps=np.concatenate([np.full(len(p[3]), p[1]) for p in parts])[kept]
             if n
-            else np.zeros(0, int),
-            p_C_true=np.concatenate([p[4] for p in parts]) if n else np.zeros((0, 3)),
-            p_W_true=np.concatenate([p[5] for p in parts]) if n else np.zeros((0, 3)),
-            uv_true=uv_true,
+            else np.zeros(0),
+            times=np.concatenate([np.full(len(p[3]), p[2]) for p in parts])[kept]
+            if n
+            else np.zeros(0),
+            line=line[kept],
+            p_C_true=p_C[kept],
+            p_W_true=np.concatenate([p[5] for p in parts])[kept] if n else np.zeros((0, 3)),
+            uv_true=uv_true[kept],
             line_steps=np.asarray(steps),
             line_times=np.asarray(times),
             X_WC=poses,

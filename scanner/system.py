@@ -131,12 +131,15 @@ def sweep_core(
     pixel_noise_px: float = 0.2,
     blind_range_m: float | None = None,
     seed: int = 0,
+    imaging: str = "gaussian",
 ) -> ScannerCore:
     """The default sensor as a batched :class:`ScannerCore` sweeping at ``rate_hz``
     (every n-th operating step, the smallest n that reaches it), cone-table
-    triangulation; the scene is empty until ``core.sim.set_meshes``."""
+    triangulation; the scene is empty until ``core.sim.set_meshes``; ``imaging``: the
+    detection model's kind (``scanner.imaging``)."""
     from scanner.cone_table import CameraRayTable
     from scanner.files import default_cone_table, default_sensor
+    from scanner.imaging import imaging_model
 
     sensor = default_sensor()
     stride = next(s for s in range(1, 2000) if sensor.scan_rate_hz(s) >= rate_hz)
@@ -144,6 +147,7 @@ def sweep_core(
     sim = ScanSimulator(
         sensor, [], pixel_noise_px=pixel_noise_px, fan_samples=fan_samples, seed=seed,
         blind_range_m=blind_range_m,
+        imaging=imaging_model(imaging, pixel_noise_px, (sensor.camera.image_height, sensor.camera.image_width)),
     )  # fmt: skip
     return ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
 

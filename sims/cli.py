@@ -404,13 +404,15 @@ def _bench_navigation(args) -> int:
 def _bench_imaging(args) -> int:
     from sims.benches.imaging import bench
 
-    r = bench(seed=args.seed, progress=None if args.json else _say)
+    r = bench(seed=args.seed, write_table=args.write_table, progress=None if args.json else _say)
     if args.json:
         print(json.dumps(r, indent=2))
     else:
-        for tilt, ranges in r["loop_model_holds_at_m"].items():
-            print(f"the loop's detection model holds at {tilt} for ranges (m): {ranges}")
-    return 0
+        for tilt, ranges in r["gaussian_holds_at_m"].items():
+            print(f"the gaussian imaging holds at {tilt} for ranges (m): {ranges}")
+        for tilt, ranges in r["measured_agrees_at_m"].items():
+            print(f"the measured imaging agrees at {tilt} for ranges (m): {ranges}")
+    return 0 if r["measured_agrees_everywhere"] else 1
 
 
 def _sim_obstacles(args) -> int:
@@ -1108,14 +1110,19 @@ def parser() -> argparse.ArgumentParser:
     bmp.set_defaults(func=_bench_mpc)
     bim = benches.add_parser(
         "imaging",
-        help="the loop's detection noise against rendered line images and the detector",
+        help="the loop's detection models against rendered line images and the detector",
         description="Lines on a wall at 0.5 to 4 m and 0 or 45 degrees, rendered "
         "(attenuation, speckle, back-scatter, exposure, shot noise) and detected: per range "
-        "and tilt found_rate, sigma_px, outlier_rate, against the loop's Gaussian 0.2 px "
-        "with every row found (loop_model_holds).",
+        "and tilt found_rate, sigma_px, outlier_rate, against the gaussian imaging (0.2 px, "
+        "every row found: gaussian_holds) and the measured imaging's table "
+        "(measured_agrees). Exit 1 where the measured imaging does not agree.",
     )
     bim.add_argument("--json", action="store_true", help="print JSON")
-    bim.add_argument("--seed", type=int, default=0)
+    bim.add_argument("--seed", type=int, default=1, help="the walls' noise (the table's is 0)")
+    bim.add_argument(
+        "--write-table", action="store_true",
+        help="remake scanner/detection_table.json from rendered walls first (about 40 s)",
+    )  # fmt: skip
     bim.set_defaults(func=_bench_imaging)
     bnv = benches.add_parser(
         "navigation",

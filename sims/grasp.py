@@ -158,7 +158,12 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
         sg_ctx = sg.CreateDefaultContext()
         scanner = builder.AddSystem(
             ScannerSystem(
-                sweep_core(p.rate_hz, fan_samples=p.fan_samples, pixel_noise_px=p.pixel_noise_px),
+                sweep_core(
+                    p.rate_hz,
+                    fan_samples=p.fan_samples,
+                    pixel_noise_px=p.pixel_noise_px,
+                    imaging=p.imaging,
+                ),  # fmt: skip
                 camera=(plant, h.base_body, X_BC),
                 scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
                 seed=seed + SCANNER_STREAM,

@@ -37,8 +37,12 @@ class ScannerPerception:
     rate_hz: float = param(6.0, low=0.5, high=30.0)
     # Laser-fan rays per line (3 mm apart at 1.5 m with 500; D-2).
     fan_samples: int = param(500, low=10, high=5000)
-    # Line-detection noise, in pixels (1-sigma).
+    # Line-detection noise, in pixels (1-sigma), of the gaussian imaging.
     pixel_noise_px: float = param(0.2, low=0.0, high=5.0)
+    # How the line detections are imaged (scanner.imaging): gaussian (every row found,
+    # pixel_noise_px), measured (the rendered path's losses, noise and outliers by range)
+    # or rendered (every line image rendered and detected; slow).
+    imaging: str = param("gaussian", choices=("gaussian", "measured", "rendered"))
     # The robot's own points within this of its links are dropped, in metres.
     self_filter_padding_m: float = param(0.03, low=0.0, high=0.5)
 

@@ -149,6 +149,10 @@ class ObstacleScenario:
     # The scanner's sweep rate, in Hz, and laser-fan rays per line.
     scanner_rate_hz: float = param(6.0, low=0.5, high=30.0)
     fan_samples: int = param(200, low=10, high=5000)
+    # How the line detections are imaged (scanner.imaging): gaussian (every row found,
+    # pixel_noise_px), measured (the rendered path's losses, noise and outliers by range)
+    # or rendered (every line image rendered and detected; slow).
+    imaging: str = param("gaussian", choices=("gaussian", "measured", "rendered"))
     # The occupancy map's cell, in metres.
     map_resolution_m: float = param(0.05, low=0.005, high=0.5)
     # Unknown space this far behind a seen surface counts as occupied, in metres (0: none).
@@ -289,7 +293,12 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     sg_ctx = sg.CreateDefaultContext()
     camera = plant.GetFrameByName("scanner_camera", h.instance)
     scanner = ScannerSystem(
-        sweep_core(sc.scanner_rate_hz, fan_samples=sc.fan_samples, blind_range_m=sensor.range_min),
+        sweep_core(
+            sc.scanner_rate_hz,
+            fan_samples=sc.fan_samples,
+            blind_range_m=sensor.range_min,
+            imaging=sc.imaging,
+        ),  # fmt: skip
         camera=(plant, camera.body(), camera.GetFixedPoseInBodyFrame()),
         scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
         seed=seed,

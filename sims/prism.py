@@ -54,8 +54,12 @@ class PrismScenario:
     # The placements' range from the sensor, in metres.
     range_min_m: float = param(0.8, low=0.0, open_low=True, high=10.0)
     range_max_m: float = param(2.0, low=0.0, open_low=True, high=10.0)
-    # Line-detection noise, in pixels (1-sigma).
+    # Line-detection noise, in pixels (1-sigma), of the gaussian imaging.
     pixel_noise_px: float = param(0.2, low=0.0, high=5.0)
+    # How the line detections are imaged (scanner.imaging): gaussian (every row found,
+    # pixel_noise_px), measured (the rendered path's losses, noise and outliers by range)
+    # or rendered (every line image rendered and detected; slow).
+    imaging: str = param("gaussian", choices=("gaussian", "measured", "rendered"))
     # Image every n-th mirror step (1: the full 0.008 deg resolution).
     step_stride: int = param(1, low=1, high=1000)
     # Laser rays cast per line.
@@ -131,11 +135,16 @@ def scan_pose(sc: PrismScenario, X_CP: RigidTransform, seed: int, truth, tri, ta
     C) by name: "truth" (the true points), each method's from the noisy pixels and, as
     "<method>_noise_free", from the exact ones; the wall's normal and offset; the number
     of detections)."""
+    from scanner.imaging import imaging_model
     from scanner.simulate import ScanSimulator, load_mesh
 
     prism = load_mesh(model_path("scenes/prism.obj"), X_CP)
     wall, n_bg, c_bg = _background(X_CP, sc.background_gap_m)
-    sim = ScanSimulator(truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed)
+    shape = (truth.camera.image_height, truth.camera.image_width)
+    sim = ScanSimulator(
+        truth, [prism, wall], sc.pixel_noise_px, sc.fan_samples, seed,
+        imaging=imaging_model(sc.imaging, sc.pixel_noise_px, shape),
+    )  # fmt: skip
     center = X_CP.translation() + X_CP.rotation().matrix()[:, 2] * 0.08
     steps = _steps_near(table, center, 0.2, sc.step_stride)
     scan = sim.scan(RigidTransform(), steps)

@@ -92,8 +92,12 @@ class ScanPassScenario:
     depth_m: float = param(3.0, low=0.5, high=100.0)
     # A constant current in W, in m/s.
     current_mps: list[float] = param([0.0, 0.0, 0.0], low=-2.0, high=2.0, length=3)
-    # Line-detection noise, in pixels (1-sigma).
+    # Line-detection noise, in pixels (1-sigma), of the gaussian imaging.
     pixel_noise_px: float = param(0.2, low=0.0, high=5.0)
+    # How the line detections are imaged (scanner.imaging): gaussian (every row found,
+    # pixel_noise_px), measured (the rendered path's losses, noise and outliers by range)
+    # or rendered (every line image rendered and detected; slow).
+    imaging: str = param("gaussian", choices=("gaussian", "measured", "rendered"))
     # The navigation sensors' YAML (empty: the Girona 500's).
     navigation: str = ""
     smoother: SmootherConfig = dataclasses.field(default_factory=SmootherConfig)
@@ -278,6 +282,7 @@ def scan_pass(sc: ScanPassScenario, seed: int, nav_config: NavigationConfig | No
     """One pass: motion, sweep, navigation, smoothing, deskew and the three RMS figures."""
     from scanner.cone_table import CameraRayTable
     from scanner.files import default_cone_table, default_sensor
+    from scanner.imaging import imaging_model
     from scanner.simulate import ScanSimulator
     from scanner.triangulation import Triangulator
 
@@ -295,7 +300,11 @@ def scan_pass(sc: ScanPassScenario, seed: int, nav_config: NavigationConfig | No
     X_WC_ref = truth.pose_at(t_ref).multiply(X_BC)
     scene, seabed_z = place_scene(X_WC_ref, sc.range_m, rng)
     meshes = scene_meshes(scene)
-    simulator = ScanSimulator(sensor, meshes, pixel_noise_px=sc.pixel_noise_px, seed=seed)
+    shape = (sensor.camera.image_height, sensor.camera.image_width)
+    simulator = ScanSimulator(
+        sensor, meshes, pixel_noise_px=sc.pixel_noise_px, seed=seed,
+        imaging=imaging_model(sc.imaging, sc.pixel_noise_px, shape),
+    )  # fmt: skip
     scan = simulator.scan(lambda t: truth.pose_at(t).multiply(X_BC), steps=steps, t0=t_scan0)
     triangulator = Triangulator(
         sensor, table=default_cone_table(sensor), rays=CameraRayTable.build(sensor)

@@ -54,16 +54,3 @@ def test_no_line_no_detection_and_far_lines_fade():
     n_far = len(detect_line(render_line(m, SHAPE, far_uv, far_r, rng))[0])
     assert n_near > 0.95 * len(near_uv)
     assert n_far < 0.2 * len(far_uv)
-
-
-def test_the_loops_detection_noise_matches_the_rendered_path_at_grasp_ranges():
-    """At 1 and 2 m, head-on and at 45 degrees, the rendered images through the detector
-    find every row with no outlier, and their noise is within a factor 1.5 of the loop's
-    analytic 0.2 px (``uvms bench imaging`` gives the whole table, and the ranges where
-    the loop's model is optimistic)."""
-    from sims.benches.imaging import bench
-
-    r = bench(ranges=(1.0, 2.0), tilts=(0.0, 45.0))
-    for row in r["by_range_and_tilt"]:
-        assert row["loop_model_holds"], row
-        assert 0.2 / 1.5 <= row["sigma_px"] <= 0.2 * 1.5, row

@@ -205,17 +205,25 @@ def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
     assert abs(start) < np.radians(20)  # from the side it came (the camera looks a bit aside)
 
 
-def test_the_scanner_in_the_loop_finds_the_amphora_within_5_mm():
+@pytest.mark.parametrize(
+    "imaging", ["gaussian", "measured", pytest.param("rendered", marks=pytest.mark.slow)]
+)
+def test_the_scanner_in_the_loop_finds_the_amphora_within_5_mm(imaging):
     """The main job's perception, closed loop: the ray-traced scanner's sweeps, the self
-    filter and the tracker, on the true navigation (the perception's error alone). The
-    approach runs until the mission has the amphora's full pose; that pose is within 5 mm
-    and 1 deg of the truth (W)."""
+    filter and the tracker, on the true navigation (the perception's error alone), with
+    each imaging model (the whole rendered image path is slow: --runslow). The approach
+    runs until the mission has the amphora's full pose; that pose is within 5 mm and 1 deg
+    of the truth (W)."""
     from pydrake.systems.analysis import Simulator
 
     from control.grasp_mission import Mode
     from sims.grasp import initialise
 
-    sc = load_grasp_scenario(overrides=["navigation=!TrueNavigation {}", "replay=false"])
+    sc = load_grasp_scenario(
+        overrides=[
+            "navigation=!TrueNavigation {}", "replay=false", f"perception.imaging={imaging}"
+        ]
+    )  # fmt: skip
     g = build(sc, seed=0)
     sim = Simulator(g.diagram)
     ctx = sim.get_mutable_context()
