@@ -15,13 +15,21 @@ def specs():
     return Rig(with_arm=False).h.thruster_specs
 
 
-def test_allocated_thrust_makes_the_wrench_with_the_least_thrust(specs):
+@pytest.mark.parametrize("controlled", [None, (0, 1, 2, 5)])
+def test_allocated_thrust_makes_the_wrench_with_the_least_thrust(specs, controlled):
     """B f reproduces the controlled rows of random wrenches within capacity, and f is the
-    least-norm such thrust: any other adds a null-space part and is longer."""
-    alloc = ThrusterAllocator(specs)
+    least-norm such thrust: any other adds a null-space part and is longer. With the five
+    default rows (surge, sway, heave, pitch, yaw) on five thrusters the thrust is unique;
+    with four rows there is a null space, and the least norm is a real property."""
+    alloc = (
+        ThrusterAllocator(specs)
+        if controlled is None
+        else ThrusterAllocator(specs, controlled=controlled)
+    )
     B, rows = allocation_matrix(specs), alloc.controlled
     Bc = B[rows]
     null = np.linalg.svd(Bc)[2][len(rows) :].T  # the null space of B_c (n x (n - rank))
+    assert null.shape[1] == len(specs) - len(rows)
     rng = np.random.default_rng(0)
     for _ in range(50):
         tau = np.zeros(6)
