@@ -118,7 +118,7 @@ def _bench_sim(args) -> int:
         "real_time_factor": summary["real_time_factor"],
         "build_time_s": time.perf_counter() - t0 - summary["wall_time_s"],
         "with_arm": sc.with_arm,
-        "time_step_s": sc.time_step_s,
+        "time_step_s": sc.plant.time_step_s,
         "goal_real_time_factor": 20.0,
     }
     print(

@@ -34,7 +34,6 @@ import typing
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from control.grasp_mission import TERMINAL, GraspMissionSystem, mission_geometry
@@ -51,6 +50,7 @@ from sims.grasp_scenario import (
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
 from uvms.gripper import GripperSystem
+from uvms.sim_config import make_simulator
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
 CURRENT_STREAM, MONITOR_STREAM, NAVIGATION_STREAM, SCANNER_STREAM = 0, 0, 17, 0
@@ -216,7 +216,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
 
     cfg = sc.mission
     builder = DiagramBuilder()
-    plant, sg = make_plant(builder, sc.time_step_s)
+    plant, sg = make_plant(builder, sc.plant.time_step_s)
     h = add_uvms(builder, plant, sg, with_arm=True)
     tank = add_scene_object(plant, "tank", pose((0, 0, 0)))
     X_WO = pose((*sc.amphora.xy_m, FLOOR_Z_M), (0, 0, sc.amphora.yaw_rad))
@@ -247,7 +247,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     vctrl = _velocity_control(builder, plant, h, sc, current, seed)
     h.thrusters.set_faults(sc.thruster_faults)
     monitor = builder.AddSystem(
-        ThrusterMonitor(h.thruster_specs, sc.time_step_s, seed=seed + MONITOR_STREAM)
+        ThrusterMonitor(h.thruster_specs, sc.plant.time_step_s, seed=seed + MONITOR_STREAM)
     )
     builder.Connect(vctrl.get_output_port(), monitor.GetInputPort("thrust_command"))
     builder.Connect(h.thrusters.GetOutputPort("thrust"), monitor.GetInputPort("thrust"))
@@ -356,7 +356,7 @@ def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
     """1. initialise, 2. advance a mission period at a time (switching the weld when the
     jaw holds the handle) until the mission ends or its limits have passed. Returns (simulator,
     status: "completed" or "interrupted", wall time s)."""
-    sim = Simulator(g.diagram)
+    sim = make_simulator(g.diagram, sc.simulator)
     ctx = sim.get_mutable_context()
     initialise(g, sc, ctx)
     sim.Initialize()

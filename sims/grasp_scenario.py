@@ -21,6 +21,7 @@ from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
 from uvms.gripper import GripperConfig, jaw_on_handle_rad
 from uvms.plant import G500_THRUSTERS
+from uvms.sim_config import PlantConfig, SimulatorSettings
 from uvms.thrusters import ThrusterFault
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
@@ -165,8 +166,10 @@ class GraspScenario:
 
     # Seed of every random draw of the run (the CLI's --seed replaces it).
     random_seed: int = param(0, low=0, high=2**31 - 1)
-    # The plant's discrete time step, in seconds.
-    time_step_s: float = param(0.01, low=1e-4, high=0.05)
+    # The MultibodyPlant: its time step, contact approximation and contact settings.
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    # The Simulator: a real-time rate to hold to (0: as fast as it goes), publishing.
+    simulator: SimulatorSettings = dataclasses.field(default_factory=SimulatorSettings)
     # The amphora on the tank's floor.
     amphora: FloorPlacement = dataclasses.field(
         default_factory=lambda: FloorPlacement([1.6, 0.0], 3.14159)

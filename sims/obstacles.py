@@ -45,7 +45,6 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 
 from perception.scan_mapper import ScanMapper
@@ -60,6 +59,7 @@ from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
 from uvms.scene_meshes import SceneMeshes
+from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
 FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
@@ -131,8 +131,10 @@ class ObstacleScenario:
     )
     # The pan-tilt's start, in rad.
     pan_tilt_home_rad: list[float] = param([0.0, 0.6], low=-np.pi, high=np.pi, length=2)
-    # The plant's time step and the controller's period, in seconds.
-    time_step_s: float = param(0.01, low=1e-4, high=0.05)
+    # The MultibodyPlant: its time step (also the controller's period), contact settings.
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    # The Simulator: a real-time rate to hold to (0: as fast as it goes), publishing.
+    simulator: SimulatorSettings = dataclasses.field(default_factory=SimulatorSettings)
     control_period_s: float = param(0.05, low=0.001, high=1.0)
     # A way-point is reached within this, in metres.
     waypoint_tolerance_m: float = param(0.005, low=0.0, open_low=True, high=0.5)
@@ -272,7 +274,7 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     )
 
     builder = DiagramBuilder()
-    plant, sg = make_plant(builder, sc.time_step_s)
+    plant, sg = make_plant(builder, sc.plant.time_step_s)
     X_WG = RigidTransform(np.asarray(sc.gantry_base_xyz_m, float))
     h = add_gantry_arm(plant, X_WG)
     add_scene_object(plant, "gantry_tank")
@@ -417,7 +419,7 @@ def simulate(g: ObstaclesDiagram, sc: ObstacleScenario, progress=None):
     """1. initialise, 2. advance a control period at a time until every way-point is
     done or the time limit has passed. Returns (simulator, status: "completed", "time
     limit" or "interrupted", wall time s)."""
-    sim = Simulator(g.diagram)
+    sim = make_simulator(g.diagram, sc.simulator)
     ctx = sim.get_mutable_context()
     initialise(g, sc, ctx)
     sim.Initialize()

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.math import RigidTransform, RollPitchYaw
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from control.station_keeping import (
@@ -50,6 +49,7 @@ from uvms.current import OceanCurrent
 from uvms.errors import ConfigError, SimulationError
 from uvms.hydrodynamics import GRAVITY
 from uvms.plant import add_uvms, finish_hydrodynamics, make_plant, pose
+from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "scan_pass.yaml"
@@ -83,8 +83,10 @@ class ScanPassScenario:
     range_m: float = param(1.65, low=0.3, high=10.0)
     # Navigation data smoothed before and after the sweep, in seconds.
     margin_s: float = param(1.0, low=0.0, high=60.0)
-    # The plant's time step and the controller's period, in seconds.
-    time_step_s: float = param(0.005, low=1e-4, high=0.05)
+    # The MultibodyPlant: its time step (also the controller's period), contact settings.
+    plant: PlantConfig = dataclasses.field(default_factory=lambda: PlantConfig(time_step_s=0.005))
+    # The Simulator: a real-time rate to hold to (0: as fast as it goes), publishing.
+    simulator: SimulatorSettings = dataclasses.field(default_factory=SimulatorSettings)
     control_period_s: float = param(0.05, low=0.001, high=1.0)
     # Truth samples per second, in Hz.
     truth_rate_hz: float = param(200.0, low=1.0, high=10_000.0)
@@ -195,7 +197,7 @@ def target_path(sc: ScanPassScenario, X_W0: RigidTransform):
 def simulate_motion(sc: ScanPassScenario, duration: float):
     """Drive the vehicle along the target path; returns (VehicleTruth, X_BC, plant info)."""
     builder = DiagramBuilder()
-    plant, scene_graph = make_plant(builder, sc.time_step_s)
+    plant, scene_graph = make_plant(builder, sc.plant.time_step_s)
     h = add_uvms(builder, plant, scene_graph, with_arm=False)
     plant.Finalize()
     current = builder.AddSystem(OceanCurrent(sc.current_mps, 0.0, 0.05, seed=0))
@@ -230,7 +232,7 @@ def simulate_motion(sc: ScanPassScenario, duration: float):
         rec.GetInputPort("body_spatial_accelerations"),
     )
     diagram = builder.Build()
-    sim = Simulator(diagram)
+    sim = make_simulator(diagram, sc.simulator)
     ctx = sim.get_mutable_context()
     plant_ctx = plant.GetMyContextFromRoot(ctx)
     plant.SetFreeBodyPose(plant_ctx, h.base_body, X_W0)

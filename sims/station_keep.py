@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 from pydrake.math import RollPitchYaw
-from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import ConstantVectorSource
 
@@ -39,6 +38,7 @@ from uvms.plant import (
     make_plant,
     pose,
 )
+from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
@@ -74,8 +74,10 @@ class StationKeepScenario:
     random_seed: int = param(0, low=0, high=2**31 - 1)
     # Simulated time, in seconds.
     duration_s: float = param(60.0, low=0.0, open_low=True, high=36000.0)
-    # The plant's discrete time step, in seconds.
-    time_step_s: float = param(0.01, low=1e-4, high=0.05)
+    # The MultibodyPlant: its time step, contact approximation and contact settings.
+    plant: PlantConfig = dataclasses.field(default_factory=PlantConfig)
+    # The Simulator: a real-time rate to hold to (0: as fast as it goes), publishing.
+    simulator: SimulatorSettings = dataclasses.field(default_factory=SimulatorSettings)
     # The controller's period, in seconds.
     control_period_s: float = param(0.05, low=0.001, high=1.0)
     # The log's period (the plant's state, the thrusts, the current) and the summary's
@@ -211,7 +213,7 @@ class RunRecorder(LeafSystem):
 def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None):
     """The station-keeping diagram. Returns (diagram, plant, handles, recorder, visualizer)."""
     builder = DiagramBuilder()
-    plant, scene_graph = make_plant(builder, sc.time_step_s)
+    plant, scene_graph = make_plant(builder, sc.plant.time_step_s)
     h = add_uvms(builder, plant, scene_graph, with_arm=sc.with_arm)
     add_scene_object(plant, "tank", pose((0, 0, 0)))
     plant.Finalize()
@@ -301,7 +303,7 @@ def run(
                 "/scenario", {"name": "station-keep", "seed": seed, **dataclasses.asdict(sc)}, 0.0
             )
         diagram, plant, h, rec, vis = build(sc, seed, log, meshcat)
-        sim = Simulator(diagram)
+        sim = make_simulator(diagram, sc.simulator)
         ctx = sim.get_mutable_context()
         plant.SetFreeBodyPose(
             plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz_m, sc.start_rpy_rad)

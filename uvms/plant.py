@@ -19,8 +19,7 @@ import yaml
 from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.parsing import Parser
 from pydrake.multibody.plant import (
-    AddMultibodyPlantSceneGraph,
-    DiscreteContactApproximation,
+    AddMultibodyPlant,
     ExternallyAppliedSpatialForceMultiplexer,
     MultibodyPlant,
 )
@@ -128,15 +127,20 @@ class UvmsHandles:
         return self.plant.GetBodyByName("base_link", self.vehicle)
 
 
-def make_plant(builder, time_step: float):
-    """A discrete (SAP) MultibodyPlant and SceneGraph; gravity -9.81 m/s^2 along world z.
+def make_plant(builder, config):
+    """A discrete MultibodyPlant and SceneGraph from ``config`` (``uvms.sim_config.
+    PlantConfig``, or a time step in s with the defaults: lagged contact); gravity -9.81
+    m/s^2 along world z.
 
     The output ports are live, not sampled: the hydrodynamics differentiate the body
     velocities between steps, and sampled ports would hand them this step's velocity twice
     (the remainder of the added mass would silently vanish)."""
-    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=time_step)
+    from uvms.sim_config import PlantConfig
+
+    if not isinstance(config, PlantConfig):
+        config = PlantConfig(time_step_s=float(config))
+    plant, scene_graph = AddMultibodyPlant(config.drake(), builder)
     plant.SetUseSampledOutputPorts(False)
-    plant.set_discrete_contact_approximation(DiscreteContactApproximation.kLagged)
     return plant, scene_graph
 
 

@@ -2,7 +2,8 @@
 # their units and ranges: sims/grasp_scenario.py). Override any field on the command line:
 # uvms sim grasp --set mission.ee_gain=0.5 --set perception='!TruthPerception {}'
 random_seed: 0
-time_step_s: 0.01
+plant:
+  time_step_s: 0.01
 amphora:
   xy_m: [1.6, 0.0]
   yaw_rad: 3.14159          # the handle faces -x, towards the vehicle's start

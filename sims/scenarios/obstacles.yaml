@@ -13,7 +13,8 @@ obstacles:                   # on the tank floor (z = -2 m), between the way-poi
 gantry_base_xyz_m: [-1.925, -1.385, -0.2]
 q_home: [0.9, 1.4, 0.0, 1.0, -2.0, 0.0, 1.0, 0.0]
 pan_tilt_home_rad: [0.0, 0.6]
-time_step_s: 0.01
+plant:
+  time_step_s: 0.01
 control_period_s: 0.05
 waypoint_tolerance_m: 0.005
 settle_s: 3.0

@@ -7,7 +7,8 @@ run_in_s: 8.0
 scan_stride: 10      # 251 lines, 1.1 s at 225 frames/s
 range_m: 1.65        # the median point range is then about 1.5 m
 margin_s: 1.0
-time_step_s: 0.005
+plant:
+  time_step_s: 0.005
 control_period_s: 0.05
 truth_rate_hz: 200.0
 depth_m: 3.0

@@ -2,7 +2,8 @@
 # fields, their units and ranges). Positions in m (W, z up, surface at z = 0).
 random_seed: 0
 duration_s: 60.0
-time_step_s: 0.01
+plant:
+  time_step_s: 0.01
 control_period_s: 0.05
 settle_s: 10.0
 with_arm: false
