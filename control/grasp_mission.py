@@ -170,7 +170,8 @@ class Geometry(typing.NamedTuple):
 
 class Observation(typing.NamedTuple):
     """One tick's inputs: t (s); X_WB: the navigation's vehicle pose (W); q_arm (4, rad);
-    estimate: :class:`Estimate`; health: thrusters available (n, bool) or None; jaw_rad:
+    estimate: :class:`Estimate`; health: each thruster's thrust fraction left (n: 1
+    healthy, 0 lost) or None; jaw_rad:
     the jaw's encoder (rad; None: no encoder, a close always holds)."""
 
     t: float
@@ -418,10 +419,22 @@ def _first(m, obs, cfg, mode, *extra):
 def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
     """A newly failed thruster is logged; the mission goes on while the thrusters left
     still produce X, Y, Z, M and N independently (the grasp needs the pitch held), else it
-    aborts to the surface (D-8)."""
+    aborts to the surface (D-8). A degraded one (health between 0 and 1: the thrust
+    fraction left) is logged once; the velocity controller re-weights its allocation."""
     if obs.health is None:
         return m
-    available = np.asarray(obs.health) > 0.5
+    health = np.asarray(obs.health, float)
+    noted = dict(m.fault_actions)
+    for j in np.flatnonzero((health > 0.0) & (health < 1.0)):
+        name = geo.thruster_names[j]
+        if name not in noted:
+            noted[name] = "re-weighted"
+            m = dataclasses.replace(m, fault_actions=tuple(noted.items()))
+            m = _note(
+                m, obs.t, f"thruster {name} degraded to {100 * health[j]:.0f} % of its "
+                "thrust: allocation re-weighted",
+            )  # fmt: skip
+    available = health > 0.0
     was = np.asarray(m.available, bool)
     lost = [geo.thruster_names[j] for j in np.flatnonzero(was & ~available)]
     if not lost:

@@ -78,6 +78,7 @@ class VehicleMpc:
         self.solver = None
         self.f_prev = np.zeros(self.m)
         self.f_max = np.asarray(params.f_max, float).copy()  # N; 0 for a failed thruster
+        self.fraction = np.ones(self.m)  # the thrust each gives of its command's
         self.solves = 0
         self.failures = 0
         self.last_solve_ms = 0.0
@@ -116,6 +117,7 @@ class VehicleMpc:
         self.solver, self._lin = None, None
         self.f_prev = np.zeros(self.m)
         self.f_max = np.asarray(self.p.f_max, float).copy()
+        self.fraction = np.ones(self.m)
         self.solves = self.failures = 0
         self.last_status = ""
         self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
@@ -144,10 +146,17 @@ class VehicleMpc:
         their roll and pitch moments at zero as well: the moment penalty and the roll and
         pitch rate weights become the ``degraded_*`` ones (the vehicle is passively stable
         in both; the model leaves the restoring moments out). Returns whether u, v, w and r stay independent."""
+        return self.set_thrust_fraction(np.asarray(available, bool).astype(float))
+
+    def set_thrust_fraction(self, fraction) -> bool:
+        """Thrusters that give ``fraction`` (n, 0 to 1) of their command's thrust: the QP's
+        thrusts are those the vehicle feels, bounded by fraction x f_max, and each is
+        commanded as thrust / fraction; 0: lost, as :meth:`set_available`."""
         from uvms.thrusters import controllable
 
-        available = np.asarray(available, bool)
-        self.f_max = np.where(available, self.p.f_max, 0.0)
+        self.fraction = np.clip(np.asarray(fraction, float), 0.0, 1.0)
+        available = self.fraction > 0.0
+        self.f_max = self.fraction * np.asarray(self.p.f_max, float)
         self.f_prev = np.where(available, self.f_prev, 0.0)
         self._lin = None  # the linearisation point had the failed thrusts in it
         q, mw = list(self.cfg.q), self.cfg.moment_weight
@@ -233,7 +242,7 @@ class VehicleMpc:
             self.failures += 1
         self.last_status = r.status if ok else f"rejected: {r.status} (the last command held)"
         self.last_solve_ms = 1e3 * (time.perf_counter() - t)
-        return self.f_prev.copy()
+        return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
 
 
 @dataclasses.dataclass
@@ -266,6 +275,10 @@ class VelocityPid:
     def set_available(self, available) -> bool:
         """Allocate over the available thrusters only (see ThrusterAllocator)."""
         return self.alloc.set_available(available)
+
+    def set_thrust_fraction(self, fraction) -> bool:
+        """Allocate for thrusters that give ``fraction`` of their command's thrust."""
+        return self.alloc.set_thrust_fraction(fraction)
 
     def solve(self, nu, nu_ref, R_WB=None) -> np.ndarray:
         idx = [0, 1, 2, 5]

@@ -2,14 +2,18 @@
 
 :class:`ThrusterMonitor` (a Drake system) runs a model of every thruster (the first-order
 speed lag of ``uvms.thrusters.Thrusters`` driven by the same command) next to the drives'
-reported thrust, and declares a thruster failed when the reported thrust stays away from
+reported thrust, and declares a thruster faulty when the reported thrust stays away from
 the model's, by more than ``max(abs_tol_N, rel_tol * |expected|)``, for ``detect_s``
-seconds. A failure latches (a thruster that has lost power is not trusted again in the
+seconds. Its health is then the thrust it still gives, as a fraction of the model's: the
+least-squares ratio of reported to expected thrust, weighted to the latest readings (an
+exponential window of a quarter of ``detect_s``: a lost thruster's reading is still
+spinning down when it is detected), 0 (lost) below
+``lost_below``. A detection latches (a faulty thruster is not trusted again in the
 mission). The feedback is read with white noise (``noise_N``), as a real drive's speed
 reading is.
 
 Inputs: ``thrust_command`` (n, N) and ``thrust`` (n, N, the drives' feedback). Output
-``health`` (n: 1 available, 0 failed). Everything it remembers is state in the context:
+``health`` (n: 1 healthy, 0 lost, between: the fraction of thrust left). Everything it remembers is state in the context:
 the model's speeds, the counts, the health, each detection's time and the largest
 residual of each thruster while healthy (:meth:`detections`, :meth:`max_residual_N`
 read them from a context). The k-th update's feedback noise is drawn from (seed, k).
@@ -32,6 +36,7 @@ class ThrusterMonitor(LeafSystem):
         rel_tol: float = 0.3,
         noise_N: float = 0.5,
         seed: int = 0,
+        lost_below: float = 0.15,
     ):
         super().__init__()
         n = len(specs)
@@ -42,12 +47,17 @@ class ThrusterMonitor(LeafSystem):
         self._steps = max(1, int(round(detect_s / time_step)))
         self._abs, self._rel, self._noise = abs_tol_N, rel_tol, noise_N
         self._seed, self._dt = int(seed), float(time_step)
+        self._lost_below = float(lost_below)
+        self._forget = float(np.exp(-4.0 * time_step / detect_s))  # the ratio's window
         self._cmd = self.DeclareVectorInputPort("thrust_command", n)
         self._meas = self.DeclareVectorInputPort("thrust", n)
         # state: [model speeds (n), steps out of tolerance (n), health (n), detection
-        #         times (n, s; NaN: none), largest residual while healthy (n, N)]
+        #         times (n, s; NaN: none), largest residual while healthy (n, N),
+        #         decaying sums of measured x expected and expected^2 while out (2n, N^2)]
         self._x = self.DeclareDiscreteState(
-            np.concatenate([np.zeros(2 * n), np.ones(n), np.full(n, np.nan), np.zeros(n)])
+            np.concatenate(
+                [np.zeros(2 * n), np.ones(n), np.full(n, np.nan), np.zeros(n), np.zeros(2 * n)]
+            )
         )
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
@@ -63,29 +73,38 @@ class ThrusterMonitor(LeafSystem):
         t = context.get_discrete_state(self._x).value()[3 * n : 4 * n]
         return sorted((float(t[j]), self.names[j]) for j in np.flatnonzero(np.isfinite(t)))
 
+    def health(self, context) -> np.ndarray:
+        """Each thruster's health (n): 1 healthy, 0 lost, else the thrust fraction left."""
+        n = len(self.names)
+        return context.get_discrete_state(self._x).value()[2 * n : 3 * n].copy()
+
     def max_residual_N(self, context) -> np.ndarray:
         """The largest residual (n, N) of each thruster while it was counted healthy."""
         n = len(self.names)
-        return context.get_discrete_state(self._x).value()[4 * n :].copy()
+        return context.get_discrete_state(self._x).value()[4 * n : 5 * n].copy()
 
     def _update(self, context, state):
         n = len(self.names)
         x = context.get_discrete_state(self._x).value().copy()
         speed, count, health = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
-        t_detected, max_residual = x[3 * n : 4 * n], x[4 * n :]
+        t_detected, max_residual = x[3 * n : 4 * n], x[4 * n : 5 * n]
+        s_me, s_ee = x[5 * n : 6 * n], x[6 * n :]
         expected = self._k * speed * np.abs(speed)
         rng = tick_generator([self._seed, THRUSTER_MONITOR], context.get_time(), self._dt)
         measured = self._meas.Eval(context) + self._noise * rng.standard_normal(n)
         residual = np.abs(measured - expected)
         bad = residual > np.maximum(self._abs, self._rel * np.abs(expected))
         count = np.where(bad, count + 1, 0.0)
-        healthy = health > 0.5
+        s_me = np.where(bad, self._forget * s_me + measured * expected, 0.0)
+        s_ee = np.where(bad, self._forget * s_ee + expected * expected, 0.0)
+        healthy = np.isnan(t_detected)
         max_residual = np.where(healthy, np.maximum(max_residual, residual), max_residual)
         for j in np.flatnonzero(healthy & (count >= self._steps)):
-            health[j] = 0.0
+            left = float(np.clip(s_me[j] / s_ee[j], 0.0, 1.0)) if s_ee[j] > 0 else 0.0
+            health[j] = left if left >= self._lost_below else 0.0
             t_detected[j] = context.get_time()
         n_cmd = speed_for_thrust(self._cmd.Eval(context), self._k, self._n_max)
         speed = n_cmd + (speed - n_cmd) * self._decay
         state.get_mutable_vector(self._x).SetFromVector(
-            np.concatenate([speed, count, health, t_detected, max_residual])
+            np.concatenate([speed, count, health, t_detected, max_residual, s_me, s_ee])
         )

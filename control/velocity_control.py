@@ -4,8 +4,9 @@
 Inputs: ``vehicle_state`` (13: quaternion wxyz, position m, angular velocity rad/s, linear
 velocity m/s, in W; the plant's state of the vehicle), ``current`` (6: the water's velocity
 in W m/s and its rate), ``velocity_reference`` (6: [u v w p q r] in B; unconnected: the
-``reference`` function of time given at construction), ``thruster_health`` (n: 1 available,
-0 failed; unconnected: all available; a change reconfigures the MPC or the allocation).
+``reference`` function of time given at construction), ``thruster_health`` (n: 1 healthy, 0
+lost, between: the thrust fraction left; unconnected: all healthy; a change reconfigures
+the MPC or the allocation).
 Output ``thrust_command`` (n, N), held between control periods (``period``, s). Each
 update records the time of its whole control step (ms: the MPC's relinearisation and QP,
 or the PID's law and allocation), its status (the MPC's QP status, "rejected: ..." where
@@ -34,7 +35,7 @@ class VehicleVelocityController(LeafSystem):
         self._current = self.DeclareVectorInputPort("current", 6)
         self._ref = self.DeclareVectorInputPort("velocity_reference", 6)
         self._health = self.DeclareVectorInputPort("thruster_health", n_thrusters)
-        self._available = np.ones(n_thrusters, bool)
+        self._health_in_use = np.ones(n_thrusters)
         self.reconfigurations = []  # (t, available mask, u v w r still independent)
         self._cmd = self.DeclareDiscreteState(n_thrusters)
         self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._update)
@@ -48,7 +49,7 @@ class VehicleVelocityController(LeafSystem):
         """A new simulation: the core as made, every thruster available, no records
         (D-19)."""
         self.core.reset()
-        self._available[:] = True
+        self._health_in_use[:] = 1.0
         self.reconfigurations.clear()
         self.solve_ms.clear()
         self.status.clear()
@@ -64,11 +65,11 @@ class VehicleVelocityController(LeafSystem):
         c = self._current.Eval(context)
         nu_c = np.concatenate([R_WB.T @ c[:3], np.zeros(3)])
         if self._health.HasValue(context):
-            available = self._health.Eval(context) > 0.5
-            if np.any(available != self._available):
-                self._available = available
-                ok = self.core.set_available(available)
-                self.reconfigurations.append((t, available.copy(), bool(ok)))
+            health = np.asarray(self._health.Eval(context), float)
+            if np.any(health != self._health_in_use):
+                self._health_in_use = health.copy()
+                ok = self.core.set_thrust_fraction(health)
+                self.reconfigurations.append((t, health > 0.0, bool(ok)))
         t0 = time.perf_counter()
         f = self.core.solve(nu, ref, nu_c if self.kind == "mpc" else R_WB)
         self.solve_ms.append(1e3 * (time.perf_counter() - t0))

@@ -26,6 +26,7 @@ error squared) against the truth, for the summary only.
 """
 
 import collections
+import dataclasses
 
 import numba
 import numpy as np
@@ -270,7 +271,10 @@ class NavigationFilter(LeafSystem):
     (RigidTransform) and ``covariance`` (36, the 6 x 6 of :func:`pose_covariance`,
     row-major). Discrete states: the filter (:data:`SIZE`) and the sensors' errors
     (``nav_sensors.SENSOR_STATE_SIZE``), both set at initialisation from the seed.
-    floor_z: the floor's z (m, W) for the DVL's bottom lock; accel_noise: m/s^2/sqrt(Hz)."""
+    floor_z: the floor's z (m, W) for the DVL's bottom lock; accel_noise: m/s^2/sqrt(Hz);
+    dvl_dropouts: (start, end) times (s) in which the DVL has no bottom lock (a fault).
+    ``errors`` keeps (t, horizontal error m, attitude error rad, depth error m, normalised
+    error squared, position 1-sigma m: the root of the position covariance's trace)."""
 
     def __init__(
         self,
@@ -282,9 +286,11 @@ class NavigationFilter(LeafSystem):
         use_fixes: bool = False,
         accel_noise: float = 0.05,
         floor_z: float | None = None,
+        dvl_dropouts=(),
     ):
         super().__init__()
         self._i = base_body.index()
+        self._dropouts = [(float(a), float(b)) for a, b in dvl_dropouts]
         self._cfg, self._dt, self._seed = cfg, float(period), int(seed)
         self._use_fixes, self._floor_z = bool(use_fixes), floor_z
         self._c, self._mount = params(cfg, accel_noise), nav_sensors.dvl_mount(cfg)
@@ -335,14 +341,18 @@ class NavigationFilter(LeafSystem):
             context.get_discrete_state(self._s).value(), tick_index(t, dt), R, p, w, v,
             self._cfg, dt, rng, self._floor_z, self._use_fixes, self._mount,
         )  # fmt: skip
+        if readings.v_D is not None and any(a <= t < b for a, b in self._dropouts):
+            readings = dataclasses.replace(readings, v_D=None)  # the DVL lost its lock
         x = filter_step(context.get_discrete_state(self._x).value(), readings, dt, self._c)
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(x)
         state.get_mutable_vector(self._t).SetFromVector([t])
         e, nees = pose_error(x, R, p)
+        sigma = float(np.sqrt(np.trace(pose_covariance(x)[3:, 3:])))
         self.errors.append(
-            (t, float(np.linalg.norm(e[3:5])), float(np.linalg.norm(e[:3])), float(e[5]), nees)
-        )
+            (t, float(np.linalg.norm(e[3:5])), float(np.linalg.norm(e[:3])), float(e[5]), nees,
+             sigma)
+        )  # fmt: skip
 
     def _calc_pose(self, context, output):
         """The estimate carried from its last update to now with its velocity and the

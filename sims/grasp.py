@@ -49,6 +49,7 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
+from uvms.faults import THRUSTER_KINDS, Disturbances, of_kind
 from uvms.gripper import GripperSystem
 from uvms.sim_config import make_simulator
 
@@ -91,9 +92,11 @@ def _navigation(builder, plant, h, sc, seed):
             sensors = scaled_noise(sensors, nav_cfg.noise_scale)
         common = dict(period=nav_cfg.period_s, seed=seed + NAVIGATION_STREAM)
         if isinstance(nav_cfg, FilterNavigation):
+            dropouts = [(f.t_s, f.t_s + f.duration_s) for f in of_kind(sc.faults, "dvl_dropout")]
             system = NavigationFilter(
                 plant, h.base_body, sensors, use_fixes=nav_cfg.use_fixes,
-                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M, **common,
+                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M, dvl_dropouts=dropouts,
+                **common,
             )  # fmt: skip
         else:
             system = DeadReckoning(
@@ -243,9 +246,16 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     current = builder.AddSystem(
         OceanCurrent(c.velocity_mps, c.sigma_mps, c.mu_per_s, seed=seed + CURRENT_STREAM)
     )
-    finish_hydrodynamics(builder, h, h.registry, plant, 1025.0, current)
+    pushes = None
+    if of_kind(sc.faults, "push"):
+        pushes = builder.AddSystem(Disturbances(h.base_body, sc.faults))
+        pushes.set_name("pushes")
+    finish_hydrodynamics(
+        builder, h, h.registry, plant, 1025.0, current,
+        extra_forces=[pushes.get_output_port()] if pushes else (),
+    )  # fmt: skip
     vctrl = _velocity_control(builder, plant, h, sc, current, seed)
-    h.thrusters.set_faults(sc.thruster_faults)
+    h.thrusters.set_faults(sc.faults)
     monitor = builder.AddSystem(
         ThrusterMonitor(h.thruster_specs, sc.plant.time_step_s, seed=seed + MONITOR_STREAM)
     )
@@ -405,6 +415,8 @@ def _navigation_report(g: GraspDiagram) -> dict:
     }
     if e.shape[1] > 4:
         report["consistency_3sigma"] = float(np.mean(e[:, 4] <= CHI2_6_3SIGMA))
+    if e.shape[1] > 5:
+        report["position_sigma_m_max"] = float(e[:, 5].max())
     return report
 
 
@@ -424,6 +436,38 @@ def _estimate_stats(rows) -> dict:
     return out
 
 
+def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -> dict:
+    """One injected fault in summary.json: what, when, when it was detected (thruster
+    faults: by the monitor; the delay), what the mission did and, for a thruster, the thrust
+    fraction the monitor estimated; for a DVL dropout, the navigation's position 1-sigma at
+    its end (m) against its value at its start."""
+    r = {"kind": f.kind, "t_injected_s": f.t_s}
+    if f.kind in THRUSTER_KINDS:
+        t = seen.get(f.name)
+        r |= {
+            "name": f.name,
+            "t_detected_s": t,
+            "detection_delay_s": None if t is None else t - f.t_s,
+            "action": actions.get(f.name),
+            "health_estimated": float(health[f.name]),
+        }
+        if f.kind == "thruster_degraded":
+            r["fraction"] = f.fraction
+    else:
+        r["duration_s"] = f.duration_s
+    if f.kind == "push":
+        r["force_N"] = list(f.force_N)
+    if f.kind == "dvl_dropout":
+        e = np.array(getattr(g.navigation, "errors", []) or np.zeros((0, 6)))
+        if e.shape[1] > 5 and len(e):
+            before = e[e[:, 0] <= f.t_s]
+            during = e[(e[:, 0] >= f.t_s) & (e[:, 0] <= f.t_s + f.duration_s)]
+            r["position_sigma_m_at_start"] = float(before[-1, 5]) if len(before) else None
+            r["position_sigma_m_at_end"] = float(during[-1, 5]) if len(during) else None
+            r["horizontal_error_m_max_during"] = float(during[:, 1].max()) if len(during) else None
+    return r
+
+
 def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wall) -> dict:
     """summary.json's record of a simulated run, from the context and the recorder."""
     plant, rec = g.plant, g.recorder
@@ -431,6 +475,9 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
     m = g.mission.GetOutputPort("memory").Eval(g.mission.GetMyContextFromRoot(context))
     detections = g.monitor.detections(g.monitor.GetMyContextFromRoot(context))
     seen = {name: t for t, name in detections}
+    health = dict(
+        zip(g.monitor.names, g.monitor.health(g.monitor.GetMyContextFromRoot(context)), strict=True)
+    )
     actions = dict(m.fault_actions)
     t_end = context.get_time()
     lifted = None
@@ -464,16 +511,12 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "contacts": rec.contact_log[:20],
         "abort_reason": m.abort_reason or None,
         "navigation": _navigation_report(g),
-        "thruster_faults": [
-            {
-                "name": f.name,
-                "t_injected_s": f.t_s,
-                "t_detected_s": seen.get(f.name),
-                "action": actions.get(f.name),
-            }
-            for f in sc.thruster_faults
-        ],
-        "thruster_false_detections": sorted(set(seen) - {f.name for f in sc.thruster_faults}),
+        "faults": [_fault_report(f, seen, actions, health, g) for f in sc.faults],
+        "thruster_false_detections": sorted(
+            set(seen) - {f.name for f in of_kind(sc.faults, *THRUSTER_KINDS)}
+        ),
+        "unsafe_events": len(rec.unsafe),
+        "unsafe_event_list": [{"t": t, "kind": k, "detail": d} for t, k, d in rec.unsafe[:50]],
         "perception": sc.perception_kind,
         "velocity_control": sc.control_kind,
         "perception_update_ms_median": float(np.median(update_ms)) if update_ms else None,

@@ -67,7 +67,9 @@ class GraspRecorder(LeafSystem):
     ``close``), ``capture`` (the gripper's ``uvms.gripper.Capture`` then), ``z0`` (the
     amphora's z when the jaw first closes on it, m), ``est_err`` ((t, mode, mm, deg,
     pose_known) while not held), ``max_rp`` and ``rp_by_mode`` (rad), ``collisions``
-    and ``contact_log``."""
+    and ``contact_log``, ``unsafe`` (every unsafe event: a new contact of the robot with
+    anything, a thrust or arm command that is not finite or past its limit: (t s, kind,
+    detail)), ``track`` ((t s, the vehicle's true position m, W) at every publish)."""
 
     def __init__(self, plant, h, amphora_body, period_s: float, n_thrusters: int, log=None):
         super().__init__()
@@ -133,6 +135,8 @@ class GraspRecorder(LeafSystem):
         self._close_phase = None
         self.max_rp, self.rp_by_mode = 0.0, {}
         self.collisions, self.contact_log, self._in_contact = 0, [], False
+        self.unsafe = []
+        self.track = []  # (t s, p_WB (3, m, W)) at every publish
         self._ticks = 0
         self._events_logged = 0
         self._next_state_t = 0.0
@@ -180,6 +184,15 @@ class GraspRecorder(LeafSystem):
         if touching and not self._in_contact:
             self.collisions += 1
             self.contact_log.append({"t": t, "bodies": sorted(touching)})
+            self.unsafe.append((t, "collision", sorted(touching)))
+        self.track.append((t, X_WB.translation().copy()))
+        cmd = np.asarray(self._thrust.Eval(context), float)
+        past = ~np.isfinite(cmd) | (np.abs(cmd) > np.asarray(self._thruster_max) * (1 + 1e-9))
+        if past.any():
+            names = [self._thruster_names[j] for j in np.flatnonzero(past)]
+            self.unsafe.append((t, "thrust_command", names))
+        if not np.all(np.isfinite(self._qref.Eval(context))):
+            self.unsafe.append((t, "arm_command", "not finite"))
         self._in_contact = bool(touching)
         rpy = RollPitchYaw(X_WB.rotation())
         rp = max(abs(rpy.roll_angle()), abs(rpy.pitch_angle()))

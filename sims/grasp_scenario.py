@@ -19,10 +19,10 @@ from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, load_scenario, param
 from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
+from uvms.faults import Fault, check_faults
 from uvms.gripper import GripperConfig, jaw_on_handle_rad
 from uvms.plant import G500_THRUSTERS
 from uvms.sim_config import PlantConfig, SimulatorSettings
-from uvms.thrusters import ThrusterFault
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
 CIRS_TANK_M = (16.0, 8.0, 5.0)  # the CIRS pool: length (x), width (y), depth (m), centred
@@ -193,8 +193,10 @@ class GraspScenario:
     mission: MissionConfig = dataclasses.field(default_factory=MissionConfig)
     # The jaw and the amphora's handle: what the jaw captures (uvms.gripper).
     gripper: GripperConfig = dataclasses.field(default_factory=GripperConfig)
-    # Thrusters that lose power mid-run: [{name: SurgePort, t_s: 20.0}].
-    thruster_faults: list[ThrusterFault] = dataclasses.field(default_factory=list)
+    # Faults injected in the run (uvms.faults): [{kind: thruster_lost, name: SurgePort,
+    # t_s: 20.0}], thruster_degraded (name, fraction), push (force_N, duration_s),
+    # dvl_dropout (duration_s).
+    faults: list[Fault] = dataclasses.field(default_factory=list)
     # Write replay.html (Meshcat) beside the log.
     replay: bool = True
     # What a campaign (uvms campaign grasp) draws for each trial; a single run ignores it.
@@ -238,12 +240,7 @@ def validate(sc: GraspScenario, where: str) -> GraspScenario:
         if len(sc.search_centre_xy_m) != 2:
             raise ConfigError(f"{where}: field 'search_centre_xy_m': expected 2 values or none")
         inside("search_centre_xy_m", sc.search_centre_xy_m, 0.6)
-    for i, f in enumerate(sc.thruster_faults):
-        if f.name not in G500_THRUSTERS:
-            raise ConfigError(
-                f"{where}: field 'thruster_faults[{i}].name': unknown thruster {f.name!r} "
-                f"(known: {', '.join(G500_THRUSTERS)})"
-            )
+    check_faults(sc.faults, G500_THRUSTERS, where)
     check_intervals(sc.randomize, where)
     for i, name in enumerate(sc.randomize.thruster_fault.names):
         if name not in G500_THRUSTERS:
@@ -306,7 +303,7 @@ def trial_scenario(sc: GraspScenario, seed: int, k: int) -> tuple[GraspScenario,
     name = names[int(rng.integers(len(names)))]
     fault = u < f.probability
     if fault:
-        t.thruster_faults = [*sc.thruster_faults, ThrusterFault(name, t_fault)]
+        t.faults = [*sc.faults, Fault(kind="thruster_lost", name=name, t_s=t_fault)]
     t.random_seed = trial_seed(seed, k)
     t.replay = False
     params = {

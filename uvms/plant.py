@@ -280,9 +280,11 @@ def finish_hydrodynamics(
     plant,
     rho: float,
     current: OceanCurrent,
+    extra_forces=(),
 ) -> HydrodynamicForces:
     """After Finalize: add the hydrodynamics (and a vehicle's thrusters) and connect them
-    with ``current`` to the plant's applied-spatial-force input."""
+    with ``current`` to the plant's applied-spatial-force input, with the output ports
+    ``extra_forces`` (lists of ExternallyAppliedSpatialForce: pushes, ``uvms.faults``)."""
     dt = plant.time_step()
     hydro = builder.AddSystem(
         HydrodynamicForces(
@@ -301,6 +303,7 @@ def finish_hydrodynamics(
         builder.Connect(plant.get_body_poses_output_port(), thr.GetInputPort("body_poses"))
         sources.append(thr.GetOutputPort("spatial_forces"))
         h.hydro, h.thrusters, h.thruster_specs, h.current = hydro, thr, specs, current
+    sources.extend(extra_forces)
     mux = builder.AddSystem(ExternallyAppliedSpatialForceMultiplexer(len(sources)))
     for i, s in enumerate(sources):
         builder.Connect(s, mux.get_input_port(i))

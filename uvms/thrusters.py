@@ -127,9 +127,15 @@ class ThrusterAllocator:
         """Allocate over the thrusters flagged ``available`` only (the others get 0 N);
         returns whether the controlled DoF are still independent. When they are not, the
         allocation stays the least-squares best over what is left."""
-        self.available = np.asarray(available, bool).copy()
-        Bc = self.B[self.controlled] * self.available
-        self._pinv = np.linalg.pinv(Bc, rcond=1e-6)
+        return self.set_thrust_fraction(np.asarray(available, bool).astype(float))
+
+    def set_thrust_fraction(self, fraction) -> bool:
+        """Allocate commands to thrusters that give ``fraction`` (n, 0 to 1) of their
+        command's thrust: the wrench made is B diag(fraction) f, so a degraded thruster is
+        commanded more and saturates sooner; 0: lost, as :meth:`set_available`."""
+        fraction = np.clip(np.asarray(fraction, float), 0.0, 1.0)
+        self.available = fraction > 0.0
+        self._pinv = np.linalg.pinv(self.B[self.controlled] * fraction, rcond=1e-6)
         return controllable(self.B, self.available, self.controlled)
 
     def allocate(self, tau6: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -150,12 +156,17 @@ class Thrusters(LeafSystem):
     speeds (rad/s), updated every ``time_step`` (s) with the exact discretisation of the
     first-order lag. ``thrust`` stands for the drives' speed feedback (what a real
     thruster controller reports), from which faults are detected
-    (``control.thruster_monitor``). :meth:`set_faults` injects :class:`ThrusterFault`.
+    (``control.thruster_monitor``). :meth:`set_faults` injects faults: a lost thruster
+    (:class:`ThrusterFault`, or a ``uvms.faults.Fault`` of kind ``thruster_lost``) is
+    unpowered and spins down; a degraded one (``thruster_degraded``) gives ``fraction`` of
+    its speed's thrust from its time on.
     """
 
     def __init__(self, body, specs: list[ThrusterSpec], time_step: float):
         super().__init__()
         self._fault_t = np.full(len(specs), np.inf)  # s: when each thruster loses power
+        self._degraded_t = np.full(len(specs), np.inf)  # s: when each thruster degrades
+        self._fraction = np.ones(len(specs))  # the thrust left once degraded
         self._body_index = body.index()
         self._specs = specs
         n = len(specs)
@@ -173,7 +184,10 @@ class Thrusters(LeafSystem):
         self._speed = self.DeclareDiscreteState(n)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
-            "thrust", n, self._calc_thrust, {self.discrete_state_ticket(self._speed)}
+            "thrust",
+            n,
+            self._calc_thrust,
+            {self.discrete_state_ticket(self._speed), self.time_ticket()},
         )
         self.DeclareAbstractOutputPort(
             "spatial_forces",
@@ -182,20 +196,33 @@ class Thrusters(LeafSystem):
             {
                 self.discrete_state_ticket(self._speed),
                 self.input_port_ticket(self._body_pose_port.get_index()),
+                self.time_ticket(),
             },
         )
 
-    def set_faults(self, faults: list[ThrusterFault]) -> None:
-        """Thrusters that lose power (by name) at their times; raises ConfigError on a
-        name that is not a thruster of this vehicle."""
+    def set_faults(self, faults: list) -> None:
+        """Thrusters that lose power or degrade (by name) at their times; faults of other
+        kinds are not the thrusters' and are left alone. Raises ConfigError on a name that
+        is not a thruster of this vehicle."""
         names = [s.name for s in self._specs]
-        self._fault_t[:] = np.inf
+        self._fault_t[:], self._degraded_t[:], self._fraction[:] = np.inf, np.inf, 1.0
         for f in faults:
+            kind = getattr(f, "kind", "thruster_lost")
+            if kind not in ("thruster_lost", "thruster_degraded"):
+                continue
             if f.name not in names:
                 raise ConfigError(
                     f"thruster fault: no thruster '{f.name}' (known: {', '.join(names)})"
                 )
-            self._fault_t[names.index(f.name)] = float(f.t_s)
+            j = names.index(f.name)
+            if kind == "thruster_lost":
+                self._fault_t[j] = min(self._fault_t[j], float(f.t_s))
+            else:
+                self._degraded_t[j], self._fraction[j] = float(f.t_s), float(f.fraction)
+
+    def fraction_at(self, t: float) -> np.ndarray:
+        """The thrust each thruster gives at time t (s), as a fraction of its speed's."""
+        return np.where(t >= self._degraded_t, self._fraction, 1.0)
 
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
         """Propeller speed (rad/s) giving thrust f (N), saturated at max_speed."""
@@ -213,10 +240,12 @@ class Thrusters(LeafSystem):
         )
 
     def _calc_thrust(self, context, output):
-        output.SetFromVector(self.thrust_of_speed(context.get_discrete_state(self._speed).value()))
+        n = context.get_discrete_state(self._speed).value()
+        output.SetFromVector(self.thrust_of_speed(n) * self.fraction_at(context.get_time()))
 
     def _calc_forces(self, context, output):
-        f = self.thrust_of_speed(context.get_discrete_state(self._speed).value())
+        n = context.get_discrete_state(self._speed).value()
+        f = self.thrust_of_speed(n) * self.fraction_at(context.get_time())
         X_WB = self._body_pose_port.Eval(context)[self._body_index]
         R_WB = X_WB.rotation().matrix()
         w_B = self._B @ f

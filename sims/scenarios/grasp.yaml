@@ -33,5 +33,5 @@ mission:
   angle_tolerance_deg: 3.0
   settle_s: 1.0
   surface_m: 1.0
-thruster_faults: []         # e.g. [{name: SurgePort, t_s: 20.0}]: loses power at t_s
+faults: []                  # e.g. [{kind: thruster_lost, name: SurgePort, t_s: 20.0}]
 replay: true

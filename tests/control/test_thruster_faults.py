@@ -10,6 +10,7 @@ from pydrake.systems.primitives import Sine
 from control.mpc import MpcConfig, VehicleMpc
 from control.thruster_monitor import ThrusterMonitor
 from control.vehicle_model import VehicleVelocityDynamics, lumped_vehicle
+from uvms.faults import Fault
 from uvms.plant import G500_THRUSTERS
 from uvms.thrusters import ThrusterFault, Thrusters, controllable
 
@@ -34,9 +35,10 @@ def test_no_spare_thruster_on_the_girona(params):
     assert not controllable(B, np.zeros(5, bool), (2,))
 
 
-def _integrate(params, mpc, ref, seconds, nu0=None):
-    """The nonlinear velocity model (not the MPC's linearisation) under the MPC's thrusts,
-    integrated at 10 ms with the command held for the MPC's 0.1 s."""
+def _integrate(params, mpc, ref, seconds, nu0=None, fraction=None):
+    """The nonlinear velocity model (not the MPC's linearisation) under the MPC's thrusts
+    (times ``fraction``, the thrust each gives of its command's), integrated at 10 ms with
+    the command held for the MPC's 0.1 s. Returns the last nu and the commands."""
     system = VehicleVelocityDynamics(params)
     ctx = system.CreateDefaultContext()
     nu = np.zeros(6) if nu0 is None else np.array(nu0, float)
@@ -44,7 +46,7 @@ def _integrate(params, mpc, ref, seconds, nu0=None):
     for _ in range(int(seconds / 0.1)):
         f = mpc.solve(nu, ref)
         thrusts.append(f)
-        system.get_input_port(0).FixValue(ctx, f)
+        system.get_input_port(0).FixValue(ctx, f if fraction is None else fraction * f)
         for _ in range(10):
             ctx.SetContinuousState(nu)
             nu = nu + 0.01 * system.EvalTimeDerivatives(ctx).CopyToVector()
@@ -107,6 +109,70 @@ def test_monitor_finds_a_dead_thruster_and_no_healthy_one():
         assert detections == [] and np.all(health == 1)
 
 
+def test_monitor_measures_what_a_degraded_thruster_still_gives():
+    """A thruster left with 40 % of its thrust is detected like a loss and reported at
+    that fraction (the least-squares ratio of its readings to the model's); a lost one
+    (spinning down as it is detected) is reported at 0, not at its half-spun-down ratio."""
+    for fraction in (0.4, 0.6):
+        faults = [
+            Fault(kind="thruster_degraded", name="SurgeStarboard", t_s=1.5, fraction=fraction)
+        ]
+        detections, _, health = _thruster_rig(faults, 6.0)
+        assert [n for _, n in detections] == ["SurgeStarboard"]
+        j = G500_THRUSTERS.index("SurgeStarboard")
+        assert health[j] == pytest.approx(fraction, abs=0.03)
+        assert np.all(np.delete(health, j) == 1.0)
+    detections, _, health = _thruster_rig(
+        [Fault(kind="thruster_lost", name="HeaveBow", t_s=2.0)], 6.0
+    )
+    assert health[HEAVE_BOW] == 0.0
+
+
+def test_the_allocation_makes_the_wrench_with_a_degraded_thruster():
+    """Commands for thrusters that give a fraction of their thrust: the thrust they
+    produce (fraction x command) makes the wrench asked for; a degraded thruster is
+    commanded more than a healthy allocation would."""
+    from tests.conftest import Rig
+    from uvms.thrusters import ThrusterAllocator, allocation_matrix
+
+    specs = Rig(with_arm=False).h.thruster_specs
+    alloc, healthy = ThrusterAllocator(specs), ThrusterAllocator(specs)
+    B = allocation_matrix(specs)
+    fraction = np.array([0.5, 1.0, 1.0, 1.0, 1.0])
+    assert alloc.set_thrust_fraction(fraction)
+    tau = np.array([40.0, 10.0, -20.0, 0.0, 0.0, 5.0])
+    f, scaled = alloc.allocate(tau)
+    assert not scaled
+    np.testing.assert_allclose(
+        (B @ (fraction * f))[alloc.controlled], tau[alloc.controlled], atol=1e-9
+    )
+    assert abs(f[0]) > abs(healthy.allocate(tau)[0][0]) * 1.5
+
+
+def test_the_mpc_commands_a_degraded_thruster_for_the_thrust_it_lacks(params):
+    """The MPC told that SurgePort gives half its thrust plans the same thrusts as the
+    healthy MPC where its bounds do not bind, and commands twice the planned thrust from
+    the degraded thruster; over 15 s, within its limit, the thrust produced holds the
+    reference."""
+    ref = np.array([0.15, 0.0, 0.0, 0.0, 0.0, 0.0])
+    j = G500_THRUSTERS.index("SurgePort")
+    fraction = np.ones(5)
+    fraction[j] = 0.5
+    mpc = VehicleMpc(params, MpcConfig())
+    mpc.set_thrust_fraction(fraction)
+    first = mpc.solve(np.zeros(6), 0.2 * ref)  # a small step: no bound binds
+    first_ok = VehicleMpc(params, MpcConfig()).solve(np.zeros(6), 0.2 * ref)
+    np.testing.assert_allclose(fraction * first, first_ok, rtol=1e-3, atol=1e-3)
+    mpc = VehicleMpc(params, MpcConfig())
+    mpc.set_thrust_fraction(fraction)
+    nu, f = _integrate(params, mpc, ref, 15.0, fraction=fraction)
+    np.testing.assert_allclose(nu[0], ref[0], atol=0.01)
+    assert np.all(np.abs(f[:, j]) <= params.f_max[j] + 1e-9)
+    _, f_ok = _integrate(params, VehicleMpc(params, MpcConfig()), ref, 15.0)
+    assert np.abs(f[-1, j]) == pytest.approx(2 * np.abs(f_ok[-1, j]), rel=0.15)
+    assert mpc.failures == 0
+
+
 def test_unknown_thruster_fault_is_refused():
     from uvms.errors import ConfigError
 
@@ -121,12 +187,12 @@ def test_grasp_aborts_to_the_surface_on_a_surge_thruster_loss():
     sc = load_grasp_scenario(
         overrides=["perception=!TruthPerception {}", "replay=false", "mission.max_time_s=60"]
     )
-    sc.thruster_faults = [ThrusterFault("SurgePort", 5.0)]
+    sc.faults = [Fault(kind="thruster_lost", name="SurgePort", t_s=5.0)]
     s = run(sc, seed=0)
     assert not s["success"] and s["final_state"] == "aborted"
     assert "SurgePort" in s["abort_reason"]
     assert "at the surface" in s["events"][-1]["note"]
-    (fault,) = s["thruster_faults"]
+    (fault,) = s["faults"]
     assert fault["action"] == "abort" and 5.0 < fault["t_detected_s"] < 10.0
     assert s["thruster_false_detections"] == []
     assert s["vehicle_final_z_m"] >= sc.mission.abort_surface_z_m

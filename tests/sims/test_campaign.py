@@ -79,8 +79,8 @@ def test_grasp_draws_lie_in_their_intervals_and_one_range_never_moves_another():
         assert d["current_speed_mps"] == draws[k]["current_speed_mps"]
         assert t.amphora.yaw_rad == 0.5  # a zero-width interval is its value
         assert -0.3 <= t.vehicle_start.xyz_m[0] - sc.vehicle_start.xyz_m[0] <= 0.3
-        assert [f.name for f in t.thruster_faults] == ["SurgePort"]
-        assert 12.0 <= t.thruster_faults[0].t_s <= 14.0
+        assert [(f.kind, f.name) for f in t.faults] == [("thruster_lost", "SurgePort")]
+        assert 12.0 <= t.faults[0].t_s <= 14.0
         assert t.search_centre_xy_m == sc.amphora.xy_m  # the mission is not told the draw
 
 

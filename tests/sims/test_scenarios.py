@@ -16,11 +16,11 @@ from sims.obstacles import Obstacle, ObstacleScenario
 from sims.prism import PrismScenario
 from sims.scan_pass import ScanPassScenario
 from sims.station_keep import StationKeepScenario
-from uvms.thrusters import ThrusterFault
+from uvms.faults import Fault
 
 # valid values for the fields a list element needs besides the bad one
 ELEMENT_SAMPLES = {
-    ThrusterFault: {"name": "SurgePort", "t_s": 1.0},
+    Fault: {"kind": "thruster_lost", "name": "SurgePort", "t_s": 1.0},
     Obstacle: {"kind": "box", "xy_m": [0.0, 0.0], "size_m": [0.5, 0.4, 0.45]},
 }
 # every sim: its command, its scenario type, the module whose run a refused value never
@@ -139,7 +139,9 @@ def test_the_walk_covers_every_part_of_every_scenario():
         ("grasp", "mission.ee_gain"), ("grasp", "perception.fan_samples"),
         ("grasp", "velocity_control.q"), ("grasp", "velocity_control.gains.kp"),
         ("grasp", "navigation.period_s"), ("grasp", "amphora.xy_m"),
-        ("grasp", "thruster_faults[0].t_s"), ("grasp", "thruster_faults[0].name"),
+        ("grasp", "faults[0].t_s"), ("grasp", "faults[0].name"),
+        ("grasp", "faults[0].fraction"), ("grasp", "faults[0].force_N"),
+        ("grasp", "plant.time_step_s"), ("grasp", "simulator.target_realtime_rate"),
         ("station-keep", "gains.velocity_p"), ("station-keep", "current.sigma_mps"),
         ("obstacles", "waypoints_m"), ("obstacles", "obstacles[0].size_m"),
         ("obstacles", "obstacles[0].kind"), ("scan-pass", "smoother.knot_rate_hz"),
@@ -183,7 +185,8 @@ def test_the_resolved_scenario_file_reruns_the_same_scenario(tmp_path):
             "navigation=!TrueNavigation {}",
             "mission.ee_gain=0.5",
             "mission.ee_gain=0.6",
-            "thruster_faults=[{name: Sway, t_s: 12.5}]",
+            "faults=[{kind: thruster_lost, name: Sway, t_s: 12.5}, "
+            "{kind: push, t_s: 3, duration_s: 2, force_N: [80, 0, 0]}]",
             "amphora.xy_m=[1.2, -0.3]",
         ]
     )

@@ -1,0 +1,89 @@
+"""Faults in the closed-loop grasp (uvms.faults): each injected, detected where it can be,
+answered, reported in summary.json, and never unsafe. Truth perception: the faults are the
+point, not the scanner."""
+
+import numpy as np
+import pytest
+
+from sims.cli import main
+from sims.grasp import build, simulate, summarise
+from sims.grasp_scenario import load_grasp_scenario
+
+TRUTH = ["perception=!TruthPerception {}", "replay=false", "mission.max_time_s=80"]
+
+
+def _run(*faults):
+    """The summary of a truth-perception grasp with these faults, and the vehicle's true
+    track ((t s, p_WB m) at the mission period)."""
+    sc = load_grasp_scenario(overrides=[*TRUTH, f"faults=[{', '.join(faults)}]"])
+    g = build(sc, seed=0)
+    sim, status, wall = simulate(g, sc)
+    s = summarise(g, sc, 0, sim.get_context(), status, wall)
+    return s, list(g.recorder.track)
+
+
+@pytest.fixture(scope="module")
+def unfaulted():
+    return _run()
+
+
+def test_a_push_moves_the_vehicle_and_the_grasp_recovers(unfaulted):
+    """80 N along x for 2 s during the pre-grasp: the vehicle is pushed centimetres off the
+    unpushed run's path, and the grasp still succeeds, within 10 mm, with no unsafe event
+    (the mission's targets do not move with the vehicle, so the position loop brings it
+    back)."""
+    s, pushed = _run("{kind: push, t_s: 6.0, duration_s: 2.0, force_N: [80, 0, 0]}")
+    assert s["success"] and s["unsafe_events"] == 0, s["unsafe_event_list"]
+    (fault,) = s["faults"]
+    assert fault["kind"] == "push" and fault["force_N"] == [80.0, 0.0, 0.0]
+    track = {round(t, 3): p for t, p in pushed}
+    ref = {round(t, 3): p for t, p in unfaulted[1]}
+    common = sorted(set(track) & set(ref))
+    dev = np.array([np.linalg.norm(np.subtract(track[t], ref[t])) for t in common])
+    t = np.array(common)
+    assert dev[t < 6.0].max() < 1e-9  # the same run until the push
+    assert dev[(t > 6.0) & (t < 10.0)].max() > 0.03  # pushed centimetres off
+    assert s["ee_error_at_grasp_mm"] < 10.0
+
+
+def test_a_degraded_thruster_is_found_measured_and_the_grasp_goes_on():
+    """Half of SurgePort's thrust gone in the approach, while it drives the vehicle forward
+    (a fault shows only when the thruster is asked for thrust: the monitor's tolerance is
+    5 N or 30 %)."""
+    s, _ = _run("{kind: thruster_degraded, name: SurgePort, fraction: 0.5, t_s: 1.0}")
+    (fault,) = s["faults"]
+    assert fault["kind"] == "thruster_degraded" and fault["action"] == "re-weighted"
+    assert 0.0 < fault["detection_delay_s"] < 3.0
+    assert fault["health_estimated"] == pytest.approx(0.5, abs=0.05)
+    assert any("SurgePort degraded to" in e["note"] for e in s["events"])
+    assert s["thruster_false_detections"] == []
+    assert s["success"] and s["unsafe_events"] == 0, s["unsafe_event_list"]
+
+
+def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
+    """15 s without bottom lock: the filter coasts on the gyro, AHRS and depth, its
+    position 1-sigma grows, its error stays inside its own 3-sigma, and the grasp succeeds."""
+    s, _ = _run("{kind: dvl_dropout, t_s: 4.0, duration_s: 15.0}")
+    (fault,) = s["faults"]
+    assert fault["position_sigma_m_at_end"] > 2.0 * fault["position_sigma_m_at_start"]
+    assert s["navigation"]["consistency_3sigma"] >= 0.95
+    assert s["success"] and s["unsafe_events"] == 0, s["unsafe_event_list"]
+
+
+@pytest.mark.parametrize(
+    "fault,field",
+    [
+        ("{kind: thruster_lost, name: Bow, t_s: 3}", "faults[0].name"),
+        ("{kind: thruster_degraded, name: SurgePort, fraction: 1.0, t_s: 3}", "faults[0].fraction"),
+        ("{kind: push, t_s: 3, force_N: [10, 0, 0]}", "faults[0].duration_s"),
+        ("{kind: push, t_s: 3, duration_s: 1}", "faults[0].force_N"),
+        ("{kind: dvl_dropout, t_s: 3}", "faults[0].duration_s"),
+        ("{kind: sonar_eaten, t_s: 3}", "faults[0].kind"),
+    ],
+)
+def test_a_fault_its_kind_cannot_run_exits_2_naming_the_field(fault, field, tmp_path, capsys):
+    out = tmp_path / "out"
+    code = main(["sim", "grasp", "--out", str(out), "--set", f"faults=[{fault}]"])
+    err = capsys.readouterr().err
+    assert code == 2 and field in err and "Traceback" not in err, err
+    assert not out.exists()

@@ -1,0 +1,110 @@
+"""Faults a scenario injects into a run: what fails, when, for how long and how badly.
+
+A scenario's ``faults`` list holds :class:`Fault` entries, each a ``kind`` with the fields
+that kind reads (the others keep their defaults and are ignored):
+
+- ``thruster_lost`` (``name``, ``t_s``): the thruster loses power; its propeller spins down.
+- ``thruster_degraded`` (``name``, ``t_s``, ``fraction``): from ``t_s`` the thruster gives
+  only ``fraction`` of the thrust its speed should give (a fouled or damaged propeller, a
+  drive limited in current).
+- ``push`` (``t_s``, ``duration_s``, ``force_N``): a force in W on the vehicle's origin for
+  ``duration_s`` (a collision with something, a diver, a gust of current).
+- ``dvl_dropout`` (``t_s``, ``duration_s``): the DVL loses bottom lock: no velocity
+  readings for ``duration_s``.
+
+:func:`check_faults` validates a list (unknown thruster, missing or out-of-range values),
+naming the dotted field. :class:`Disturbances` is the Drake system that applies the pushes.
+Times in s, forces in N, W the world frame (z up).
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.multibody.math import SpatialForce
+from pydrake.multibody.plant import ExternallyAppliedSpatialForce
+from pydrake.systems.framework import LeafSystem
+
+from uvms.config import param
+from uvms.errors import ConfigError
+
+FAULT_KINDS = ("thruster_lost", "thruster_degraded", "push", "dvl_dropout")
+THRUSTER_KINDS = ("thruster_lost", "thruster_degraded")
+LASTING_KINDS = ("push", "dvl_dropout")  # kinds that need a duration
+MAX_PUSH_N = 2000.0
+
+
+@dataclasses.dataclass
+class Fault:
+    """One fault (see the module's list of kinds and the fields each reads)."""
+
+    # What fails: thruster_lost, thruster_degraded, push or dvl_dropout.
+    kind: str = param("thruster_lost", choices=FAULT_KINDS)
+    # When it starts, in seconds.
+    t_s: float = param(0.0, low=0.0, high=1e5)
+    # How long it lasts, in seconds (push, dvl_dropout; thruster faults last).
+    duration_s: float = param(0.0, low=0.0, high=1e5)
+    # The thruster's name (thruster_*; uvms.plant.G500_THRUSTERS on the Girona 500).
+    name: str = ""
+    # The thrust left, as a fraction of what its speed should give (thruster_degraded).
+    fraction: float = param(0.5, low=0.0, high=1.0)
+    # The push's force on the vehicle's origin, in newtons (W x, y, z).
+    force_N: list[float] = param([0.0, 0.0, 0.0], low=-MAX_PUSH_N, high=MAX_PUSH_N, length=3)
+
+    def active(self, t: float) -> bool:
+        """Whether a lasting fault acts at time t (s): t_s <= t < t_s + duration_s."""
+        return self.t_s <= t < self.t_s + self.duration_s
+
+
+def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -> None:
+    """Raise ConfigError naming ``faults[i].field`` for an entry its kind cannot run."""
+    names = list(thruster_names)
+    for i, f in enumerate(faults):
+        at = f"{where}: field 'faults[{i}]"
+        if f.kind in THRUSTER_KINDS and f.name not in names:
+            raise ConfigError(
+                f"{at}.name': unknown thruster {f.name!r} (known: {', '.join(names)})"
+            )
+        if f.kind == "thruster_degraded" and not 0.0 < f.fraction < 1.0:
+            raise ConfigError(f"{at}.fraction': a degraded thruster keeps 0 < fraction < 1")
+        if f.kind in LASTING_KINDS and not f.duration_s > 0.0:
+            raise ConfigError(f"{at}.duration_s': a {f.kind} needs a positive duration")
+        if f.kind == "push" and not np.linalg.norm(f.force_N) > 0.0:
+            raise ConfigError(f"{at}.force_N': a push needs a force")
+
+
+def of_kind(faults: list[Fault], *kinds: str) -> list[Fault]:
+    return [f for f in faults if f.kind in kinds]
+
+
+class Disturbances(LeafSystem):
+    """The pushes of a fault list on one body: output ``spatial_forces`` (a list of
+    ExternallyAppliedSpatialForce, applied at the body's origin, in W), the sum of the
+    pushes active at the context's time; none active: a zero force."""
+
+    def __init__(self, body, faults: list[Fault]):
+        super().__init__()
+        self._pushes = [(f.t_s, f.t_s + f.duration_s, np.asarray(f.force_N, float))
+                        for f in of_kind(faults, "push")]  # fmt: skip
+        self._body_index = body.index()
+        self.DeclareAbstractOutputPort(
+            "spatial_forces",
+            lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
+            self._calc,
+            {self.time_ticket()},
+        )
+
+    def force_W(self, t: float) -> np.ndarray:
+        """The pushes' force (3, N, W) at time t (s)."""
+        f = np.zeros(3)
+        for t0, t1, F in self._pushes:
+            if t0 <= t < t1:
+                f = f + F
+        return f
+
+    def _calc(self, context, output):
+        force = ExternallyAppliedSpatialForce()
+        force.body_index = self._body_index
+        force.p_BoBq_B = np.zeros(3)
+        force.F_Bq_W = SpatialForce(tau=np.zeros(3), f=self.force_W(context.get_time()))
+        output.set_value([force])
