@@ -100,6 +100,10 @@ class MissionConfig:
     stale_s: float = param(3.0, low=0.0, open_low=True, high=60.0)
     # Time without a new estimate before the pre-grasp goes back to the approach, s.
     lost_s: float = param(12.0, low=0.0, open_low=True, high=600.0)
+    # At the object the arm and vehicle hold while the navigation's velocity 1-sigma is
+    # above this, in m/s (with bottom lock the filter's is a few mm/s; without, it grows
+    # by the filter's accel_noise each root second).
+    max_navigation_velocity_sigma_mps: float = param(0.02, low=0.0, open_low=True, high=10.0)
     # Distance of the hand from the pre-grasp under which the estimate stands, m (D-4).
     close_range_m: float = param(0.3, low=0.0, high=2.0)
     # Range of the object on the scanner camera's axis while going round it, in metres.
@@ -171,7 +175,8 @@ class Geometry(typing.NamedTuple):
 class Observation(typing.NamedTuple):
     """One tick's inputs: t (s); X_WB: the navigation's vehicle pose (W); q_arm (4, rad);
     estimate: :class:`Estimate`; health: each thruster's thrust fraction left (n: 1
-    healthy, 0 lost) or None; jaw_rad:
+    healthy, 0 lost) or None; nav_velocity_sigma_mps: the navigation's velocity 1-sigma
+    (m/s; None: not known); jaw_rad:
     the jaw's encoder (rad; None: no encoder, a close always holds)."""
 
     t: float
@@ -180,6 +185,7 @@ class Observation(typing.NamedTuple):
     estimate: Estimate
     health: np.ndarray | None
     jaw_rad: float | None = None
+    nav_velocity_sigma_mps: float | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -299,6 +305,17 @@ def estimate_lost(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None
     if m.mode == Mode.PRE_GRASP and not m.near and age > cfg.lost_s:
         return f"amphora lost for {age:.0f} s: re-acquiring"
     return None
+
+
+def navigation_uncertain(m: Memory, obs: Observation, cfg: MissionConfig) -> bool:
+    """At the object (pre-grasp, grasp), the navigation's velocity 1-sigma is above
+    max_navigation_velocity_sigma_mps: the frame the object is held in drifts unknown."""
+    s = obs.nav_velocity_sigma_mps
+    return (
+        m.mode in (Mode.PRE_GRASP, Mode.GRASP)
+        and s is not None
+        and s > cfg.max_navigation_velocity_sigma_mps
+    )
 
 
 def pose_known(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
@@ -563,6 +580,15 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         if m.hold_reason != "stale":
             m = _note(m, obs.t, f"holding: no estimate for {obs.t - est.t:.1f} s")
         return dataclasses.replace(m, hold_reason="stale"), hold
+    if navigation_uncertain(m, obs, cfg):
+        if m.hold_reason != "navigation":
+            m = _note(
+                m, obs.t, f"holding: the navigation's velocity 1-sigma is "
+                f"{1e3 * obs.nav_velocity_sigma_mps:.0f} mm/s (DVL lock lost?)",
+            )  # fmt: skip
+        return dataclasses.replace(m, hold_reason="navigation"), hold
+    if m.hold_reason == "navigation":
+        m = _note(m, obs.t, "navigation certain again: going on")
     m = dataclasses.replace(m, hold_reason="")
     if m.ref_mode != m.mode:  # the references of this mode (D-10)
         q_pref = {Mode.GRASP: tuple(float(q) for q in obs.q_arm), Mode.APPROACH: geo.q_start}
@@ -670,8 +696,9 @@ class GraspMissionSystem(LeafSystem):
 
     Inputs: ``plant_state`` (the plant's whole state: the arm's joint angles and the
     jaw's encoder are read from it), ``X_WB`` (AbstractValue of RigidTransform: the navigation's vehicle pose),
-    ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: 1
-    available, 0 failed; unconnected: all available).
+    ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: the
+    thrust fraction left, 1 healthy, 0 lost; unconnected: all healthy),
+    ``navigation_velocity_sigma`` (1, m/s; unconnected: not known).
     Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``closing`` (1:
     the jaw closes on the object, 0 or 1; ``uvms.gripper`` decides whether it takes it),
     ``object_held`` (1: the same; the tracker's enable is its complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
@@ -688,6 +715,7 @@ class GraspMissionSystem(LeafSystem):
         self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
         self._health = self.DeclareVectorInputPort("thruster_health", geo.B.shape[1])
+        self._nav_sigma = self.DeclareVectorInputPort("navigation_velocity_sigma", 1)
         m0 = initial_memory(cfg, geo)
         self._mem = self.DeclareAbstractState(AbstractValue.Make(m0))
         self._cmd = self.DeclareAbstractState(
@@ -717,6 +745,9 @@ class GraspMissionSystem(LeafSystem):
         self._plant.SetPositionsAndVelocities(self._plant_ctx, self._x.Eval(context))
         q_arm = np.array([j.get_angle(self._plant_ctx) for j in self._joints])
         health = self._health.Eval(context) if self._health.HasValue(context) else None
+        sigma = None
+        if self._nav_sigma.HasValue(context):
+            sigma = float(self._nav_sigma.Eval(context)[0])
         return Observation(
             context.get_time(),
             RigidTransform(self._nav.Eval(context)),
@@ -724,6 +755,7 @@ class GraspMissionSystem(LeafSystem):
             self._est.Eval(context),
             health,
             float(self._jaw.get_angle(self._plant_ctx)),
+            sigma,
         )
 
     def _update(self, context, state):

@@ -268,8 +268,9 @@ class NavigationFilter(LeafSystem):
     simulate its sensors (``nav_sensors``), every ``period`` s.
 
     Inputs ``body_poses``, ``body_velocities`` (the plant's). Outputs ``X_WB``
-    (RigidTransform) and ``covariance`` (36, the 6 x 6 of :func:`pose_covariance`,
-    row-major). Discrete states: the filter (:data:`SIZE`) and the sensors' errors
+    (RigidTransform), ``covariance`` (36, the 6 x 6 of :func:`pose_covariance`,
+    row-major) and ``velocity_sigma`` (1: the velocity's 1-sigma, m/s, the root of its
+    covariance's trace). Discrete states: the filter (:data:`SIZE`) and the sensors' errors
     (``nav_sensors.SENSOR_STATE_SIZE``), both set at initialisation from the seed.
     floor_z: the floor's z (m, W) for the DVL's bottom lock; accel_noise: m/s^2/sqrt(Hz);
     dvl_dropouts: (start, end) times (s) in which the DVL has no bottom lock (a fault).
@@ -313,6 +314,10 @@ class NavigationFilter(LeafSystem):
         )  # fmt: skip
         self.DeclareVectorOutputPort(
             "covariance", BasicVector(36), self._calc_cov,
+            prerequisites_of_calc={self.discrete_state_ticket(self._x)},
+        )  # fmt: skip
+        self.DeclareVectorOutputPort(
+            "velocity_sigma", BasicVector(1), self._calc_velocity_sigma,
             prerequisites_of_calc={self.discrete_state_ticket(self._x)},
         )  # fmt: skip
         self.errors = collections.deque(maxlen=ERROR_RECORDS)
@@ -361,6 +366,10 @@ class NavigationFilter(LeafSystem):
         tau = context.get_time() - context.get_discrete_state(self._t).value()[0]
         R = x[R_WB].reshape(3, 3) @ exp_so3(x[W_B] * tau)
         output.set_value(RigidTransform(RotationMatrix(R), x[P_W] + x[V_W] * tau))
+
+    def _calc_velocity_sigma(self, context, output):
+        P = covariance(context.get_discrete_state(self._x).value())
+        output.SetFromVector([float(np.sqrt(np.trace(P[DV, DV])))])
 
     def _calc_cov(self, context, output):
         output.SetFromVector(pose_covariance(context.get_discrete_state(self._x).value()).ravel())

@@ -281,6 +281,11 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     for port, system in ((nav, mission), (nav, controller)):
         builder.Connect(port, system.GetInputPort("X_WB"))
     builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))
+    if nav_system.HasOutputPort("velocity_sigma"):  # the filter knows its uncertainty
+        builder.Connect(
+            nav_system.GetOutputPort("velocity_sigma"),
+            mission.GetInputPort("navigation_velocity_sigma"),
+        )
     builder.Connect(plant.get_state_output_port(), mission.GetInputPort("plant_state"))
     builder.Connect(plant.get_state_output_port(), controller.GetInputPort("plant_state"))
     builder.Connect(perc.GetOutputPort("estimate"), mission.GetInputPort("estimate"))

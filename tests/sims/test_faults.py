@@ -61,13 +61,28 @@ def test_a_degraded_thruster_is_found_measured_and_the_grasp_goes_on():
 
 
 def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
-    """15 s without bottom lock: the filter coasts on the gyro, AHRS and depth, its
-    position 1-sigma grows, its error stays inside its own 3-sigma, and the grasp succeeds."""
-    s, _ = _run("{kind: dvl_dropout, t_s: 4.0, duration_s: 15.0}")
+    """10 s without bottom lock in the pre-grasp: the filter coasts on the gyro, AHRS and
+    depth, its position 1-sigma grows and its error stays inside its own 3-sigma; the
+    mission holds from the first tick of the dropout to its end (its velocity 1-sigma over
+    max_navigation_velocity_sigma_mps), the hand never closer to the amphora than when the
+    hold began, and goes on to a grasp within 10 mm once the lock is back."""
+    s, track = _run("{kind: dvl_dropout, t_s: 12.0, duration_s: 10.0}")
     (fault,) = s["faults"]
-    assert fault["position_sigma_m_at_end"] > 2.0 * fault["position_sigma_m_at_start"]
+    assert fault["position_sigma_m_at_end"] > 10.0 * fault["position_sigma_m_at_start"]
     assert s["navigation"]["consistency_3sigma"] >= 0.95
-    assert s["success"] and s["unsafe_events"] == 0, s["unsafe_event_list"]
+    notes = [(e["t"], e["note"]) for e in s["events"]]
+    held = [t for t, n in notes if n.startswith("holding: the navigation")]
+    back = [t for t, n in notes if n.startswith("navigation certain again")]
+    assert len(held) == 1 and 12.0 < held[0] <= 12.2
+    assert len(back) == 1 and 22.0 <= back[0] <= 22.5
+    modes = [e["state"] for e in s["events"] if held[0] <= e["t"] <= back[0]]
+    assert set(modes) == {"pre_grasp"}  # no transition while it held
+    pairs = zip(track[:-1], track[1:], strict=True)
+    steps = [np.linalg.norm(np.subtract(b, a)) for (ta, a), (tb, b) in pairs
+             if held[0] + 1.0 <= ta and tb <= back[0]]  # fmt: skip
+    assert max(steps) < 0.01  # m per 0.1 s tick: the vehicle holds its place
+    assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
 
 
 @pytest.mark.parametrize(
