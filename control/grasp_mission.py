@@ -104,6 +104,9 @@ class MissionConfig:
     # above this, in m/s (with bottom lock the filter's is a few mm/s; without, it grows
     # by the filter's accel_noise each root second).
     max_navigation_velocity_sigma_mps: float = param(0.02, low=0.0, open_low=True, high=10.0)
+    # A step of the navigation's position over a tick differing from the step before by
+    # more than this is a jump (a fix), in metres: the object's estimate moves with it.
+    navigation_jump_m: float = param(0.05, low=0.0, open_low=True, high=10.0)
     # Distance of the hand from the pre-grasp under which the estimate stands, m (D-4).
     close_range_m: float = param(0.3, low=0.0, high=2.0)
     # Range of the object on the scanner camera's axis while going round it, in metres.
@@ -227,7 +230,8 @@ class Memory:
     patience_out; hold_reason; available (n, bool); abort_reason; fault_actions (name,
     action) pairs; grasp_record: (t s, position error m, angle error deg) at the grasp;
     jaw (rad); closing: the jaw closes on the object (from the close on); attempts: the
-    closes so far."""
+    closes so far; p_nav, d_nav: the navigation's position at the last tick and its step
+    over the tick before (m, W), to find a jump."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -256,6 +260,8 @@ class Memory:
     jaw: float = 0.5
     closing: bool = False
     attempts: int = 0
+    p_nav: tuple | None = None
+    d_nav: tuple = (0.0, 0.0, 0.0)
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -431,6 +437,30 @@ def _first(m, obs, cfg, mode, *extra):
 
 
 # --- the behaviours ----------------------------------------------------------------------
+
+
+def follow_navigation(m: Memory, obs: Observation, cfg: MissionConfig) -> Memory:
+    """A navigation jump (the position's step over a tick differing from the step of the
+    tick before by more than navigation_jump_m: a fix that moved the estimate) moves the
+    object's estimate and its resting fits with the frame, so that nothing is grasped at
+    the place the frame left."""
+    p = np.asarray(obs.X_WB.translation(), float)
+    if m.p_nav is None:
+        return dataclasses.replace(m, p_nav=tuple(p))
+    d = p - np.asarray(m.p_nav)
+    jump = d - np.asarray(m.d_nav)
+    if np.linalg.norm(jump) <= cfg.navigation_jump_m:
+        return dataclasses.replace(m, p_nav=tuple(p), d_nav=tuple(d))
+    m = dataclasses.replace(m, p_nav=tuple(p))  # the step before stays the velocity's
+    if m.X_WO_used is not None:
+        X = m.X_WO_used
+        m = dataclasses.replace(m, X_WO_used=RigidTransform(X.rotation(), X.translation() + jump))
+    if m.resting is not None:
+        m = dataclasses.replace(m, resting=m.resting.shifted(jump))
+    return _note(
+        m, obs.t, f"navigation jumped {1e3 * np.linalg.norm(jump):.0f} mm: the amphora's "
+        "estimate moved with the frame",
+    )  # fmt: skip
 
 
 def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
@@ -628,6 +658,7 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     """One mission tick: (memory, observation) -> (memory, command). Pure: ``m`` and
     ``obs`` are not changed (``geo.kin`` is a cache of kinematics)."""
     t = obs.t
+    m = follow_navigation(m, obs, cfg)
     m = check_thrusters(m, obs, geo)
     if m.mode not in TERMINAL and m.mode != Mode.ABORT:
         reason = time_limit(m, obs, cfg)

@@ -273,7 +273,9 @@ class NavigationFilter(LeafSystem):
     covariance's trace). Discrete states: the filter (:data:`SIZE`) and the sensors' errors
     (``nav_sensors.SENSOR_STATE_SIZE``), both set at initialisation from the seed.
     floor_z: the floor's z (m, W) for the DVL's bottom lock; accel_noise: m/s^2/sqrt(Hz);
-    dvl_dropouts: (start, end) times (s) in which the DVL has no bottom lock (a fault).
+    dvl_dropouts: (start, end) times (s) in which the DVL has no bottom lock (a fault);
+    jumps: (t s, offset (3, m, W)): at its first update from t on, the estimate's position
+    moves by the offset (a position fix that steps it, a fault).
     ``errors`` keeps (t, horizontal error m, attitude error rad, depth error m, normalised
     error squared, position 1-sigma m: the root of the position covariance's trace)."""
 
@@ -288,10 +290,12 @@ class NavigationFilter(LeafSystem):
         accel_noise: float = 0.05,
         floor_z: float | None = None,
         dvl_dropouts=(),
+        jumps=(),
     ):
         super().__init__()
         self._i = base_body.index()
         self._dropouts = [(float(a), float(b)) for a, b in dvl_dropouts]
+        self._jumps = [(float(t), np.asarray(d, float)) for t, d in jumps]
         self._cfg, self._dt, self._seed = cfg, float(period), int(seed)
         self._use_fixes, self._floor_z = bool(use_fixes), floor_z
         self._c, self._mount = params(cfg, accel_noise), nav_sensors.dvl_mount(cfg)
@@ -349,6 +353,10 @@ class NavigationFilter(LeafSystem):
         if readings.v_D is not None and any(a <= t < b for a, b in self._dropouts):
             readings = dataclasses.replace(readings, v_D=None)  # the DVL lost its lock
         x = filter_step(context.get_discrete_state(self._x).value(), readings, dt, self._c)
+        t_last = context.get_discrete_state(self._t).value()[0]
+        for t_jump, offset in self._jumps:
+            if t_last < t_jump <= t:  # the first update at or after the jump
+                x[P_W] += offset
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(x)
         state.get_mutable_vector(self._t).SetFromVector([t])

@@ -143,6 +143,16 @@ class RestingPose:
         self._remember_rotation()
         return True
 
+    def shifted(self, d_W) -> "RestingPose":
+        """A copy with every fit (kept and rejected) moved by d_W (3, m, in the fits'
+        frame): the frame the fits are expressed in has jumped by -d_W."""
+        other = copy.deepcopy(self)
+        d = np.asarray(d_W, float).reshape(3)
+        other._fits = collections.deque(((p + d, R, k) for p, R, k in self._fits),
+                                        maxlen=self._fits.maxlen)  # fmt: skip
+        other._outliers = [((f[0] + d, f[1], f[2]), tilted) for f, tilted in self._outliers]
+        return other
+
     def added(self, X: RigidTransform, rotation_known: bool = True):
         """(a copy with the fit offered as :meth:`add` does, whether it was accepted):
         this one is left as it was, for callers that keep it as an immutable value."""

@@ -152,6 +152,13 @@ def sweep_core(
     return ScannerCore(sim, tri, sensor.steps[::stride], batch=True)
 
 
+def without(scan: Scan, drop: np.ndarray) -> Scan:
+    """The scan without the detections flagged in ``drop`` (n,); its lines stay."""
+    keep = ~np.asarray(drop, bool)
+    per_detection = ("uv", "steps", "times", "line", "p_C_true", "p_W_true", "uv_true")
+    return dataclasses.replace(scan, **{f: getattr(scan, f)[keep] for f in per_detection})
+
+
 def lines_to_world(scan: Scan, points_C: np.ndarray, ok: np.ndarray) -> np.ndarray:
     """The valid points (m, 3) of a finished sweep in W, each line through the pose
     ``scan.X_WC`` gives it (the one it was imaged at, or the navigation's)."""
@@ -219,16 +226,21 @@ class ScannerSystem(LeafSystem):
     B, W) gives each line's recorded pose (unconnected: the true one). With ``scene`` (a
     ``uvms.scene_meshes.SceneMeshes``), input ``query`` places the scene at each sweep's
     start; without, the simulator's own meshes stand. Sweep k's noise is drawn from
-    ``[seed, k]`` (seed None: the simulator's own generator).
+    ``[seed, k]`` (seed None: the simulator's own generator). ``blackouts``: (start,
+    end) times (s) in which the line detector finds nothing (turbid water, the laser off):
+    the lines imaged then have no detections.
 
     Output ``sweep`` (AbstractValue of :class:`Sweep`): the last finished sweep, from the
     state. The sweep in progress (its lines' times and poses, the scene's frames at its
     start) is a :class:`SweepInProgress` in the state too: the system keeps no memory of
     its own (the ray-casting scene is rebuilt at each sweep's end from the state)."""
 
-    def __init__(self, core: ScannerCore, camera=None, scene=None, seed: int | None = None):
+    def __init__(
+        self, core: ScannerCore, camera=None, scene=None, seed: int | None = None, blackouts=()
+    ):
         super().__init__()
         self.core, self._scene, self._seed = core, scene, seed
+        self._blackouts = [(float(a), float(b)) for a, b in blackouts]
         if camera is not None:
             plant, body, X_BC = camera
             self._body, self._X_BC = body.index(), RigidTransform(X_BC)
@@ -280,6 +292,12 @@ class ScannerSystem(LeafSystem):
         if self._seed is not None:
             self.core.sim.rng = np.random.default_rng([self._seed, p.count])
         scan, points_C, ok = self.core.image_lines(lines)
+        if self._blackouts:
+            dark = np.zeros(len(scan), bool)
+            for a, b in self._blackouts:
+                dark |= (scan.times >= a) & (scan.times < b)
+            if dark.any():
+                scan, points_C, ok = without(scan, dark), points_C[~dark], ok[~dark]
         p_W = lines_to_world(scan, points_C, ok)
         for a in (points_C, ok, p_W):
             a.flags.writeable = False

@@ -96,6 +96,7 @@ def _navigation(builder, plant, h, sc, seed):
             system = NavigationFilter(
                 plant, h.base_body, sensors, use_fixes=nav_cfg.use_fixes,
                 accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M, dvl_dropouts=dropouts,
+                jumps=[(f.t_s, f.offset_m) for f in of_kind(sc.faults, "navigation_jump")],
                 **common,
             )  # fmt: skip
         else:
@@ -170,6 +171,9 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
                 camera=(plant, h.base_body, X_BC),
                 scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
                 seed=seed + SCANNER_STREAM,
+                blackouts=[
+                    (f.t_s, f.t_s + f.duration_s) for f in of_kind(sc.faults, "scanner_blackout")
+                ],
             )
         )
         scanner.set_name("scanner")

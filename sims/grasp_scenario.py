@@ -19,7 +19,7 @@ from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, load_scenario, param
 from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
-from uvms.faults import Fault, check_faults
+from uvms.faults import FAULT_KINDS, MAX_JUMP_M, MAX_PUSH_N, Fault, check_faults
 from uvms.gripper import GripperConfig, jaw_on_handle_rad
 from uvms.plant import G500_THRUSTERS
 from uvms.sim_config import PlantConfig, SimulatorSettings
@@ -136,6 +136,30 @@ class ThrusterFaultDraw:
 
 
 @dataclasses.dataclass
+class FaultDraw:
+    """One fault of any kind (uvms.faults) in some trials of a campaign."""
+
+    # The chance that a trial has one.
+    probability: float = param(0.0, low=0.0, high=1.0)
+    # The kinds drawn from, evenly; empty: every kind.
+    kinds: list[str] = dataclasses.field(default_factory=list)
+    # When it starts, in seconds.
+    t_s: list[float] = param([2.0, 30.0], low=0.0, high=1e5, length=2)
+    # How long a push, DVL dropout or scanner blackout lasts, in seconds.
+    duration_s: list[float] = param([1.0, 10.0], low=0.0, high=1e5, length=2)
+    # The thrust a degraded thruster keeps, as a fraction.
+    fraction: list[float] = param([0.3, 0.8], low=0.01, high=0.99, length=2)
+    # A push's horizontal force, in newtons, and its heading, in rad (W).
+    push_N: list[float] = param([40.0, 120.0], low=0.0, high=MAX_PUSH_N, length=2)
+    push_heading_rad: list[float] = param([-np.pi, np.pi], low=-2 * np.pi, high=2 * np.pi, length=2)
+    # A navigation jump's horizontal step, in metres, and its heading, in rad (W).
+    jump_m: list[float] = param([0.05, 0.3], low=0.0, high=MAX_JUMP_M, length=2)
+    jump_heading_rad: list[float] = param([-np.pi, np.pi], low=-2 * np.pi, high=2 * np.pi, length=2)
+    # The thrusters drawn from; empty: any of the Girona 500's.
+    names: list[str] = dataclasses.field(default_factory=list)
+
+
+@dataclasses.dataclass
 class GraspRandomization:
     """A campaign's draws for each trial (sims.randomize: every list is [low, high])."""
 
@@ -158,6 +182,8 @@ class GraspRandomization:
     # The dead reckoning's noise_scale.
     navigation_noise_scale: list[float] = param([1.0, 1.0], low=0.0, high=100.0, length=2)
     thruster_fault: ThrusterFaultDraw = dataclasses.field(default_factory=ThrusterFaultDraw)
+    # A fault of any kind.
+    fault: FaultDraw = dataclasses.field(default_factory=FaultDraw)
 
 
 @dataclasses.dataclass
@@ -242,6 +268,17 @@ def validate(sc: GraspScenario, where: str) -> GraspScenario:
         inside("search_centre_xy_m", sc.search_centre_xy_m, 0.6)
     check_faults(sc.faults, G500_THRUSTERS, where)
     check_intervals(sc.randomize, where)
+    for i, kind in enumerate(sc.randomize.fault.kinds):
+        if kind not in FAULT_KINDS:
+            raise ConfigError(
+                f"{where}: field 'randomize.fault.kinds[{i}]': unknown fault kind {kind!r} "
+                f"(known: {', '.join(FAULT_KINDS)})"
+            )
+    for i, name in enumerate(sc.randomize.fault.names):
+        if name not in G500_THRUSTERS:
+            raise ConfigError(
+                f"{where}: field 'randomize.fault.names[{i}]': unknown thruster {name!r}"
+            )
     for i, name in enumerate(sc.randomize.thruster_fault.names):
         if name not in G500_THRUSTERS:
             raise ConfigError(
@@ -262,6 +299,34 @@ def validate(sc: GraspScenario, where: str) -> GraspScenario:
             f"{where}: field 'mission.grasp_tolerance_m': must not exceed position_tolerance_m"
         )
     return sc
+
+
+def draw_fault(d: FaultDraw, rng) -> Fault | None:
+    """A fault drawn from ``d`` (None: this trial has none); every draw is made whatever
+    the kind, in one order (sims.randomize)."""
+    u, k = float(rng.uniform()), float(rng.uniform())
+    t_s, duration = uniform(rng, d.t_s), uniform(rng, d.duration_s)
+    fraction = uniform(rng, d.fraction)
+    push, push_dir = uniform(rng, d.push_N), uniform(rng, d.push_heading_rad)
+    jump, jump_dir = uniform(rng, d.jump_m), uniform(rng, d.jump_heading_rad)
+    names = list(d.names or G500_THRUSTERS)
+    name = names[int(rng.integers(len(names)))]
+    if u >= d.probability:
+        return None
+    kinds = list(d.kinds or FAULT_KINDS)
+    kind = kinds[min(int(k * len(kinds)), len(kinds) - 1)]
+    f = Fault(kind=kind, t_s=t_s)
+    if kind in ("thruster_lost", "thruster_degraded"):
+        f.name = name
+    if kind == "thruster_degraded":
+        f.fraction = fraction
+    if kind in ("push", "dvl_dropout", "scanner_blackout"):
+        f.duration_s = duration
+    if kind == "push":
+        f.force_N = [push * float(np.cos(push_dir)), push * float(np.sin(push_dir)), 0.0]
+    if kind == "navigation_jump":
+        f.offset_m = [jump * float(np.cos(jump_dir)), jump * float(np.sin(jump_dir)), 0.0]
+    return f
 
 
 def load_grasp_scenario(path=None, overrides=()) -> GraspScenario:
@@ -304,6 +369,9 @@ def trial_scenario(sc: GraspScenario, seed: int, k: int) -> tuple[GraspScenario,
     fault = u < f.probability
     if fault:
         t.faults = [*sc.faults, Fault(kind="thruster_lost", name=name, t_s=t_fault)]
+    drawn = draw_fault(r.fault, rng)
+    if drawn is not None:
+        t.faults = [*t.faults, drawn]
     t.random_seed = trial_seed(seed, k)
     t.replay = False
     params = {
@@ -319,5 +387,7 @@ def trial_scenario(sc: GraspScenario, seed: int, k: int) -> tuple[GraspScenario,
         "navigation_noise_scale": noise,
         "thruster_fault": name if fault else "",
         "thruster_fault_t_s": t_fault if fault else None,
+        "fault_kind": drawn.kind if drawn else "",
+        "fault_t_s": drawn.t_s if drawn else None,
     }
     return validate(t, f"trial {k} of the campaign of seed {seed}"), params

@@ -11,6 +11,10 @@ that kind reads (the others keep their defaults and are ignored):
   ``duration_s`` (a collision with something, a diver, a gust of current).
 - ``dvl_dropout`` (``t_s``, ``duration_s``): the DVL loses bottom lock: no velocity
   readings for ``duration_s``.
+- ``scanner_blackout`` (``t_s``, ``duration_s``): the line detector finds nothing (turbid
+  water, the laser off): the scanner's lines then have no detections.
+- ``navigation_jump`` (``t_s``, ``offset_m``): a position fix moves the navigation's
+  estimate by ``offset_m`` (W) at once.
 
 :func:`check_faults` validates a list (unknown thruster, missing or out-of-range values),
 naming the dotted field. :class:`Disturbances` is the Drake system that applies the pushes.
@@ -28,17 +32,22 @@ from pydrake.systems.framework import LeafSystem
 from uvms.config import param
 from uvms.errors import ConfigError
 
-FAULT_KINDS = ("thruster_lost", "thruster_degraded", "push", "dvl_dropout")
+FAULT_KINDS = (
+    "thruster_lost", "thruster_degraded", "push", "dvl_dropout", "scanner_blackout",
+    "navigation_jump",
+)  # fmt: skip
 THRUSTER_KINDS = ("thruster_lost", "thruster_degraded")
-LASTING_KINDS = ("push", "dvl_dropout")  # kinds that need a duration
+LASTING_KINDS = ("push", "dvl_dropout", "scanner_blackout")  # kinds that need a duration
 MAX_PUSH_N = 2000.0
+MAX_JUMP_M = 10.0
 
 
 @dataclasses.dataclass
 class Fault:
     """One fault (see the module's list of kinds and the fields each reads)."""
 
-    # What fails: thruster_lost, thruster_degraded, push or dvl_dropout.
+    # What fails: thruster_lost, thruster_degraded, push, dvl_dropout, scanner_blackout or
+    # navigation_jump.
     kind: str = param("thruster_lost", choices=FAULT_KINDS)
     # When it starts, in seconds.
     t_s: float = param(0.0, low=0.0, high=1e5)
@@ -50,6 +59,8 @@ class Fault:
     fraction: float = param(0.5, low=0.0, high=1.0)
     # The push's force on the vehicle's origin, in newtons (W x, y, z).
     force_N: list[float] = param([0.0, 0.0, 0.0], low=-MAX_PUSH_N, high=MAX_PUSH_N, length=3)
+    # The navigation jump's step, in metres (W x, y, z).
+    offset_m: list[float] = param([0.0, 0.0, 0.0], low=-MAX_JUMP_M, high=MAX_JUMP_M, length=3)
 
     def active(self, t: float) -> bool:
         """Whether a lasting fault acts at time t (s): t_s <= t < t_s + duration_s."""
@@ -71,6 +82,8 @@ def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -
             raise ConfigError(f"{at}.duration_s': a {f.kind} needs a positive duration")
         if f.kind == "push" and not np.linalg.norm(f.force_N) > 0.0:
             raise ConfigError(f"{at}.force_N': a push needs a force")
+        if f.kind == "navigation_jump" and not np.linalg.norm(f.offset_m) > 0.0:
+            raise ConfigError(f"{at}.offset_m': a navigation jump needs an offset")
 
 
 def of_kind(faults: list[Fault], *kinds: str) -> list[Fault]:

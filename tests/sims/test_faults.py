@@ -102,3 +102,36 @@ def test_a_fault_its_kind_cannot_run_exits_2_naming_the_field(fault, field, tmp_
     err = capsys.readouterr().err
     assert code == 2 and field in err and "Traceback" not in err, err
     assert not out.exists()
+
+
+def test_a_navigation_jump_moves_the_amphoras_estimate_with_the_frame():
+    """A fix steps the navigation's estimate 0.2 m sideways in the grasp: the mission sees
+    the jump, moves the amphora's estimate and its resting fits with the frame (so the
+    fits after it agree with the window, none is rejected) and grasps within 10 mm."""
+    s, _ = _run("{kind: navigation_jump, t_s: 20.0, offset_m: [0.0, 0.2, 0.0]}")
+    notes = [(e["t"], e["note"]) for e in s["events"]]
+    jumps = [(t, n) for t, n in notes if n.startswith("navigation jumped")]
+    assert len(jumps) == 1 and 20.0 <= jumps[0][0] <= 20.2 and "200 mm" in jumps[0][1]
+    assert not any(t > 20.0 and n.startswith("amphora fit rejected") for t, n in notes)
+    assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
+
+
+def test_a_scanner_blackout_holds_the_mission_until_the_amphora_is_seen_again():
+    """The scanner in the loop: 6 s without a detection in the pre-grasp. The tracker gets
+    nothing, the mission holds once its estimate is stale_s old, and goes on to the grasp
+    once the lines are back."""
+    sc = load_grasp_scenario(
+        overrides=[
+            "replay=false", "mission.max_time_s=80", "navigation=!TrueNavigation {}",
+            "faults=[{kind: scanner_blackout, t_s: 6.0, duration_s: 6.0}]",
+        ]
+    )  # fmt: skip
+    g = build(sc, seed=0)
+    sim, status, wall = simulate(g, sc)
+    s = summarise(g, sc, 0, sim.get_context(), status, wall)
+    notes = [(e["t"], e["note"]) for e in s["events"]]
+    held = [t for t, n in notes if n.startswith("holding: no estimate")]
+    assert held and 6.0 + sc.mission.stale_s <= held[0] <= 12.0, notes
+    assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
