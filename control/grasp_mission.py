@@ -179,7 +179,8 @@ class Observation(typing.NamedTuple):
     """One tick's inputs: t (s); X_WB: the navigation's vehicle pose (W); q_arm (4, rad);
     estimate: :class:`Estimate`; health: each thruster's thrust fraction left (n: 1
     healthy, 0 lost) or None; nav_velocity_sigma_mps: the navigation's velocity 1-sigma
-    (m/s; None: not known); jaw_rad:
+    (m/s; None: not known); joint_health: the arm joints' (4: 1 healthy, 0 locked) or
+    None; jaw_rad:
     the jaw's encoder (rad; None: no encoder, a close always holds)."""
 
     t: float
@@ -189,6 +190,7 @@ class Observation(typing.NamedTuple):
     health: np.ndarray | None
     jaw_rad: float | None = None
     nav_velocity_sigma_mps: float | None = None
+    joint_health: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -463,6 +465,22 @@ def follow_navigation(m: Memory, obs: Observation, cfg: MissionConfig) -> Memory
     )  # fmt: skip
 
 
+def check_joints(m: Memory, obs: Observation) -> Memory:
+    """A newly locked arm joint is logged once: the task-priority controller has left it
+    out of the hierarchy, and the mission goes on with the others (its tolerances and
+    time limit decide whether the grasp is still reached)."""
+    if obs.joint_health is None:
+        return m
+    noted = dict(m.fault_actions)
+    for j in np.flatnonzero(np.asarray(obs.joint_health) < 0.5):
+        name = f"j{j + 1}"
+        if name not in noted:
+            noted[name] = "dropped from the hierarchy"
+            m = dataclasses.replace(m, fault_actions=tuple(noted.items()))
+            m = _note(m, obs.t, f"arm joint {name} locked: left out of the hierarchy")
+    return m
+
+
 def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
     """A newly failed thruster is logged; the mission goes on while the thrusters left
     still produce X, Y, Z, M and N independently (the grasp needs the pitch held), else it
@@ -660,6 +678,7 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     t = obs.t
     m = follow_navigation(m, obs, cfg)
     m = check_thrusters(m, obs, geo)
+    m = check_joints(m, obs)
     if m.mode not in TERMINAL and m.mode != Mode.ABORT:
         reason = time_limit(m, obs, cfg)
         if reason is not None:
@@ -729,7 +748,8 @@ class GraspMissionSystem(LeafSystem):
     jaw's encoder are read from it), ``X_WB`` (AbstractValue of RigidTransform: the navigation's vehicle pose),
     ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: the
     thrust fraction left, 1 healthy, 0 lost; unconnected: all healthy),
-    ``navigation_velocity_sigma`` (1, m/s; unconnected: not known).
+    ``navigation_velocity_sigma`` (1, m/s; unconnected: not known), ``joint_health`` (4:
+    the arm joints', 1 healthy, 0 locked; unconnected: all healthy).
     Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``closing`` (1:
     the jaw closes on the object, 0 or 1; ``uvms.gripper`` decides whether it takes it),
     ``object_held`` (1: the same; the tracker's enable is its complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
@@ -747,6 +767,7 @@ class GraspMissionSystem(LeafSystem):
         self._est = self.DeclareAbstractInputPort("estimate", AbstractValue.Make(Estimate()))
         self._health = self.DeclareVectorInputPort("thruster_health", geo.B.shape[1])
         self._nav_sigma = self.DeclareVectorInputPort("navigation_velocity_sigma", 1)
+        self._joint_health = self.DeclareVectorInputPort("joint_health", 4)
         m0 = initial_memory(cfg, geo)
         self._mem = self.DeclareAbstractState(AbstractValue.Make(m0))
         self._cmd = self.DeclareAbstractState(
@@ -776,9 +797,11 @@ class GraspMissionSystem(LeafSystem):
         self._plant.SetPositionsAndVelocities(self._plant_ctx, self._x.Eval(context))
         q_arm = np.array([j.get_angle(self._plant_ctx) for j in self._joints])
         health = self._health.Eval(context) if self._health.HasValue(context) else None
-        sigma = None
+        sigma = joints = None
         if self._nav_sigma.HasValue(context):
             sigma = float(self._nav_sigma.Eval(context)[0])
+        if self._joint_health.HasValue(context):
+            joints = np.array(self._joint_health.Eval(context), float)
         return Observation(
             context.get_time(),
             RigidTransform(self._nav.Eval(context)),
@@ -787,6 +810,7 @@ class GraspMissionSystem(LeafSystem):
             health,
             float(self._jaw.get_angle(self._plant_ctx)),
             sigma,
+            joints,
         )
 
     def _update(self, context, state):

@@ -83,11 +83,14 @@ class TrackingState(typing.NamedTuple):
 
 
 def tracking_step(
-    s: TrackingState, cmd: ArmVehicleCommand, X_WB, q_arm, v_B, cfg, kin, controller_for
-):
+    s: TrackingState, cmd: ArmVehicleCommand, X_WB, q_arm, v_B, cfg, kin, controller_for,
+    locked=(False, False, False, False),
+):  # fmt: skip
     """One control period: (state, command, vehicle pose X_WB (W), arm angles q_arm (4,
-    rad), the vehicle's measured twist v_B (6, B)) -> (state, velocity reference (6, B),
-    the task-priority controller's ControlOutput, None where the command tracks nothing).
+    rad), the vehicle's measured twist v_B (6, B), the joints found locked (4, bool: out
+    of the hierarchy, their references where they are)) -> (state, velocity reference (6,
+    B), the task-priority controller's ControlOutput, None where the command tracks
+    nothing).
 
     controller_for(max_speed, fine) gives the :class:`TaskPriorityController` of that
     hierarchy (made once, so its QPs warm-start). The end-effector integral restarts with
@@ -105,6 +108,9 @@ def tracking_step(
         )
         aim = RigidTransform(cmd.X_WT.rotation(), cmd.X_WT.translation() + shift)
         tp = controller_for(cmd.max_speed, cmd.fine)
+        for c in tp.constraints:
+            if isinstance(c, VelocityLimits):
+                c.locked = tuple(bool(x) for x in locked)
         for level in tp.levels:
             for task in level:
                 if isinstance(task, EndEffectorPose):
@@ -125,6 +131,8 @@ def tracking_step(
         if cmd.kind == "rise":
             vref = np.asarray(cmd.v_B, float)
     qref[4] = cmd.jaw
+    stuck = np.asarray(locked, bool)
+    qref[:4][stuck], qref[5:9][stuck] = np.asarray(q_arm)[stuck], 0.0
     return TrackingState(qref, integral, cmd.phase), vref, out
 
 
@@ -168,7 +176,8 @@ RECORDS = 100_000  # step times kept: 10 000 s at 10 Hz
 class TaskPrioritySystem(LeafSystem):
     """Inputs: ``command`` (AbstractValue of ArmVehicleCommand), ``plant_state`` (the
     plant's whole state), ``X_WB`` (AbstractValue of RigidTransform: the navigation's
-    vehicle pose). Outputs: ``velocity_reference`` (6: [u v w p q r], B) and
+    vehicle pose), ``joint_health`` (4: 1 healthy, 0 locked; unconnected: all healthy; a
+    locked joint leaves the hierarchy). Outputs: ``velocity_reference`` (6: [u v w p q r], B) and
     ``arm_desired_state`` (10), from the discrete state, updated every cfg.period_s at
     ``offset_s`` (s; 0 in the grasp: a discrete update at the mission's own instants acts
     on the command the mission's unrestricted update decided then, D-18). ``step_ms``
@@ -189,6 +198,7 @@ class TaskPrioritySystem(LeafSystem):
         )
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+        self._joint_health = self.DeclareVectorInputPort("joint_health", 4)
         q0 = np.concatenate([q_start, [jaw], np.zeros(5)])
         self._qref = self.DeclareDiscreteState(q0)
         self._vref = self.DeclareDiscreteState(6)
@@ -212,9 +222,12 @@ class TaskPrioritySystem(LeafSystem):
         s = TrackingState(
             context.get_discrete_state(self._qref).get_value(), ip[:3], int(round(ip[3]))
         )
+        locked = (False,) * 4
+        if self._joint_health.HasValue(context):
+            locked = tuple(bool(h < 0.5) for h in self._joint_health.Eval(context))
         s, vref, out = tracking_step(
             s, self._cmd.Eval(context), RigidTransform(self._nav.Eval(context)), q_arm, v_B,
-            self._cfg, self._kin, self.controllers,
+            self._cfg, self._kin, self.controllers, locked,
         )  # fmt: skip
         state.get_mutable_vector(self._qref).SetFromVector(s.qref)
         state.get_mutable_vector(self._vref).SetFromVector(vref)

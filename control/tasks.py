@@ -141,15 +141,19 @@ class JointLimits:
 
 @dataclasses.dataclass
 class VelocityLimits:
-    """|x_i| <= limit: vehicle speeds (m/s), yaw rate (rad/s), the joints' rated speeds."""
+    """|x_i| <= limit: vehicle speeds (m/s), yaw rate (rad/s), the joints' rated speeds;
+    0 for the joints flagged in ``locked`` (4, bool: a locked joint is out of the
+    hierarchy)."""
 
     vehicle_speed: float = 0.3
     yaw_rate: float = 0.3
     kind: str = "ineq"
     name: str = "velocity_limits"
+    locked: tuple = (False, False, False, False)
 
     def evaluate(self, kin):
-        lim = np.concatenate([[self.vehicle_speed] * 3, [self.yaw_rate], kin.qd_max])
+        qd_max = np.where(np.asarray(self.locked, bool), 0.0, kin.qd_max)
+        lim = np.concatenate([[self.vehicle_speed] * 3, [self.yaw_rate], qd_max])
         return np.eye(N_X), (-lim, lim)
 
 

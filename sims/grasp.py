@@ -37,6 +37,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import DiagramBuilder
 
 from control.grasp_mission import TERMINAL, GraspMissionSystem, mission_geometry
+from control.joint_monitor import JointMonitor
 from control.task_priority_system import TaskPrioritySystem
 from sims.grasp_recorder import GraspRecorder
 from sims.grasp_scenario import (
@@ -49,7 +50,7 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
-from uvms.faults import THRUSTER_KINDS, Disturbances, of_kind
+from uvms.faults import LASTING_KINDS, THRUSTER_KINDS, Disturbances, JointLocks, of_kind
 from uvms.gripper import GripperSystem
 from uvms.sim_config import make_simulator
 
@@ -76,6 +77,7 @@ class GraspDiagram(typing.NamedTuple):
     X_WO: RigidTransform
     visualizer: object
     gripper: GripperSystem
+    joint_monitor: object = None
 
 
 def _navigation(builder, plant, h, sc, seed):
@@ -310,9 +312,22 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     builder.Connect(
         controller.GetOutputPort("arm_desired_state"), gripper.GetInputPort("arm_desired_state")
     )
+    desired = gripper.GetOutputPort("arm_desired_state")
+    if of_kind(sc.faults, "joint_locked"):  # the locked joints' drives hold them
+        locks = builder.AddSystem(JointLocks(plant, h.arm, sc.faults, sc.plant.time_step_s))
+        locks.set_name("joint_locks")
+        builder.Connect(desired, locks.GetInputPort("arm_desired_state"))
+        builder.Connect(plant.get_state_output_port(), locks.GetInputPort("plant_state"))
+        desired = locks.GetOutputPort("arm_desired_state")
+    builder.Connect(desired, plant.get_desired_state_input_port(h.arm))
+    joints = builder.AddSystem(JointMonitor(plant, h.arm, cfg.period_s))
+    joints.set_name("joint_monitor")
     builder.Connect(
-        gripper.GetOutputPort("arm_desired_state"), plant.get_desired_state_input_port(h.arm)
+        controller.GetOutputPort("arm_desired_state"), joints.GetInputPort("arm_desired_state")
     )
+    builder.Connect(plant.get_state_output_port(), joints.GetInputPort("plant_state"))
+    builder.Connect(joints.GetOutputPort("joint_health"), controller.GetInputPort("joint_health"))
+    builder.Connect(joints.GetOutputPort("joint_health"), mission.GetInputPort("joint_health"))
     recorder = builder.AddSystem(
         GraspRecorder(plant, h, body_O, cfg.period_s, len(h.thruster_specs), log)
     )
@@ -340,7 +355,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         )
     return GraspDiagram(
         builder.Build(), plant, h, mission, controller, perc, nav_system, vctrl, monitor, recorder,
-        weld, rest, body_O, X_WO, vis, gripper,
+        weld, rest, body_O, X_WO, vis, gripper, joints,
     )  # fmt: skip
 
 
@@ -445,12 +460,21 @@ def _estimate_stats(rows) -> dict:
     return out
 
 
-def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -> dict:
+def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram, context) -> dict:
     """One injected fault in summary.json: what, when, when it was detected (thruster
     faults: by the monitor; the delay), what the mission did and, for a thruster, the thrust
     fraction the monitor estimated; for a DVL dropout, the navigation's position 1-sigma at
     its end (m) against its value at its start."""
     r = {"kind": f.kind, "t_injected_s": f.t_s}
+    if f.kind == "joint_locked":
+        jctx = g.joint_monitor.GetMyContextFromRoot(context)
+        t = dict((name, t) for t, name in g.joint_monitor.detections(jctx)).get(f.joint)
+        r |= {
+            "joint": f.joint,
+            "t_detected_s": t,
+            "detection_delay_s": None if t is None else t - f.t_s,
+            "action": actions.get(f.joint),
+        }
     if f.kind in THRUSTER_KINDS:
         t = seen.get(f.name)
         r |= {
@@ -462,7 +486,7 @@ def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -
         }
         if f.kind == "thruster_degraded":
             r["fraction"] = f.fraction
-    else:
+    if f.kind in LASTING_KINDS:
         r["duration_s"] = f.duration_s
     if f.kind == "push":
         r["force_N"] = list(f.force_N)
@@ -520,7 +544,20 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "contacts": rec.contact_log[:20],
         "abort_reason": m.abort_reason or None,
         "navigation": _navigation_report(g),
-        "faults": [_fault_report(f, seen, actions, health, g) for f in sc.faults],
+        "faults": [_fault_report(f, seen, actions, health, g, context) for f in sc.faults],
+        "joint_false_detections": sorted(
+            {
+                name
+                for _, name in g.joint_monitor.detections(
+                    g.joint_monitor.GetMyContextFromRoot(context)
+                )
+            }
+            - {f.joint for f in of_kind(sc.faults, "joint_locked")}
+        ),
+        "joint_tracking_error_rad_max": [
+            float(e)
+            for e in g.joint_monitor.max_error_rad(g.joint_monitor.GetMyContextFromRoot(context))
+        ],
         "thruster_false_detections": sorted(
             set(seen) - {f.name for f in of_kind(sc.faults, *THRUSTER_KINDS)}
         ),

@@ -15,6 +15,8 @@ that kind reads (the others keep their defaults and are ignored):
   water, the laser off): the scanner's lines then have no detections.
 - ``navigation_jump`` (``t_s``, ``offset_m``): a position fix moves the navigation's
   estimate by ``offset_m`` (W) at once.
+- ``joint_locked`` (``joint``, ``t_s``): an arm joint's gear locks where it is (its drive
+  holds that angle whatever it is commanded).
 
 :func:`check_faults` validates a list (unknown thruster, missing or out-of-range values),
 naming the dotted field. :class:`Disturbances` is the Drake system that applies the pushes.
@@ -34,8 +36,9 @@ from uvms.errors import ConfigError
 
 FAULT_KINDS = (
     "thruster_lost", "thruster_degraded", "push", "dvl_dropout", "scanner_blackout",
-    "navigation_jump",
+    "navigation_jump", "joint_locked",
 )  # fmt: skip
+ARM_JOINTS = ("j1", "j2", "j3", "j4")
 THRUSTER_KINDS = ("thruster_lost", "thruster_degraded")
 LASTING_KINDS = ("push", "dvl_dropout", "scanner_blackout")  # kinds that need a duration
 MAX_PUSH_N = 2000.0
@@ -55,6 +58,8 @@ class Fault:
     duration_s: float = param(0.0, low=0.0, high=1e5)
     # The thruster's name (thruster_*; uvms.plant.G500_THRUSTERS on the Girona 500).
     name: str = ""
+    # The arm joint (joint_locked): j1, j2, j3 or j4.
+    joint: str = ""
     # The thrust left, as a fraction of what its speed should give (thruster_degraded).
     fraction: float = param(0.5, low=0.0, high=1.0)
     # The push's force on the vehicle's origin, in newtons (W x, y, z).
@@ -72,7 +77,7 @@ def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -
     names = list(thruster_names)
     for i, f in enumerate(faults):
         at = f"{where}: field 'faults[{i}]"
-        if f.kind in THRUSTER_KINDS and f.name not in names:
+        if (f.kind in THRUSTER_KINDS or f.name) and f.name not in names:
             raise ConfigError(
                 f"{at}.name': unknown thruster {f.name!r} (known: {', '.join(names)})"
             )
@@ -82,6 +87,10 @@ def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -
             raise ConfigError(f"{at}.duration_s': a {f.kind} needs a positive duration")
         if f.kind == "push" and not np.linalg.norm(f.force_N) > 0.0:
             raise ConfigError(f"{at}.force_N': a push needs a force")
+        if (f.kind == "joint_locked" or f.joint) and f.joint not in ARM_JOINTS:
+            raise ConfigError(
+                f"{at}.joint': unknown arm joint {f.joint!r} (known: {', '.join(ARM_JOINTS)})"
+            )
         if f.kind == "navigation_jump" and not np.linalg.norm(f.offset_m) > 0.0:
             raise ConfigError(f"{at}.offset_m': a navigation jump needs an offset")
 
@@ -121,3 +130,42 @@ class Disturbances(LeafSystem):
         force.p_BoBq_B = np.zeros(3)
         force.F_Bq_W = SpatialForce(tau=np.zeros(3), f=self.force_W(context.get_time()))
         output.set_value([force])
+
+
+class JointLocks(LeafSystem):
+    """The arm's desired state with the locked joints of a fault list held: input
+    ``arm_desired_state`` (10: q1..q4, jaw, their rates), ``plant_state`` (the plant's);
+    output ``arm_desired_state`` (10): the input, but from each lock's time on, that
+    joint's angle where it was then and its rate 0 (its drive holds it there). The angles
+    locked at are discrete state, taken at the first plant step at or after the lock."""
+
+    def __init__(self, plant, arm, faults: list[Fault], time_step: float):
+        super().__init__()
+        self._plant, self._ctx = plant, plant.CreateDefaultContext()
+        self._joints = [plant.GetJointByName(n, arm) for n in ARM_JOINTS]
+        self._t_lock = np.full(4, np.inf)
+        for f in of_kind(faults, "joint_locked"):
+            j = ARM_JOINTS.index(f.joint)
+            self._t_lock[j] = min(self._t_lock[j], f.t_s)
+        self._in = self.DeclareVectorInputPort("arm_desired_state", 10)
+        self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._q = self.DeclareDiscreteState(np.full(4, np.nan))  # rad; NaN: not locked yet
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclareVectorOutputPort("arm_desired_state", 10, self._calc)
+
+    def _update(self, context, state):
+        q = context.get_discrete_state(self._q).value().copy()
+        due = np.isnan(q) & (context.get_time() >= self._t_lock)
+        if due.any():
+            self._plant.SetPositionsAndVelocities(self._ctx, self._x.Eval(context))
+            now = np.array([j.get_angle(self._ctx) for j in self._joints])
+            q[due] = now[due]
+            state.get_mutable_vector(self._q).SetFromVector(q)
+
+    def _calc(self, context, output):
+        x = np.array(self._in.Eval(context), float)
+        q = context.get_discrete_state(self._q).value()
+        locked = np.isfinite(q)
+        x[:4][locked] = q[locked]
+        x[5:9][locked] = 0.0
+        output.SetFromVector(x)

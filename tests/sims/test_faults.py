@@ -94,6 +94,7 @@ def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
         ("{kind: push, t_s: 3, duration_s: 1}", "faults[0].force_N"),
         ("{kind: dvl_dropout, t_s: 3}", "faults[0].duration_s"),
         ("{kind: sonar_eaten, t_s: 3}", "faults[0].kind"),
+        ("{kind: joint_locked, joint: j5, t_s: 3}", "faults[0].joint"),
     ],
 )
 def test_a_fault_its_kind_cannot_run_exits_2_naming_the_field(fault, field, tmp_path, capsys):
@@ -133,5 +134,33 @@ def test_a_scanner_blackout_holds_the_mission_until_the_amphora_is_seen_again():
     notes = [(e["t"], e["note"]) for e in s["events"]]
     held = [t for t, n in notes if n.startswith("holding: no estimate")]
     assert held and 6.0 + sc.mission.stale_s <= held[0] <= 12.0, notes
+    assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
+
+
+def test_a_locked_joint_is_found_left_out_and_the_grasp_reached_with_the_others(unfaulted):
+    """j2 locks at 2 s in the approach: its drive holds it where it was to the end (within
+    0.1 rad: the drive is the joint's PD, 400 N m/rad, which gives 0.08 rad under the lifted
+    amphora); the
+    monitor finds it once it is asked to move (its reference runs 0.15 rad ahead), the
+    task-priority controller leaves it out, and the vehicle and the other joints reach the
+    grasp within 10 mm. The unfaulted run's joints are never taken for locked."""
+    sc = load_grasp_scenario(
+        overrides=[*TRUTH, "faults=[{kind: joint_locked, joint: j2, t_s: 2.0}]"]
+    )
+    g = build(sc, seed=0)
+    sim, status, wall = simulate(g, sc)
+    ctx = sim.get_context()
+    s = summarise(g, sc, 0, ctx, status, wall)
+    (fault,) = s["faults"]
+    assert fault["action"] == "dropped from the hierarchy" and fault["detection_delay_s"] < 8.0
+    assert any(e["note"] == "arm joint j2 locked: left out of the hierarchy" for e in s["events"])
+    locks = g.diagram.GetSubsystemByName("joint_locks")
+    q_lock = locks.GetMyContextFromRoot(ctx).get_discrete_state(0).value()
+    pctx = g.plant.GetMyContextFromRoot(ctx)
+    q_end = g.plant.GetJointByName("j2", g.h.arm).get_angle(pctx)
+    assert np.isfinite(q_lock[1]) and np.all(np.isnan(np.delete(q_lock, 1)))
+    assert abs(q_end - q_lock[1]) < 0.1
+    assert s["joint_false_detections"] == [] and unfaulted[0]["joint_false_detections"] == []
     assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
     assert s["unsafe_events"] == 0, s["unsafe_event_list"]
