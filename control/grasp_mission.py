@@ -107,6 +107,9 @@ class MissionConfig:
     # A step of the navigation's position over a tick differing from the step before by
     # more than this is a jump (a fix), in metres: the object's estimate moves with it.
     navigation_jump_m: float = param(0.05, low=0.0, open_low=True, high=10.0)
+    # After a navigation hold, its steps are the filter settling, not jumps, for this long,
+    # in seconds.
+    navigation_settle_s: float = param(2.0, low=0.0, high=60.0)
     # Distance of the hand from the pre-grasp under which the estimate stands, m (D-4).
     close_range_m: float = param(0.3, low=0.0, high=2.0)
     # Range of the object on the scanner camera's axis while going round it, in metres.
@@ -233,7 +236,8 @@ class Memory:
     action) pairs; grasp_record: (t s, position error m, angle error deg) at the grasp;
     jaw (rad); closing: the jaw closes on the object (from the close on); attempts: the
     closes so far; p_nav, d_nav: the navigation's position at the last tick and its step
-    over the tick before (m, W), to find a jump."""
+    over the tick before (m, W), to find a jump; t_nav_certain: when the navigation was
+    last certain again after a hold (s)."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -264,6 +268,7 @@ class Memory:
     attempts: int = 0
     p_nav: tuple | None = None
     d_nav: tuple = (0.0, 0.0, 0.0)
+    t_nav_certain: float | None = None
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -451,7 +456,10 @@ def follow_navigation(m: Memory, obs: Observation, cfg: MissionConfig) -> Memory
         return dataclasses.replace(m, p_nav=tuple(p))
     d = p - np.asarray(m.p_nav)
     jump = d - np.asarray(m.d_nav)
-    if np.linalg.norm(jump) <= cfg.navigation_jump_m:
+    settling = m.t_nav_certain is not None and obs.t - m.t_nav_certain < cfg.navigation_settle_s
+    if np.linalg.norm(jump) <= cfg.navigation_jump_m or m.hold_reason == "navigation" or settling:
+        # (while the navigation is uncertain, and as it settles after, a step is the filter
+        # correcting its coast, not a frame jump: the fits are taken afresh instead, D-68)
         return dataclasses.replace(m, p_nav=tuple(p), d_nav=tuple(d))
     m = dataclasses.replace(m, p_nav=tuple(p))  # the step before stays the velocity's
     if m.X_WO_used is not None:
@@ -635,8 +643,16 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
                 f"{1e3 * obs.nav_velocity_sigma_mps:.0f} mm/s (DVL lock lost?)",
             )  # fmt: skip
         return dataclasses.replace(m, hold_reason="navigation"), hold
-    if m.hold_reason == "navigation":
-        m = _note(m, obs.t, "navigation certain again: going on")
+    if m.hold_reason == "navigation":  # its fits were made in a frame that has drifted
+        m = dataclasses.replace(
+            m,
+            resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+            t_nav_certain=obs.t,
+        )
+        m = go(
+            m, obs.t, Mode.APPROACH,
+            "navigation certain again, its drift unknown: re-acquiring the amphora",
+        )  # fmt: skip
     m = dataclasses.replace(m, hold_reason="")
     if m.ref_mode != m.mode:  # the references of this mode (D-10)
         q_pref = {Mode.GRASP: tuple(float(q) for q in obs.q_arm), Mode.APPROACH: geo.q_start}

@@ -64,8 +64,9 @@ def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
     """10 s without bottom lock in the pre-grasp: the filter coasts on the gyro, AHRS and
     depth, its position 1-sigma grows and its error stays inside its own 3-sigma; the
     mission holds from the first tick of the dropout to its end (its velocity 1-sigma over
-    max_navigation_velocity_sigma_mps), the hand never closer to the amphora than when the
-    hold began, and goes on to a grasp within 10 mm once the lock is back."""
+    max_navigation_velocity_sigma_mps) with the vehicle in its place, and once the lock is
+    back, its fits made in a frame that drifted by an unknown amount, goes back to the
+    approach to fit the amphora afresh and grasps within 10 mm (D-68)."""
     s, track = _run("{kind: dvl_dropout, t_s: 12.0, duration_s: 10.0}")
     (fault,) = s["faults"]
     assert fault["position_sigma_m_at_end"] > 10.0 * fault["position_sigma_m_at_start"]
@@ -75,8 +76,10 @@ def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
     back = [t for t, n in notes if n.startswith("navigation certain again")]
     assert len(held) == 1 and 12.0 < held[0] <= 12.2
     assert len(back) == 1 and 22.0 <= back[0] <= 22.5
-    modes = [e["state"] for e in s["events"] if held[0] <= e["t"] <= back[0]]
+    modes = [e["state"] for e in s["events"] if held[0] <= e["t"] < back[0]]
     assert set(modes) == {"pre_grasp"}  # no transition while it held
+    (again,) = [e for e in s["events"] if e["note"].startswith("navigation certain again")]
+    assert again["state"] == "approach"  # its fits drifted: re-acquired (D-68)
     pairs = zip(track[:-1], track[1:], strict=True)
     steps = [np.linalg.norm(np.subtract(b, a)) for (ta, a), (tb, b) in pairs
              if held[0] + 1.0 <= ta and tb <= back[0]]  # fmt: skip
