@@ -47,6 +47,7 @@ from perception.grasp import grasp_poses
 from perception.object_estimate import Estimate
 from perception.resting_pose import RestingPose
 from uvms.config import param
+from uvms.plant import ARM_JOINTS
 from uvms.thrusters import allocation_matrix, controllable
 
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
@@ -481,7 +482,7 @@ def check_joints(m: Memory, obs: Observation) -> Memory:
         return m
     noted = dict(m.fault_actions)
     for j in np.flatnonzero(np.asarray(obs.joint_health) < 0.5):
-        name = f"j{j + 1}"
+        name = ARM_JOINTS[j]
         if name not in noted:
             noted[name] = "dropped from the hierarchy"
             m = dataclasses.replace(m, fault_actions=tuple(noted.items()))

@@ -19,7 +19,7 @@ context: the steps out of tolerance, the health and each detection's time
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
-ARM_JOINTS = ("j1", "j2", "j3", "j4")
+from uvms.plant import ARM_JOINTS
 
 
 class JointMonitor(LeafSystem):

@@ -30,8 +30,8 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.framework import DiagramBuilder
 
 from uvms.errors import ConfigError
+from uvms.plant import ARM_JOINTS
 
-ARM_JOINTS = ("j1", "j2", "j3", "j4")
 CONTROLLED_BODY_AXES = (0, 1, 2, 5)  # u, v, w, r of [u v w p q r]
 N_X = 8
 

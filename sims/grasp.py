@@ -50,7 +50,7 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
-from uvms.faults import LASTING_KINDS, THRUSTER_KINDS, Disturbances, JointLocks, of_kind
+from uvms.faults import LASTING_KINDS, THRUSTER_KINDS, Disturbances, JointLocks, of_kind, windows
 from uvms.gripper import GripperSystem
 from uvms.sim_config import make_simulator
 
@@ -77,7 +77,7 @@ class GraspDiagram(typing.NamedTuple):
     X_WO: RigidTransform
     visualizer: object
     gripper: GripperSystem
-    joint_monitor: object = None
+    joint_monitor: object
 
 
 def _navigation(builder, plant, h, sc, seed):
@@ -94,10 +94,10 @@ def _navigation(builder, plant, h, sc, seed):
             sensors = scaled_noise(sensors, nav_cfg.noise_scale)
         common = dict(period=nav_cfg.period_s, seed=seed + NAVIGATION_STREAM)
         if isinstance(nav_cfg, FilterNavigation):
-            dropouts = [(f.t_s, f.t_s + f.duration_s) for f in of_kind(sc.faults, "dvl_dropout")]
             system = NavigationFilter(
                 plant, h.base_body, sensors, use_fixes=nav_cfg.use_fixes,
-                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M, dvl_dropouts=dropouts,
+                accel_noise=nav_cfg.accel_noise, floor_z=FLOOR_Z_M,
+                dvl_dropouts=windows(sc.faults, "dvl_dropout"),
                 jumps=[(f.t_s, f.offset_m) for f in of_kind(sc.faults, "navigation_jump")],
                 **common,
             )  # fmt: skip
@@ -173,9 +173,7 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
                 camera=(plant, h.base_body, X_BC),
                 scene=SceneMeshes(sg, sg_ctx, exclude=lambda f: f.endswith("::scanner")),
                 seed=seed + SCANNER_STREAM,
-                blackouts=[
-                    (f.t_s, f.t_s + f.duration_s) for f in of_kind(sc.faults, "scanner_blackout")
-                ],
+                blackouts=windows(sc.faults, "scanner_blackout"),
             )
         )
         scanner.set_name("scanner")
@@ -460,30 +458,23 @@ def _estimate_stats(rows) -> dict:
     return out
 
 
-def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram, context) -> dict:
-    """One injected fault in summary.json: what, when, when it was detected (thruster
-    faults: by the monitor; the delay), what the mission did and, for a thruster, the thrust
-    fraction the monitor estimated; for a DVL dropout, the navigation's position 1-sigma at
-    its end (m) against its value at its start."""
+def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -> dict:
+    """One injected fault in summary.json: what, when, when it was detected (a thruster's
+    or a joint's, by their monitors: ``seen`` by name; the delay), what the mission did and,
+    for a thruster, the thrust fraction the monitor estimated; for a DVL dropout, the
+    navigation's position 1-sigma at its end (m) against its value at its start."""
     r = {"kind": f.kind, "t_injected_s": f.t_s}
-    if f.kind == "joint_locked":
-        jctx = g.joint_monitor.GetMyContextFromRoot(context)
-        t = dict((name, t) for t, name in g.joint_monitor.detections(jctx)).get(f.joint)
+    part = f.name if f.kind in THRUSTER_KINDS else f.joint if f.kind == "joint_locked" else None
+    if part is not None:
+        t = seen.get(part)
         r |= {
-            "joint": f.joint,
+            "name" if f.kind in THRUSTER_KINDS else "joint": part,
             "t_detected_s": t,
             "detection_delay_s": None if t is None else t - f.t_s,
-            "action": actions.get(f.joint),
+            "action": actions.get(part),
         }
     if f.kind in THRUSTER_KINDS:
-        t = seen.get(f.name)
-        r |= {
-            "name": f.name,
-            "t_detected_s": t,
-            "detection_delay_s": None if t is None else t - f.t_s,
-            "action": actions.get(f.name),
-            "health_estimated": float(health[f.name]),
-        }
+        r["health_estimated"] = float(health[f.name])
         if f.kind == "thruster_degraded":
             r["fraction"] = f.fraction
     if f.kind in LASTING_KINDS:
@@ -491,8 +482,9 @@ def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram, c
     if f.kind == "push":
         r["force_N"] = list(f.force_N)
     if f.kind == "dvl_dropout":
-        e = np.array(getattr(g.navigation, "errors", []) or np.zeros((0, 6)))
-        if e.shape[1] > 5 and len(e):
+        errors = list(getattr(g.navigation, "errors", ()))
+        if errors and len(errors[0]) > 5:  # the filter's records carry its 1-sigma
+            e = np.array(errors)
             before = e[e[:, 0] <= f.t_s]
             during = e[(e[:, 0] >= f.t_s) & (e[:, 0] <= f.t_s + f.duration_s)]
             r["position_sigma_m_at_start"] = float(before[-1, 5]) if len(before) else None
@@ -506,11 +498,10 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
     plant, rec = g.plant, g.recorder
     pctx = plant.GetMyContextFromRoot(context)
     m = g.mission.GetOutputPort("memory").Eval(g.mission.GetMyContextFromRoot(context))
-    detections = g.monitor.detections(g.monitor.GetMyContextFromRoot(context))
-    seen = {name: t for t, name in detections}
-    health = dict(
-        zip(g.monitor.names, g.monitor.health(g.monitor.GetMyContextFromRoot(context)), strict=True)
-    )
+    mctx, jctx = (s.GetMyContextFromRoot(context) for s in (g.monitor, g.joint_monitor))
+    seen = {name: t for t, name in g.monitor.detections(mctx)}
+    joints_seen = {name: t for t, name in g.joint_monitor.detections(jctx)}
+    health = dict(zip(g.monitor.names, g.monitor.health(mctx), strict=True))
     actions = dict(m.fault_actions)
     t_end = context.get_time()
     lifted = None
@@ -544,20 +535,11 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "contacts": rec.contact_log[:20],
         "abort_reason": m.abort_reason or None,
         "navigation": _navigation_report(g),
-        "faults": [_fault_report(f, seen, actions, health, g, context) for f in sc.faults],
+        "faults": [_fault_report(f, seen | joints_seen, actions, health, g) for f in sc.faults],
         "joint_false_detections": sorted(
-            {
-                name
-                for _, name in g.joint_monitor.detections(
-                    g.joint_monitor.GetMyContextFromRoot(context)
-                )
-            }
-            - {f.joint for f in of_kind(sc.faults, "joint_locked")}
+            set(joints_seen) - {f.joint for f in of_kind(sc.faults, "joint_locked")}
         ),
-        "joint_tracking_error_rad_max": [
-            float(e)
-            for e in g.joint_monitor.max_error_rad(g.joint_monitor.GetMyContextFromRoot(context))
-        ],
+        "joint_tracking_error_rad_max": [float(e) for e in g.joint_monitor.max_error_rad(jctx)],
         "thruster_false_detections": sorted(
             set(seen) - {f.name for f in of_kind(sc.faults, *THRUSTER_KINDS)}
         ),

@@ -33,12 +33,12 @@ from pydrake.systems.framework import LeafSystem
 
 from uvms.config import param
 from uvms.errors import ConfigError
+from uvms.plant import ARM_JOINTS
 
 FAULT_KINDS = (
     "thruster_lost", "thruster_degraded", "push", "dvl_dropout", "scanner_blackout",
     "navigation_jump", "joint_locked",
 )  # fmt: skip
-ARM_JOINTS = ("j1", "j2", "j3", "j4")
 THRUSTER_KINDS = ("thruster_lost", "thruster_degraded")
 LASTING_KINDS = ("push", "dvl_dropout", "scanner_blackout")  # kinds that need a duration
 MAX_PUSH_N = 2000.0
@@ -97,6 +97,11 @@ def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -
 
 def of_kind(faults: list[Fault], *kinds: str) -> list[Fault]:
     return [f for f in faults if f.kind in kinds]
+
+
+def windows(faults: list[Fault], kind: str) -> list[tuple[float, float]]:
+    """(start, end) times (s) of the lasting faults of one kind."""
+    return [(f.t_s, f.t_s + f.duration_s) for f in of_kind(faults, kind)]
 
 
 class Disturbances(LeafSystem):

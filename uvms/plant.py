@@ -41,6 +41,7 @@ from uvms.thrusters import Thrusters, ThrusterSpec, thrusters_from_plant
 MODELS = Path(__file__).parent / "models"
 G500_THRUSTERS = ("SurgePort", "SurgeStarboard", "HeaveBow", "HeaveStern", "Sway")
 ECA_JOINTS = ("j1", "j2", "j3", "j4", "jaw")
+ARM_JOINTS = ECA_JOINTS[:4]  # the arm's revolute joints, without the jaw
 
 
 def model_path(relative: str) -> Path:
