@@ -103,22 +103,38 @@ def pin_to_one_core() -> int | None:
     return cpu
 
 
-def _worker_plugin():
+_LOST = "Failed to communicate with scheduler during heartbeat"  # distributed.worker
+
+
+class _LostSchedulerFilter(logging.Filter):
+    """Drops a worker's report that its heartbeat found the scheduler gone: in a cluster the
+    campaign made, the scheduler lives in the campaign's process and goes only when the
+    campaign stops it (or dies), so the traceback is noise on the user's terminal."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith(_LOST) or record.exc_info is None
+
+
+def _worker_plugin(own_cluster: bool):
     from distributed import WorkerPlugin
 
     class SingleCore(WorkerPlugin):
         """Pins a Dask worker process to one core and one thread before it runs a trial
-        (not a worker inside the campaign's own process: that one stays as it is)."""
+        (not a worker inside the campaign's own process: that one stays as it is); in a
+        cluster the campaign made, also quiets the workers' reports of its scheduler's end."""
 
         name = "uvms-single-core"
 
         def __init__(self):
             self.caller_pid = os.getpid()
+            self.own_cluster = own_cluster
 
         def setup(self, worker):
             if os.getpid() != self.caller_pid:
                 pin_to_one_core()
                 _ignore_interrupts()
+                if self.own_cluster:
+                    logging.getLogger("distributed.worker").addFilter(_LostSchedulerFilter())
 
     return SingleCore()
 
@@ -558,7 +574,7 @@ def run_campaign(
         if pending:
             stop = _StopOnSignal()
             with stop, dask_client(client, scheduler, workers, dashboard) as c:
-                c.register_plugin(_worker_plugin())
+                c.register_plugin(_worker_plugin(client is None and not scheduler))
                 address = c.scheduler.address
                 n_workers = len(c.scheduler_info(n_workers=-1)["workers"])
                 bar.say(f"{len(pending)} trials on {n_workers} workers ({address})"

@@ -231,6 +231,33 @@ def test_an_interrupted_campaign_resumed_gives_the_table_of_an_uninterrupted_one
     assert other.returncode == 2 and "settle_s" in other.stderr, other.stderr
 
 
+def _worker_keeps(record_args):
+    """Whether a worker's distributed.worker logger lets a record through."""
+    import logging
+
+    msg, with_traceback = record_args
+    exc = (OSError, OSError("Stream is closed"), None) if with_traceback else None
+    rec = logging.LogRecord("distributed.worker", logging.ERROR, "", 0, msg, (), exc)
+    return bool(logging.getLogger("distributed.worker").filter(rec))
+
+
+def test_only_the_campaigns_own_workers_drop_the_report_of_its_scheduler_gone(cluster):
+    """A Ctrl-C stops the campaign's own scheduler under a heartbeat in flight (CI, stop 26):
+    its workers drop that report, keep every other, and a cluster not the campaign's keeps all."""
+    from sims.campaign import _worker_plugin, dask_client
+
+    lost = ("Failed to communicate with scheduler during heartbeat.", True)
+    other = ("Unexpected exception during heartbeat. Closing worker.", True)
+    with dask_client(None, None, 1, False) as c:
+        c.register_plugin(_worker_plugin(True))
+        kept = c.run(_worker_keeps, lost)
+        assert kept and not any(kept.values())
+        assert all(c.run(_worker_keeps, other).values())
+        assert all(c.run(_worker_keeps, (lost[0], False)).values())  # no traceback: kept
+    cluster.register_plugin(_worker_plugin(False))
+    assert all(cluster.run(_worker_keeps, lost).values())
+
+
 def test_scheduler_runs_on_a_cluster_started_by_hand(tmp_path):
     """A `dask scheduler` and two `dask worker` processes on 127.0.0.1, then --scheduler."""
     dask = str(Path(sys.executable).parent / "dask")
