@@ -26,7 +26,14 @@ transition, or ``None``; the first guard of the mode that fires wins. The modes:
   ``max_grasp_attempts`` closes, then ``failed``); ``hold`` (``hold_s``); ``surface``
   (up ``surface_m`` with the object); then ``done``;
 - ``failed`` (time limit, could not rise) and ``abort`` -> ``aborted`` (the thrusters left
-  cannot hold the grasp's X, Y, Z, M and N: straight up at ``abort_rise_mps``).
+  cannot hold the grasp's X, Y, Z, M and N, or the hand cannot settle: straight up at
+  ``abort_rise_mps``).
+
+A pre-grasp or grasp not settled ``settle_limit_s`` after it began backs off (D-69): with
+a thruster saturated over ``saturation_abort_fraction`` of that time it aborts (the thrust
+cannot hold station there); otherwise it goes back to the approach with its fits emptied,
+up to ``max_backoffs`` times, then aborts. Each says why: the hand's error against its
+tolerance, its best in the stage, and the thrusters' saturation.
 
 The system (:class:`GraspMissionSystem`) holds the memory in one abstract state, updated
 by a periodic unrestricted update every ``period_s``; its outputs come from that state
@@ -135,6 +142,13 @@ class MissionConfig:
     abort_rise_mps: float = param(0.2, low=0.0, open_low=True, high=1.0)
     abort_limit_s: float = param(60.0, low=0.0, open_low=True, high=600.0)
     abort_surface_z_m: float = param(-0.5, low=-5.0, high=0.0)
+    # A pre-grasp or grasp not settled this long after it began backs off, in seconds
+    # (D-69; unfaulted stages take up to about 16 s).
+    settle_limit_s: float = param(40.0, low=0.0, open_low=True, high=600.0)
+    # Back-offs to re-acquire the object before the mission aborts instead.
+    max_backoffs: int = param(1, low=0, high=10)
+    # A thruster saturated over this fraction of the unsettled stage: abort, not re-acquire.
+    saturation_abort_fraction: float = param(0.5, low=0.0, open_low=True, high=1.0)
     # Fits the object's resting pose is the running median and mean of (D-5).
     resting_window: int = param(15, low=1, high=200)
     # End-effector task: gain in 1/s, integral gain in 1/s^2, integral bound in metres.
@@ -165,8 +179,9 @@ class Geometry(typing.NamedTuple):
     ``perception.object_models.ObjectModel``; q_start: the arm's start angles (4, rad);
     X_VE: the end-effector in the level vehicle frame V with the start arm; p_VT: the point
     on the scanner camera's optical axis ``inspect_range_m`` from the camera (m, V);
-    B: the thruster allocation matrix (6, n); thruster_names (n); floor_z: the floor's z
-    (m, W); prior_X_WO: where the mission looks first (the search area's centre)."""
+    B: the thruster allocation matrix (6, n); thruster_names (n); thrust_max_N: each
+    thruster's largest thrust (n, N); floor_z: the floor's z (m, W); prior_X_WO: where the
+    mission looks first (the search area's centre)."""
 
     kin: object
     model: object
@@ -175,6 +190,7 @@ class Geometry(typing.NamedTuple):
     p_VT: np.ndarray
     B: np.ndarray
     thruster_names: tuple
+    thrust_max_N: tuple
     floor_z: float
     prior_X_WO: RigidTransform
 
@@ -184,8 +200,8 @@ class Observation(typing.NamedTuple):
     estimate: :class:`Estimate`; health: each thruster's thrust fraction left (n: 1
     healthy, 0 lost) or None; nav_velocity_sigma_mps: the navigation's velocity 1-sigma
     (m/s; None: not known); joint_health: the arm joints' (4: 1 healthy, 0 locked) or
-    None; jaw_rad:
-    the jaw's encoder (rad; None: no encoder, a close always holds)."""
+    None; jaw_rad: the jaw's encoder (rad; None: no encoder, a close always holds);
+    thrust_N: the thrusters' commanded thrust (n, N) or None."""
 
     t: float
     X_WB: RigidTransform
@@ -195,6 +211,7 @@ class Observation(typing.NamedTuple):
     jaw_rad: float | None = None
     nav_velocity_sigma_mps: float | None = None
     joint_health: np.ndarray | None = None
+    thrust_N: np.ndarray | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -238,7 +255,9 @@ class Memory:
     jaw (rad); closing: the jaw closes on the object (from the close on); attempts: the
     closes so far; p_nav, d_nav: the navigation's position at the last tick and its step
     over the tick before (m, W), to find a jump; t_nav_certain: when the navigation was
-    last certain again after a hold (s)."""
+    last certain again after a hold (s); ticks: the mode's ticks so far; saturated: each
+    thruster's saturated ticks in the mode; best_error: the hand's smallest position
+    error in the mode (m) or None; backoffs: the back-offs so far (D-69)."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -270,6 +289,10 @@ class Memory:
     p_nav: tuple | None = None
     d_nav: tuple = (0.0, 0.0, 0.0)
     t_nav_certain: float | None = None
+    ticks: int = 0
+    saturated: tuple = ()
+    best_error: float | None = None
+    backoffs: int = 0
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -300,6 +323,9 @@ def go(m: Memory, t: float, mode: Mode, note: str = "") -> Memory:
         patience_out=False,
         t_near=None,
         phase=m.phase + 1,
+        ticks=0,
+        saturated=(),
+        best_error=None,
     )
 
 
@@ -347,6 +373,38 @@ def settled(m: Memory, obs: Observation, cfg: MissionConfig, errors) -> str | No
         where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
         return f"at {where}: {1e3 * pe:.1f} mm, {ae:.2f} deg"
     return None
+
+
+def _saturation(m: Memory, geo: Geometry) -> tuple[str, float]:
+    """(name, fraction of the mode's ticks) of the thruster saturated most in the mode."""
+    if not m.saturated or m.ticks == 0:
+        return "", 0.0
+    j = int(np.argmax(m.saturated))
+    return geo.thruster_names[j], m.saturated[j] / m.ticks
+
+
+def cannot_settle(m: Memory, obs: Observation, cfg: MissionConfig, errors, geo) -> str | None:
+    """The pre-grasp or grasp has not settled settle_limit_s after it began: why, with the
+    hand's error against its tolerance, its best in the stage and the most saturated
+    thruster (``errors``: (position m, angle deg, ok))."""
+    if obs.t - m.t_mode < cfg.settle_limit_s:
+        return None
+    pe, ae, _ = errors
+    where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+    tol = cfg.position_tolerance_m * (2 if m.mode == Mode.PRE_GRASP else 1)
+    best = m.best_error if m.best_error is not None else pe
+    name, frac = _saturation(m, geo)
+    why = (
+        f"not settled at the {where} in {cfg.settle_limit_s:.0f} s: the hand {1e3 * pe:.1f} mm"
+        f" and {ae:.1f} deg off (tolerance {1e3 * tol:.0f} mm, {cfg.angle_tolerance_deg:.0f} "
+        f"deg; at best {1e3 * best:.1f} mm)"
+    )
+    if frac > 0.0:
+        why += f"; thruster {name} saturated {100 * frac:.0f} % of the time"
+    locked = [n for n, _ in m.fault_actions if n in ARM_JOINTS]
+    if locked:
+        why += f"; arm joint {', '.join(locked)} locked"
+    return why
 
 
 def _jaw_done(m: Memory, obs: Observation, cfg: MissionConfig) -> bool:
@@ -676,10 +734,17 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     if m.mode == Mode.APPROACH:
         fired = _first(m, obs, cfg, m.mode)
     else:
+        best = errors[0] if m.best_error is None else min(m.best_error, errors[0])
         m = dataclasses.replace(
-            m, t_ok=(m.t_ok if m.t_ok is not None else obs.t) if errors[2] else None
-        )
+            m, t_ok=(m.t_ok if m.t_ok is not None else obs.t) if errors[2] else None,
+            best_error=best,
+        )  # fmt: skip
         fired = _first(m, obs, cfg, m.mode, errors)
+        if fired is None:
+            why = cannot_settle(m, obs, cfg, errors, geo)
+            if why is not None:
+                m = back_off(m, obs, cfg, geo, why)
+                return m, ArmVehicleCommand("hold", phase=m.phase, jaw=m.jaw)
         if fired is not None and m.mode == Mode.GRASP:
             m = dataclasses.replace(
                 m, grasp_record=(obs.t, errors[0], errors[1]), attempts=m.attempts + 1
@@ -689,10 +754,43 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     return m, cmd
 
 
+def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why: str):
+    """A stage that cannot settle (D-69): an abort where a thruster saturated over
+    saturation_abort_fraction of it or no back-off is left; else the approach again, its
+    fits emptied (the object re-acquired from inspect_range_m)."""
+    _, frac = _saturation(m, geo)
+    if frac > cfg.saturation_abort_fraction or m.backoffs >= cfg.max_backoffs:
+        cause = "the thrust cannot hold station here" if frac > cfg.saturation_abort_fraction \
+            else f"{m.backoffs} back-off(s) did not help"  # fmt: skip
+        reason = f"{why}: {cause}, aborting"
+        m = dataclasses.replace(m, abort_reason=reason)
+        return go(m, obs.t, Mode.ABORT, reason)
+    m = dataclasses.replace(
+        m,
+        backoffs=m.backoffs + 1,
+        resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+        flip=None,
+        inspect_t0=None,
+    )
+    return go(m, obs.t, Mode.APPROACH, f"{why}: backing off to re-acquire the amphora")
+
+
+def _count_saturation(m: Memory, obs: Observation, geo: Geometry) -> Memory:
+    """The mode's ticks, and each thruster's ticks commanded at its largest thrust."""
+    if obs.thrust_N is None:
+        return dataclasses.replace(m, ticks=m.ticks + 1)
+    at_max = np.abs(np.asarray(obs.thrust_N, float)) >= 0.999 * np.asarray(geo.thrust_max_N)
+    counts = np.asarray(m.saturated, int) if m.saturated else np.zeros(len(at_max), int)
+    return dataclasses.replace(
+        m, ticks=m.ticks + 1, saturated=tuple(int(c) for c in counts + at_max)
+    )
+
+
 def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     """One mission tick: (memory, observation) -> (memory, command). Pure: ``m`` and
     ``obs`` are not changed (``geo.kin`` is a cache of kinematics)."""
     t = obs.t
+    m = _count_saturation(m, obs, geo)
     m = follow_navigation(m, obs, cfg)
     m = check_thrusters(m, obs, geo)
     m = check_joints(m, obs)
@@ -753,6 +851,7 @@ def mission_geometry(plant, h, model, q_start, inspect_range_m, floor_z, prior_X
         p_VT=X_VC.translation() + inspect_range_m * axis,
         B=allocation_matrix(h.thruster_specs),
         thruster_names=tuple(s.name for s in h.thruster_specs),
+        thrust_max_N=tuple(float(s.max_thrust) for s in h.thruster_specs),
         floor_z=float(floor_z),
         prior_X_WO=prior_X_WO,
     )
@@ -766,7 +865,8 @@ class GraspMissionSystem(LeafSystem):
     ``estimate`` (AbstractValue of :class:`Estimate`), ``thruster_health`` (n: the
     thrust fraction left, 1 healthy, 0 lost; unconnected: all healthy),
     ``navigation_velocity_sigma`` (1, m/s; unconnected: not known), ``joint_health`` (4:
-    the arm joints', 1 healthy, 0 locked; unconnected: all healthy).
+    the arm joints', 1 healthy, 0 locked; unconnected: all healthy), ``thrust_command``
+    (n, N: the thrusters' commanded thrust; unconnected: no saturation known).
     Outputs: ``command`` (AbstractValue of :class:`ArmVehicleCommand`), ``closing`` (1:
     the jaw closes on the object, 0 or 1; ``uvms.gripper`` decides whether it takes it),
     ``object_held`` (1: the same; the tracker's enable is its complement), ``mode`` (AbstractValue of :class:`Mode`), ``memory`` (AbstractValue of
@@ -785,6 +885,7 @@ class GraspMissionSystem(LeafSystem):
         self._health = self.DeclareVectorInputPort("thruster_health", geo.B.shape[1])
         self._nav_sigma = self.DeclareVectorInputPort("navigation_velocity_sigma", 1)
         self._joint_health = self.DeclareVectorInputPort("joint_health", 4)
+        self._thrust = self.DeclareVectorInputPort("thrust_command", geo.B.shape[1])
         m0 = initial_memory(cfg, geo)
         self._mem = self.DeclareAbstractState(AbstractValue.Make(m0))
         self._cmd = self.DeclareAbstractState(
@@ -819,6 +920,9 @@ class GraspMissionSystem(LeafSystem):
             sigma = float(self._nav_sigma.Eval(context)[0])
         if self._joint_health.HasValue(context):
             joints = np.array(self._joint_health.Eval(context), float)
+        thrust = None
+        if self._thrust.HasValue(context):
+            thrust = np.array(self._thrust.Eval(context), float)
         return Observation(
             context.get_time(),
             RigidTransform(self._nav.Eval(context)),
@@ -828,6 +932,7 @@ class GraspMissionSystem(LeafSystem):
             float(self._jaw.get_angle(self._plant_ctx)),
             sigma,
             joints,
+            thrust,
         )
 
     def _update(self, context, state):

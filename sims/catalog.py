@@ -116,6 +116,7 @@ SIMS = {
             "ee_error_at_grasp_mm",
             "ee_error_at_grasp_deg",
             "max_roll_pitch_deg",
+            "thrust_use.max",
             "real_time_factor",
         ),  # fmt: skip
         histograms=("ee_error_at_grasp_mm", "time_to_grasp_s"),

@@ -159,6 +159,22 @@ def _bench_campaign(args) -> int:
     return 0
 
 
+def _bench_grasp(args) -> int:
+    from sims.benches.grasp import bench
+
+    r = bench(trials=args.trials, seed=args.seed, workers=args.workers,
+              progress=None if args.json else _say)  # fmt: skip
+    if args.json:
+        print(json.dumps(r, indent=2))
+    else:
+        print(
+            f"real-time factor, median of {args.trials} trials on one core each: scanner "
+            f"{r['scanner_real_time_factor']:.2f} (goal 2), truth "
+            f"{r['truth_real_time_factor']:.2f} (goal 10)"
+        )
+    return 0
+
+
 def _sim_prism(args) -> int:
     from sims.prism import load_scenario, progress_printer, run
 
@@ -1046,6 +1062,20 @@ def parser() -> argparse.ArgumentParser:
     bcp.add_argument("--seed", type=int, default=0)
     bcp.add_argument("--workers", type=int, default=2, help="the larger cluster's workers")
     bcp.set_defaults(func=_bench_campaign)
+    bgr = benches.add_parser(
+        "grasp",
+        help="the grasp's real-time factor, scanner and truth perception, one core a trial",
+        description="The same --trials grasp trial scenarios (a campaign of --seed) with the "
+        "scanner in the loop and with truth perception, each trial on a worker pinned to one "
+        "core and one thread: scanner_real_time_factor and truth_real_time_factor (medians; "
+        "goals at least 2 and 10), every trial's figure, outcome and the worst end-effector "
+        "error beside them. --workers up to the free cores (default 1: one trial at a time).",
+    )
+    bgr.add_argument("--json", action="store_true", help="print JSON")
+    bgr.add_argument("--trials", type=int, default=8)
+    bgr.add_argument("--seed", type=int, default=0)
+    bgr.add_argument("--workers", type=int, default=1)
+    bgr.set_defaults(func=_bench_grasp)
     bd = benches.add_parser(
         "deskew",
         help="motion-distortion correction at 0.1, 0.2 and 0.3 m/s with a 5 deg/s turn",

@@ -285,6 +285,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     for port, system in ((nav, mission), (nav, controller)):
         builder.Connect(port, system.GetInputPort("X_WB"))
     builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))
+    builder.Connect(vctrl.get_output_port(), mission.GetInputPort("thrust_command"))
     if nav_system.HasOutputPort("velocity_sigma"):  # the filter knows its uncertainty
         builder.Connect(
             nav_system.GetOutputPort("velocity_sigma"),
@@ -493,6 +494,21 @@ def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -
     return r
 
 
+def _thrust_use(rec, names, period_s: float) -> dict:
+    """The thrust the run used, as a fraction of each thruster's largest: the largest and
+    the p95 over every thruster and tick, each thruster's largest, and the time any was
+    commanded at its largest (s)."""
+    if not rec.thrust_use:
+        return {}
+    u = np.array(rec.thrust_use)
+    return {
+        "max": float(u.max()),
+        "p95": float(np.percentile(u, 95)),
+        "by_thruster_max": {n: float(x) for n, x in zip(names, u.max(axis=0), strict=True)},
+        "saturated_s": float(period_s * np.count_nonzero((u >= 0.999).any(axis=1))),
+    }
+
+
 def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wall) -> dict:
     """summary.json's record of a simulated run, from the context and the recorder."""
     plant, rec = g.plant, g.recorder
@@ -534,6 +550,8 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "collisions": rec.collisions,
         "contacts": rec.contact_log[:20],
         "abort_reason": m.abort_reason or None,
+        "backoffs": m.backoffs,
+        "thrust_use": _thrust_use(rec, g.monitor.names, sc.mission.period_s),
         "navigation": _navigation_report(g),
         "faults": [_fault_report(f, seen | joints_seen, actions, health, g) for f in sc.faults],
         "joint_false_detections": sorted(

@@ -137,6 +137,7 @@ class GraspRecorder(LeafSystem):
         self.collisions, self.contact_log, self._in_contact = 0, [], False
         self.unsafe = []
         self.track = []  # (t s, p_WB (3, m, W)) at every publish
+        self.thrust_use = []  # |commanded thrust| / its largest (n) at every publish
         self._ticks = 0
         self._events_logged = 0
         self._next_state_t = 0.0
@@ -188,6 +189,7 @@ class GraspRecorder(LeafSystem):
         self.track.append((t, X_WB.translation().copy()))
         cmd = np.asarray(self._thrust.Eval(context), float)
         past = ~np.isfinite(cmd) | (np.abs(cmd) > np.asarray(self._thruster_max) * (1 + 1e-9))
+        self.thrust_use.append(np.abs(cmd) / np.asarray(self._thruster_max))
         if past.any():
             names = [self._thruster_names[j] for j in np.flatnonzero(past)]
             self.unsafe.append((t, "thrust_command", names))

@@ -253,3 +253,52 @@ def test_a_retry_after_a_miss_holds(geo):
     ], seen  # fmt: skip
     held = next(m for _, m, _ in ticks if m.mode == Mode.HOLD)
     assert held.attempts == 2 and held.closing
+
+
+def _unsettled_world(geo, thrust=None):
+    """The amphora's pre-grasp 50 mm beside a hand that never moves, its pose known."""
+    X = _X_WO_with_pre_grasp_at_hand(geo)
+    X_WO = RigidTransform(X.rotation(), X.translation() + [0.05, 0.0, 0.0])
+    return lambda t, m: Observation(
+        t, X_WB, np.array(Q_START, float), Estimate(X_WO, True, t, 1, ""), None,
+        thrust_N=thrust,
+    )  # fmt: skip
+
+
+def test_an_unsettled_stage_backs_off_once_then_aborts_saying_why(geo):
+    """A pre-grasp that cannot come within its tolerance goes back to the approach (its
+    fits emptied) settle_limit_s after it began, then, unsettled again, aborts: each at
+    its time to the tick, each naming the hand's error and its tolerance."""
+    cfg = dataclasses.replace(CFG, max_time_s=300.0, settle_limit_s=12.0, max_backoffs=1)
+    ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo), geo, cfg, seconds=60.0)
+    back = next((t, m) for t, m, _ in ticks if m.mode == Mode.APPROACH)
+    assert back[0] == pytest.approx(cfg.settle_limit_s, abs=1e-9)
+    note = back[1].events[-1][2]
+    assert "not settled at the pre-grasp in 12 s" in note and "re-acquire" in note
+    assert "50.0 mm" in note and "tolerance 20 mm" in note and "saturated" not in note
+    assert back[1].backoffs == 1 and len(back[1].resting) == 0
+    t_pre = next(t for t, m, _ in ticks if t > back[0] and m.mode == Mode.PRE_GRASP)
+    t_abort, m = next((t, m) for t, m, _ in ticks if m.mode == Mode.ABORT)
+    assert t_abort == pytest.approx(t_pre + cfg.settle_limit_s, abs=1e-9)
+    assert "1 back-off(s) did not help" in m.abort_reason
+    assert ticks[-1][1].mode in (Mode.ABORT, Mode.ABORTED)
+    assert all(c.kind in ("rise", "hold") for t, _, c in ticks if t >= t_abort)
+
+
+def test_a_saturated_thruster_aborts_at_once_naming_it(geo):
+    """The same stage with one thruster commanded at its largest thrust all along: no
+    back-off, an abort naming the thruster and its share of the time."""
+    cfg = dataclasses.replace(CFG, max_time_s=300.0, settle_limit_s=12.0, max_backoffs=1)
+    thrust = np.zeros(len(geo.thruster_names))
+    thrust[2] = -geo.thrust_max_N[2]
+    ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo, thrust), geo, cfg, 0.0, 30)
+    t_abort, m = next((t, m) for t, m, _ in ticks if m.mode == Mode.ABORT)
+    assert t_abort == pytest.approx(cfg.settle_limit_s, abs=1e-9)
+    assert not any(m.mode == Mode.APPROACH for _, m, _ in ticks)
+    name = geo.thruster_names[2]
+    assert f"thruster {name} saturated 100 % of the time" in m.abort_reason
+    assert "cannot hold station" in m.abort_reason
+    # below the share: the back-off instead
+    thrust[2] *= 0.99
+    ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo, thrust), geo, cfg, 0.0, 30)
+    assert any(m.mode == Mode.APPROACH for _, m, _ in ticks)

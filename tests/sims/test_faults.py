@@ -167,3 +167,24 @@ def test_a_locked_joint_is_found_left_out_and_the_grasp_reached_with_the_others(
     assert s["joint_false_detections"] == [] and unfaulted[0]["joint_false_detections"] == []
     assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
     assert s["unsafe_events"] == 0, s["unsafe_event_list"]
+
+
+def test_joints_left_that_cannot_reach_the_grasp_back_off_then_abort_saying_why():
+    """j2 and j3 lock at 1 s: the hand's pitch is fixed and the pre-grasp's angle cannot come
+    within its tolerance. settle_limit_s after the stage began the mission backs off and
+    re-acquires, and unsettled again aborts to the surface, naming the angle and the locked
+    joints, long before the time limit; nothing unsafe on the way (D-69)."""
+    locks = "{kind: joint_locked, joint: j2, t_s: 1.0}, {kind: joint_locked, joint: j3, t_s: 1.0}"
+    sc = load_grasp_scenario(overrides=[*TRUTH, f"faults=[{locks}]", "mission.settle_limit_s=15"])
+    g = build(sc, seed=0)
+    sim, status, wall = simulate(g, sc)
+    s = summarise(g, sc, 0, sim.get_context(), status, wall)
+    assert s["final_state"] == "aborted" and s["backoffs"] == 1
+    back = [e for e in s["events"] if "backing off" in e["note"]]
+    abort = next(e for e in s["events"] if e["state"] == "abort")
+    assert len(back) == 1 and back[0]["t"] < abort["t"] < sc.mission.max_time_s / 2
+    assert "not settled at the pre-grasp in 15 s" in abort["note"]
+    assert "deg off (tolerance 20 mm, 3 deg" in abort["note"] and "j2" in abort["note"]
+    assert s["abort_reason"] == abort["note"] and "j3" in abort["note"]
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
+    assert 0.0 < s["thrust_use"]["max"] <= 1.0 and s["thrust_use"]["saturated_s"] >= 0.0
