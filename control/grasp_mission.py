@@ -403,7 +403,7 @@ def cannot_settle(m: Memory, obs: Observation, cfg: MissionConfig, errors, geo) 
         why += f"; thruster {name} saturated {100 * frac:.0f} % of the time"
     locked = [n for n, _ in m.fault_actions if n in ARM_JOINTS]
     if locked:
-        why += f"; arm joint {', '.join(locked)} locked"
+        why += f"; arm joint {', '.join(locked)} left out"
     return why
 
 
@@ -533,8 +533,9 @@ def follow_navigation(m: Memory, obs: Observation, cfg: MissionConfig) -> Memory
 
 
 def check_joints(m: Memory, obs: Observation) -> Memory:
-    """A newly locked arm joint is logged once: the task-priority controller has left it
-    out of the hierarchy, and the mission goes on with the others (its tolerances and
+    """A newly failed arm joint (locked or weak: the monitor sees a joint that does not
+    follow its command) is logged once: the task-priority controller has left it out of
+    the hierarchy, and the mission goes on with the others (its tolerances and
     time limit decide whether the grasp is still reached)."""
     if obs.joint_health is None:
         return m
@@ -544,7 +545,10 @@ def check_joints(m: Memory, obs: Observation) -> Memory:
         if name not in noted:
             noted[name] = "dropped from the hierarchy"
             m = dataclasses.replace(m, fault_actions=tuple(noted.items()))
-            m = _note(m, obs.t, f"arm joint {name} locked: left out of the hierarchy")
+            m = _note(
+                m, obs.t, f"arm joint {name} not following its command (locked or weak): "
+                "left out of the hierarchy",
+            )  # fmt: skip
     return m
 
 

@@ -50,7 +50,15 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from uvms.errors import SimulationError
-from uvms.faults import LASTING_KINDS, THRUSTER_KINDS, Disturbances, JointLocks, of_kind, windows
+from uvms.faults import (
+    JOINT_KINDS,
+    LASTING_KINDS,
+    THRUSTER_KINDS,
+    Disturbances,
+    JointFaults,
+    of_kind,
+    windows,
+)
 from uvms.gripper import GripperSystem
 from uvms.sim_config import make_simulator
 
@@ -312,8 +320,8 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         controller.GetOutputPort("arm_desired_state"), gripper.GetInputPort("arm_desired_state")
     )
     desired = gripper.GetOutputPort("arm_desired_state")
-    if of_kind(sc.faults, "joint_locked"):  # the locked joints' drives hold them
-        locks = builder.AddSystem(JointLocks(plant, h.arm, sc.faults, sc.plant.time_step_s))
+    if of_kind(sc.faults, *JOINT_KINDS):  # locked joints held, weak drives limited
+        locks = builder.AddSystem(JointFaults(plant, h.arm, sc.faults, sc.plant.time_step_s))
         locks.set_name("joint_locks")
         builder.Connect(desired, locks.GetInputPort("arm_desired_state"))
         builder.Connect(plant.get_state_output_port(), locks.GetInputPort("plant_state"))
@@ -465,7 +473,7 @@ def _fault_report(f, seen: dict, actions: dict, health: dict, g: GraspDiagram) -
     for a thruster, the thrust fraction the monitor estimated; for a DVL dropout, the
     navigation's position 1-sigma at its end (m) against its value at its start."""
     r = {"kind": f.kind, "t_injected_s": f.t_s}
-    part = f.name if f.kind in THRUSTER_KINDS else f.joint if f.kind == "joint_locked" else None
+    part = f.name if f.kind in THRUSTER_KINDS else f.joint if f.kind in JOINT_KINDS else None
     if part is not None:
         t = seen.get(part)
         r |= {
@@ -555,7 +563,7 @@ def summarise(g: GraspDiagram, sc: GraspScenario, seed: int, context, status, wa
         "navigation": _navigation_report(g),
         "faults": [_fault_report(f, seen | joints_seen, actions, health, g) for f in sc.faults],
         "joint_false_detections": sorted(
-            set(joints_seen) - {f.joint for f in of_kind(sc.faults, "joint_locked")}
+            set(joints_seen) - {f.joint for f in of_kind(sc.faults, *JOINT_KINDS)}
         ),
         "joint_tracking_error_rad_max": [float(e) for e in g.joint_monitor.max_error_rad(jctx)],
         "thruster_false_detections": sorted(

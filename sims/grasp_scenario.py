@@ -19,9 +19,9 @@ from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
 from uvms.config import check_values, load_scenario, param
 from uvms.current import CurrentConfig
 from uvms.errors import ConfigError
-from uvms.faults import FAULT_KINDS, MAX_JUMP_M, MAX_PUSH_N, Fault, check_faults
+from uvms.faults import FAULT_KINDS, JOINT_KINDS, MAX_JUMP_M, MAX_PUSH_N, Fault, check_faults
 from uvms.gripper import GripperConfig, jaw_on_handle_rad
-from uvms.plant import G500_THRUSTERS
+from uvms.plant import ARM_JOINTS, G500_THRUSTERS
 from uvms.sim_config import PlantConfig, SimulatorSettings
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "grasp.yaml"
@@ -147,7 +147,7 @@ class FaultDraw:
     t_s: list[float] = param([2.0, 30.0], low=0.0, high=1e5, length=2)
     # How long a push, DVL dropout or scanner blackout lasts, in seconds.
     duration_s: list[float] = param([1.0, 10.0], low=0.0, high=1e5, length=2)
-    # The thrust a degraded thruster keeps, as a fraction.
+    # The thrust a degraded thruster keeps, or the torque a weak joint keeps, as a fraction.
     fraction: list[float] = param([0.3, 0.8], low=0.01, high=0.99, length=2)
     # A push's horizontal force, in newtons, and its heading, in rad (W).
     push_N: list[float] = param([40.0, 120.0], low=0.0, high=MAX_PUSH_N, length=2)
@@ -311,6 +311,7 @@ def draw_fault(d: FaultDraw, rng) -> Fault | None:
     jump, jump_dir = uniform(rng, d.jump_m), uniform(rng, d.jump_heading_rad)
     names = list(d.names or G500_THRUSTERS)
     name = names[int(rng.integers(len(names)))]
+    joint = ARM_JOINTS[int(rng.integers(len(ARM_JOINTS)))]
     if u >= d.probability:
         return None
     kinds = list(d.kinds or FAULT_KINDS)
@@ -318,7 +319,9 @@ def draw_fault(d: FaultDraw, rng) -> Fault | None:
     f = Fault(kind=kind, t_s=t_s)
     if kind in ("thruster_lost", "thruster_degraded"):
         f.name = name
-    if kind == "thruster_degraded":
+    if kind in JOINT_KINDS:
+        f.joint = joint
+    if kind in ("thruster_degraded", "joint_torque_limited"):
         f.fraction = fraction
     if kind in ("push", "dvl_dropout", "scanner_blackout"):
         f.duration_s = duration

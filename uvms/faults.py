@@ -17,9 +17,12 @@ that kind reads (the others keep their defaults and are ignored):
   estimate by ``offset_m`` (W) at once.
 - ``joint_locked`` (``joint``, ``t_s``): an arm joint's gear locks where it is (its drive
   holds that angle whatever it is commanded).
+- ``joint_torque_limited`` (``joint``, ``t_s``, ``fraction``): from ``t_s`` an arm joint's
+  drive gives at most ``fraction`` of its effort limit (a motor or its driver failing).
 
 :func:`check_faults` validates a list (unknown thruster, missing or out-of-range values),
-naming the dotted field. :class:`Disturbances` is the Drake system that applies the pushes.
+naming the dotted field. :class:`Disturbances` is the Drake system that applies the pushes,
+:class:`JointFaults` the one between the arm's commands and its drives.
 Times in s, forces in N, W the world frame (z up).
 """
 
@@ -37,8 +40,9 @@ from uvms.plant import ARM_JOINTS
 
 FAULT_KINDS = (
     "thruster_lost", "thruster_degraded", "push", "dvl_dropout", "scanner_blackout",
-    "navigation_jump", "joint_locked",
+    "navigation_jump", "joint_locked", "joint_torque_limited",
 )  # fmt: skip
+JOINT_KINDS = ("joint_locked", "joint_torque_limited")
 THRUSTER_KINDS = ("thruster_lost", "thruster_degraded")
 LASTING_KINDS = ("push", "dvl_dropout", "scanner_blackout")  # kinds that need a duration
 MAX_PUSH_N = 2000.0
@@ -49,8 +53,7 @@ MAX_JUMP_M = 10.0
 class Fault:
     """One fault (see the module's list of kinds and the fields each reads)."""
 
-    # What fails: thruster_lost, thruster_degraded, push, dvl_dropout, scanner_blackout or
-    # navigation_jump.
+    # What fails: one of FAULT_KINDS (the module's list).
     kind: str = param("thruster_lost", choices=FAULT_KINDS)
     # When it starts, in seconds.
     t_s: float = param(0.0, low=0.0, high=1e5)
@@ -58,9 +61,10 @@ class Fault:
     duration_s: float = param(0.0, low=0.0, high=1e5)
     # The thruster's name (thruster_*; uvms.plant.G500_THRUSTERS on the Girona 500).
     name: str = ""
-    # The arm joint (joint_locked): j1, j2, j3 or j4.
+    # The arm joint (joint_locked, joint_torque_limited): j1, j2, j3 or j4.
     joint: str = ""
-    # The thrust left, as a fraction of what its speed should give (thruster_degraded).
+    # The thrust left, as a fraction of what its speed should give (thruster_degraded), or
+    # the drive's torque left, as a fraction of its effort limit (joint_torque_limited).
     fraction: float = param(0.5, low=0.0, high=1.0)
     # The push's force on the vehicle's origin, in newtons (W x, y, z).
     force_N: list[float] = param([0.0, 0.0, 0.0], low=-MAX_PUSH_N, high=MAX_PUSH_N, length=3)
@@ -83,11 +87,13 @@ def check_faults(faults: list[Fault], thruster_names, where: str = "scenario") -
             )
         if f.kind == "thruster_degraded" and not 0.0 < f.fraction < 1.0:
             raise ConfigError(f"{at}.fraction': a degraded thruster keeps 0 < fraction < 1")
+        if f.kind == "joint_torque_limited" and not 0.0 < f.fraction < 1.0:
+            raise ConfigError(f"{at}.fraction': a torque-limited joint keeps 0 < fraction < 1")
         if f.kind in LASTING_KINDS and not f.duration_s > 0.0:
             raise ConfigError(f"{at}.duration_s': a {f.kind} needs a positive duration")
         if f.kind == "push" and not np.linalg.norm(f.force_N) > 0.0:
             raise ConfigError(f"{at}.force_N': a push needs a force")
-        if (f.kind == "joint_locked" or f.joint) and f.joint not in ARM_JOINTS:
+        if (f.kind in JOINT_KINDS or f.joint) and f.joint not in ARM_JOINTS:
             raise ConfigError(
                 f"{at}.joint': unknown arm joint {f.joint!r} (known: {', '.join(ARM_JOINTS)})"
             )
@@ -137,12 +143,15 @@ class Disturbances(LeafSystem):
         output.set_value([force])
 
 
-class JointLocks(LeafSystem):
-    """The arm's desired state with the locked joints of a fault list held: input
+class JointFaults(LeafSystem):
+    """The arm's desired state through the joint faults of a fault list: input
     ``arm_desired_state`` (10: q1..q4, jaw, their rates), ``plant_state`` (the plant's);
-    output ``arm_desired_state`` (10): the input, but from each lock's time on, that
-    joint's angle where it was then and its rate 0 (its drive holds it there). The angles
-    locked at are discrete state, taken at the first plant step at or after the lock."""
+    output ``arm_desired_state`` (10). From a lock's time on, that joint's angle where it
+    was then and its rate 0 (its drive holds it there); the angles locked at are discrete
+    state, taken at the first plant step at or after the lock. From a torque limit's time
+    on, that joint's position and rate errors scaled down together so that its PD drive's
+    torque Kp e + Kd e_dot (N m) stays within ``fraction`` of its effort limit (the drive
+    saturating at the lower torque)."""
 
     def __init__(self, plant, arm, faults: list[Fault], time_step: float):
         super().__init__()
@@ -152,25 +161,50 @@ class JointLocks(LeafSystem):
         for f in of_kind(faults, "joint_locked"):
             j = ARM_JOINTS.index(f.joint)
             self._t_lock[j] = min(self._t_lock[j], f.t_s)
+        self._t_weak, self._torque = np.full(4, np.inf), np.full(4, np.inf)
+        actuators = {plant.get_joint_actuator(a).joint().name(): plant.get_joint_actuator(a)
+                     for a in plant.GetJointActuatorIndices(arm)}  # fmt: skip
+        gains = [actuators[n].get_controller_gains() for n in ARM_JOINTS]
+        self._kp = np.array([g.p for g in gains])
+        self._kd = np.array([g.d for g in gains])
+        for f in of_kind(faults, "joint_torque_limited"):
+            j = ARM_JOINTS.index(f.joint)
+            self._t_weak[j] = min(self._t_weak[j], f.t_s)
+            limit = f.fraction * actuators[f.joint].effort_limit()
+            self._torque[j] = min(self._torque[j], limit)
         self._in = self.DeclareVectorInputPort("arm_desired_state", 10)
         self._x = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._q = self.DeclareDiscreteState(np.full(4, np.nan))  # rad; NaN: not locked yet
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        if np.isfinite(self._t_lock).any():
+            self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort("arm_desired_state", 10, self._calc)
+
+    def _measured(self, context):
+        """The arm joints' angles (4, rad) and rates (4, rad/s) now."""
+        self._plant.SetPositionsAndVelocities(self._ctx, self._x.Eval(context))
+        q = np.array([j.get_angle(self._ctx) for j in self._joints])
+        v = np.array([j.get_angular_rate(self._ctx) for j in self._joints])
+        return q, v
 
     def _update(self, context, state):
         q = context.get_discrete_state(self._q).value().copy()
         due = np.isnan(q) & (context.get_time() >= self._t_lock)
         if due.any():
-            self._plant.SetPositionsAndVelocities(self._ctx, self._x.Eval(context))
-            now = np.array([j.get_angle(self._ctx) for j in self._joints])
+            now, _ = self._measured(context)
             q[due] = now[due]
             state.get_mutable_vector(self._q).SetFromVector(q)
 
     def _calc(self, context, output):
         x = np.array(self._in.Eval(context), float)
-        q = context.get_discrete_state(self._q).value()
-        locked = np.isfinite(q)
-        x[:4][locked] = q[locked]
+        weak = context.get_time() >= self._t_weak
+        if weak.any():
+            q, v = self._measured(context)
+            e, e_dot = x[:4] - q, x[5:9] - v
+            u = np.abs(self._kp * e + self._kd * e_dot)
+            cut = weak & (u > self._torque)  # the others pass unchanged, to the bit
+            s = self._torque[cut] / u[cut]
+            x[:4][cut], x[5:9][cut] = q[cut] + s * e[cut], v[cut] + s * e_dot[cut]
+        locked = np.isfinite(context.get_discrete_state(self._q).value())
+        x[:4][locked] = context.get_discrete_state(self._q).value()[locked]
         x[5:9][locked] = 0.0
         output.SetFromVector(x)

@@ -132,8 +132,11 @@ GOALS = {
     "laser_position_mm": 0.5,
     "laser_rotation_deg": 0.05,
 }
-# End to end (validation planes): the RMS, and its ratio to the true sensor's, at most.
-VALIDATION_GOALS = {"plane_rms_mm": 0.3, "line_bias_rms_mm": 0.3, "ratio_to_true_sensor": 1.5}
+# End to end (validation planes), at most: the lines' mean offsets' RMS, the plane RMS's
+# ratio to the true sensor's, and the calibrated points' RMS distance from the true
+# sensor's for the same detections. The plane RMS itself has no absolute goal: the true
+# sensor gives 1.2 to 1.8 mm there from the 0.2 px detection noise (D-70).
+VALIDATION_GOALS = {"line_bias_rms_mm": 0.3, "ratio_to_true_sensor": 1.5, "point_error_rms_mm": 0.3}
 LASER_POSITION_SIGMA_GOAL_MM = 0.3
 
 
@@ -290,7 +293,8 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         v = validation
         _say(progress, f"    plane RMS {v['plane_rms_mm']:.3f} mm, lines' mean offsets RMS "
              f"{v['line_bias_rms_mm']:.3f} mm" + (f"; true sensor {v['plane_rms_mm_true_sensor']:.3f}"
-             f" and {v['line_bias_rms_mm_true_sensor']:.3f} mm" if truth else ""))  # fmt: skip
+             f" and {v['line_bias_rms_mm_true_sensor']:.3f} mm; calibrated against true points "
+             f"{v['point_error_rms_mm']:.3f} mm" if truth else ""))  # fmt: skip
     lap("validation")
     warnings = observability_warnings(la, cvp, lvp)
     report = {

@@ -88,9 +88,11 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     """``validation`` of the report (None without validation views): the RMS distance
     (mm) of the triangulated laser points from their planes over all views
     (``plane_rms_mm``), the RMS of every laser line's mean distance (``line_bias_rms_mm``,
-    the systematic part), the same with the true sensor (``..._true_sensor``) and the
-    ratio of the RMS when ``truth`` is given, and per view: image, distance (m), points,
-    RMS (mm)."""
+    the systematic part), the same with the true sensor (``..._true_sensor``), the ratio of
+    the RMS and ``point_error_rms_mm`` (the RMS 3D distance between the calibrated and the
+    true sensor's points of the same detections: the calibration's own error, the
+    detection noise common to both, D-70) when ``truth`` is given, and per view: image,
+    distance (m), points, RMS (mm)."""
     views = ds.select("water", "validation")
     if not views:
         return None
@@ -101,14 +103,17 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     per_view, sources = [], set()
     offsets = {k: [] for k in sensors}
     means = {k: [] for k in sensors}
+    point_errors = []
     for v in views:
         body = v.laser["end"] == 0
         uv, st = v.laser["uv"][body], v.laser["step"][body].astype(int)
         n, c, source = _plane_of(v, ds, model, true_poses)
         sources.add(source)
         row = {"image": v.path.name, "distance_m": c}
+        p = {}
         for k, points in sensors.items():
-            e = points(uv, st) @ n - c
+            p[k] = points(uv, st)
+            e = p[k] @ n - c
             offsets[k].append(e[np.isfinite(e)])
             means[k] += line_means(e, st)
             row[f"rms_mm{k}"] = _rms_mm(e)
@@ -116,6 +121,10 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
                 row["points"] = int(np.isfinite(e).sum())
                 row["found_fraction"] = float(np.isfinite(e).mean()) if len(e) else 0.0
                 row["mean_mm"] = float(np.nanmean(e) * 1e3)
+        if truth is not None:
+            d = np.linalg.norm(p[""] - p["_true_sensor"], axis=1)
+            point_errors.append(d[np.isfinite(d)])
+            row["point_error_rms_mm"] = _rms_mm(point_errors[-1])
         per_view.append(row)
     d = [r["distance_m"] for r in per_view]
     out = {
@@ -131,4 +140,5 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
         out[f"line_bias_rms_mm{k}"] = _rms_mm(means[k])
     if truth is not None:
         out["ratio_to_true_sensor"] = out["plane_rms_mm"] / out["plane_rms_mm_true_sensor"]
+        out["point_error_rms_mm"] = _rms_mm(np.concatenate(point_errors))
     return out

@@ -206,4 +206,12 @@ def test_true_sensor_puts_noise_free_validation_points_on_their_planes(clean):
             truth.camera_viewport, distance=truth.camera_viewport.distance + 2e-3
         ),
     )
-    assert validate(ds, off, None, truth)["line_bias_rms_mm"] > 10 * v["line_bias_rms_mm"]
+    w = validate(ds, off, None, truth)
+    assert w["line_bias_rms_mm"] > 10 * v["line_bias_rms_mm"]
+    # the calibration's own error: none for the truth; for the shifted port, per view at
+    # least the shift of the plane offsets' mean (|d| >= |d . n| and an RMS >= |a mean|)
+    assert v["point_error_rms_mm"] == 0.0
+    assert w["point_error_rms_mm"] > 0.5
+    true_means = {r["image"]: r["mean_mm"] for r in v["per_view"]}
+    for r in w["per_view"]:
+        assert r["point_error_rms_mm"] >= abs(r["mean_mm"] - true_means[r["image"]]) - 1e-9

@@ -98,6 +98,8 @@ def test_a_dvl_dropout_grows_the_navigation_uncertainty_and_the_grasp_holds():
         ("{kind: dvl_dropout, t_s: 3}", "faults[0].duration_s"),
         ("{kind: sonar_eaten, t_s: 3}", "faults[0].kind"),
         ("{kind: joint_locked, joint: j5, t_s: 3}", "faults[0].joint"),
+        ("{kind: joint_torque_limited, t_s: 3, fraction: 0.2}", "faults[0].joint"),
+        ("{kind: joint_torque_limited, joint: j2, t_s: 3, fraction: 1.0}", "faults[0].fraction"),
     ],
 )
 def test_a_fault_its_kind_cannot_run_exits_2_naming_the_field(fault, field, tmp_path, capsys):
@@ -157,7 +159,7 @@ def test_a_locked_joint_is_found_left_out_and_the_grasp_reached_with_the_others(
     s = summarise(g, sc, 0, ctx, status, wall)
     (fault,) = s["faults"]
     assert fault["action"] == "dropped from the hierarchy" and fault["detection_delay_s"] < 8.0
-    assert any(e["note"] == "arm joint j2 locked: left out of the hierarchy" for e in s["events"])
+    assert any(e["note"].startswith("arm joint j2 not following its command") for e in s["events"])
     locks = g.diagram.GetSubsystemByName("joint_locks")
     q_lock = locks.GetMyContextFromRoot(ctx).get_discrete_state(0).value()
     pctx = g.plant.GetMyContextFromRoot(ctx)
@@ -185,6 +187,25 @@ def test_joints_left_that_cannot_reach_the_grasp_back_off_then_abort_saying_why(
     assert len(back) == 1 and back[0]["t"] < abort["t"] < sc.mission.max_time_s / 2
     assert "not settled at the pre-grasp in 15 s" in abort["note"]
     assert "deg off (tolerance 20 mm, 3 deg" in abort["note"] and "j2" in abort["note"]
+    assert "left out" in abort["note"]
     assert s["abort_reason"] == abort["note"] and "j3" in abort["note"]
     assert s["unsafe_events"] == 0, s["unsafe_event_list"]
     assert 0.0 < s["thrust_use"]["max"] <= 1.0 and s["thrust_use"]["saturated_s"] >= 0.0
+
+
+def test_a_weak_joint_is_found_left_out_and_the_grasp_reached_with_the_others(unfaulted):
+    """j2's drive keeps 5 % of its 150 N m from 2 s: the joint no longer follows (more than
+    the monitor's 0.15 rad behind), is found within 2 s, left out like a locked one, and
+    the others reach the grasp within 10 mm; the report names the kind and the action."""
+    s, _ = _run("{kind: joint_torque_limited, joint: j2, fraction: 0.05, t_s: 2.0}")
+    (fault,) = s["faults"]
+    assert fault["kind"] == "joint_torque_limited" and fault["joint"] == "j2"
+    assert fault["action"] == "dropped from the hierarchy" and fault["detection_delay_s"] < 2.0
+    assert (
+        s["joint_tracking_error_rad_max"][1]
+        > 0.15
+        > max(unfaulted[0]["joint_tracking_error_rad_max"])
+    )
+    assert s["joint_false_detections"] == []
+    assert s["success"] and s["ee_error_at_grasp_mm"] < 10.0
+    assert s["unsafe_events"] == 0, s["unsafe_event_list"]
