@@ -257,7 +257,8 @@ class Memory:
     over the tick before (m, W), to find a jump; t_nav_certain: when the navigation was
     last certain again after a hold (s); ticks: the mode's ticks so far; saturated: each
     thruster's saturated ticks in the mode; best_error: the hand's smallest position
-    error in the mode (m) or None; backoffs: the back-offs so far (D-69)."""
+    error in the mode (m) or None; backoffs: the back-offs so far (D-69); rejected_run:
+    the object's fits rejected in a row."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -293,6 +294,7 @@ class Memory:
     saturated: tuple = ()
     best_error: float | None = None
     backoffs: int = 0
+    rejected_run: int = 0
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -639,8 +641,14 @@ def take_estimate(m: Memory, obs: Observation) -> Memory:
         if est.t != m.fit_t:  # a new fit
             resting = m.resting.added(est.X_WO, rotation_known=est.pose_known and not near)
             m = dataclasses.replace(m, fit_t=est.t, resting=resting[0])
-            if not resting[1]:
-                m = _note(m, obs.t, "amphora fit rejected: an outlier")
+            if not resting[1]:  # a run of rejections is noted at its start and its end
+                if m.rejected_run == 0:
+                    m = _note(m, obs.t, "amphora fit rejected: an outlier")
+                m = dataclasses.replace(m, rejected_run=m.rejected_run + 1)
+            elif m.rejected_run:
+                if m.rejected_run > 1:
+                    m = _note(m, obs.t, f"amphora fit taken after {m.rejected_run} rejected")
+                m = dataclasses.replace(m, rejected_run=0)
         if near and m.X_WO_used is not None:
             used = RigidTransform(m.X_WO_used.rotation(), m.resting.position)
         elif est.pose_known:

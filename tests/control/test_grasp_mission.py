@@ -199,6 +199,11 @@ def test_grasp_stage_fits_move_the_position_and_leave_the_rotation(geo):
     assert np.array_equal(m.X_WO_used.rotation().matrix(), R_before.matrix())
     assert np.linalg.norm(targets[-1] - targets[0]) == pytest.approx(0.02, abs=2e-3)
     assert m.resting.rejected >= 3  # the first ones were outliers until they agreed
+    # a run of rejections is noted once at its start and once at its end, every one counted
+    notes = [n for _, _, n in m.events]
+    run = m.resting.rejected
+    assert notes.count("amphora fit rejected: an outlier") == 1
+    assert notes.count(f"amphora fit taken after {run} rejected") == (1 if run > 1 else 0)
 
 
 JAW_ON_HANDLE = 0.21  # rad: the encoder when the fingers stop on the bar (uvms.gripper)
