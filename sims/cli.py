@@ -119,12 +119,12 @@ def _bench_sim(args) -> int:
         "build_time_s": time.perf_counter() - t0 - summary["wall_time_s"],
         "with_arm": sc.with_arm,
         "time_step_s": sc.plant.time_step_s,
-        "goal_real_time_factor": 20.0,
+        "goal_real_time_factor": 40.0,
     }
     print(
         json.dumps(result, indent=2)
         if args.json
-        else f"real-time factor {result['real_time_factor']:.1f} (sim s per wall s, goal 20)"
+        else f"real-time factor {result['real_time_factor']:.1f} (sim s per wall s, goal 40)"
     )
     return 0
 
@@ -1030,7 +1030,7 @@ def parser() -> argparse.ArgumentParser:
         "sim",
         help="real-time factor of the station-keeping sim",
         description="Runs station keeping without logs or replay on one core and "
-        "prints real_time_factor (simulated s per wall s; goal at least 20).",
+        "prints real_time_factor (simulated s per wall s; goal at least 40).",
     )
     bs.add_argument("--json", action="store_true", help="print JSON")
     bs.add_argument("--duration", type=float, default=60.0, help="simulated time, s (default 60)")
