@@ -768,12 +768,19 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
 
 def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why: str):
     """A stage that cannot settle (D-69): an abort where a thruster saturated over
-    saturation_abort_fraction of it or no back-off is left; else the approach again, its
-    fits emptied (the object re-acquired from inspect_range_m)."""
+    saturation_abort_fraction of it, no back-off is left, or the time limit is nearer than
+    settle_limit_s; else the approach again, its fits emptied (the object re-acquired from
+    inspect_range_m)."""
     _, frac = _saturation(m, geo)
-    if frac > cfg.saturation_abort_fraction or m.backoffs >= cfg.max_backoffs:
-        cause = "the thrust cannot hold station here" if frac > cfg.saturation_abort_fraction \
-            else f"{m.backoffs} back-off(s) did not help"  # fmt: skip
+    left = cfg.max_time_s - obs.t
+    cause = None
+    if frac > cfg.saturation_abort_fraction:
+        cause = "the thrust cannot hold station here"
+    elif m.backoffs >= cfg.max_backoffs:
+        cause = f"{m.backoffs} back-off(s) did not help"
+    elif left < cfg.settle_limit_s:  # another attempt could not settle in the time left
+        cause = f"{left:.0f} s left of the time limit, too little for another attempt"
+    if cause is not None:
         reason = f"{why}: {cause}, aborting"
         m = dataclasses.replace(m, abort_reason=reason)
         return go(m, obs.t, Mode.ABORT, reason)

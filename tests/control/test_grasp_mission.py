@@ -307,3 +307,14 @@ def test_a_saturated_thruster_aborts_at_once_naming_it(geo):
     thrust[2] *= 0.99
     ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo, thrust), geo, cfg, 0.0, 30)
     assert any(m.mode == Mode.APPROACH for _, m, _ in ticks)
+
+
+def test_no_back_off_starts_that_the_time_limit_would_cut(geo):
+    """Unsettled with less than settle_limit_s of the time limit left: an abort naming the
+    time left, not a back-off that the limit would end as a failure without a reason."""
+    cfg = dataclasses.replace(CFG, max_time_s=20.0, settle_limit_s=12.0, max_backoffs=1)
+    ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo), geo, cfg, seconds=30.0)
+    assert not any(m.mode == Mode.APPROACH for _, m, _ in ticks)
+    t_abort, m = next((t, m) for t, m, _ in ticks if m.mode == Mode.ABORT)
+    assert t_abort == pytest.approx(12.0, abs=1e-9)
+    assert "8 s left of the time limit, too little for another attempt" in m.abort_reason
