@@ -258,7 +258,8 @@ class Memory:
     last certain again after a hold (s); ticks: the mode's ticks so far; saturated: each
     thruster's saturated ticks in the mode; best_error: the hand's smallest position
     error in the mode (m) or None; backoffs: the back-offs so far (D-69); rejected_run:
-    the object's fits rejected in a row."""
+    the object's fits rejected in a row; last_errors: the hand's (position m, angle deg,
+    within tolerance) at the last moving tick."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -295,6 +296,7 @@ class Memory:
     best_error: float | None = None
     backoffs: int = 0
     rejected_run: int = 0
+    last_errors: tuple | None = None
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -391,15 +393,22 @@ def cannot_settle(m: Memory, obs: Observation, cfg: MissionConfig, errors, geo) 
     thruster (``errors``: (position m, angle deg, ok))."""
     if obs.t - m.t_mode < cfg.settle_limit_s:
         return None
-    pe, ae, _ = errors
     where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+    return f"not settled at the {where} in {cfg.settle_limit_s:.0f} s: " + _stage_state(
+        m, cfg, geo, errors
+    )
+
+
+def _stage_state(m: Memory, cfg: MissionConfig, geo: Geometry, errors) -> str:
+    """The hand's errors against the stage's tolerances and its best, the most saturated
+    thruster and the joints left out: why a stage has not settled."""
+    pe, ae, _ = errors
     tol = cfg.position_tolerance_m * (2 if m.mode == Mode.PRE_GRASP else 1)
     best = m.best_error if m.best_error is not None else pe
     name, frac = _saturation(m, geo)
     why = (
-        f"not settled at the {where} in {cfg.settle_limit_s:.0f} s: the hand {1e3 * pe:.1f} mm"
-        f" and {ae:.1f} deg off (tolerance {1e3 * tol:.0f} mm, {cfg.angle_tolerance_deg:.0f} "
-        f"deg; at best {1e3 * best:.1f} mm)"
+        f"the hand {1e3 * pe:.1f} mm and {ae:.1f} deg off (tolerance {1e3 * tol:.0f} mm, "
+        f"{cfg.angle_tolerance_deg:.0f} deg; at best {1e3 * best:.1f} mm)"
     )
     if frac > 0.0:
         why += f"; thruster {name} saturated {100 * frac:.0f} % of the time"
@@ -743,6 +752,7 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         jaw=m.jaw,
     )  # fmt: skip
     m, errors = _errors(m, obs, cfg, geo, target)
+    m = dataclasses.replace(m, last_errors=errors)
     if m.mode == Mode.APPROACH:
         fired = _first(m, obs, cfg, m.mode)
     else:
@@ -816,6 +826,11 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     if m.mode not in TERMINAL and m.mode != Mode.ABORT:
         reason = time_limit(m, obs, cfg)
         if reason is not None:
+            if m.mode in (Mode.PRE_GRASP, Mode.GRASP) and m.last_errors is not None:
+                where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+                reason += f", {t - m.t_mode:.0f} s into the {where}: " + _stage_state(
+                    m, cfg, geo, m.last_errors
+                )
             m = go(m, t, Mode.FAILED, reason)
     if m.mode in MOVING:
         return _moving(m, obs, cfg, geo)

@@ -318,3 +318,15 @@ def test_no_back_off_starts_that_the_time_limit_would_cut(geo):
     t_abort, m = next((t, m) for t, m, _ in ticks if m.mode == Mode.ABORT)
     assert t_abort == pytest.approx(12.0, abs=1e-9)
     assert "8 s left of the time limit, too little for another attempt" in m.abort_reason
+
+
+def test_the_time_limit_in_a_stage_says_why_it_had_not_settled(geo):
+    """The limit reached in an unsettled pre-grasp: the failure names the time in the
+    stage, the hand's errors against the tolerance and its best, not the limit alone."""
+    cfg = dataclasses.replace(CFG, max_time_s=10.0, settle_limit_s=100.0)
+    ticks = _run(_at(Mode.PRE_GRASP, geo, cfg), _unsettled_world(geo), geo, cfg, seconds=30.0)
+    m = ticks[-1][1]
+    assert m.mode == Mode.FAILED
+    note = m.events[-1][2]
+    assert note.startswith("time limit 10 s, 10 s into the pre-grasp: the hand 50.0 mm")
+    assert "tolerance 20 mm" in note and "at best 50.0 mm" in note
