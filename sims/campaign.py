@@ -115,7 +115,9 @@ class _LostSchedulerFilter(logging.Filter):
         return not record.getMessage().startswith(_LOST) or record.exc_info is None
 
 
-def _worker_plugin(own_cluster: bool):
+def worker_plugin(own_cluster: bool):
+    """The plugin a campaign registers on its workers (one core and thread each; with
+    ``own_cluster``, the lost-scheduler report dropped, ``_LostSchedulerFilter``)."""
     from distributed import WorkerPlugin
 
     class SingleCore(WorkerPlugin):
@@ -574,7 +576,7 @@ def run_campaign(
         if pending:
             stop = _StopOnSignal()
             with stop, dask_client(client, scheduler, workers, dashboard) as c:
-                c.register_plugin(_worker_plugin(client is None and not scheduler))
+                c.register_plugin(worker_plugin(client is None and not scheduler))
                 address = c.scheduler.address
                 n_workers = len(c.scheduler_info(n_workers=-1)["workers"])
                 bar.say(f"{len(pending)} trials on {n_workers} workers ({address})"

@@ -244,17 +244,17 @@ def _worker_keeps(record_args):
 def test_only_the_campaigns_own_workers_drop_the_report_of_its_scheduler_gone(cluster):
     """A Ctrl-C stops the campaign's own scheduler under a heartbeat in flight (CI, stop 26):
     its workers drop that report, keep every other, and a cluster not the campaign's keeps all."""
-    from sims.campaign import _worker_plugin, dask_client
+    from sims.campaign import dask_client, worker_plugin
 
     lost = ("Failed to communicate with scheduler during heartbeat.", True)
     other = ("Unexpected exception during heartbeat. Closing worker.", True)
     with dask_client(None, None, 1, False) as c:
-        c.register_plugin(_worker_plugin(True))
+        c.register_plugin(worker_plugin(True))
         kept = c.run(_worker_keeps, lost)
         assert kept and not any(kept.values())
         assert all(c.run(_worker_keeps, other).values())
         assert all(c.run(_worker_keeps, (lost[0], False)).values())  # no traceback: kept
-    cluster.register_plugin(_worker_plugin(False))
+    cluster.register_plugin(worker_plugin(False))
     assert all(cluster.run(_worker_keeps, lost).values())
 
 
