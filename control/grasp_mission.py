@@ -55,7 +55,7 @@ from perception.object_estimate import Estimate
 from perception.resting_pose import RestingPose
 from uvms.config import param
 from uvms.plant import ARM_JOINTS
-from uvms.thrusters import allocation_matrix, controllable
+from uvms.thrusters import SATURATED, allocation_matrix, controllable
 
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
 STEADY_DOFS = (0, 1, 2, 5)  # X Y Z N: what holds the vehicle's position and heading
@@ -305,11 +305,16 @@ class Memory:
 def initial_memory(cfg: MissionConfig, geo: Geometry) -> Memory:
     """The memory at the start: approach, the jaw open, every thruster available."""
     return Memory(
-        resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+        resting=fresh_resting(cfg, geo),
         q_pref=tuple(float(q) for q in geo.q_start),
         available=(True,) * geo.B.shape[1],
         jaw=cfg.jaw_open_rad,
     )
+
+
+def fresh_resting(cfg: MissionConfig, geo: Geometry) -> RestingPose:
+    """An empty resting-pose window (at the start, and when the fits are to be made afresh)."""
+    return RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis)
 
 
 def _note(m: Memory, t: float, text: str) -> Memory:
@@ -726,7 +731,7 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     if m.hold_reason == "navigation":  # its fits were made in a frame that has drifted
         m = dataclasses.replace(
             m,
-            resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+            resting=fresh_resting(cfg, geo),
             t_nav_certain=obs.t,
         )
         m = go(
@@ -797,7 +802,7 @@ def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why
     m = dataclasses.replace(
         m,
         backoffs=m.backoffs + 1,
-        resting=RestingPose(window=cfg.resting_window, axis_O=geo.model.symmetry_axis),
+        resting=fresh_resting(cfg, geo),
         flip=None,
         inspect_t0=None,
     )
@@ -808,7 +813,7 @@ def _count_saturation(m: Memory, obs: Observation, geo: Geometry) -> Memory:
     """The mode's ticks, and each thruster's ticks commanded at its largest thrust."""
     if obs.thrust_N is None:
         return dataclasses.replace(m, ticks=m.ticks + 1)
-    at_max = np.abs(np.asarray(obs.thrust_N, float)) >= 0.999 * np.asarray(geo.thrust_max_N)
+    at_max = np.abs(np.asarray(obs.thrust_N, float)) >= SATURATED * np.asarray(geo.thrust_max_N)
     counts = np.asarray(m.saturated, int) if m.saturated else np.zeros(len(at_max), int)
     return dataclasses.replace(
         m, ticks=m.ticks + 1, saturated=tuple(int(c) for c in counts + at_max)

@@ -61,6 +61,7 @@ from uvms.faults import (
 )
 from uvms.gripper import GripperSystem
 from uvms.sim_config import make_simulator
+from uvms.thrusters import SATURATED
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
 CURRENT_STREAM, MONITOR_STREAM, NAVIGATION_STREAM, SCANNER_STREAM = 0, 0, 17, 0
@@ -513,7 +514,7 @@ def _thrust_use(rec, names, period_s: float) -> dict:
         "max": float(u.max()),
         "p95": float(np.percentile(u, 95)),
         "by_thruster_max": {n: float(x) for n, x in zip(names, u.max(axis=0), strict=True)},
-        "saturated_s": float(period_s * np.count_nonzero((u >= 0.999).any(axis=1))),
+        "saturated_s": float(period_s * np.count_nonzero((u >= SATURATED).any(axis=1))),
     }
 
 

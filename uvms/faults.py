@@ -204,7 +204,8 @@ class JointFaults(LeafSystem):
             cut = weak & (u > self._torque)  # the others pass unchanged, to the bit
             s = self._torque[cut] / u[cut]
             x[:4][cut], x[5:9][cut] = q[cut] + s * e[cut], v[cut] + s * e_dot[cut]
-        locked = np.isfinite(context.get_discrete_state(self._q).value())
-        x[:4][locked] = context.get_discrete_state(self._q).value()[locked]
+        q_lock = context.get_discrete_state(self._q).value()
+        locked = np.isfinite(q_lock)
+        x[:4][locked] = q_lock[locked]
         x[5:9][locked] = 0.0
         output.SetFromVector(x)

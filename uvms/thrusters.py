@@ -96,6 +96,11 @@ def allocation_matrix(specs: list[ThrusterSpec]) -> np.ndarray:
     return np.column_stack([np.concatenate([s.d_B, np.cross(s.p_BT, s.d_B)]) for s in specs])
 
 
+# A thrust command at this fraction of the thruster's largest or more counts as saturated
+# (the allocator scales a wanted wrench down to exactly the largest).
+SATURATED = 0.999
+
+
 class ThrusterAllocator:
     """Maps a wanted wrench on the controlled DoF to thruster forces within saturation.
 
