@@ -57,6 +57,30 @@ class MpcConfig:
     degraded_rp_weight: float = param(50.0, low=0.0, high=1e6)
     degraded_moment_weight: float = param(0.0, low=0.0, high=1e3)
     current_info: str = param("water_track", choices=("water_track", "none", "truth"))
+    disturbance_time_constant_s: float = param(2.0, low=0.0, high=1e3)
+    disturbance_max: float = param(0.2, low=0.0, high=10.0)
+
+
+DISTURBANCE_AXES = (0, 1, 2, 5)  # u v w r: roll and pitch are left to their restoring moments
+
+
+def update_disturbance(d, nu, predicted, cfg: MpcConfig) -> np.ndarray:
+    """The disturbance estimate (6, m/s a step, B) after a control period: the old one d
+    moved by 1 - exp(-dt/tau) of the one-step prediction's error nu - predicted (6, B) on
+    u, v, w and r, bounded by disturbance_max x dt; zeros where tau is 0."""
+    d_new = np.zeros(6)
+    tau = cfg.disturbance_time_constant_s
+    if tau <= 0.0:
+        return d_new
+    a = 1.0 - np.exp(-cfg.dt / tau)
+    ax = list(DISTURBANCE_AXES)
+    bound = cfg.disturbance_max * cfg.dt
+    d_new[ax] = np.clip(
+        np.asarray(d, float)[ax] + a * (np.asarray(nu, float) - np.asarray(predicted, float))[ax],
+        -bound,
+        bound,
+    )
+    return d_new
 
 
 def zero_order_hold(A, B, c, dt):
@@ -84,6 +108,7 @@ class VehicleMpc:
         self.last_solve_ms = 0.0
         self.last_status = ""  # OSQP's, and "rejected: ..." where its answer was not used
         self.last_linearize_ms = 0.0
+        self.last_prediction = np.zeros(self.n)  # nu after one step of dt, B
         self._lin = None
         N, n, m = self.cfg.horizon, self.n, self.m
         self.nz = N * (n + m)
@@ -120,6 +145,7 @@ class VehicleMpc:
         self.fraction = np.ones(self.m)
         self.solves = self.failures = 0
         self.last_status = ""
+        self.last_prediction = np.zeros(self.n)
         self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
 
     def _cost(self, q, moment_weight) -> np.ndarray:
@@ -186,15 +212,18 @@ class VehicleMpc:
         self._A, self._A_new = M, True
         self.last_linearize_ms = 1e3 * (time.perf_counter() - t)
 
-    def solve(self, nu, nu_ref, nu_c=None) -> np.ndarray:
+    def solve(self, nu, nu_ref, nu_c=None, d=None) -> np.ndarray:
         """Thrusts (n,) N for the current twist nu (6), a reference twist (6) held over the
-        horizon, and the current's twist nu_c (6, in B)."""
+        horizon, the current's twist nu_c (6, in B) and the disturbance d (6, m/s a step,
+        B; none: zero). ``last_prediction`` is then the model's twist one dt on."""
         cfg, N, n, m = self.cfg, self.cfg.horizon, self.n, self.m
         nu = np.asarray(nu, float)
         nu_c = np.zeros(6) if nu_c is None else np.asarray(nu_c, float)
         if self._lin is None or self.solves % cfg.relinearize_every == 0:
             self._linearize(nu, nu_c)
-        Ad, _, cd = self._lin
+        Ad, Bd, cd = self._lin
+        if d is not None:
+            cd = cd + np.asarray(d, float)
         t = time.perf_counter()
         A = self._A
         lo = np.zeros(self._Apat.shape[0])
@@ -241,6 +270,7 @@ class VehicleMpc:
         else:
             self.failures += 1
         self.last_status = r.status if ok else f"rejected: {r.status} (the last command held)"
+        self.last_prediction = Ad @ nu + Bd @ self.f_prev + cd
         self.last_solve_ms = 1e3 * (time.perf_counter() - t)
         return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
 

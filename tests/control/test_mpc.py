@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from control.mpc import MpcConfig, VehicleMpc, zero_order_hold
+from control.mpc import MpcConfig, VehicleMpc, update_disturbance, zero_order_hold
 from control.vehicle_model import VehicleVelocityDynamics, linearize, lumped_vehicle
 
 
@@ -75,6 +75,47 @@ def test_mpc_respects_saturation_and_tracks(params):
         x = Ad @ x + Bd @ mpc.solve(x, ref) + cd
     assert abs(x[0] - 0.2) < 0.01 and abs(x[5] - 0.1) < 0.01
     assert mpc.failures == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_disturbance_estimate_removes_the_offset_of_an_unmodelled_force(params, seed):
+    """The MPC's own linear model plus a constant wrench it does not know (the arm's drag
+    in a current: up to 0.1 m/s^2 on u v w, 0.05 rad/s^2 on r): without the estimate the
+    velocity settles off its reference; with it the offset shrinks tenfold, the estimate converges
+    to the true disturbance. Roll and pitch are left out of it (their restoring moments,
+    which the model leaves out, are not a disturbance to cancel)."""
+    rng = np.random.default_rng(seed)
+    w = np.zeros(6)
+    w[[0, 1, 2]] = rng.uniform(-0.1, 0.1, 3)
+    w[5] = rng.uniform(-0.05, 0.05)
+    ref = np.array([0.05, -0.03, 0.0, 0, 0, 0.02])
+
+    def settle(tau):
+        cfg = MpcConfig(disturbance_time_constant_s=tau)
+        mpc = VehicleMpc(params, cfg)
+        x, d, pred = np.zeros(6), np.zeros(6), None
+        for _ in range(400):  # 40 s
+            if pred is not None:
+                d = update_disturbance(d, x, pred, cfg)
+            f = mpc.solve(x, ref, None, d)
+            pred = mpc.last_prediction
+            Ad, Bd, cd = mpc._lin  # the truth: the model the MPC has just used, plus w
+            x = Ad @ x + Bd @ f + cd + w * cfg.dt
+            x[3:5] = 0.0  # roll and pitch held by their restoring moments (not in the model)
+        return x, d / cfg.dt
+
+    x_off, _ = settle(0.0)
+    x_on, d = settle(2.0)
+    ax = [0, 1, 2, 5]
+    off, on = np.max(np.abs(x_off[ax] - ref[ax])), np.max(np.abs(x_on[ax] - ref[ax]))
+    assert off > 5e-3  # m/s: the model alone is biased
+    assert on < 2e-3 and on < 0.1 * off  # what is left is the thrust weight's own trade
+    np.testing.assert_allclose(d[ax], w[ax], rtol=0.02, atol=1e-3)
+    cfg = MpcConfig()
+    moved = update_disturbance(np.zeros(6), np.ones(6), np.zeros(6), cfg)
+    assert np.all(moved[ax] > 0) and moved[3] == moved[4] == 0.0
+    bounded = update_disturbance(np.zeros(6), 1e3 * np.ones(6), np.zeros(6), cfg)
+    np.testing.assert_allclose(bounded[ax], cfg.disturbance_max * cfg.dt)
 
 
 def test_mpc_damps_the_pitch_with_the_heave_thrusters():
