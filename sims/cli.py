@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from uvms.errors import UserError
+from uvms.errors import ConfigError, UserError
 
 
 def _set_overrides(args) -> list:
@@ -579,9 +579,13 @@ def _calibrate_make_dataset(args) -> int:
         return 0
     from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
 
+    lo, hi = args.plane_range
+    if not 0.3 <= lo < hi <= 3.0:
+        raise ConfigError(f"--plane-range {lo} {hi}: MIN < MAX, both within 0.3 to 3.0 m")
     spec = DatasetSpec(
         camera_views=args.views,
         plane_views=args.planes,
+        plane_range_m=(lo, hi),
         laser_steps=args.steps,
         validation_views=args.validation,
         glass_sigma_m=args.glass_sigma_mm * 1e-3,
@@ -893,6 +897,8 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
     md.add_argument("--planes", type=int, default=24, help="projection-plane poses per medium")
     md.add_argument("--steps", type=int, default=101, help="mirror steps imaged per plane")
+    md.add_argument("--plane-range", type=float, nargs=2, default=(0.7, 1.3), metavar=("MIN", "MAX"),
+                    help="the projection planes' distances from the camera, m (default 0.7 1.3)")  # fmt: skip
     md.add_argument("--validation", type=int, default=20,
                     help="under-water validation planes at 0.5 to 2.5 m (never calibrated on)")  # fmt: skip
     md.add_argument("--glass-sigma-mm", type=float, default=0.02,

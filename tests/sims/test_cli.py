@@ -10,6 +10,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from sims.cli import main
 from uvms.log import summarize
 
@@ -112,6 +114,15 @@ def test_calibrate_arm_on_a_missing_dataset_exits_2(tmp_path, capsys):
     assert code == 2
     assert "manifest.json" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("lo, hi", [("1.3", "0.7"), ("0.1", "1.0"), ("0.7", "9")])
+def test_make_dataset_bad_plane_range_exits_2_before_rendering(tmp_path, capsys, lo, hi):
+    out = tmp_path / "ds"
+    args = ["calibrate", "make-dataset", "--out", str(out), "--plane-range", lo, hi]
+    assert main(args) == 2
+    assert "--plane-range" in capsys.readouterr().err
+    assert not out.exists()
 
 
 def test_scan_pass_bad_settings_exit_2_before_simulating(tmp_path, capsys):
