@@ -32,7 +32,8 @@ transition, or ``None``; the first guard of the mode that fires wins. The modes:
 A pre-grasp or grasp not settled ``settle_limit_s`` after it began backs off (D-69): with
 a thruster saturated over ``saturation_abort_fraction`` of that time it aborts (the thrust
 cannot hold station there); otherwise it goes back to the approach with its fits emptied,
-up to ``max_backoffs`` times, then aborts. Each says why: the hand's error against its
+up to ``max_backoffs`` times and where the time left holds another attempt (as long to
+reach the stage as this one took, plus ``settle_limit_s``), else it aborts. Each says why: the hand's error against its
 tolerance, its best in the stage, and the thrusters' saturation.
 
 The system (:class:`GraspMissionSystem`) holds the memory in one abstract state, updated
@@ -259,7 +260,8 @@ class Memory:
     thruster's saturated ticks in the mode; best_error: the hand's smallest position
     error in the mode (m) or None; backoffs: the back-offs so far (D-69); rejected_run:
     the object's fits rejected in a row; last_errors: the hand's (position m, angle deg,
-    within tolerance) at the last moving tick."""
+    within tolerance) at the last moving tick; attempt_t0: when this attempt at the object
+    began (s: the start, or the last back-off)."""
 
     mode: Mode = Mode.APPROACH
     t_mode: float = 0.0
@@ -297,6 +299,7 @@ class Memory:
     backoffs: int = 0
     rejected_run: int = 0
     last_errors: tuple | None = None
+    attempt_t0: float = 0.0
 
     def __deepcopy__(self, memo):
         return self  # immutable: Drake's copies of the abstract state are the value itself
@@ -784,17 +787,22 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
 def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why: str):
     """A stage that cannot settle (D-69): an abort where a thruster saturated over
     saturation_abort_fraction of it, no back-off is left, or the time limit is nearer than
-    settle_limit_s; else the approach again, its fits emptied (the object re-acquired from
+    another attempt needs (the time this one took to reach the stage, plus settle_limit_s);
+    else the approach again, its fits emptied (the object re-acquired from
     inspect_range_m)."""
     _, frac = _saturation(m, geo)
     left = cfg.max_time_s - obs.t
+    reach = m.t_mode - m.attempt_t0
     cause = None
     if frac > cfg.saturation_abort_fraction:
         cause = "the thrust cannot hold station here"
     elif m.backoffs >= cfg.max_backoffs:
         cause = f"{m.backoffs} back-off(s) did not help"
-    elif left < cfg.settle_limit_s:  # another attempt could not settle in the time left
-        cause = f"{left:.0f} s left of the time limit, too little for another attempt"
+    elif left < reach + cfg.settle_limit_s:  # another attempt could not settle in time
+        cause = (
+            f"{left:.0f} s left of the time limit, too little for another attempt ({reach:.0f} s"
+            f" to reach this stage, {cfg.settle_limit_s:.0f} s to settle)"
+        )
     if cause is not None:
         reason = f"{why}: {cause}, aborting"
         m = dataclasses.replace(m, abort_reason=reason)
@@ -802,6 +810,7 @@ def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why
     m = dataclasses.replace(
         m,
         backoffs=m.backoffs + 1,
+        attempt_t0=obs.t,
         resting=fresh_resting(cfg, geo),
         flip=None,
         inspect_t0=None,

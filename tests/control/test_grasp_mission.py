@@ -320,6 +320,25 @@ def test_no_back_off_starts_that_the_time_limit_would_cut(geo):
     assert "8 s left of the time limit, too little for another attempt" in m.abort_reason
 
 
+def test_a_back_off_needs_the_time_the_attempt_took_to_reach_the_stage(geo):
+    """An unsettled stage reached 30 s into its attempt, with 40 s of the limit left: the
+    settle time alone (12 s) would fit, but another attempt needs 30 + 12 s, so an abort
+    naming both; with 45 s left, the back-off (whose attempt starts at that moment)."""
+    for left, backs in ((40.0, False), (45.0, True)):
+        cfg = dataclasses.replace(CFG, settle_limit_s=12.0, max_backoffs=1)
+        m0 = dataclasses.replace(_at(Mode.PRE_GRASP, geo, cfg), t_mode=30.0, attempt_t0=0.0)
+        cfg = dataclasses.replace(cfg, max_time_s=30.0 + 12.0 + left)
+        ticks = _run(m0, _unsettled_world(geo), geo, cfg, t0=30.0, seconds=13.0)
+        back = [(t, m) for t, m, _ in ticks if m.mode in (Mode.APPROACH, Mode.ABORT)]
+        t, m = back[0]
+        assert t == pytest.approx(42.0, abs=1e-9)
+        if backs:
+            assert m.mode == Mode.APPROACH and m.attempt_t0 == pytest.approx(42.0)
+        else:
+            assert m.mode == Mode.ABORT
+            assert "too little for another attempt (30 s to reach this stage" in m.abort_reason
+
+
 def test_the_time_limit_in_a_stage_says_why_it_had_not_settled(geo):
     """The limit reached in an unsettled pre-grasp: the failure names the time in the
     stage, the hand's errors against the tolerance and its best, not the limit alone."""
