@@ -33,8 +33,9 @@ A pre-grasp or grasp not settled ``settle_limit_s`` after it began backs off (D-
 a thruster saturated over ``saturation_abort_fraction`` of that time it aborts (the thrust
 cannot hold station there); otherwise it goes back to the approach with its fits emptied,
 up to ``max_backoffs`` times and where the time left holds another attempt (as long to
-reach the stage as this one took, plus ``settle_limit_s``), else it aborts. Each says why: the hand's error against its
-tolerance, its best in the stage, and the thrusters' saturation.
+reach the stage as this one took, plus ``settle_limit_s``), else it aborts. Each says
+why: the hand's error against its tolerance, its best in the stage, and the thrusters'
+saturation.
 
 The system (:class:`GraspMissionSystem`) holds the memory in one abstract state, updated
 by a periodic unrestricted update every ``period_s``; its outputs come from that state
@@ -378,12 +379,14 @@ def pose_known(m: Memory, obs: Observation, cfg: MissionConfig) -> str | None:
     return None
 
 
+STAGE_NAMES = {Mode.PRE_GRASP: "pre-grasp", Mode.GRASP: "grasp"}  # the settling stages
+
+
 def settled(m: Memory, obs: Observation, cfg: MissionConfig, errors) -> str | None:
     """Within tolerance for settle_s (``errors``: (position m, angle deg, ok))."""
     pe, ae, ok = errors
     if ok and m.t_ok is not None and obs.t - m.t_ok >= cfg.settle_s:
-        where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
-        return f"at {where}: {1e3 * pe:.1f} mm, {ae:.2f} deg"
+        return f"at {STAGE_NAMES[m.mode]}: {1e3 * pe:.1f} mm, {ae:.2f} deg"
     return None
 
 
@@ -401,7 +404,7 @@ def cannot_settle(m: Memory, obs: Observation, cfg: MissionConfig, errors, geo) 
     thruster (``errors``: (position m, angle deg, ok))."""
     if obs.t - m.t_mode < cfg.settle_limit_s:
         return None
-    where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+    where = STAGE_NAMES[m.mode]
     return f"not settled at the {where} in {cfg.settle_limit_s:.0f} s: " + _stage_state(
         m, cfg, geo, errors
     )
@@ -840,8 +843,8 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     if m.mode not in TERMINAL and m.mode != Mode.ABORT:
         reason = time_limit(m, obs, cfg)
         if reason is not None:
-            if m.mode in (Mode.PRE_GRASP, Mode.GRASP) and m.last_errors is not None:
-                where = "pre-grasp" if m.mode == Mode.PRE_GRASP else "grasp"
+            if m.mode in STAGE_NAMES and m.last_errors is not None:
+                where = STAGE_NAMES[m.mode]
                 reason += f", {t - m.t_mode:.0f} s into the {where}: " + _stage_state(
                     m, cfg, geo, m.last_errors
                 )

@@ -53,8 +53,8 @@ class VehicleVelocityController(LeafSystem):
         self.disturbance = collections.deque(maxlen=RECORDS)  # the MPC's d / dt, B
 
     def _initialise(self, context, state):
-        """A new simulation: the core as made, every thruster available, no records
-        (D-19)."""
+        """A new simulation: the core as made, every thruster available, no records, no
+        disturbance estimate (D-19)."""
         self.core.reset()
         self._health_in_use[:] = 1.0
         self.reconfigurations.clear()
@@ -62,6 +62,7 @@ class VehicleVelocityController(LeafSystem):
         self.status.clear()
         self.log.clear()
         self.disturbance.clear()
+        state.get_mutable_vector(self._dist).SetFromVector(np.zeros(13))  # no prediction yet
 
     def _update(self, context, state):
         x = self._state.Eval(context)
