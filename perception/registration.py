@@ -7,9 +7,12 @@ asks "does every seen point lie on the model?", which a partial view can satisfy
    upright under the cluster's centroid at ``AXIAL_HYPOTHESES`` rotations about the
    vertical; if none fits, FPFH features on both (voxel-downsampled) and RANSAC on their
    matches (``registration_ransac_based_on_feature_matching``) give more starts;
-2. refine: point-to-plane ICP, coarse then fine (``icp_distances``); every hypothesis is
-   scored by the truncated RMS distance of the scene points to the model's surface (an
-   Open3D ``RaycastingScene`` of its mesh);
+2. refine: point-to-plane ICP, coarse then fine (``icp_distances``): for a model with a
+   distance grid (``perception.distance_grid``, the symmetric ones), Gauss-Newton on the
+   points' distances to its surface read off the grid, within the grid's margin; else, and
+   beyond it, Open3D's ICP against the model's cloud. Every hypothesis is scored by the
+   truncated RMS distance of the scene points to the model's surface (an Open3D
+   ``RaycastingScene`` of its mesh);
 3. for a model symmetric about an axis (the amphora: only the handle breaks it), the
    rotation about the axis is searched directly on that score, which ICP hardly sees;
 4. tracking: with a previous pose, only the refinement, started from it.
@@ -137,11 +140,20 @@ class ModelMatcher:
 
     # --- stages -------------------------------------------------------------------------
     def _refine(self, source, T_OW: np.ndarray, distances=None, lock_axis=False) -> np.ndarray:
-        """Point-to-plane ICP through ``distances``; with ``lock_axis``, each stage's turn
-        about the model's symmetry axis is taken out (ICP cannot see it and drifts)."""
+        """Point-to-plane ICP through ``distances`` (on the distance grid where it reaches);
+        with ``lock_axis``, each stage's turn about the model's symmetry axis is taken out
+        (ICP cannot see it and drifts)."""
         reg = o3d.pipelines.registration
+        points = None
         for d in distances or self.cfg.icp_distances:
             T_prev = T_OW
+            if self._grid is not None and d <= self._grid.margin - self._grid.h:
+                if points is None:
+                    points = np.asarray(source.points)
+                T_OW = self._grid.register(points, T_OW, d, max_iterations=40)[0]
+                if lock_axis:
+                    T_OW = self._untwist(T_OW, T_prev)
+                continue
             r = reg.registration_icp(
                 source,
                 self.target,

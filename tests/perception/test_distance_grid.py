@@ -121,3 +121,101 @@ def test_a_truncation_wider_than_the_grid_uses_exact_distances(amphora):
     wide = 0.08  # the global stage's ICP distance, beyond the grid's 36 mm
     exact = np.array([matcher._score(source, matcher._rotate(T, a), wide)[2] for a in angles])
     np.testing.assert_allclose(matcher._yaw_costs(source, T, angles, wide), exact, rtol=1e-12)
+
+
+def test_the_distance_gradient_against_finite_differences(amphora):
+    """The gradient the registration reads is the distance's own: central differences of
+    the grid's distance agree with it off the surface (1 to 20 mm out, away from cells
+    that straddle the near/far switch), and it is a unit vector where the distance is
+    the offset's length."""
+    grid = SurfaceDistanceGrid.of_mesh(amphora.mesh)
+    rng = np.random.default_rng(4)
+    p, k = _surface_points(amphora.mesh, 4000, rng)
+    normals = np.asarray(amphora.mesh.compute_triangle_normals().triangle_normals)[k]
+    p = p + normals * rng.uniform(1e-3, 0.02, (len(p), 1))
+    r, g = grid.distance_and_gradient(p)
+    eps = 1e-6
+    fd = np.empty_like(g)
+    for j in range(3):
+        e = np.zeros(3)
+        e[j] = eps
+        fd[:, j] = (grid.distance_and_gradient(p + e)[0] - grid.distance_and_gradient(p - e)[0]) / (
+            2 * eps
+        )
+    h = grid.h
+    frac = ((p - grid.lo) / h) % 1.0
+    inside = np.all(np.minimum(frac, 1 - frac) > 1e-3, axis=1)  # no cell face within eps
+    near = (r < h - 1e-4) & inside  # the offset's length: its direction is the normal
+    far = (r > h + 1e-4) & inside
+    np.testing.assert_allclose(np.linalg.norm(g[near], axis=1), 1.0, atol=1e-9)
+    # near: the offset's direction is its length's gradient where the offset field is a
+    # plane's; on the curved amphora most cells are nearly so (measured: median 3e-4,
+    # 75th percentile 0.03, 95th 0.2 near creases, against up to 2 for a wrong gradient)
+    dev = np.linalg.norm(fd[near] - g[near], axis=1)
+    assert np.median(dev) < 0.005 and np.percentile(dev, 75) < 0.05
+    # far: the gradient of the interpolated squared distance's root, exactly
+    np.testing.assert_allclose(g[far], fd[far], atol=1e-5)
+    assert near.sum() > 300 and far.sum() > 2000
+
+
+def _view(amphora, rng, n=6000, noise=7e-4):
+    """Points of the amphora's faces towards a random direction (O, m), with noise."""
+    normals = np.asarray(amphora.mesh.compute_triangle_normals().triangle_normals)
+    view = rng.normal(size=3)
+    view[2] = 0.5 * abs(view[2])
+    view /= np.linalg.norm(view)
+    p, k = _surface_points(amphora.mesh, n, rng)
+    p = p[normals[k] @ view > 0.2]
+    return p + rng.normal(0, noise, p.shape)
+
+
+def test_registration_on_the_grid_recovers_a_pose_as_open3d_icp_does(amphora):
+    """Partial noisy views moved by a random pose, registered from 1 cm and 2 deg off
+    through the tracking stages (30, 12, 6 mm): the grid's Gauss-Newton lands within
+    0.3 mm and 0.3 deg of the truth in translation and in the tilt of the axis (the turn
+    about the axis is the handle's, weakly seen), never worse than Open3D's
+    point-to-plane ICP against the model's cloud by more than 0.1 mm, and its fitness and
+    RMS are the exact distances' to 0.1 mm."""
+    from scipy.spatial.transform import Rotation
+
+    matcher = ModelMatcher(amphora)
+    grid = matcher._grid
+    axis = amphora.symmetry_axis
+    rng = np.random.default_rng(5)
+    reg = o3d.pipelines.registration
+    for _ in range(8):
+        p_O = _view(amphora, rng)
+        X_WO = np.eye(4)
+        X_WO[:3, :3] = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        X_WO[:3, 3] = rng.normal(size=3)
+        source = as_point_cloud(p_O @ X_WO[:3, :3].T + X_WO[:3, 3], matcher.cfg)
+        p_W = np.asarray(source.points)
+        T_true = np.linalg.inv(X_WO)
+        D = np.eye(4)
+        D[:3, :3] = Rotation.from_rotvec(rng.normal(size=3) * np.radians(2.0)).as_matrix()
+        D[:3, 3] = rng.normal(size=3) * 0.01 / np.sqrt(3)
+        T_grid = T_o3d = D @ T_true
+        for d in (0.03, 0.012, 0.006):
+            T_grid, fitness, rmse = grid.register(p_W, T_grid, d)
+            T_o3d = np.asarray(reg.registration_icp(
+                source, matcher.target, d, T_o3d, reg.TransformationEstimationPointToPlane(),
+                reg.ICPConvergenceCriteria(1e-7, 1e-7, 40)).transformation)  # fmt: skip
+
+        def errors(T, X_WO=X_WO):
+            E = T @ X_WO  # O to O: the identity when right
+            tilt = np.degrees(np.arccos(np.clip(axis @ E[:3, :3] @ axis, -1, 1)))
+            return 1e3 * np.linalg.norm(E[:3, 3]), tilt
+
+        (mm, deg), (mm_o3d, _) = errors(T_grid), errors(T_o3d)
+        assert mm < 0.3 and deg < 0.3
+        assert mm < mm_o3d + 0.1
+        exact = matcher._distances(source, T_grid)
+        inl = exact <= 0.006
+        assert abs(fitness - inl.mean()) < 0.02
+        assert abs(rmse - np.sqrt(np.mean(exact[inl] ** 2))) < 0.1e-3
+
+
+def test_registration_refuses_a_distance_beyond_the_grid(amphora):
+    grid = SurfaceDistanceGrid.of_mesh(amphora.mesh)
+    with pytest.raises(ValueError, match="beyond"):
+        grid.register(np.zeros((5, 3)), np.eye(4), grid.margin)
