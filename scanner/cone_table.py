@@ -23,11 +23,12 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from scanner.cone import SHEET_TOLERANCE, Cone, fit_cone, fit_plane
+from scanner.cone import SHEET_TOLERANCE, Cone, ConeFitError, fit_cone, fit_plane
 from uvms.errors import ConfigError, ModelNotFoundError
 
 FAN_SAMPLES = 41  # rays per step used in the fit
 RANGE_SAMPLES = 30  # points per ray
+WARM_RMS_M = 1e-5  # m: a fit from the last step's cone that leaves more is tried cold too
 
 
 def sample_laser_sheet(scanner, step: int, range_min: float, range_max: float):
@@ -98,7 +99,7 @@ class ConeTable:
         cone = None
         for k, s in enumerate(steps):
             pts, o, d = sample_laser_sheet(scanner, int(s), lo, hi)
-            cone = fit_cone(pts, o, d, initial=cone)  # warm start from the last step
+            cone = _fit(pts, o, d, cone, int(s))
             plane = fit_plane(pts)
             a[k], b[k], R[k], p[k] = cone.a, cone.b, cone.R_CQ, cone.p_CQ
             pn[k], pc[k] = plane.n, plane.c
@@ -323,3 +324,27 @@ def step_indices(table: ConeTable, steps: np.ndarray) -> np.ndarray:
     inside = good & (idx >= 0) & (idx < len(table.a))
     k[inside] = idx[inside]
     return k
+
+
+def _fit(points, origins, directions, previous: Cone | None, step: int) -> Cone:
+    """The step's cone, started from the previous step's; where that start leads the fit
+    astray (it diverges, or leaves an RMS over ``WARM_RMS_M``), from the rays' own first
+    guess as well, and the better of the two."""
+    if previous is not None:
+        try:
+            warm = fit_cone(points, origins, directions, initial=previous)
+        except ConeFitError:
+            warm = None
+        if warm is not None and _rms(warm, points) <= WARM_RMS_M:
+            return warm
+    try:
+        cold = fit_cone(points, origins, directions)
+    except ConeFitError as e:
+        raise ConeFitError(f"step {step}: {e}") from e
+    if previous is not None and warm is not None and _rms(warm, points) < _rms(cold, points):
+        return warm
+    return cold
+
+
+def _rms(cone: Cone, points) -> float:
+    return float(np.sqrt(np.mean(cone.distance(points) ** 2)))

@@ -141,6 +141,47 @@ def test_fit_recovers_a_known_cone():
     assert cone.distance(probe).max() < 1e-8
 
 
+def test_a_warm_start_that_leads_astray_is_fitted_cold(monkeypatch):
+    """The table fits each step from the last step's cone; where that start diverges
+    (a calibrated model of seed 7 with 48 views did, at step 470) or leaves a poor fit,
+    the step is fitted from its rays' own first guess: the same table as a cold fit of
+    every step, not a crash after minutes of calibration."""
+    import scanner.cone_table as ct
+    from scanner.cone import ConeFitError
+
+    steps = np.arange(-10, -4)
+    real = ct.fit_cone
+    bad = {-8: "diverge", -6: "poor"}
+
+    def fit(points, origins, directions, initial=None):
+        if initial is not None:
+            k = fit.step
+            if bad.get(k) == "diverge":
+                raise ConeFitError("cone fit diverged")
+            if bad.get(k) == "poor":
+                return Cone(initial.a * 1.5, initial.b, initial.R_CQ, initial.p_CQ)
+        return real(points, origins, directions, initial)
+
+    def sample(scanner, step, lo, hi):
+        fit.step = step
+        return sample_laser_sheet(scanner, step, lo, hi)
+
+    monkeypatch.setattr(ct, "fit_cone", fit)
+    monkeypatch.setattr(ct, "sample_laser_sheet", sample)
+    table = ConeTable.build(SCANNER, steps)
+    assert table.rms_cone.max() < 1e-5
+    for k, s in enumerate(steps):
+        pts, o, d = sample_laser_sheet(
+            SCANNER, int(s), 0.8 * SCANNER.range_min, 1.05 * SCANNER.range_max
+        )
+        cold = real(pts, o, d)
+        probe = cold.points(np.linspace(0.5, 2.5, 20), np.linspace(0.8, 2.3, 20))
+        assert table.cone(k).distance(probe).max() < 1e-6, s
+    monkeypatch.setattr(ct, "fit_cone", lambda *a, **k: (_ for _ in ()).throw(ConeFitError("x")))
+    with pytest.raises(ConeFitError, match="step -10"):
+        ConeTable.build(SCANNER, steps)
+
+
 def test_cone_table_equals_exact_triangulation(band):
     steps, tri = band
     uv, st, truth = _detections(steps, 4000, seed=4)
