@@ -4,14 +4,16 @@
    ``seabed_band_m`` of it (the relief of a real seabed) or below it is removed. The plane
    must be near level (``max_seabed_tilt_deg``), else nothing is removed and a warning
    says so.
-2. Clusters: DBSCAN (Open3D ``cluster_dbscan``) on the rest; clusters with too few points
-   or smaller than ``min_extent_m`` are dropped (relief bumps, fish).
+2. Clusters: DBSCAN on the rest (:func:`dbscan`: Open3D's ``cluster_dbscan``, label for
+   label, on a compiled cell list instead of a KD-tree); clusters with too few points or
+   smaller than ``min_extent_m`` are dropped (relief bumps, fish).
 
 Units m; points in W (z up). Not for: what a cluster is (``perception.recognition``).
 """
 
 import dataclasses
 
+import numba
 import numpy as np
 import open3d as o3d
 
@@ -71,8 +73,7 @@ def segment(
         rest, seabed = q, None
     if len(rest) < cfg.min_points:
         return Segmentation(seabed, [], warnings + ["nothing stands above the seabed"])
-    rc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rest))
-    labels = np.asarray(rc.cluster_dbscan(cfg.cluster_eps_m, cfg.cluster_min_points))
+    labels = dbscan(rest, cfg.cluster_eps_m, cfg.cluster_min_points)
     clusters = []
     for k in range(labels.max() + 1 if len(labels) else 0):
         c = rest[labels == k]
@@ -83,3 +84,100 @@ def segment(
         clusters.append(c)
     clusters.sort(key=len, reverse=True)
     return Segmentation(seabed, clusters, warnings)
+
+
+def dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+    """DBSCAN labels (n,) of points (n,3, m): -1 for noise, clusters 0, 1, ... as Open3D's
+    ``cluster_dbscan`` numbers them. A point is a core point with at least ``min_points``
+    points (itself included) nearer than ``eps`` (m); core points nearer than eps to each
+    other share a cluster; a border point (not core, a core point nearer than eps) joins
+    the first-numbered cluster among its core neighbours; clusters are numbered in the
+    order of their lowest-indexed core point. Open3D's breadth-first search gives the same
+    labels; this finds the neighbours on a grid of eps-sized cells, compiled."""
+    p = np.ascontiguousarray(points, float).reshape(-1, 3)
+    labels = np.full(len(p), -1, np.int64)
+    if len(p) == 0:
+        return labels
+    cell = np.floor((p - p.min(axis=0)) / eps).astype(np.int64)
+    dims = cell.max(axis=0) + 1
+    key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
+    order = np.argsort(key, kind="stable")
+    _dbscan_kernel(p, cell, dims, order, key[order], float(eps) ** 2, int(min_points), labels)
+    return labels
+
+
+@numba.njit(cache=True)
+def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, labels):
+    n = p.shape[0]
+    # the neighbours of point i: the points of the 27 cells around its cell, nearer than eps
+    ends = np.searchsorted(sorted_key, sorted_key, side="right")
+    count = np.zeros(n, np.int64)
+    parent = np.arange(n)
+    for pass_ in range(2):  # 0: count the neighbours, 1: join core neighbours
+        for i in range(n):
+            if pass_ == 1 and count[i] < min_points:
+                continue
+            ci, cj, ck = cell[i, 0], cell[i, 1], cell[i, 2]
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    for dk in range(-1, 2):
+                        a, b, c = ci + di, cj + dj, ck + dk
+                        if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+                            continue
+                        k = (a * dims[1] + b) * dims[2] + c
+                        lo = np.searchsorted(sorted_key, k, side="left")
+                        if lo >= n or sorted_key[lo] != k:
+                            continue
+                        for m in range(lo, ends[lo]):
+                            j = order[m]
+                            dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                            if dx * dx + dy * dy + dz * dz >= eps2:
+                                continue
+                            if pass_ == 0:
+                                count[i] += 1
+                            elif j > i and count[j] >= min_points:
+                                ri, rj = i, j  # union by the lower root
+                                while parent[ri] != ri:
+                                    ri = parent[ri]
+                                while parent[rj] != rj:
+                                    rj = parent[rj]
+                                if ri < rj:
+                                    parent[rj] = ri
+                                elif rj < ri:
+                                    parent[ri] = rj
+    # core points: clusters numbered by their lowest core point (each root is its lowest)
+    rank = np.full(n, -1, np.int64)
+    clusters = 0
+    for i in range(n):
+        if count[i] >= min_points:
+            r = i
+            while parent[r] != r:
+                r = parent[r]
+            if rank[r] < 0:
+                rank[r] = clusters
+                clusters += 1
+            labels[i] = rank[r]
+    # border points: the lowest-numbered cluster among their core neighbours
+    for i in range(n):
+        if count[i] >= min_points:
+            continue
+        best = -1
+        ci, cj, ck = cell[i, 0], cell[i, 1], cell[i, 2]
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    a, b, c = ci + di, cj + dj, ck + dk
+                    if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+                        continue
+                    k = (a * dims[1] + b) * dims[2] + c
+                    lo = np.searchsorted(sorted_key, k, side="left")
+                    if lo >= n or sorted_key[lo] != k:
+                        continue
+                    for m in range(lo, ends[lo]):
+                        j = order[m]
+                        if count[j] < min_points:
+                            continue
+                        dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                        if dx * dx + dy * dy + dz * dz < eps2 and (best < 0 or labels[j] < best):
+                            best = labels[j]
+        labels[i] = best

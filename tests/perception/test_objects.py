@@ -10,7 +10,7 @@ from perception.object_models import LIBRARY, object_model
 from perception.objects import ObjectTracker
 from perception.recognition import Recognizer
 from perception.registration import ModelMatcher
-from perception.segmentation import segment
+from perception.segmentation import dbscan, segment
 from uvms.errors import ConfigError
 
 SEABED = np.array([0.0, 0.0, 1.0, 0.0])  # z = 0
@@ -117,6 +117,34 @@ def test_segmentation_removes_the_seabed_and_splits_objects():
     assert len(seg.clusters) == 2
     centres = sorted(tuple(np.round(c.mean(axis=0)[:2], 1)) for c in seg.clusters)
     assert centres[0][0] < 0 < centres[1][0]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_dbscan_labels_as_open3d_does(seed):
+    """Blobs of random sizes and densities, some touching (border points between
+    clusters), thin strings of points and scattered noise: the compiled DBSCAN gives
+    Open3D's labels, label for label."""
+    import open3d as o3d
+
+    rng = np.random.default_rng(seed)
+    parts = [rng.uniform(-1, 1, (rng.integers(20, 200), 3))]  # noise
+    for _ in range(rng.integers(3, 9)):
+        parts.append(
+            rng.normal(
+                rng.uniform(-0.6, 0.6, 3), rng.uniform(0.01, 0.08), (rng.integers(5, 400), 3)
+            )
+        )
+    t = rng.uniform(0, 1, 60)[:, None]
+    parts.append(np.array([-0.5, 0, 0]) + t * [1.0, 0.3, 0.1] + rng.normal(0, 0.01, (60, 3)))
+    p = rng.permutation(np.vstack(parts))
+    for eps, k in ((0.05, 8), (0.03, 4), (0.1, 20)):
+        ours = dbscan(p, eps, k)
+        theirs = np.asarray(
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).cluster_dbscan(eps, k)
+        )
+        np.testing.assert_array_equal(ours, theirs)
+        assert ours.max() >= 1 and (ours == -1).any()
+    assert dbscan(np.zeros((0, 3)), 0.05, 8).shape == (0,)
 
 
 @pytest.mark.parametrize(
