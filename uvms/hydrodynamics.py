@@ -46,7 +46,7 @@ from pydrake.math import RigidTransform
 from pydrake.multibody.math import SpatialForce, SpatialVelocity
 from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.multibody.tree import SpatialInertia, UnitInertia
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uvms.errors import SimulationError
 from uvms.frames import skew
@@ -349,6 +349,16 @@ class HydrodynamicForces(LeafSystem):
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
         )
         self._current = self.DeclareVectorInputPort("current", 6)
+        # the bodies' orientations and twists, computed once per input (``_twists``)
+        self._twist_cache = self.DeclareCacheEntry(
+            "R_WB and nu of the bodies",
+            ValueProducer(
+                allocate=lambda: AbstractValue.Make((np.zeros((n, 3, 3)), np.zeros((n, 6)))),
+                calc=lambda context, value: value.set_value(self._calc_twists(context)),
+            ),
+            {self.input_port_ticket(self._poses.get_index()),
+             self.input_port_ticket(self._velocities.get_index())},
+        )  # fmt: skip
         # State: n twists of the last step, then a flag "have a previous sample".
         self._state = self.DeclareDiscreteState(6 * n + 1)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
@@ -367,10 +377,13 @@ class HydrodynamicForces(LeafSystem):
         return self._model
 
     def _twists(self, context) -> tuple[np.ndarray, np.ndarray]:
-        """The bodies' orientations R_WB (n,3,3) and twists nu (n,6, in B)."""
+        """The bodies' orientations R_WB (n,3,3) and twists nu (n,6, in B), cached."""
+        return self._twist_cache.Eval(context)
+
+    def _calc_twists(self, context) -> tuple[np.ndarray, np.ndarray]:
         X = self._poses.Eval(context)
         V = self._velocities.Eval(context)
-        R_WB = np.array([X[i].rotation().matrix() for i in self._indices])
+        R_WB = np.array([X[i].GetAsMatrix34()[:, :3] for i in self._indices])
         nu = twists_in_body(R_WB, np.array([V[i].get_coeffs() for i in self._indices]))
         return R_WB, nu
 
