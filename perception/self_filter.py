@@ -57,6 +57,14 @@ class SelfFilter:
         hi = np.max([v.max(axis=0) for v in V], axis=0) + pad
         near = np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
         idx = idx[near]
+        # ... and inside one link's box grown by it (farther from every box is farther
+        # than the padding from the robot, and outside it)
+        boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
+        q = p[idx]
+        inside = np.zeros(len(idx), bool)
+        for b_lo, b_hi in boxes:
+            inside |= np.all((q >= b_lo) & (q <= b_hi), axis=1)
+        idx = idx[inside]
         if len(idx) == 0:
             return keep
         scene = mesh_scene(meshes)
