@@ -131,6 +131,42 @@ def test_self_filter_removes_the_arm_and_keeps_the_rest():
     assert f.keep(on_arm, sgc).mean() > 0.5
 
 
+def test_self_filter_queries_only_points_near_a_link_and_loses_none():
+    """The filter asks the signed distance only of points inside a link's box grown by
+    the padding: on points scattered through the whole robot's box, at random joint
+    states, the mask is the signed distance's own over all of them (d > padding kept)."""
+    import open3d as o3d
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.systems.framework import DiagramBuilder
+
+    from perception.self_filter import SelfFilter
+    from scanner.simulate import mesh_scene
+    from uvms.plant import add_gantry_arm
+
+    b = DiagramBuilder()
+    plant, sg = AddMultibodyPlantSceneGraph(b, 0.0)
+    h = add_gantry_arm(plant)
+    plant.Finalize()
+    d = b.Build()
+    ctx = d.CreateDefaultContext()
+    pctx, sgc = plant.GetMyContextFromRoot(ctx), sg.GetMyContextFromRoot(ctx)
+    f = SelfFilter(sg, sgc, [plant.GetModelInstanceName(h.instance)], padding_m=0.03)
+    rng = np.random.default_rng(1)
+    lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for _ in range(3):
+        q = rng.uniform(np.maximum(lo, -2.0), np.minimum(hi, 2.0))
+        plant.SetPositions(pctx, q)
+        meshes = f.meshes(sgc)
+        V = np.vstack([np.asarray(m.vertices) for m in meshes])
+        p = rng.uniform(V.min(axis=0) - 0.05, V.max(axis=0) + 0.05, (20000, 3))
+        near = np.concatenate([np.asarray(m.sample_points_uniformly(300).points) for m in meshes])
+        p = np.vstack([p, near + rng.normal(0, 0.03, near.shape)])
+        sd = mesh_scene(meshes).compute_signed_distance(o3d.core.Tensor(p.astype(np.float32)))
+        keep = f.keep(p, sgc)
+        np.testing.assert_array_equal(keep, sd.numpy() > f.padding_m)
+        assert 0.05 < keep.mean() < 0.999
+
+
 def test_voxel_route_agrees_with_drakes_boxes():
     """Two routes to map collisions: the voxel grid against the same voxels as boxes in
     Drake's checker. The grid may be more cautious (it grows voxels to whole cells) but
