@@ -19,11 +19,12 @@ residual of each thruster while healthy (:meth:`detections`, :meth:`max_residual
 read them from a context). The k-th update's feedback noise is drawn from (seed, k).
 """
 
+import numba
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from uvms.random_state import THRUSTER_MONITOR, tick_generator
-from uvms.thrusters import ThrusterSpec, speed_for_thrust
+from uvms.thrusters import ThrusterSpec
 
 
 class ThrusterMonitor(LeafSystem):
@@ -60,6 +61,9 @@ class ThrusterMonitor(LeafSystem):
             )
         )
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        # compiled (or read from numba's cache) here, not in a timed run's first step
+        one = np.ones(1)
+        _step(np.zeros(7), one, one, one, one, one, 1.0, 0.1, 0.5, 1, 0.1, 0.0)
         self.DeclareVectorOutputPort(
             "health",
             n,
@@ -84,27 +88,43 @@ class ThrusterMonitor(LeafSystem):
         return context.get_discrete_state(self._x).value()[4 * n : 5 * n].copy()
 
     def _update(self, context, state):
-        n = len(self.names)
         x = context.get_discrete_state(self._x).value().copy()
-        speed, count, health = x[:n], x[n : 2 * n], x[2 * n : 3 * n]
-        t_detected, max_residual = x[3 * n : 4 * n], x[4 * n : 5 * n]
-        s_me, s_ee = x[5 * n : 6 * n], x[6 * n :]
-        expected = self._k * speed * np.abs(speed)
         rng = tick_generator([self._seed, THRUSTER_MONITOR], context.get_time(), self._dt)
-        measured = self._meas.Eval(context) + self._noise * rng.standard_normal(n)
-        residual = np.abs(measured - expected)
-        bad = residual > np.maximum(self._abs, self._rel * np.abs(expected))
-        count = np.where(bad, count + 1, 0.0)
-        s_me = np.where(bad, self._forget * s_me + measured * expected, 0.0)
-        s_ee = np.where(bad, self._forget * s_ee + expected * expected, 0.0)
+        noise = self._noise * rng.standard_normal(len(self.names))
+        measured = np.asarray(self._meas.Eval(context), float) + noise
+        command = np.asarray(self._cmd.Eval(context), float)
+        _step(x, measured, command, self._k, self._n_max, self._decay, self._abs, self._rel,
+              self._forget, self._steps, self._lost_below, context.get_time())  # fmt: skip
+        state.get_mutable_vector(self._x).SetFromVector(x)
+
+
+@numba.njit(cache=True)
+def _step(x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t):
+    """One update of the state x (laid out as the class says) in place, thruster by
+    thruster: the model's expected thrust against the reading, the count out of
+    tolerance, the decaying sums, a detection with the thrust fraction left, the model's
+    speed after the step (``uvms.thrusters.speed_for_thrust``'s rule)."""
+    n = len(k)
+    for j in range(n):
+        speed, count, health = x[j], x[n + j], x[2 * n + j]
+        t_detected, max_residual = x[3 * n + j], x[4 * n + j]
+        s_me, s_ee = x[5 * n + j], x[6 * n + j]
+        expected = k[j] * speed * abs(speed)
+        residual = abs(measured[j] - expected)
+        bad = residual > max(abs_tol, rel_tol * abs(expected))
+        count = count + 1.0 if bad else 0.0
+        s_me = forget * s_me + measured[j] * expected if bad else 0.0
+        s_ee = forget * s_ee + expected * expected if bad else 0.0
         healthy = np.isnan(t_detected)
-        max_residual = np.where(healthy, np.maximum(max_residual, residual), max_residual)
-        for j in np.flatnonzero(healthy & (count >= self._steps)):
-            left = float(np.clip(s_me[j] / s_ee[j], 0.0, 1.0)) if s_ee[j] > 0 else 0.0
-            health[j] = left if left >= self._lost_below else 0.0
-            t_detected[j] = context.get_time()
-        n_cmd = speed_for_thrust(self._cmd.Eval(context), self._k, self._n_max)
-        speed = n_cmd + (speed - n_cmd) * self._decay
-        state.get_mutable_vector(self._x).SetFromVector(
-            np.concatenate([speed, count, health, t_detected, max_residual, s_me, s_ee])
-        )
+        if healthy:
+            max_residual = max(max_residual, residual)
+            if count >= steps:
+                left = min(max(s_me / s_ee, 0.0), 1.0) if s_ee > 0 else 0.0
+                health = left if left >= lost_below else 0.0
+                t_detected = t
+        f = command[j]
+        sign = 1.0 if f > 0 else (-1.0 if f < 0 else 0.0)
+        n_cmd = min(max(sign * np.sqrt(abs(f) / k[j]), -n_max[j]), n_max[j])
+        x[j] = n_cmd + (speed - n_cmd) * decay[j]
+        x[n + j], x[2 * n + j], x[3 * n + j], x[4 * n + j] = count, health, t_detected, max_residual
+        x[5 * n + j], x[6 * n + j] = s_me, s_ee

@@ -196,3 +196,50 @@ def test_grasp_aborts_to_the_surface_on_a_surge_thruster_loss():
     assert fault["action"] == "abort" and 5.0 < fault["t_detected_s"] < 10.0
     assert s["thruster_false_detections"] == []
     assert s["vehicle_final_z_m"] >= sc.mission.abort_surface_z_m
+
+
+def test_the_compiled_monitor_step_is_the_vector_rule_to_the_bit():
+    """The monitor's update (compiled, thruster by thruster) against the rule written with
+    whole-vector numpy operations, on random readings that go in and out of tolerance,
+    with detections: the same state to the bit, step after step."""
+    from control.thruster_monitor import _step
+    from uvms.thrusters import speed_for_thrust
+
+    rng = np.random.default_rng(7)
+    n, steps, abs_tol, rel_tol, forget, lost_below = 5, 20, 5.0, 0.3, 0.9, 0.15
+    k, n_max = rng.uniform(0.01, 0.03, n), rng.uniform(80, 120, n)
+    decay = np.exp(-0.01 / rng.uniform(0.1, 0.3, n))
+    x = np.concatenate([np.zeros(2 * n), np.ones(n), np.full(n, np.nan), np.zeros(3 * n)])
+    ref = x.copy()
+    detected = 0
+    for i in range(400):
+        command = np.array([1, -1, 1, -1, 1]) * rng.uniform(40, 150, n)
+        expected_now = k * ref[:n] * np.abs(ref[:n])
+        measured = expected_now * np.where(rng.random(n) < 0.3, rng.uniform(0, 1.0, n), 1.0)
+        if i > 100:
+            measured[1] = 0.3 * expected_now[1]  # degraded from step 100: detected
+        measured += rng.normal(0, 2.0, n)
+        t = 0.01 * i
+        _step(x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t)
+        # the rule as whole vectors
+        speed, count, health = ref[:n], ref[n : 2 * n], ref[2 * n : 3 * n].copy()
+        t_det, max_res = ref[3 * n : 4 * n].copy(), ref[4 * n : 5 * n]
+        s_me, s_ee = ref[5 * n : 6 * n], ref[6 * n :]
+        expected = k * speed * np.abs(speed)
+        residual = np.abs(measured - expected)
+        bad = residual > np.maximum(abs_tol, rel_tol * np.abs(expected))
+        count = np.where(bad, count + 1, 0.0)
+        s_me = np.where(bad, forget * s_me + measured * expected, 0.0)
+        s_ee = np.where(bad, forget * s_ee + expected * expected, 0.0)
+        healthy = np.isnan(t_det)
+        max_res = np.where(healthy, np.maximum(max_res, residual), max_res)
+        for j in np.flatnonzero(healthy & (count >= steps)):
+            left = float(np.clip(s_me[j] / s_ee[j], 0.0, 1.0)) if s_ee[j] > 0 else 0.0
+            health[j] = left if left >= lost_below else 0.0
+            t_det[j] = t
+        n_cmd = speed_for_thrust(command, k, n_max)
+        speed = n_cmd + (speed - n_cmd) * decay
+        ref = np.concatenate([speed, count, health, t_det, max_res, s_me, s_ee])
+        np.testing.assert_array_equal(x, ref)
+        detected = int(np.isfinite(ref[3 * n : 4 * n]).sum())
+    assert 0 < detected < n  # detections happened, and not of every thruster
