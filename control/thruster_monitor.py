@@ -63,7 +63,7 @@ class ThrusterMonitor(LeafSystem):
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         # compiled (or read from numba's cache) here, not in a timed run's first step
         one = np.ones(1)
-        _step(np.zeros(7), one, one, one, one, one, 1.0, 0.1, 0.5, 1, 0.1, 0.0)
+        monitor_step(np.zeros(7), one, one, one, one, one, 1.0, 0.1, 0.5, 1, 0.1, 0.0)
         self.DeclareVectorOutputPort(
             "health",
             n,
@@ -93,13 +93,15 @@ class ThrusterMonitor(LeafSystem):
         noise = self._noise * rng.standard_normal(len(self.names))
         measured = np.asarray(self._meas.Eval(context), float) + noise
         command = np.asarray(self._cmd.Eval(context), float)
-        _step(x, measured, command, self._k, self._n_max, self._decay, self._abs, self._rel,
+        monitor_step(x, measured, command, self._k, self._n_max, self._decay, self._abs, self._rel,
               self._forget, self._steps, self._lost_below, context.get_time())  # fmt: skip
         state.get_mutable_vector(self._x).SetFromVector(x)
 
 
 @numba.njit(cache=True)
-def _step(x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t):
+def monitor_step(
+    x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t
+):
     """One update of the state x (laid out as the class says) in place, thruster by
     thruster: the model's expected thrust against the reading, the count out of
     tolerance, the decaying sums, a detection with the thrust fraction left, the model's

@@ -202,7 +202,7 @@ def test_the_compiled_monitor_step_is_the_vector_rule_to_the_bit():
     """The monitor's update (compiled, thruster by thruster) against the rule written with
     whole-vector numpy operations, on random readings that go in and out of tolerance,
     with detections: the same state to the bit, step after step."""
-    from control.thruster_monitor import _step
+    from control.thruster_monitor import monitor_step
     from uvms.thrusters import speed_for_thrust
 
     rng = np.random.default_rng(7)
@@ -220,7 +220,9 @@ def test_the_compiled_monitor_step_is_the_vector_rule_to_the_bit():
             measured[1] = 0.3 * expected_now[1]  # degraded from step 100: detected
         measured += rng.normal(0, 2.0, n)
         t = 0.01 * i
-        _step(x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t)
+        monitor_step(
+            x, measured, command, k, n_max, decay, abs_tol, rel_tol, forget, steps, lost_below, t
+        )
         # the rule as whole vectors
         speed, count, health = ref[:n], ref[n : 2 * n], ref[2 * n : 3 * n].copy()
         t_det, max_res = ref[3 * n : 4 * n].copy(), ref[4 * n : 5 * n]
