@@ -93,8 +93,9 @@ class ThrusterMonitor(LeafSystem):
         noise = self._noise * rng.standard_normal(len(self.names))
         measured = np.asarray(self._meas.Eval(context), float) + noise
         command = np.asarray(self._cmd.Eval(context), float)
-        monitor_step(x, measured, command, self._k, self._n_max, self._decay, self._abs, self._rel,
-              self._forget, self._steps, self._lost_below, context.get_time())  # fmt: skip
+        monitor_step(x, measured, command, self._k, self._n_max, self._decay, self._abs,
+                     self._rel, self._forget, self._steps, self._lost_below,
+                     context.get_time())  # fmt: skip
         state.get_mutable_vector(self._x).SetFromVector(x)
 
 
