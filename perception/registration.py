@@ -263,7 +263,7 @@ class ModelMatcher:
             )
 
         pts = np.asarray(points_W, float).reshape(-1, 3)
-        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        pts = pts[np.isfinite(pts[:, 0]) & np.isfinite(pts[:, 1]) & np.isfinite(pts[:, 2])]
         if len(pts) < 30:
             return fail(f"too few points ({len(pts)})", "none")
         source = as_point_cloud(pts, cfg)

@@ -51,7 +51,7 @@ def segment(
     """Remove the seabed from ``points_W`` (n,3) and cluster the rest."""
     cfg = cfg or SegmentationConfig()
     p = np.asarray(points_W, float).reshape(-1, 3)
-    p = p[np.all(np.isfinite(p), axis=1)]
+    p = p[np.isfinite(p[:, 0]) & np.isfinite(p[:, 1]) & np.isfinite(p[:, 2])]
     warnings = []
     if len(p) < cfg.min_points:
         return Segmentation(None, [], [f"only {len(p)} finite points"])

@@ -42,7 +42,7 @@ class SelfFilter:
         by a SceneGraph context or a QueryObject, or given as its meshes in W (a list from
         ``self.meshes.at_query`` or ``arrays_at_query``, kept from an earlier moment)."""
         p = np.asarray(points_W, float).reshape(-1, 3)
-        keep = np.all(np.isfinite(p), axis=1)
+        keep = np.isfinite(p[:, 0]) & np.isfinite(p[:, 1]) & np.isfinite(p[:, 2])
         if meshes is None:
             meshes = (
                 self.meshes.arrays_at_query(query) if query is not None else self.meshes(sg_context)
@@ -55,15 +55,14 @@ class SelfFilter:
         V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
         lo = np.min([v.min(axis=0) for v in V], axis=0) - pad
         hi = np.max([v.max(axis=0) for v in V], axis=0) + pad
-        near = np.all((p[idx] >= lo) & (p[idx] <= hi), axis=1)
-        idx = idx[near]
+        idx = idx[_in_box(p[idx], lo, hi)]
         # ... and inside one link's box grown by it (farther from every box is farther
         # than the padding from the robot, and outside it)
         boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
         q = p[idx]
         inside = np.zeros(len(idx), bool)
         for b_lo, b_hi in boxes:
-            inside |= np.all((q >= b_lo) & (q <= b_hi), axis=1)
+            inside |= _in_box(q, b_lo, b_hi)
         idx = idx[inside]
         if len(idx) == 0:
             return keep
@@ -71,6 +70,14 @@ class SelfFilter:
         d = scene.compute_signed_distance(o3d.core.Tensor(p[idx].astype(np.float32))).numpy()
         keep[idx[d <= pad]] = False
         return keep
+
+
+def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask (n,) of the points q (n,3) with lo <= q <= hi, axis by axis."""
+    inside = (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0])
+    for k in (1, 2):
+        inside &= (q[:, k] >= lo[k]) & (q[:, k] <= hi[k])
+    return inside
 
 
 class OwnVoxels:
