@@ -24,7 +24,7 @@ from pydrake.math import RigidTransform
 from perception.grasp import GraspPoses, grasp_poses
 from perception.object_models import object_model
 from perception.registration import ModelMatcher, PoseEstimate, RegistrationConfig
-from perception.segmentation import SegmentationConfig, segment
+from perception.segmentation import SegmentationConfig, dbscan, segment
 
 TRACK_GATE_M = 0.3  # a tracked object's cluster must lie this close to its last position
 CONFIRM_SWEEPS, CONFIRM_DEG = 2, 3.0  # the turn about an axis, confirmed by agreeing sweeps
@@ -76,6 +76,8 @@ class ObjectTracker:
         self.model = object_model(name)
         self.matcher = ModelMatcher(self.model, registration)
         self.seg_cfg = segmentation or SegmentationConfig()
+        # compiled (or read from numba's cache) here, not in a timed run's first sweep
+        dbscan(np.zeros((2, 3)), self.seg_cfg.cluster_eps_m, self.seg_cfg.cluster_min_points)
         self.max_candidates = int(max_candidates)
         self.memory = self.initial_memory()
 
