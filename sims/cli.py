@@ -897,8 +897,8 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
     md.add_argument("--planes", type=int, default=24, help="projection-plane poses per medium")
     md.add_argument("--steps", type=int, default=101, help="mirror steps imaged per plane")
-    md.add_argument("--plane-range", type=float, nargs=2, default=(0.7, 1.3), metavar=("MIN", "MAX"),
-                    help="the projection planes' distances from the camera, m (default 0.7 1.3)")  # fmt: skip
+    md.add_argument("--plane-range", type=float, nargs=2, default=(0.6, 2.0), metavar=("MIN", "MAX"),
+                    help="the projection planes' distances from the camera, m (default 0.6 2.0)")  # fmt: skip
     md.add_argument("--validation", type=int, default=20,
                     help="under-water validation planes at 0.5 to 2.5 m (never calibrated on)")  # fmt: skip
     md.add_argument("--glass-sigma-mm", type=float, default=0.02,

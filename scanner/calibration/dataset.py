@@ -216,7 +216,7 @@ class DatasetSpec:
     # the laser position's 1-sigma on seed 0 (24 planes): 0.29 mm with 81 steps, 0.24 with
     # 101; 0.45 and 0.36 mm with 21 and 41 on seed 7
     laser_steps: int = 101
-    plane_range_m: tuple = (0.7, 1.3)
+    plane_range_m: tuple = (0.6, 2.0)  # m (D-76)
     water_index: float = 1.3401
     laser_noise_px: float = LASER_NOISE_PX
     end_noise_px: float = END_NOISE_PX

@@ -25,6 +25,7 @@ def clean(tmp_path_factory):
         end_noise_px=0.0,
         image_noise=False,
         validation_views=3,
+        plane_range_m=(0.7, 1.3),  # six planes near the middle of the range, as made first
     )
     make_scanner_dataset(root / "ds", 11, default_sensor(), spec, progress=False)
     return root, load_scanner_dataset(root / "ds")
