@@ -151,7 +151,7 @@ class SurfaceDistanceGrid:
         tolerance: float = 1e-7,
     ) -> tuple[np.ndarray, float, float]:
         """Point-to-surface Gauss-Newton from T_OW (4,4: W to O): the points p_W (n,3, m,
-        in W) that lie within ``dmax`` (m, below ``margin``) of the surface under the
+        in W) that lie within ``dmax`` (m, at most ``margin - h``) of the surface under the
         current pose are moved along their distance's gradient to it, the pose updated
         about O's origin, until the share of such points and their RMS distance change by
         less than ``tolerance`` (m and share, absolute, as Open3D's ICP criteria) or after
