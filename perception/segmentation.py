@@ -107,52 +107,60 @@ def dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, out):
+    """The points nearer than eps to point i (itself included), from the 27 cells around
+    its cell, into ``out``; returns how many."""
+    n, count = p.shape[0], 0
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            for dk in range(-1, 2):
+                a, b, c = cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk
+                if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+                    continue
+                k = (a * dims[1] + b) * dims[2] + c
+                lo = np.searchsorted(sorted_key, k, side="left")
+                if lo >= n or sorted_key[lo] != k:
+                    continue
+                for m in range(lo, ends[lo]):
+                    j = order[m]
+                    dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                    if dx * dx + dy * dy + dz * dz < eps2:
+                        out[count] = j
+                        count += 1
+    return count
+
+
+@numba.njit(cache=True)
+def _root(parent, i):
+    while parent[i] != i:
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True)
 def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, labels):
     n = p.shape[0]
-    # the neighbours of point i: the points of the 27 cells around its cell, nearer than eps
     ends = np.searchsorted(sorted_key, sorted_key, side="right")
+    near = np.empty(n, np.int64)
     count = np.zeros(n, np.int64)
+    for i in range(n):
+        count[i] = _neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)
+    # core neighbours share a root: union by the lower root, so each root is its lowest
     parent = np.arange(n)
-    for pass_ in range(2):  # 0: count the neighbours, 1: join core neighbours
-        for i in range(n):
-            if pass_ == 1 and count[i] < min_points:
-                continue
-            ci, cj, ck = cell[i, 0], cell[i, 1], cell[i, 2]
-            for di in range(-1, 2):
-                for dj in range(-1, 2):
-                    for dk in range(-1, 2):
-                        a, b, c = ci + di, cj + dj, ck + dk
-                        if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
-                            continue
-                        k = (a * dims[1] + b) * dims[2] + c
-                        lo = np.searchsorted(sorted_key, k, side="left")
-                        if lo >= n or sorted_key[lo] != k:
-                            continue
-                        for m in range(lo, ends[lo]):
-                            j = order[m]
-                            dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
-                            if dx * dx + dy * dy + dz * dz >= eps2:
-                                continue
-                            if pass_ == 0:
-                                count[i] += 1
-                            elif j > i and count[j] >= min_points:
-                                ri, rj = i, j  # union by the lower root
-                                while parent[ri] != ri:
-                                    ri = parent[ri]
-                                while parent[rj] != rj:
-                                    rj = parent[rj]
-                                if ri < rj:
-                                    parent[rj] = ri
-                                elif rj < ri:
-                                    parent[ri] = rj
-    # core points: clusters numbered by their lowest core point (each root is its lowest)
+    for i in range(n):
+        if count[i] < min_points:
+            continue
+        for m in range(_neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)):
+            j = near[m]
+            if j > i and count[j] >= min_points:
+                ri, rj = _root(parent, i), _root(parent, j)
+                parent[max(ri, rj)] = min(ri, rj)
+    # core points: clusters numbered by their lowest core point
     rank = np.full(n, -1, np.int64)
     clusters = 0
     for i in range(n):
         if count[i] >= min_points:
-            r = i
-            while parent[r] != r:
-                r = parent[r]
+            r = _root(parent, i)
             if rank[r] < 0:
                 rank[r] = clusters
                 clusters += 1
@@ -162,22 +170,8 @@ def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, labels):
         if count[i] >= min_points:
             continue
         best = -1
-        ci, cj, ck = cell[i, 0], cell[i, 1], cell[i, 2]
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                for dk in range(-1, 2):
-                    a, b, c = ci + di, cj + dj, ck + dk
-                    if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
-                        continue
-                    k = (a * dims[1] + b) * dims[2] + c
-                    lo = np.searchsorted(sorted_key, k, side="left")
-                    if lo >= n or sorted_key[lo] != k:
-                        continue
-                    for m in range(lo, ends[lo]):
-                        j = order[m]
-                        if count[j] < min_points:
-                            continue
-                        dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
-                        if dx * dx + dy * dy + dz * dz < eps2 and (best < 0 or labels[j] < best):
-                            best = labels[j]
+        for m in range(_neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)):
+            j = near[m]
+            if count[j] >= min_points and (best < 0 or labels[j] < best):
+                best = labels[j]
         labels[i] = best

@@ -53,12 +53,10 @@ class SelfFilter:
         idx = np.flatnonzero(keep)
         pad = self.padding_m
         V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
-        lo = np.min([v.min(axis=0) for v in V], axis=0) - pad
-        hi = np.max([v.max(axis=0) for v in V], axis=0) + pad
-        idx = idx[_in_box(p[idx], lo, hi)]
+        boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
+        idx = idx[_in_box(p[idx], boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0))]
         # ... and inside one link's box grown by it (farther from every box is farther
         # than the padding from the robot, and outside it)
-        boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
         q = p[idx]
         inside = np.zeros(len(idx), bool)
         for b_lo, b_hi in boxes:

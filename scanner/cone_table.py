@@ -330,20 +330,20 @@ def _fit(points, origins, directions, previous: Cone | None, step: int) -> Cone:
     """The step's cone, started from the previous step's; where that start leads the fit
     astray (it diverges, or leaves an RMS over ``WARM_RMS_M``), from the rays' own first
     guess as well, and the better of the two."""
+    warm = warm_rms = None
     if previous is not None:
         try:
             warm = fit_cone(points, origins, directions, initial=previous)
+            warm_rms = _rms(warm, points)
         except ConeFitError:
             warm = None
-        if warm is not None and _rms(warm, points) <= WARM_RMS_M:
+        if warm is not None and warm_rms <= WARM_RMS_M:
             return warm
     try:
         cold = fit_cone(points, origins, directions)
     except ConeFitError as e:
         raise ConeFitError(f"step {step}: {e}") from e
-    if previous is not None and warm is not None and _rms(warm, points) < _rms(cold, points):
-        return warm
-    return cold
+    return warm if warm is not None and warm_rms < _rms(cold, points) else cold
 
 
 def _rms(cone: Cone, points) -> float:

@@ -100,7 +100,9 @@ def test_runs_merge_along_x():
     ]
 
 
-def test_self_filter_removes_the_arm_and_keeps_the_rest():
+def _gantry_self_filter():
+    """The gantry arm's plant, its diagram context, SceneGraph's context and the arm's
+    self filter (3 cm padding)."""
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
     from pydrake.systems.framework import DiagramBuilder
 
@@ -111,10 +113,13 @@ def test_self_filter_removes_the_arm_and_keeps_the_rest():
     plant, sg = AddMultibodyPlantSceneGraph(b, 0.0)
     h = add_gantry_arm(plant)
     plant.Finalize()
-    d = b.Build()
-    ctx = d.CreateDefaultContext()
+    ctx = b.Build().CreateDefaultContext()
     sgc = sg.GetMyContextFromRoot(ctx)
-    f = SelfFilter(sg, sgc, [plant.GetModelInstanceName(h.instance)], padding_m=0.03)
+    return plant, ctx, sgc, SelfFilter(sg, sgc, [plant.GetModelInstanceName(h.instance)], 0.03)
+
+
+def test_self_filter_removes_the_arm_and_keeps_the_rest():
+    plant, ctx, sgc, f = _gantry_self_filter()
     rng = np.random.default_rng(0)
     on_arm = np.concatenate(
         [np.asarray(m.sample_points_uniformly(500).points) for m in f.meshes(sgc)]
@@ -136,21 +141,11 @@ def test_self_filter_queries_only_points_near_a_link_and_loses_none():
     the padding: on points scattered through the whole robot's box, at random joint
     states, the mask is the signed distance's own over all of them (d > padding kept)."""
     import open3d as o3d
-    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
-    from pydrake.systems.framework import DiagramBuilder
 
-    from perception.self_filter import SelfFilter
     from scanner.simulate import mesh_scene
-    from uvms.plant import add_gantry_arm
 
-    b = DiagramBuilder()
-    plant, sg = AddMultibodyPlantSceneGraph(b, 0.0)
-    h = add_gantry_arm(plant)
-    plant.Finalize()
-    d = b.Build()
-    ctx = d.CreateDefaultContext()
-    pctx, sgc = plant.GetMyContextFromRoot(ctx), sg.GetMyContextFromRoot(ctx)
-    f = SelfFilter(sg, sgc, [plant.GetModelInstanceName(h.instance)], padding_m=0.03)
+    plant, ctx, sgc, f = _gantry_self_filter()
+    pctx = plant.GetMyContextFromRoot(ctx)
     rng = np.random.default_rng(1)
     lo, hi = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
     for _ in range(3):
