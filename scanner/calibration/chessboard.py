@@ -58,16 +58,23 @@ def render_board(scanner, board: Chessboard, X_CO: RigidTransform, rng, **kwargs
 
 
 def detect_corners(image: np.ndarray, board: Chessboard) -> np.ndarray | None:
-    """Inner corners (cols*rows, 2) in pixels, OpenCV order, or None if not found:
-    ``findChessboardCornersSB`` then ``cornerSubPix``."""
+    """Inner corners (cols*rows, 2) in pixels, OpenCV order, or None if not found: the
+    board found by ``findChessboardCornersSB`` in the image at half scale (or, failing
+    that, at full scale with its accuracy pass), then ``cornerSubPix`` at full scale."""
     if image is None or image.ndim != 2:
         raise UserError("chessboard detection needs a grey-level image")
-    found, corners = cv2.findChessboardCornersSB(
-        image, (board.cols, board.rows), flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
-    )
-    if not found:
-        return None
-    c = corners.reshape(-1, 2).astype(float)
+    size = (board.cols, board.rows)
+    small = cv2.resize(image, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    found, corners = cv2.findChessboardCornersSB(small, size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if found:
+        c = (corners.reshape(-1, 2).astype(float) + 0.5) * 2.0 - 0.5  # half-scale px to px
+    else:
+        found, corners = cv2.findChessboardCornersSB(
+            image, size, flags=cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_NORMALIZE_IMAGE
+        )
+        if not found:
+            return None
+        c = corners.reshape(-1, 2).astype(float)
     # OpenCV may return the grid starting from either end: order it like corners_O.
     if c[0, 0] > c[-1, 0]:
         c = c[::-1].copy()
