@@ -230,7 +230,7 @@ class Triangulator:
     def triangulate(self, method: str, uv, steps, times=None) -> Triangulation:
         """Points by ``method`` ("cone", "plane" or "exact"); ``times`` (n,) s, the line
         time of each detection, is carried into the result."""
-        methods = {"cone": self.cone, "plane": self.plane, "exact": self.exact}
+        methods = {"cone": self.cone, "plane": self.plane, "exact": self.exact_compiled}
         if method not in methods:
             raise ValueError(f"unknown triangulation method {method!r}: {sorted(methods)}")
         out = methods[method](uv, steps)

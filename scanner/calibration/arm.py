@@ -187,7 +187,7 @@ def arm_scan_check(ds, rig: ArmRig, sensor: LaserScanner, unknowns: dict) -> dic
     tri = Triangulator(sensor)
     dists, per_scan = [], []
     for scan in ds.scans:
-        res = tri.exact(scan.uv, scan.step)
+        res = tri.exact_compiled(scan.uv, scan.step)
         p_S = res.points[res.ok]
         kn = rig.known(scan.joints)
         X_AbS = rig.X_AbS(unknowns, kn)
