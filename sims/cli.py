@@ -579,17 +579,20 @@ def _calibrate_make_dataset(args) -> int:
         return 0
     from scanner.calibration.dataset import DatasetSpec, make_scanner_dataset
 
-    lo, hi = args.plane_range
+    given = {
+        "camera_views": args.views,
+        "plane_views": args.planes,
+        "laser_steps": args.steps,
+        "validation_views": args.validation,
+        "plane_range_m": tuple(args.plane_range) if args.plane_range else None,
+    }
+    spec = DatasetSpec(
+        glass_sigma_m=args.glass_sigma_mm * 1e-3,
+        **{k: v for k, v in given.items() if v is not None},
+    )
+    lo, hi = spec.plane_range_m
     if not 0.3 <= lo < hi <= 3.0:
         raise ConfigError(f"--plane-range {lo} {hi}: MIN < MAX, both within 0.3 to 3.0 m")
-    spec = DatasetSpec(
-        camera_views=args.views,
-        plane_views=args.planes,
-        plane_range_m=(lo, hi),
-        laser_steps=args.steps,
-        validation_views=args.validation,
-        glass_sigma_m=args.glass_sigma_mm * 1e-3,
-    )
     out = make_scanner_dataset(args.out, args.seed, default_sensor(), spec)
     print(f"wrote scanner calibration dataset {out} (manifest.json; truth in ground_truth/)")
     return 0
@@ -894,13 +897,15 @@ def parser() -> argparse.ArgumentParser:
     md.add_argument("--kind", choices=["scanner", "arm"], default="scanner")
     md.add_argument("--out", required=True, help="dataset folder")
     md.add_argument("--seed", type=int, default=0)
-    md.add_argument("--views", type=int, default=16, help="chessboard views per medium")
-    md.add_argument("--planes", type=int, default=24, help="projection-plane poses per medium")
-    md.add_argument("--steps", type=int, default=101, help="mirror steps imaged per plane")
-    md.add_argument("--plane-range", type=float, nargs=2, default=(0.6, 2.0), metavar=("MIN", "MAX"),
+    # None: DatasetSpec's default (the help says which)
+    md.add_argument("--views", type=int, help="chessboard views per medium (default 16)")
+    md.add_argument("--planes", type=int, help="projection-plane poses per medium (default 24)")
+    md.add_argument("--steps", type=int, help="mirror steps imaged per plane (default 101)")
+    md.add_argument("--plane-range", type=float, nargs=2, metavar=("MIN", "MAX"),
                     help="the projection planes' distances from the camera, m (default 0.6 2.0)")  # fmt: skip
-    md.add_argument("--validation", type=int, default=20,
-                    help="under-water validation planes at 0.5 to 2.5 m (never calibrated on)")  # fmt: skip
+    md.add_argument("--validation", type=int,
+                    help="under-water validation planes at 0.5 to 2.5 m, never calibrated on "
+                    "(default 20)")  # fmt: skip
     md.add_argument("--glass-sigma-mm", type=float, default=0.02,
                     help="1-sigma of the glass thickness readings written to the manifest")  # fmt: skip
     md.add_argument("--system", choices=["auv", "gantry"], default="auv", help="(arm) which robot")

@@ -211,7 +211,7 @@ class DatasetSpec:
     validation_views: under-water planes at ``validation_range_m`` (m from the camera)
     that the calibration never reads, for the end-to-end accuracy."""
 
-    camera_views: int = 16
+    camera_views: int = 16  # more did not help (D-78)
     plane_views: int = 24
     # the laser position's 1-sigma on seed 0 (24 planes): 0.29 mm with 81 steps, 0.24 with
     # 101; 0.45 and 0.36 mm with 21 and 41 on seed 7

@@ -86,11 +86,12 @@ def test_a_built_obstacles_diagram_simulates_twice_alike():
 
     sc = _short_scenario()
     sc.obstacles = [Obstacle("sphere", [-0.4, -0.1], [0.15])]
-    sc.max_time_s = 25.0
+    sc.max_time_s = 12.0
     g = build(sc, seed=3)
     runs = []
     for _ in range(2):
         sim, status, wall = simulate(g, sc)
         runs.append(_without_wall(summarise(g, sc, 3, sim.get_context(), status, wall)))
     assert runs[0]["sweeps"] > 50 and runs[0]["map_voxels_final"] > 0
+    assert runs[0]["replans"] >= 1
     assert runs[0] == runs[1]

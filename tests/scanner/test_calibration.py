@@ -253,3 +253,34 @@ def test_check_lists_a_missing_image_and_a_field_in_the_wrong_unit(noisy, tmp_pa
     assert "water/plane_002.png" in err and "square_m = 40" in err
     assert main(["calibrate", "scanner", str(ds), "--out", str(tmp_path / "o")]) == 2
     assert not (tmp_path / "o").exists()
+
+
+def test_make_dataset_defaults_are_the_dataset_specs_and_its_help_says_them(
+    monkeypatch, tmp_path, capsys
+):
+    """The command builds DatasetSpec's own defaults where an option is not given (one
+    source of truth), and its help states those numbers."""
+    import scanner.calibration.dataset as dataset
+    from sims.cli import main
+
+    got = {}
+    monkeypatch.setattr(
+        dataset, "make_scanner_dataset", lambda out, seed, nominal, spec: got.setdefault("s", spec)
+    )
+    assert main(["calibrate", "make-dataset", "--out", str(tmp_path / "d")]) == 0
+    d = DatasetSpec()
+    assert got.pop("s") == d
+    main(["calibrate", "make-dataset", "--out", str(tmp_path / "d"), "--views", "7",
+          "--plane-range", "0.8", "1.5"])  # fmt: skip
+    assert got["s"] == DatasetSpec(camera_views=7, plane_range_m=(0.8, 1.5))
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["calibrate", "make-dataset", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    lo, hi = d.plane_range_m
+    for option, value in (("--views", d.camera_views), ("--planes", d.plane_views),
+                          ("--steps", d.laser_steps), ("--validation", d.validation_views)):  # fmt: skip
+        at = text.index(f"{option} {option.lstrip('-').upper()}", text.index("options:"))
+        line = text[at:][:160]
+        assert f"(default {value})" in line, (option, line)
+    assert f"(default {lo} {hi})" in text

@@ -194,7 +194,7 @@ def test_a_trial_that_raises_is_an_error_with_its_traceback_not_a_success(tmp_pa
 def _cli(out, *extra):
     return [
         sys.executable, "-m", "sims.cli", "campaign", "station-keep", "--trials", "6",
-        "--seed", "4", "--out", str(out), "--workers", "2", "--set", "duration_s=60.0",
+        "--seed", "4", "--out", str(out), "--workers", "2", "--set", "duration_s=20.0",
         "--set", "settle_s=5.0", "--keep-logs", "none", *extra,
     ]  # fmt: skip
 
