@@ -28,6 +28,7 @@ Not for: segmentation (``perception.segmentation``), choosing among models
 """
 
 import dataclasses
+import hashlib
 import time
 
 import numpy as np
@@ -112,6 +113,27 @@ def _fpfh(pc, cfg: RegistrationConfig):
     )
 
 
+def _model_target(model: ObjectModel, cfg: RegistrationConfig):
+    """The model's downsampled cloud with oriented normals, and its FPFH features: made
+    once a process for each model cloud and configuration (by content), shared after that
+    (ICP and the feature matching only read them)."""
+    pts = np.ascontiguousarray(model.points)
+    key = (model.name, hashlib.sha256(pts.tobytes()).hexdigest(), repr(cfg))
+    if key not in _TARGETS:
+        target = model.cloud.voxel_down_sample(cfg.voxel_m)
+        target.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(
+                radius=cfg.normal_radius_vox * cfg.voxel_m, max_nn=30
+            )
+        )
+        target.orient_normals_consistent_tangent_plane(10)
+        _TARGETS[key] = (target, _fpfh(target, cfg))
+    return _TARGETS[key]
+
+
+_TARGETS: dict = {}
+
+
 class ModelMatcher:
     """Matches clusters to one model; the model's downsampled cloud and features are made
     once."""
@@ -119,14 +141,7 @@ class ModelMatcher:
     def __init__(self, model: ObjectModel, cfg: RegistrationConfig | None = None):
         self.model = model
         self.cfg = cfg or RegistrationConfig()
-        self.target = model.cloud.voxel_down_sample(self.cfg.voxel_m)
-        self.target.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(
-                radius=self.cfg.normal_radius_vox * self.cfg.voxel_m, max_nn=30
-            )
-        )
-        self.target.orient_normals_consistent_tangent_plane(10)
-        self.target_fpfh = _fpfh(self.target, self.cfg)
+        self.target, self.target_fpfh = _model_target(model, self.cfg)
         self._base_z = float(np.asarray(model.mesh.vertices)[:, 2].min())
         self._surface = o3d.t.geometry.RaycastingScene()  # point-to-surface distances
         self._surface.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(model.mesh))

@@ -178,12 +178,25 @@ class CameraRayTable:
 
     @classmethod
     def build(cls, scanner) -> CameraRayTable:
+        """The table of ``scanner``: made once a process for each of the last
+        ``_RAY_TABLES_KEPT`` sensors (by digest), shared after that (it is only read)."""
+        key = scanner.digest()
+        if key in _RAY_TABLES:
+            return _RAY_TABLES[key]
         cam = scanner.camera
         v, u = np.mgrid[0 : cam.image_height, 0 : cam.image_width]
         uv = np.stack([u.ravel(), v.ravel()], axis=1).astype(float)
         o, d, _ = scanner.camera_rays(uv)
         shape = (cam.image_height, cam.image_width, 3)
-        return cls(np.ascontiguousarray(o.reshape(shape)), np.ascontiguousarray(d.reshape(shape)))
+        table = cls(np.ascontiguousarray(o.reshape(shape)), np.ascontiguousarray(d.reshape(shape)))
+        while len(_RAY_TABLES) >= _RAY_TABLES_KEPT:
+            del _RAY_TABLES[next(iter(_RAY_TABLES))]
+        _RAY_TABLES[key] = table
+        return table
+
+
+_RAY_TABLES: dict[str, CameraRayTable] = {}  # by sensor digest, oldest first
+_RAY_TABLES_KEPT = 2  # 63 MB each at 1280 x 1024
 
 
 @numba.njit(cache=True, inline="always")

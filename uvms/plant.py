@@ -52,9 +52,13 @@ def model_path(relative: str) -> Path:
     return path
 
 
+# libyaml's parser where PyYAML has it (the same values, a tenth of the time)
+_YAML_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
+
+
 def load_hydro_parameters(relative: str) -> tuple[dict[str, BodyParameters], float]:
     """Body parameters and the water density (kg/m^3) they were derived for."""
-    data = yaml.safe_load(model_path(relative).read_text())
+    data = yaml.load(model_path(relative).read_text(), Loader=_YAML_LOADER)
     bodies = {k: BodyParameters.from_dict(v) for k, v in data["bodies"].items()}
     return bodies, float(data["water_density"])
 
