@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from uvms.errors import ConfigError
@@ -110,29 +111,12 @@ class PinholeCamera:
 
     def undistort(self, uv: np.ndarray, iterations: int = 20) -> np.ndarray:
         """Ideal normalised coordinates (n,2) of pixels (n,2), by Newton's method on the
-        distortion (converges to 1e-14 within the image for the lenses here). Non-finite
-        pixels give NaN."""
-        uv = np.asarray(uv, float)
-        xd = np.stack([(uv[:, 0] - self.cx) / self.fx, (uv[:, 1] - self.cy) / self.fy], axis=1)
-        xy = xd.copy()
-        for _ in range(iterations):
-            x, y = xy[:, 0], xy[:, 1]
-            r2 = x * x + y * y
-            radial = 1 + r2 * (self.k1 + r2 * (self.k2 + r2 * self.k3))
-            dradial = self.k1 + r2 * (2 * self.k2 + 3 * self.k3 * r2)  # d radial / d r2
-            f = self.distort(xy) - xd
-            # Jacobian of distort at xy.
-            j11 = radial + 2 * x * x * dradial + 2 * self.p1 * y + 6 * self.p2 * x
-            j12 = 2 * x * y * dradial + 2 * self.p1 * x + 2 * self.p2 * y
-            j21 = 2 * x * y * dradial + 2 * self.p1 * x + 2 * self.p2 * y
-            j22 = radial + 2 * y * y * dradial + 6 * self.p1 * y + 2 * self.p2 * x
-            det = j11 * j22 - j12 * j21
-            dx = (j22 * f[:, 0] - j12 * f[:, 1]) / det
-            dy = (-j21 * f[:, 0] + j11 * f[:, 1]) / det
-            xy = xy - np.stack([dx, dy], axis=1)
-            if np.nanmax(np.abs(f), initial=0.0) < 1e-14:
-                break
-        return xy
+        distortion (converges to 1e-14 within the image for the lenses here), every pixel
+        stepped until the largest residual of them all is below 1e-14 (``_undistort``).
+        Non-finite pixels give NaN."""
+        uv = np.ascontiguousarray(uv, float).reshape(-1, 2)
+        c = (self.fx, self.fy, self.cx, self.cy, self.k1, self.k2, self.k3, self.p1, self.p2)
+        return _undistort(uv, *(float(a) for a in c), int(iterations))
 
     def rays(self, uv: np.ndarray) -> np.ndarray:
         """Unit directions (n,3) in C of the pixels' rays in air."""
@@ -152,3 +136,41 @@ class PinholeCamera:
                 & (v >= -0.5)
                 & (v <= self.image_height - 0.5)
             )
+
+
+@numba.njit(cache=True)
+def _undistort(uv, fx, fy, cx, cy, k1, k2, k3, p1, p2, iterations):
+    """:meth:`PinholeCamera.undistort`'s Newton iteration, each operation in the order of
+    the vectorised rule it replaced (the same numbers to the bit)."""
+    n = uv.shape[0]
+    xy = np.empty((n, 2))
+    xd = np.empty((n, 2))
+    for i in range(n):
+        xd[i, 0] = (uv[i, 0] - cx) / fx
+        xd[i, 1] = (uv[i, 1] - cy) / fy
+        xy[i, 0] = xd[i, 0]
+        xy[i, 1] = xd[i, 1]
+    for _ in range(iterations):
+        worst = 0.0  # the largest |f| of the finite ones
+        for i in range(n):
+            x, y = xy[i, 0], xy[i, 1]
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+            f0 = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) - xd[i, 0]
+            f1 = (y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y) - xd[i, 1]
+            j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+            j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            j21 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+            det = j11 * j22 - j12 * j21
+            xy[i, 0] = x - (j22 * f0 - j12 * f1) / det
+            xy[i, 1] = y - (-j21 * f0 + j11 * f1) / det
+            a0, a1 = abs(f0), abs(f1)
+            if a0 > worst:
+                worst = a0
+            if a1 > worst:
+                worst = a1
+        if worst < 1e-14:
+            break
+    return xy

@@ -2,6 +2,8 @@
 total internal reflection, the mirror's equal angles, the viewport traced both ways, and
 the camera's distortion against OpenCV."""
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -138,6 +140,43 @@ def test_undistort_inverts_distort_and_agrees_with_opencv():
         criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14),
     )[:, 0]
     assert np.abs(cv - xy).max() < 1e-7
+
+
+def _undistort_vectorised(cam, uv, iterations=20):
+    """The vectorised Newton rule that the compiled one replaced (the reference)."""
+    xd = np.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy], axis=1)
+    xy = xd.copy()
+    k1, k2, k3, p1, p2 = cam.k1, cam.k2, cam.k3, cam.p1, cam.p2
+    for _ in range(iterations):
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+        f = cam.distort(xy) - xd
+        j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
+        j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+        j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        det = j11 * j22 - j12 * j12
+        dx = (j22 * f[:, 0] - j12 * f[:, 1]) / det
+        dy = (-j12 * f[:, 0] + j11 * f[:, 1]) / det
+        xy = xy - np.stack([dx, dy], axis=1)
+        if np.nanmax(np.abs(f), initial=0.0) < 1e-14:
+            break
+    return xy
+
+
+def test_compiled_undistort_gives_the_vectorised_rules_numbers_to_the_bit():
+    rng = np.random.default_rng(8)
+    uv = np.vstack([
+        np.column_stack([rng.uniform(-20, 1300, 5000), rng.uniform(-20, 1040, 5000)]),
+        [[np.nan, 3.0], [np.inf, 2.0], [-500.0, -400.0], [640.0, 512.0]],
+    ])  # fmt: skip
+    for cam in (CAMERA, dataclasses.replace(CAMERA, k3=0.05, p1=4e-4, p2=-3e-4, cx=650.0)):
+        ours = cam.undistort(uv)
+        with np.errstate(invalid="ignore", over="ignore"):
+            reference = _undistort_vectorised(cam, uv)
+        np.testing.assert_array_equal(ours, reference)
+        assert np.isnan(ours[-4:-2]).all() and np.isfinite(ours[-1]).all()
 
 
 def test_camera_info_round_trip_and_bad_info():
