@@ -398,7 +398,7 @@ def refine_in_air(model, pts, steps, ends, end_weight: float = 0.3, delta_prior:
     return m, float(np.sqrt(np.mean(r1**2))), float(np.sqrt(np.mean(np.sum(r2**2, axis=1))))
 
 
-CORNER_SIGMA_PX = 0.07  # corner detection (rendering and detector floor), 1 sigma
+CORNER_SIGMA_PX = 0.05  # corner detection, 1 sigma a coordinate (measured on rendered boards, D-79)
 SHEET_SIGMA_M = 1e-4  # a laser point's distance to its sheet at 0.2 px, 1 sigma
 MAX_JOINT_POINTS = 40000
 
