@@ -160,12 +160,11 @@ def _undistort(uv, fx, fy, cx, cy, k1, k2, k3, p1, p2, iterations):
             f0 = (x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)) - xd[i, 0]
             f1 = (y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y) - xd[i, 1]
             j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-            j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-            j21 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
+            j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y  # = j21: the Jacobian's symmetric
             j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
-            det = j11 * j22 - j12 * j21
+            det = j11 * j22 - j12 * j12
             xy[i, 0] = x - (j22 * f0 - j12 * f1) / det
-            xy[i, 1] = y - (-j21 * f0 + j11 * f1) / det
+            xy[i, 1] = y - (-j12 * f0 + j11 * f1) / det
             a0, a1 = abs(f0), abs(f1)
             if a0 > worst:
                 worst = a0
