@@ -26,11 +26,13 @@ from uvms.errors import UserError
 
 @dataclasses.dataclass
 class Chessboard:
-    """cols x rows inner corners, ``square`` m; black 25 DN, white 220 DN."""
+    """cols x rows inner corners, ``square`` m; black 25 DN, white 220 DN. The default,
+    13 x 10 corners of 30 mm (a 48 x 39 cm print with its margin), places the principal
+    point about twice as well as 9 x 6 of 40 mm on the same views (D-80)."""
 
-    cols: int = 9
-    rows: int = 6
-    square: float = 0.04
+    cols: int = 13
+    rows: int = 10
+    square: float = 0.03
     black_dn: float = 25.0
     white_dn: float = 220.0
 

@@ -208,6 +208,7 @@ class DatasetSpec:
     noise in the images (off: only 8-bit quantisation, for noise-free checks).
     plane_range_m: the projection planes' distances from the camera, m.
     glass_sigma_m: 1-sigma of the glass thickness readings (a caliper's, m).
+    board: the chessboard of every view (held, and printed on the projection planes).
     validation_views: under-water planes at ``validation_range_m`` (m from the camera)
     that the calibration never reads, for the end-to-end accuracy."""
 
@@ -222,6 +223,7 @@ class DatasetSpec:
     end_noise_px: float = END_NOISE_PX
     image_noise: bool = True
     glass_sigma_m: float = 2e-5
+    board: Chessboard = dataclasses.field(default_factory=Chessboard)
     validation_views: int = 20
     validation_range_m: tuple = (0.5, 2.5)
 
@@ -241,7 +243,7 @@ def make_scanner_dataset(
     truth = perturb(nominal, rng).in_water(spec.water_index)
     nominal.in_water(spec.water_index).save(out / "nominal.yaml")
     truth.save(out / "ground_truth" / "truth.yaml")
-    board = Chessboard()
+    board = spec.board
     noise = {} if spec.image_noise else {"read_noise_dn": 0.0, "electrons_per_dn": 1e6}
     views, poses = [], []
     t = 0.0

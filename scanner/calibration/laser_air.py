@@ -450,7 +450,7 @@ def refine_jointly(
 ):
     """Laser, mirror and plane poses together (see the module docstring, item 6).
 
-    ``board_views``: the corners (54,2) of step 1's chessboard-only views; given, the
+    ``board_views``: the corners (cols*rows,2) of step 1's chessboard-only views; given, the
     camera's intrinsics are unknowns too, with those views' poses: steps 1 and 2 as one
     bundle adjustment. The laser lines then inform the camera as well: a sheet of light
     meets a plane in a straight line, which the lens' distortion and principal point bend

@@ -294,7 +294,9 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         _say(progress, f"    plane RMS {v['plane_rms_mm']:.3f} mm, lines' mean offsets RMS "
              f"{v['line_bias_rms_mm']:.3f} mm" + (f"; true sensor {v['plane_rms_mm_true_sensor']:.3f}"
              f" and {v['line_bias_rms_mm_true_sensor']:.3f} mm; calibrated against true points "
-             f"{v['point_error_rms_mm']:.3f} mm" if truth else ""))  # fmt: skip
+             f"{v['point_error_rms_mm']:.3f} mm (the frame {v['point_error_rigid']['rotation_deg']:.4f}"
+             f" deg, {np.linalg.norm(v['point_error_rigid']['translation_mm']):.3f} mm off; the "
+             f"shape {v['point_error_rigid']['shape_rms_mm']:.3f} mm)" if truth else ""))  # fmt: skip
     lap("validation")
     warnings = observability_warnings(la, cvp, lvp)
     report = {

@@ -12,6 +12,7 @@ the detection noise and the cone model leave with a perfect calibration.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from scanner.calibration.camera_air import CalibrationError
 from scanner.calibration.camera_viewport import refractive_pnp
@@ -84,6 +85,24 @@ def _rms_mm(x) -> float:
     return float(np.sqrt(np.nanmean(x**2)) * 1e3) if np.isfinite(x).any() else float("nan")
 
 
+def rigid_part(p: np.ndarray, q: np.ndarray) -> dict:
+    """The best rigid motion (least squares, Kabsch) taking the calibrated points p (n,3, m,
+    in C) onto the true sensor's q of the same detections: how far the calibrated sensor's
+    frame sits from the true one (``rotation_deg``, ``translation_mm`` (3) in C) and the
+    RMS left after it (``shape_rms_mm``: the error no placement of the sensor removes)."""
+    ok = np.isfinite(p).all(axis=1) & np.isfinite(q).all(axis=1)
+    p, q = p[ok], q[ok]
+    cp, cq = p.mean(axis=0), q.mean(axis=0)
+    R, _ = Rotation.align_vectors(q - cq, p - cp)
+    t = cq - R.apply(cp)
+    left = np.linalg.norm(R.apply(p) + t - q, axis=1)
+    return {
+        "rotation_deg": float(np.degrees(R.magnitude())),
+        "translation_mm": (t * 1e3).tolist(),
+        "shape_rms_mm": _rms_mm(left),
+    }
+
+
 def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     """``validation`` of the report (None without validation views): the RMS distance
     (mm) of the triangulated laser points from their planes over all views
@@ -91,7 +110,9 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     the systematic part), the same with the true sensor (``..._true_sensor``), the ratio of
     the RMS and ``point_error_rms_mm`` (the RMS 3D distance between the calibrated and the
     true sensor's points of the same detections: the calibration's own error, the
-    detection noise common to both, D-70) when ``truth`` is given, and per view: image,
+    detection noise common to both, D-70) and its split into a rigid motion of the
+    sensor's frame and the shape error left (``point_error_rigid``, :func:`rigid_part`)
+    when ``truth`` is given, and per view: image,
     distance (m), points, RMS (mm)."""
     views = ds.select("water", "validation")
     if not views:
@@ -103,7 +124,7 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     per_view, sources = [], set()
     offsets = {k: [] for k in sensors}
     means = {k: [] for k in sensors}
-    point_errors = []
+    point_errors, pairs = [], []
     for v in views:
         body = v.laser["end"] == 0
         uv, st = v.laser["uv"][body], v.laser["step"][body].astype(int)
@@ -124,6 +145,7 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
         if truth is not None:
             d = np.linalg.norm(p[""] - p["_true_sensor"], axis=1)
             point_errors.append(d[np.isfinite(d)])
+            pairs.append((p[""], p["_true_sensor"]))
             row["point_error_rms_mm"] = _rms_mm(point_errors[-1])
         per_view.append(row)
     d = [r["distance_m"] for r in per_view]
@@ -141,4 +163,7 @@ def validate(ds, model, table: ConeTable | None, truth=None) -> dict | None:
     if truth is not None:
         out["ratio_to_true_sensor"] = out["plane_rms_mm"] / out["plane_rms_mm_true_sensor"]
         out["point_error_rms_mm"] = _rms_mm(np.concatenate(point_errors))
+        out["point_error_rigid"] = rigid_part(
+            np.concatenate([a for a, _ in pairs]), np.concatenate([b for _, b in pairs])
+        )
     return out
