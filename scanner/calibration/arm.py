@@ -182,10 +182,16 @@ def measure_marker_poses(ds, sensor: LaserScanner, progress=False):
     return used, X_SM, pnp_rms, rejected
 
 
+# A scanned point farther than this from every arm link (m) is not on the arm (the seabed
+# or the tank beyond it): left out of the check and counted (``off_arm_points``).
+OFF_ARM_M = 0.05
+
+
 def arm_scan_check(ds, rig: ArmRig, sensor: LaserScanner, unknowns: dict) -> dict:
-    """Figure 10: RMS distance (mm) of the scanned arm points to the arm model's surface."""
+    """Figure 10: RMS distance (mm) of the scanned arm points to the arm model's surface;
+    the points beyond ``OFF_ARM_M`` of it are counted, not measured."""
     tri = Triangulator(sensor)
-    dists, per_scan = [], []
+    dists, per_scan, off_arm = [], [], 0
     for scan in ds.scans:
         res = tri.exact_compiled(scan.uv, scan.step)
         p_S = res.points[res.ok]
@@ -194,23 +200,28 @@ def arm_scan_check(ds, rig: ArmRig, sensor: LaserScanner, unknowns: dict) -> dic
         p_Ab = X_AbS.multiply(p_S.T).T
         scene = mesh_scene(rig.arm_meshes_Ab(scan.joints))
         d = scene.compute_distance(o3d.core.Tensor(p_Ab.astype(np.float32))).numpy().astype(float)
+        off = int(np.sum(d > OFF_ARM_M))
+        d = d[d <= OFF_ARM_M]
+        off_arm += off
         dists.append(d)
         per_scan.append(
             {
                 "scan": scan.path.name,
                 "points": int(len(d)),
-                "rms_mm": float(np.sqrt(np.mean(d**2)) * 1e3),
-                "median_mm": float(np.median(d) * 1e3),
+                "off_arm_points": off,
+                "rms_mm": float(np.sqrt(np.mean(d**2)) * 1e3) if len(d) else float("nan"),
+                "median_mm": float(np.median(d) * 1e3) if len(d) else float("nan"),
             }
         )
-    if not dists:
-        return {"arm_scan_rms_mm": None, "scans": []}
-    d = np.concatenate(dists)
+    d = np.concatenate(dists) if dists else np.zeros(0)
+    if not len(d):
+        return {"arm_scan_rms_mm": None, "off_arm_points": off_arm, "scans": per_scan}
     return {
         "arm_scan_rms_mm": float(np.sqrt(np.mean(d**2)) * 1e3),
         "arm_scan_median_mm": float(np.median(d) * 1e3),
         "arm_scan_p95_mm": float(np.percentile(d, 95) * 1e3),
         "points": int(len(d)),
+        "off_arm_points": off_arm,
         "scans": per_scan,
         "distances_mm": d * 1e3,
     }
@@ -263,7 +274,8 @@ def calibrate_arm(dataset, calibration, out, progress: bool = True) -> dict:
     if check["arm_scan_rms_mm"] is not None:
         _say(
             progress,
-            f"    arm_scan_rms_mm {check['arm_scan_rms_mm']:.3f} over {check['points']} points",
+            f"    arm_scan_rms_mm {check['arm_scan_rms_mm']:.3f} over {check['points']} points "
+            f"({check['off_arm_points']} off the arm, beyond {OFF_ARM_M * 1e3:.0f} mm, left out)",
         )
     distances = check.pop("distances_mm", None)
     report = {

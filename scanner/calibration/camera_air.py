@@ -41,6 +41,27 @@ class CameraResult:
         return [c for n, c in zip(self.used, self.corners, strict=True) if n in names]
 
 
+# The intrinsics as the bundle adjustments change them (``camera_changed``).
+INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def camera_changed(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
+    """``camera`` with its intrinsics moved by c (9): fx, fy relative; cx, cy px; the
+    distortion coefficients absolute."""
+    return dataclasses.replace(
+        camera,
+        fx=camera.fx * (1 + c[0]),
+        fy=camera.fy * (1 + c[1]),
+        cx=camera.cx + c[2],
+        cy=camera.cy + c[3],
+        k1=camera.k1 + c[4],
+        k2=camera.k2 + c[5],
+        p1=camera.p1 + c[6],
+        p2=camera.p2 + c[7],
+        k3=camera.k3 + c[8],
+    )
+
+
 def find_corners(views, board: Chessboard, what: str):
     """Corners of every view; raise if the board is missing in most of them."""
     found, rejected = [], []

@@ -41,7 +41,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from scanner.calibration.camera_air import check_view_spread, find_corners
+from scanner.calibration.camera_air import (
+    INTRINSICS,
+    camera_changed,
+    check_view_spread,
+    find_corners,
+)
 from scanner.calibration.jacobian import least_squares_blockwise
 from scanner.calibration.observability import covariance, weak_directions
 from scanner.optics import FlatViewport
@@ -74,6 +79,8 @@ def _pose_from(x6) -> tuple[np.ndarray, np.ndarray]:
 # data add under 1 % to the reading's information: the thickness is held at the reading.
 FIX_GLASS_RATIO = 10.0
 NAMES = ["normal_x", "normal_y", "distance", "glass_thickness"]
+# central-difference steps of the intrinsics (``INTRINSICS``' units) for the camera's share
+INTRINSIC_STEPS = (1e-6, 1e-6, 1e-3, 1e-3, 1e-6, 1e-6, 1e-7, 1e-7, 1e-6)
 
 
 @dataclasses.dataclass
@@ -89,15 +96,22 @@ class ViewportResult:
     glass: dict = dataclasses.field(default_factory=dict)  # the thickness: reading, use
     data_sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, thickness free
     weak: list = dataclasses.field(default_factory=list)  # weak_directions, thickness free
+    sigma_given_camera: dict = dataclasses.field(default_factory=dict)  # the camera exact
+    # of the tilts about x and y (rad) and the distance (m), 3 x 3, with the camera's share
+    covariance: list = dataclasses.field(default_factory=list)
 
 
 def calibrate_camera_viewport(
-    views, board, camera, nominal: FlatViewport, glass=None
+    views, board, camera, nominal: FlatViewport, glass=None, camera_covariance=None
 ) -> ViewportResult:
     """The viewport's normal and distance from under-water chessboard views, with its glass
     thickness from ``glass`` (a ``GlassReading``, m): held at the reading where the data add
     nothing to it (``FIX_GLASS_RATIO``), else free with the reading as a prior. ``glass``
-    None: held at the design value, unmeasured."""
+    None: held at the design value, unmeasured. ``camera_covariance``: that of the
+    camera's intrinsics (9 x 9, as ``camera_changed`` moves them), carried into the
+    viewport's 1-sigma (``sigma``; ``sigma_given_camera`` without it): the camera is held
+    here, and its error moves the viewport (0.5 mm of the distance on a dataset where the
+    corners' noise gave another 0.5 mm)."""
     found, rejected = find_corners(views, board, "camera viewport")
     obj = board.corners_O()
     K, D = camera.camera_matrix, camera.distortion_coefficients
@@ -115,12 +129,13 @@ def calibrate_camera_viewport(
             nominal, normal=tilt_normal(nominal.normal, g[:2]), distance=g[2], thickness=g[3]
         )
 
-    def offsets(g, x_views):
+    def offsets(g, x_views, rays=None):
         vp = viewport_of(g)
+        rays = d_air if rays is None else rays
         out = []
         for k in range(V):
             R, t = _pose_from(x_views[6 * k : 6 * k + 6])
-            out.append(_ray_offsets(vp, d_air[k], obj @ R.T + t).ravel())
+            out.append(_ray_offsets(vp, rays[k], obj @ R.T + t).ravel())
         return np.concatenate(out)
 
     def solve(free_t: bool, prior_weight: float = 0.0):
@@ -168,13 +183,28 @@ def calibrate_camera_viewport(
         s = np.sqrt(2.0 * sol.cost / max(2 * V * n - len(sol.x), 1))  # the offsets' 1-sigma, m
         sol = solve(free_t=True, prior_weight=s)
         g, xv = sol.x[:4], sol.x[4:]
-        se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, 2 * V * n + 1))[:4], 0.0))
+        C = covariance(sol.jac, sol.cost, 2 * V * n + 1)[:4, :4]
+        sg = float(np.sqrt(max(C[3, 3], 0.0)))
     else:
-        se = np.sqrt(np.maximum(np.diag(covariance(sol.jac, sol.cost, 2 * V * n))[:3], 0.0))
+        C = covariance(sol.jac, sol.cost, 2 * V * n)[:3, :3]
         # the reading's own spread, carried into the distance along the valley
         sg = glass.sigma_m if glass is not None else float("nan")
         slope = cov[2, 3] / cov[3, 3] if cov[3, 3] > 0 else 0.0
-        se = np.r_[se[:2], np.hypot(se[2], slope * sg) if glass is not None else se[2], sg]
+        if glass is not None:
+            C[2, 2] += (slope * sg) ** 2
+    C = C[:3, :3]
+    sigma_given_camera = sigma_dict(np.r_[np.sqrt(np.maximum(np.diag(C), 0.0)), sg])
+    if camera_covariance is not None and len(camera_covariance):
+        # the solution's first-order change with the intrinsics, dx/dc = -J^+ dr/dc
+        Jc = np.zeros((len(sol.fun), len(INTRINSICS)))
+        for i, h in enumerate(INTRINSIC_STEPS):
+            e = np.zeros(len(INTRINSICS))
+            e[i] = h
+            moved = [[camera_changed(camera, sgn * e).rays(c) for _, c in found] for sgn in (1, -1)]
+            Jc[: V * n * 3, i] = (offsets(g, xv, moved[0]) - offsets(g, xv, moved[1])) / (2 * h)
+        S = -np.linalg.lstsq(sol.jac, Jc, rcond=None)[0][:3]
+        C = C + S @ np.asarray(camera_covariance) @ S.T
+    se = np.r_[np.sqrt(np.maximum(np.diag(C), 0.0)), sg]
     vp = viewport_of(g)
     res = sol.fun[: V * n * 3].reshape(V, n, 3)
     per_view = np.sqrt(np.mean(np.sum(res**2, axis=2), axis=1))
@@ -192,7 +222,8 @@ def calibrate_camera_viewport(
     }
     return ViewportResult(
         vp, rms, per_view.tolist(), poses, [v.path.name for v, _ in found], rejected,
-        sigma_dict(se), solver_report(sol), glass_report, data_sigma, weak,
+        sigma_dict(se), solver_report(sol), glass_report, data_sigma, weak, sigma_given_camera,
+        C.tolist(),
     )  # fmt: skip
 
 

@@ -45,7 +45,12 @@ from pydrake.math import RigidTransform, RotationMatrix
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from scanner.calibration.camera_air import CalibrationError, find_corners
+from scanner.calibration.camera_air import (
+    INTRINSICS,
+    CalibrationError,
+    camera_changed,
+    find_corners,
+)
 from scanner.calibration.camera_viewport import solver_report
 from scanner.calibration.jacobian import least_squares_blockwise
 from scanner.calibration.observability import covariance, weak_directions
@@ -113,6 +118,9 @@ class LaserAirResult:
     camera_change: dict = dataclasses.field(default_factory=dict)  # refined minus step 1
     weak: list = dataclasses.field(default_factory=list)  # weak_directions of the refinement
     laser_position_covariance_mm2: list = dataclasses.field(default_factory=list)  # in C
+    # of the intrinsics' changes (fx, fy relative; cx, cy px; k1, k2, p1, p2, k3), 9 x 9;
+    # empty when the camera was held
+    camera_covariance: list = dataclasses.field(default_factory=list)
 
     def applied_to(self, sensor, **changes):
         """``sensor`` (a LaserScanner) with this step's camera, laser and mirror."""
@@ -289,6 +297,7 @@ def calibrate_laser_in_air(views, board, camera, nominal, board_corners=None) ->
         info.get("camera_change", {}),
         info["weak"],
         info["laser_position_covariance_mm2"],
+        info.get("camera_covariance", []),
     )
 
 
@@ -403,30 +412,12 @@ SHEET_SIGMA_M = 1e-4  # a laser point's distance to its sheet at 0.2 px, 1 sigma
 MAX_JOINT_POINTS = 40000
 
 
-INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 N_LASER = 13  # the laser model's unknowns (``refine_in_air``'s)
 UNKNOWNS = [
     "laser_rotation_x", "laser_rotation_y", "laser_rotation_z",
     "laser_position_x", "laser_position_y", "laser_position_z", "fan_half_angle",
     "mirror_axis_a", "mirror_axis_b", "mirror_position_y", "mirror_position_z", "rho", "delta",
 ]  # fmt: skip
-
-
-def _camera_of(camera: PinholeCamera, c: np.ndarray) -> PinholeCamera:
-    """``camera`` with its intrinsics moved by c (9): fx, fy relative; cx, cy px; the
-    distortion coefficients absolute."""
-    return dataclasses.replace(
-        camera,
-        fx=camera.fx * (1 + c[0]),
-        fy=camera.fy * (1 + c[1]),
-        cx=camera.cx + c[2],
-        cy=camera.cy + c[3],
-        k1=camera.k1 + c[4],
-        k2=camera.k2 + c[5],
-        p1=camera.p1 + c[6],
-        p2=camera.p2 + c[7],
-        k3=camera.k3 + c[8],
-    )
 
 
 def _pose_vector(corners, obj, camera) -> np.ndarray:
@@ -500,7 +491,7 @@ def refine_jointly(
         )
 
     def camera_at(x):
-        return _camera_of(camera, x[N_LASER:first_view]) if free_camera else camera
+        return camera_changed(camera, x[N_LASER:first_view]) if free_camera else camera
 
     def points(x, d):
         out = np.empty((len(d), 3))
@@ -589,6 +580,7 @@ def refine_jointly(
                 "cy_px": float(c[3]),
             }
         )
+        info["camera_covariance"] = cov[N_LASER:first_view, N_LASER:first_view].tolist()
         info["camera_change"] = {
             "fx_rel": cam.fx / camera.fx - 1,
             "fy_rel": cam.fy / camera.fy - 1,

@@ -54,6 +54,7 @@ class LaserViewportResult:
     glass: dict = dataclasses.field(default_factory=dict)  # the thickness: reading, use
     data_sigma: dict = dataclasses.field(default_factory=dict)  # 1-sigma, thickness free
     weak: list = dataclasses.field(default_factory=list)  # weak_directions, thickness free
+    sigma_given_camera: dict = dataclasses.field(default_factory=dict)  # camera port exact
 
 
 def solve_alpha(model, steps, oc, dc, alpha, iterations=6):
@@ -74,18 +75,12 @@ def _gap(model, steps, alpha, oc, dc):
     return ok, t, np.nan_to_num(g, nan=1.0)
 
 
-def calibrate_laser_viewport(
-    views, board, model, nominal_viewport, seed=0, glass=None
-) -> LaserViewportResult:
-    """``model``: the sensor with its camera, camera viewport and in-air laser calibrated
-    (its laser viewport is the starting guess, replaced by ``nominal_viewport``). The glass
-    thickness is held at ``glass`` (a ``GlassReading``, m), or at the design value when
-    None; the report says what the data alone would give it."""
-    if glass is not None:
-        nominal_viewport = dataclasses.replace(nominal_viewport, thickness=glass.thickness_m)
-    found, rejected = find_corners(views, board, "laser viewport planes")
-    obj = board.corners_O()
-    stars, steps, ocs, dcs, plane_rms = [], [], [], [], []
+def _observations(found, obj, model):
+    """Every plane's body detections seen through ``model``'s camera and camera viewport:
+    stars (n,3, m in C: the camera ray met with the plane of the chessboard's
+    refraction-aware pose), steps, camera rays (oc, dc), whether the ray left the port
+    (n,), and each plane's PnP RMS (m)."""
+    out, plane_rms = [], []
     for v, c in found:
         X_CO, rms = refractive_pnp(c, obj, model.camera, model.camera_viewport)
         plane_rms.append(rms)
@@ -95,20 +90,39 @@ def calibrate_laser_viewport(
         n = X_CO.rotation().matrix()[:, 2]
         c0 = n @ X_CO.translation()
         s = (c0 - oc @ n) / (dc @ n)
-        stars.append((oc + s[:, None] * dc)[ok])
-        steps.append(st[ok])
-        ocs.append(oc[ok])
-        dcs.append(dc[ok])
+        out.append((oc + s[:, None] * dc, st, oc, dc, ok))
+    star, step, oc, dc, ok = (np.concatenate(a) for a in zip(*out, strict=True))
+    return star, step.astype(float), oc, dc, ok, plane_rms
+
+
+# central-difference steps of the camera viewport's tilts (rad) and distance (m)
+CAMERA_VIEWPORT_STEPS = (1e-6, 1e-6, 1e-6)
+
+
+def calibrate_laser_viewport(
+    views, board, model, nominal_viewport, seed=0, glass=None, camera_viewport_covariance=None
+) -> LaserViewportResult:
+    """``model``: the sensor with its camera, camera viewport and in-air laser calibrated
+    (its laser viewport is the starting guess, replaced by ``nominal_viewport``). The glass
+    thickness is held at ``glass`` (a ``GlassReading``, m), or at the design value when
+    None; the report says what the data alone would give it.
+    ``camera_viewport_covariance``: that of the camera viewport's tilts about x and y (rad)
+    and distance (m), 3 x 3 (``ViewportResult.covariance``), carried into the laser
+    viewport's 1-sigma (``sigma``; ``sigma_given_camera`` without it): the laser viewport
+    takes up the camera viewport's error (their normals' errors move together, D-78)."""
+    if glass is not None:
+        nominal_viewport = dataclasses.replace(nominal_viewport, thickness=glass.thickness_m)
+    found, rejected = find_corners(views, board, "laser viewport planes")
+    obj = board.corners_O()
     if len(found) < 3:
         raise CalibrationError(
             f"laser viewport: {len(found)} plane views with a chessboard, need 3"
         )
-    star = np.concatenate(stars)
-    step = np.concatenate(steps).astype(float)
-    oc, dc = np.concatenate(ocs), np.concatenate(dcs)
-    if len(star) > MAX_POINTS:
-        pick = np.random.default_rng(seed).choice(len(star), MAX_POINTS, replace=False)
-        star, step, oc, dc = star[pick], step[pick], oc[pick], dc[pick]
+    star, step, oc, dc, ok, plane_rms = _observations(found, obj, model)
+    use = np.flatnonzero(ok)
+    if len(use) > MAX_POINTS:
+        use = use[np.random.default_rng(seed).choice(len(use), MAX_POINTS, replace=False)]
+    star, step, oc, dc = star[use], step[use], oc[use], dc[use]
     if len(np.unique(step)) < 3:
         raise CalibrationError("laser viewport: laser lines at fewer than 3 mirror steps")
 
@@ -133,14 +147,17 @@ def calibrate_laser_viewport(
         alpha = np.where(better, a, alpha)
     state = {"alpha": solve_alpha(m0, step, oc, dc, alpha, iterations=10)}
 
-    def residual(x, thickness=nominal_viewport.thickness, keep=True):
+    def residual(x, thickness=nominal_viewport.thickness, keep=True, seen=None, iterations=3):
+        """Star-to-pentagon offsets (3 a detection, m); ``seen``: (star, oc, dc) of the
+        detections through another camera viewport."""
+        st, o, d = seen if seen is not None else (star, oc, dc)
         m = with_viewport(x, thickness)
-        a = solve_alpha(m, step, oc, dc, state["alpha"], iterations=3)
+        a = solve_alpha(m, step, o, d, state["alpha"], iterations=iterations)
         if keep:
             state["alpha"] = a
-        ok, t, _ = _gap(m, step, a, oc, dc)
-        pent = oc + t[:, None] * dc
-        r = np.where(ok[:, None], pent - star, 0.01)
+        ok, t, _ = _gap(m, step, a, o, d)
+        pent = o + t[:, None] * d
+        r = np.where(ok[:, None], pent - st, 0.01)
         return r.ravel()
 
     x0 = np.array([0.0, 0.0, nominal_viewport.distance])
@@ -167,6 +184,29 @@ def calibrate_laser_viewport(
     sg = glass.sigma_m if glass is not None else float("nan")
     slope = cov_free[2, 3] / cov_free[3, 3] if cov_free[3, 3] > 0 else 0.0
     d_se = np.hypot(se[2], slope * sg) if glass is not None else se[2]
+    sigma_given_camera = sigma_dict([se[0], se[1], d_se, sg])
+    if camera_viewport_covariance is not None and len(camera_viewport_covariance):
+        # the solution's first-order change with the camera viewport, -J^+ dr/du
+        cv = model.camera_viewport
+        Ju = np.zeros((len(sol.fun), 3))
+        for i, h in enumerate(CAMERA_VIEWPORT_STEPS):
+            moved = []
+            for sgn in (1.0, -1.0):
+                u = np.zeros(3)
+                u[i] = sgn * h
+                vp = dataclasses.replace(
+                    cv, normal=tilt_normal(cv.normal, u[:2]), distance=cv.distance + u[2]
+                )
+                st_u, _, oc_u, dc_u, _, _ = _observations(
+                    found, obj, dataclasses.replace(model, camera_viewport=vp)
+                )
+                seen = (st_u[use], oc_u[use], dc_u[use])
+                moved.append(residual(sol.x, keep=False, seen=seen, iterations=8))
+            Ju[:, i] = (moved[0] - moved[1]) / (2 * h)
+        S = -np.linalg.lstsq(sol.jac, Ju, rcond=None)[0]
+        add = np.diag(S @ np.asarray(camera_viewport_covariance) @ S.T)
+        se = np.sqrt(np.r_[se[:2] ** 2, d_se**2] + add)
+        d_se = se[2]
     sigma = sigma_dict([se[0], se[1], d_se, sg])
     data_sigma = sigma_dict(se_free)
     glass_report = {
@@ -188,4 +228,5 @@ def calibrate_laser_viewport(
         glass_report,
         data_sigma,
         weak_directions(cov_free, [f"laser_viewport.{p}" for p in NAMES]),
+        sigma_given_camera,
     )

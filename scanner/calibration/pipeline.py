@@ -133,10 +133,16 @@ GOALS = {
     "laser_rotation_deg": 0.05,
 }
 # End to end (validation planes), at most: the lines' mean offsets' RMS, the plane RMS's
-# ratio to the true sensor's, and the calibrated points' RMS distance from the true
-# sensor's for the same detections. The plane RMS itself has no absolute goal: the true
-# sensor gives 1.2 to 1.8 mm there from the 0.2 px detection noise (D-70).
-VALIDATION_GOALS = {"line_bias_rms_mm": 0.3, "ratio_to_true_sensor": 1.5, "point_error_rms_mm": 0.3}
+# ratio to the true sensor's, and the shape of the calibrated points against the true
+# sensor's for the same detections once the best rigid motion of the sensor's frame is
+# taken out (D-81; the whole RMS distance, ``point_error_rms_mm``, is reported beside it).
+# The plane RMS itself has no absolute goal: the true sensor gives 1.2 to 1.8 mm there from
+# the 0.2 px detection noise (D-70). Dotted keys reach into the validation's sub-records.
+VALIDATION_GOALS = {
+    "line_bias_rms_mm": 0.3,
+    "ratio_to_true_sensor": 1.5,
+    "point_error_rigid.shape_rms_mm": 0.3,
+}
 LASER_POSITION_SIGMA_GOAL_MM = 0.3
 
 
@@ -167,8 +173,11 @@ def goals(report: dict) -> tuple[dict, dict]:
     )
     val = report.get("validation")
     for k, v in VALIDATION_GOALS.items():
-        if val is not None and k in val:
-            spec[f"validation.{k}"], met[f"validation.{k}"] = v, bool(val[k] <= v)
+        x = val
+        for part in k.split("."):
+            x = x.get(part) if isinstance(x, dict) else None
+        if x is not None:
+            spec[f"validation.{k}"], met[f"validation.{k}"] = v, bool(x <= v)
     return spec, met
 
 
@@ -250,6 +259,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         camera,
         ds.nominal.camera_viewport,
         glass=ds.glass.get("camera_viewport"),
+        camera_covariance=la.camera_covariance,
     )
     _say(progress, f"    ray offset RMS {cvp.rms_m * 1e3:.3f} mm; glass {_glass_text(cvp.glass)}")
     model = la.applied_to(
@@ -263,6 +273,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
         model,
         ds.nominal.laser_viewport,
         glass=ds.glass.get("laser_viewport"),
+        camera_viewport_covariance=cvp.covariance,
     )
     _say(
         progress,
@@ -325,6 +336,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "ray_offset_rms_mm": cvp.rms_m * 1e3,
                 "per_view_rms_mm": [r * 1e3 for r in cvp.per_view_rms_m],
                 "sigma": cvp.sigma,
+                "sigma_given_camera": cvp.sigma_given_camera,
                 "glass": cvp.glass,
                 "data_sigma": cvp.data_sigma,
                 "weak_directions": cvp.weak,
@@ -338,6 +350,7 @@ def calibrate_scanner(dataset, out, progress: bool = True, cone_steps=None) -> d
                 "plane_pnp_rms_mm": [r * 1e3 for r in lvp.plane_rms_m],
                 "points": lvp.points,
                 "sigma": lvp.sigma,
+                "sigma_given_camera": lvp.sigma_given_camera,
                 "glass": lvp.glass,
                 "data_sigma": lvp.data_sigma,
                 "weak_directions": lvp.weak,

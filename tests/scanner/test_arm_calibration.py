@@ -150,6 +150,34 @@ def test_arm_calibration_with_the_design_mount_scan_is_worse(auv_dataset):
     assert design["arm_scan_rms_mm"] > 3 * true["arm_scan_rms_mm"]
 
 
+def test_points_off_the_arm_are_counted_not_measured(auv_dataset, monkeypatch):
+    """A scan also sees what lies beyond the arm (the seabed, metres off its model): those
+    points are counted as off the arm and leave the check's RMS as it was."""
+    import scanner.calibration.arm as arm
+    from scanner.calibration.arm_dataset import load_arm_dataset
+    from scanner.sensor import LaserScanner
+    from scanner.triangulation import Triangulation
+
+    ds = load_arm_dataset(auv_dataset / "ds")
+    rig = ArmRig("auv")
+    sensor = LaserScanner.from_file(auv_dataset / "ds" / "ground_truth" / "sensor.yaml")
+    clean = arm.arm_scan_check(ds, rig, sensor, ds.truth())
+    assert clean["off_arm_points"] == 0
+
+    class Beyond(arm.Triangulator):
+        def exact_compiled(self, uv, steps):
+            r = super().exact_compiled(uv, steps)
+            far = r.points[r.ok][0] * 4.0  # along the same ray, metres beyond the arm
+            points = np.vstack([r.points, far])
+            return Triangulation(points, np.r_[r.ok, True], np.r_[r.steps, r.steps[0]])
+
+    monkeypatch.setattr(arm, "Triangulator", Beyond)
+    seen = arm.arm_scan_check(ds, rig, sensor, ds.truth())
+    assert seen["off_arm_points"] == len(ds.scans)
+    assert seen["points"] == clean["points"]
+    assert seen["arm_scan_rms_mm"] == pytest.approx(clean["arm_scan_rms_mm"], rel=1e-12)
+
+
 def test_broken_arm_datasets_are_refused_and_write_nothing(auv_dataset, tmp_path):
     ds = tmp_path / "ds"
     shutil.copytree(auv_dataset / "ds", ds)

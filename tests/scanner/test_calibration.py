@@ -67,6 +67,32 @@ def test_noisy_small_dataset_calibrates(noisy):
         assert sigma and all(np.isfinite(v) and v > 0 for v in sigma.values()), sigma
 
 
+def test_the_validation_goals_judge_the_shape_and_report_the_frame_beside_it():
+    """The calibration's own error is judged by the shape its points leave once the best
+    rigid motion of the sensor's frame is taken out (D-81): 0.25 mm passes and 0.35 mm
+    fails whatever the whole distance; a report without validation gets no such goal."""
+    from scanner.calibration.pipeline import goals
+
+    def report(shape_mm, whole_mm):
+        validation = {
+            "line_bias_rms_mm": 0.1,
+            "ratio_to_true_sensor": 1.01,
+            "point_error_rms_mm": whole_mm,
+            "point_error_rigid": {"rotation_deg": 0.01, "translation_mm": [0, 0, 0.3],
+                                  "shape_rms_mm": shape_mm},
+        }  # fmt: skip
+        return {"steps": {"laser_air": {"sigma": {"laser_position_mm": 0.2}}},
+                "validation": validation}  # fmt: skip
+
+    key = "validation.point_error_rigid.shape_rms_mm"
+    spec, met = goals(report(0.25, 0.6))
+    assert spec[key] == 0.3 and met[key] and met["validation.ratio_to_true_sensor"]
+    assert "validation.point_error_rms_mm" not in met  # reported, not a goal
+    assert not goals(report(0.35, 0.36))[1][key]
+    no_validation = {"steps": {"laser_air": {"sigma": {"laser_position_mm": 0.2}}}}
+    assert key not in goals(no_validation)[1]
+
+
 def test_standard_errors_match_the_spread_of_repeated_fits():
     """The 1-sigma from one fit's Jacobian and residuals agree with the spread of the
     estimates over many noisy repeats of a nonlinear fit (y = a exp(-b x) + c)."""

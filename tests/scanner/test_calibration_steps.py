@@ -154,6 +154,78 @@ def test_step3_camera_viewport_distance_noise_free(clean, clean_viewport):
     assert abs(clean_viewport.viewport.distance - tv.distance) < 2 * sigma_m
 
 
+def _share(result, key):
+    """The part of a 1-sigma that an upstream covariance added (``sigma`` over
+    ``sigma_given_camera``), in the report's units."""
+    return float(np.sqrt(result.sigma[key] ** 2 - result.sigma_given_camera[key] ** 2))
+
+
+def test_step3_carries_the_cameras_uncertainty_to_first_order(clean, clean_viewport):
+    """Two routes to how far a camera error moves the viewport: step 3 solved again with
+    the camera moved by c, and the first-order share that a covariance c c^T adds to its
+    1-sigma (rank one: the share is the linear change itself). They agree."""
+    from scanner.calibration.camera_air import camera_changed
+    from scanner.calibration.camera_viewport import calibrate_camera_viewport
+
+    _, ds = clean
+    camera = ds.truth().camera
+    views = ds.select("water", "camera") + ds.select("water", "plane")
+    glass = ds.glass["camera_viewport"]
+    c = np.zeros(9)
+    c[2], c[4] = 0.3, 2e-4  # cx (px), k1
+    moved = calibrate_camera_viewport(
+        views, ds.board, camera_changed(camera, c), ds.nominal.camera_viewport, glass=glass
+    )
+    carried = calibrate_camera_viewport(
+        views, ds.board, camera, ds.nominal.camera_viewport, glass=glass,
+        camera_covariance=np.outer(c, c),
+    )  # fmt: skip
+    base = clean_viewport.viewport
+    d_mm = abs(moved.viewport.distance - base.distance) * 1e3
+    n_deg = np.degrees(np.arccos(min(1.0, moved.viewport.normal @ base.normal)))
+    assert d_mm > 0.05 and n_deg > 0.003  # the premise: the camera's error matters
+    assert _share(carried, "distance_mm") == pytest.approx(d_mm, rel=0.1)
+    assert _share(carried, "normal_deg") == pytest.approx(n_deg, rel=0.1)
+    assert carried.sigma_given_camera == pytest.approx(clean_viewport.sigma)
+    assert np.array_equal(carried.viewport.normal, base.normal)  # the same solve
+    assert carried.viewport.distance == base.distance
+
+
+def test_step4_carries_the_camera_viewports_uncertainty_to_first_order(clean):
+    """The same two routes for the laser viewport, which takes up the camera viewport's
+    error (D-78): step 4 solved again with the camera viewport tilted and moved, and the
+    share a covariance u u^T of the camera viewport adds to its 1-sigma."""
+    import dataclasses
+
+    from scanner.calibration.camera_viewport import tilt_normal
+    from scanner.calibration.laser_viewport import calibrate_laser_viewport
+
+    _, ds = clean
+    truth = ds.truth()
+    model = dataclasses.replace(truth, laser_viewport=ds.nominal.laser_viewport)
+    planes = ds.select("water", "plane")
+    u = np.array([np.radians(0.02), 0.0, 0.3e-3])  # tilt about x (rad), distance (m)
+    cv = truth.camera_viewport
+    moved_cv = dataclasses.replace(
+        cv, normal=tilt_normal(cv.normal, u[:2]), distance=cv.distance + u[2]
+    )
+    base = calibrate_laser_viewport(planes, ds.board, model, ds.nominal.laser_viewport)
+    moved = calibrate_laser_viewport(
+        planes, ds.board, dataclasses.replace(model, camera_viewport=moved_cv),
+        ds.nominal.laser_viewport,
+    )  # fmt: skip
+    carried = calibrate_laser_viewport(
+        planes, ds.board, model, ds.nominal.laser_viewport,
+        camera_viewport_covariance=np.outer(u, u),
+    )  # fmt: skip
+    d_mm = abs(moved.viewport.distance - base.viewport.distance) * 1e3
+    n_deg = np.degrees(np.arccos(min(1.0, moved.viewport.normal @ base.viewport.normal)))
+    assert d_mm > 0.05 and n_deg > 0.005
+    assert _share(carried, "distance_mm") == pytest.approx(d_mm, rel=0.1)
+    assert _share(carried, "normal_deg") == pytest.approx(n_deg, rel=0.1)
+    assert carried.sigma_given_camera == pytest.approx(base.sigma, nan_ok=True)
+
+
 def test_step4_laser_viewport_noise_free(clean):
     import dataclasses
 
