@@ -182,8 +182,8 @@ def measure_marker_poses(ds, sensor: LaserScanner, progress=False):
     return used, X_SM, pnp_rms, rejected
 
 
-# A scanned point farther than this from every arm link (m) is not on the arm (the seabed
-# or the tank beyond it): left out of the check and counted (``off_arm_points``).
+# A scanned point farther than this from every arm link (m) is not on the arm (the tank or
+# the seabed beyond it): left out of the check and counted (``off_arm_points``).
 OFF_ARM_M = 0.05
 
 
