@@ -21,9 +21,11 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
 demo: $(STAMP)
 	$(VENV)/bin/uvms sim grasp --out $(OUT)
 
-# the tests on TEST_WORKERS processes (pytest-xdist), a file's tests on one of them
+# the tests on TEST_WORKERS processes (pytest-xdist), a file's tests on one of them; the
+# numba kernels compiled first, once (tools/warm_kernels.py), not by every fresh process
 TEST_WORKERS ?= 2
 test: $(STAMP)
+	$(PY) tools/warm_kernels.py
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=20
 
 lint: $(STAMP)
