@@ -419,15 +419,23 @@ def _plot_validation(path, v: dict) -> None:
     rows = sorted(v["per_view"], key=lambda r: r["distance_m"])
     d = [r["distance_m"] for r in rows]
     fig, ax = plt.subplots(figsize=(8, 4.5), dpi=100)
-    ax.plot(d, [r["rms_mm"] for r in rows], "o-", label="calibrated sensor")
+    ax.plot(d, [r["rms_mm"] for r in rows], "o-", label="calibrated sensor, from the true plane")
     if "rms_mm_true_sensor" in rows[0]:
-        ax.plot(d, [r["rms_mm_true_sensor"] for r in rows], "s--", label="true sensor")
-    ax.plot(d, [abs(r["mean_mm"]) for r in rows], "^:", label="|mean offset|, calibrated")
-    ax.set(
-        xlabel="plane distance from the camera (m)",
-        ylabel="the points' distance from the true plane, RMS (mm)",
-        title=f"validation: {v['planes']} planes never calibrated on ({', '.join(v['plane_source'])})",
-    )
+        ax.plot(d, [r["rms_mm_true_sensor"] for r in rows], "s--",
+                label="true sensor, from the true plane")  # fmt: skip
+    ax.plot(d, [abs(r["mean_mm"]) for r in rows], "^:", label="|mean offset| from it, calibrated")
+    title = f"validation: {v['planes']} planes never calibrated on ({', '.join(v['plane_source'])})"
+    if "point_error_rms_mm" in rows[0]:
+        ax.plot(d, [r["point_error_rms_mm"] for r in rows], "d-.",
+                label="calibrated against the true sensor's points, RMS")  # fmt: skip
+        g = v["point_error_rigid"]
+        title += (
+            f"\nagainst the true sensor's points {v['point_error_rms_mm']:.3f} mm: the frame "
+            f"{g['rotation_deg']:.4f} deg, {np.linalg.norm(g['translation_mm']):.3f} mm off; "
+            f"the shape {g['shape_rms_mm']:.3f} mm"
+        )
+    ax.set(xlabel="plane distance from the camera (m)", ylabel="distance, RMS (mm)")
+    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
