@@ -75,17 +75,22 @@ def _gap(model, steps, alpha, oc, dc):
     return ok, t, np.nan_to_num(g, nan=1.0)
 
 
-def _observations(found, obj, model):
+def _observations(found, obj, model, pick=None):
     """Every plane's body detections seen through ``model``'s camera and camera viewport:
     stars (n,3, m in C: the camera ray met with the plane of the chessboard's
     refraction-aware pose), steps, camera rays (oc, dc), whether the ray left the port
-    (n,), and each plane's PnP RMS (m)."""
-    out, plane_rms = [], []
+    (n,), and each plane's PnP RMS (m). ``pick``: only these detections (sorted indices
+    into all planes' body detections, in order)."""
+    out, plane_rms, start = [], [], 0
     for v, c in found:
         X_CO, rms = refractive_pnp(c, obj, model.camera, model.camera_viewport)
         plane_rms.append(rms)
         body = v.laser["end"] == 0
         uv, st = v.laser["uv"][body], v.laser["step"][body]
+        if pick is not None:
+            local = pick[(pick >= start) & (pick < start + len(uv))] - start
+            start += len(uv)
+            uv, st = uv[local], st[local]
         oc, dc, ok = model.camera_rays(uv)
         n = X_CO.rotation().matrix()[:, 2]
         c0 = n @ X_CO.translation()
@@ -188,6 +193,8 @@ def calibrate_laser_viewport(
     if camera_viewport_covariance is not None and len(camera_viewport_covariance):
         # the solution's first-order change with the camera viewport, -J^+ dr/du
         cv = model.camera_viewport
+        picked = np.sort(use)
+        where = np.searchsorted(picked, use)  # ``use``'s order in ``picked``
         Ju = np.zeros((len(sol.fun), 3))
         for i, h in enumerate(CAMERA_VIEWPORT_STEPS):
             moved = []
@@ -198,9 +205,9 @@ def calibrate_laser_viewport(
                     cv, normal=tilt_normal(cv.normal, u[:2]), distance=cv.distance + u[2]
                 )
                 st_u, _, oc_u, dc_u, _, _ = _observations(
-                    found, obj, dataclasses.replace(model, camera_viewport=vp)
+                    found, obj, dataclasses.replace(model, camera_viewport=vp), picked
                 )
-                seen = (st_u[use], oc_u[use], dc_u[use])
+                seen = (st_u[where], oc_u[where], dc_u[where])
                 moved.append(residual(sol.x, keep=False, seen=seen, iterations=8))
             Ju[:, i] = (moved[0] - moved[1]) / (2 * h)
         S = -np.linalg.lstsq(sol.jac, Ju, rcond=None)[0]
