@@ -52,21 +52,23 @@ class OceanCurrent(LeafSystem):
         self._sigma, self._mu, self._period = float(sigma), float(mu), float(period)
         self._seed = int(seed)
         self._dev = self.DeclareDiscreteState(2)
+        # the output is state (no Python evaluation per step): [v_c_W; its rate] of _dev
+        self._out = self.DeclareDiscreteState(self._output(np.zeros(2)))
         if self._sigma > 0:
             self.DeclarePeriodicDiscreteUpdateEvent(self._period, 0.0, self._update)
-        self.DeclareVectorOutputPort("current", 6, self._calc)
+        self.DeclareStateOutputPort("current", self._out)
 
-    def _update(self, context, state):
-        x = context.get_discrete_state(self._dev).value()
-        rng = tick_generator([self._seed, CURRENT], context.get_time(), self._period)
-        state.get_mutable_vector(self._dev).SetFromVector(
-            gauss_markov_step(x, self._mu, self._sigma, self._period, rng)
-        )
-
-    def _calc(self, context, output):
-        x = context.get_discrete_state(self._dev).value()
+    def _output(self, x: np.ndarray) -> np.ndarray:
+        """[v_c_W (m/s); its rate (m/s^2)] (6, W) for the deviation x (2, m/s)."""
         v = self._mean.copy()
         v[:2] += x
         a = np.zeros(3)
         a[:2] = -self._mu * x
-        output.SetFromVector(np.concatenate([v, a]))
+        return np.concatenate([v, a])
+
+    def _update(self, context, state):
+        x = context.get_discrete_state(self._dev).value()
+        rng = tick_generator([self._seed, CURRENT], context.get_time(), self._period)
+        x = gauss_markov_step(x, self._mu, self._sigma, self._period, rng)
+        state.get_mutable_vector(self._dev).SetFromVector(x)
+        state.get_mutable_vector(self._out).SetFromVector(self._output(x))

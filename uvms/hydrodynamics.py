@@ -314,6 +314,50 @@ def twists_in_body(R_WB: np.ndarray, V_WB: np.ndarray) -> np.ndarray:
     return np.concatenate([v, w], axis=1)
 
 
+@numba.njit(cache=True)
+def _twists_kernel(X34, V_W, R_WB, nu):
+    """:func:`twists_in_body` from the poses' 3x4 matrices [R_WB | p_WB] (n,3,4), to the
+    bit (einsum's order); R_WB (n,3,3) and nu (n,6) out. Returns whether nu is finite."""
+    finite = True
+    for b in range(X34.shape[0]):
+        for i in range(3):
+            for j in range(3):
+                R_WB[b, i, j] = X34[b, i, j]
+        for i in range(3):
+            nu[b, 3 + i] = (X34[b, 0, i] * V_W[b, 0] + X34[b, 1, i] * V_W[b, 1]) + (
+                X34[b, 2, i] * V_W[b, 2]
+            )
+            nu[b, i] = (X34[b, 0, i] * V_W[b, 3] + X34[b, 1, i] * V_W[b, 4]) + (
+                X34[b, 2, i] * V_W[b, 5]
+            )
+        for i in range(6):
+            if not np.isfinite(nu[b, i]):
+                finite = False
+    return finite
+
+
+@numba.njit(cache=True)
+def _forces_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
+                   R_WB, nu, nu_prev, have_prev, dt, v_c_W, a_c_W, tau, F_W):  # fmt: skip
+    """The wrenches of :meth:`HydroModel.wrenches_compiled` with nu_dot = (nu - nu_prev) /
+    dt (0 without a previous sample), expressed in W as Drake's coefficients [torque;
+    force] (n,6) in F_W, rotated in einsum's order so the numbers are the vectorised
+    rule's to the bit; tau (n,6) is scratch (in B)."""
+    n = nu.shape[0]
+    nu_dot = np.empty((n, 6))
+    for b in range(n):
+        for j in range(6):
+            prev = nu_prev[6 * b + j] if have_prev else nu[b, j]
+            nu_dot[b, j] = (nu[b, j] - prev) / dt
+    _wrench_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
+                   R_WB, nu, nu_dot, v_c_W, a_c_W, tau)  # fmt: skip
+    for b in range(n):
+        R = R_WB[b]
+        for i in range(3):
+            F_W[b, i] = (R[i, 0] * tau[b, 3] + R[i, 2] * tau[b, 5]) + R[i, 1] * tau[b, 4]
+            F_W[b, 3 + i] = (R[i, 0] * tau[b, 0] + R[i, 2] * tau[b, 2]) + R[i, 1] * tau[b, 1]
+
+
 class HydrodynamicForces(LeafSystem):
     """Drake system: hydrodynamic spatial forces on a set of plant bodies.
 
@@ -335,6 +379,14 @@ class HydrodynamicForces(LeafSystem):
         self._model.wrenches_compiled(
             np.tile(np.eye(3), (n, 1, 1)), zeros, zeros, [0, 0, 0], [0, 0, 0]
         )
+        self._tau, self._F_W = np.empty((n, 6)), np.empty((n, 6))  # scratch, out
+        m, R = self._model, np.tile(np.eye(3), (n, 1, 1))
+        _twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())
+        _forces_kernel(
+            m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
+            m.p_cg, R, zeros, np.zeros(6 * n + 1), False, 0.01, np.zeros(3), np.zeros(3),
+            self._tau, self._F_W,
+        )  # fmt: skip
         self._forces = []
         for index in self._indices:
             F = ExternallyAppliedSpatialForce()
@@ -353,7 +405,9 @@ class HydrodynamicForces(LeafSystem):
         self._twist_cache = self.DeclareCacheEntry(
             "R_WB and nu of the bodies",
             ValueProducer(
-                allocate=lambda: AbstractValue.Make((np.zeros((n, 3, 3)), np.zeros((n, 6)))),
+                allocate=lambda: AbstractValue.Make(
+                    (np.zeros((n, 3, 3)), np.zeros((n, 6)), True)
+                ),
                 calc=lambda context, value: value.set_value(self._calc_twists(context)),
             ),
             {self.input_port_ticket(self._poses.get_index()),
@@ -376,31 +430,41 @@ class HydrodynamicForces(LeafSystem):
     def model(self) -> HydroModel:
         return self._model
 
-    def _twists(self, context) -> tuple[np.ndarray, np.ndarray]:
-        """The bodies' orientations R_WB (n,3,3) and twists nu (n,6, in B), cached."""
+    def _twists(self, context) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The bodies' orientations R_WB (n,3,3), twists nu (n,6, in B) and whether nu is
+        finite, cached."""
         return self._twist_cache.Eval(context)
 
-    def _calc_twists(self, context) -> tuple[np.ndarray, np.ndarray]:
+    def _calc_twists(self, context) -> tuple[np.ndarray, np.ndarray, bool]:
         X = self._poses.Eval(context)
         V = self._velocities.Eval(context)
-        R_WB = np.array([X[i].GetAsMatrix34()[:, :3] for i in self._indices])
-        nu = twists_in_body(R_WB, np.array([V[i].get_coeffs() for i in self._indices]))
-        return R_WB, nu
+        n = len(self._indices)
+        R_WB, nu = np.empty((n, 3, 3)), np.empty((n, 6))
+        finite = _twists_kernel(
+            np.array([X[i].GetAsMatrix34() for i in self._indices]),
+            np.array([V[i].get_coeffs() for i in self._indices]),
+            R_WB,
+            nu,
+        )
+        return R_WB, nu, finite
 
     def _update(self, context, discrete_state):
-        _, nu = self._twists(context)
-        if not np.all(np.isfinite(nu)):
+        _, nu, finite = self._twists(context)
+        if not finite:
             raise SimulationError(f"non-finite body velocity at t = {context.get_time():.3f} s")
-        discrete_state.get_mutable_vector().SetFromVector(np.concatenate([nu.ravel(), [1.0]]))
+        v = discrete_state.get_mutable_vector().get_mutable_value()
+        v[:-1] = nu.ravel()
+        v[-1] = 1.0
 
     def _calc_forces(self, context, output):
-        R_WB, nu = self._twists(context)
+        R_WB, nu, _ = self._twists(context)
         x = context.get_discrete_state_vector().value()
-        nu_prev = x[:-1].reshape(-1, 6) if x[-1] > 0.5 else nu
         c = self._current.Eval(context)
-        tau = self._model.wrenches_compiled(R_WB, nu, (nu - nu_prev) / self._dt, c[:3], c[3:])
-        f_W = np.einsum("nij,nj->ni", R_WB, tau[:, :3])
-        t_W = np.einsum("nij,nj->ni", R_WB, tau[:, 3:])
-        for F, fw, tw in zip(self._forces, f_W, t_W, strict=True):
-            F.F_Bq_W = SpatialForce(tau=tw, f=fw)
+        m = self._model
+        _forces_kernel(
+            m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
+            m.p_cg, R_WB, nu, x, x[-1] > 0.5, self._dt, c[:3], c[3:], self._tau, self._F_W,
+        )  # fmt: skip
+        for F, row in zip(self._forces, self._F_W, strict=True):
+            F.F_Bq_W = SpatialForce(row)
         output.set_value(self._forces)

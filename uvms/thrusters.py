@@ -19,6 +19,7 @@ Not for: the vehicle controller (``control``) or hydrodynamic loads (``uvms.hydr
 
 import dataclasses
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -89,6 +90,26 @@ def speed_for_thrust(f, gain, max_speed) -> np.ndarray:
     max_speed (per thruster)."""
     f = np.asarray(f, float)
     return np.clip(np.sign(f) * np.sqrt(np.abs(f) / gain), -max_speed, max_speed)
+
+
+@numba.njit(cache=True)
+def _speed_step(n, f_cmd, gain, max_speed, unpowered, decay, out):
+    """One step of the propeller speeds n (rad/s) towards the command's (``speed_for_thrust``
+    of f_cmd, N; 0 where ``unpowered``), elementwise in numpy's order: the same numbers."""
+    for i in range(n.shape[0]):
+        f = f_cmd[i]
+        s = 1.0 if f > 0.0 else (-1.0 if f < 0.0 else (0.0 if f == 0.0 else f))
+        c = min(max(s * np.sqrt(abs(f) / gain[i]), -max_speed[i]), max_speed[i])
+        if unpowered[i]:
+            c = 0.0
+        out[i] = c + (n[i] - c) * decay[i]
+
+
+@numba.njit(cache=True)
+def _thrust(n, gain, fraction, out):
+    """Thrust (N) gain n |n| of speeds n (rad/s), times ``fraction``, in numpy's order."""
+    for i in range(n.shape[0]):
+        out[i] = gain[i] * n[i] * abs(n[i]) * fraction[i]
 
 
 def allocation_matrix(specs: list[ThrusterSpec]) -> np.ndarray:
@@ -172,6 +193,8 @@ class Thrusters(LeafSystem):
         self._fault_t = np.full(len(specs), np.inf)  # s: when each thruster loses power
         self._degraded_t = np.full(len(specs), np.inf)  # s: when each thruster degrades
         self._fraction = np.ones(len(specs))  # the thrust left once degraded
+        self._first_degraded_t = np.inf  # s: the first degradation's time
+        self._ones = np.ones(len(specs))
         self._body_index = body.index()
         self._specs = specs
         n = len(specs)
@@ -187,6 +210,10 @@ class Thrusters(LeafSystem):
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
         self._speed = self.DeclareDiscreteState(n)
+        # compiled (or read from numba's cache) here, not in a timed run's first step
+        _speed_step(np.zeros(n), np.zeros(n), self._k, self._n_max, np.zeros(n, bool),
+                    self._decay, np.zeros(n))  # fmt: skip
+        _thrust(np.zeros(n), self._k, self._ones, np.zeros(n))
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "thrust",
@@ -224,9 +251,12 @@ class Thrusters(LeafSystem):
                 self._fault_t[j] = min(self._fault_t[j], float(f.t_s))
             else:
                 self._degraded_t[j], self._fraction[j] = float(f.t_s), float(f.fraction)
+        self._first_degraded_t = float(self._degraded_t.min())
 
     def fraction_at(self, t: float) -> np.ndarray:
         """The thrust each thruster gives at time t (s), as a fraction of its speed's."""
+        if t < self._first_degraded_t:
+            return self._ones
         return np.where(t >= self._degraded_t, self._fraction, 1.0)
 
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
@@ -238,19 +268,24 @@ class Thrusters(LeafSystem):
 
     def _update(self, context, discrete_state):
         n = context.get_discrete_state(self._speed).value()
-        n_cmd = self.speed_for_thrust(self._cmd.Eval(context))
-        n_cmd[context.get_time() >= self._fault_t] = 0.0  # unpowered: spins down
-        discrete_state.get_mutable_vector(self._speed).SetFromVector(
-            n_cmd + (n - n_cmd) * self._decay
-        )
+        _speed_step(
+            n, self._cmd.Eval(context), self._k, self._n_max,
+            context.get_time() >= self._fault_t, self._decay,
+            discrete_state.get_mutable_vector(self._speed).get_mutable_value(),
+        )  # fmt: skip
+
+    def _thrust_now(self, context) -> np.ndarray:
+        """The thrust (n, N) each thruster gives now, from its speed and any degradation."""
+        n = context.get_discrete_state(self._speed).value()
+        f = np.empty(len(n))
+        _thrust(n, self._k, self.fraction_at(context.get_time()), f)
+        return f
 
     def _calc_thrust(self, context, output):
-        n = context.get_discrete_state(self._speed).value()
-        output.SetFromVector(self.thrust_of_speed(n) * self.fraction_at(context.get_time()))
+        output.SetFromVector(self._thrust_now(context))
 
     def _calc_forces(self, context, output):
-        n = context.get_discrete_state(self._speed).value()
-        f = self.thrust_of_speed(n) * self.fraction_at(context.get_time())
+        f = self._thrust_now(context)
         X_WB = self._body_pose_port.Eval(context)[self._body_index]
         R_WB = X_WB.rotation().matrix()
         w_B = self._B @ f

@@ -339,3 +339,44 @@ def test_compiled_wrenches_agree_with_the_numpy_model_on_random_states():
         np.testing.assert_allclose(
             model.wrenches_compiled(R, nu, nu_dot, v_c, a_c), ref, rtol=1e-12, atol=1e-9
         )
+
+
+def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
+    """The system's compiled twists and world wrenches against the vectorised route they
+    replace (``twists_in_body``; ``wrenches_compiled`` then einsum into W), bit for bit on
+    random states, with and without a previous sample; a non-finite twist is reported."""
+    from scipy.spatial.transform import Rotation
+
+    from uvms.hydrodynamics import _forces_kernel, _twists_kernel
+
+    bodies = [
+        HydroBody("a", derive([Cylinder(0.1, 1.0, (0.0, 0.01, 0.02), (1, 0, 0), 30.0)])),
+        HydroBody("b", derive([Cylinder(0.05, 0.4, (0.1, 0, -0.03), (0, 1, 0), 6.0)])),
+    ]
+    m = HydroModel(bodies, rho=1025.0)
+    rng = np.random.default_rng(5)
+    dt = 0.01
+    for k in range(200):
+        R = Rotation.random(2, random_state=rng).as_matrix()
+        X34 = np.concatenate([R, rng.normal(size=(2, 3, 1))], axis=2)
+        V_W = rng.normal(size=(2, 6))
+        R_out, nu = np.empty((2, 3, 3)), np.empty((2, 6))
+        assert _twists_kernel(X34, V_W, R_out, nu)
+        assert np.array_equal(R_out, R) and np.array_equal(nu, twists_in_body(R, V_W))
+        have_prev = k % 2 == 0
+        x = np.concatenate([rng.normal(size=12), [1.0 if have_prev else 0.0]])
+        v_c, a_c = rng.normal(0, 0.3, 3), rng.normal(0, 0.1, 3)
+        nu_prev = x[:-1].reshape(-1, 6) if have_prev else nu
+        tau = m.wrenches_compiled(R, nu, (nu - nu_prev) / dt, v_c, a_c)
+        ref = np.concatenate(
+            [np.einsum("nij,nj->ni", R, tau[:, 3:]), np.einsum("nij,nj->ni", R, tau[:, :3])],
+            axis=1,
+        )
+        F_W = np.empty((2, 6))
+        _forces_kernel(
+            m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb, m.p_cg,
+            R, nu, x, have_prev, dt, v_c, a_c, np.empty((2, 6)), F_W,
+        )  # fmt: skip
+        assert np.array_equal(F_W, ref)
+    V_W[1, 4] = np.nan
+    assert not _twists_kernel(X34, V_W, R_out, nu)

@@ -84,3 +84,27 @@ def test_thrusters_that_cannot_make_the_wrench_are_refused(specs):
     # the Girona 500 has no roll thruster: asking for K is refused, naming the rank
     with pytest.raises(AllocationError, match="rank"):
         ThrusterAllocator(specs, controlled=(0, 1, 2, 3, 4, 5))
+
+
+def test_the_compiled_speed_step_and_thrust_give_the_vector_rules_numbers_to_the_bit():
+    """The Thrusters system's compiled update and thrust against the numpy rules they
+    replace (``speed_for_thrust``, the exact lag, unpowered thrusters at 0; k n |n| times
+    the degradation), on random commands that include 0, saturation and both signs."""
+    from uvms.thrusters import _speed_step, _thrust, speed_for_thrust
+
+    rng = np.random.default_rng(2)
+    n_thr = 5
+    k, n_max = rng.uniform(0.001, 0.01, n_thr), rng.uniform(50, 150, n_thr)
+    decay = np.exp(-0.01 / rng.uniform(0.05, 0.3, n_thr))
+    for _ in range(500):
+        n = rng.normal(0, 60, n_thr)
+        f = rng.normal(0, 80, n_thr) * rng.choice([0.0, 1.0, 5.0], n_thr)
+        unpowered = rng.random(n_thr) < 0.2
+        n_cmd = speed_for_thrust(f, k, n_max)
+        n_cmd[unpowered] = 0.0
+        out = np.empty(n_thr)
+        _speed_step(n, f, k, n_max, unpowered, decay, out)
+        assert np.array_equal(out, n_cmd + (n - n_cmd) * decay)
+        fraction = np.where(rng.random(n_thr) < 0.3, rng.uniform(0, 1, n_thr), 1.0)
+        _thrust(n, k, fraction, out)
+        assert np.array_equal(out, k * n * np.abs(n) * fraction)
