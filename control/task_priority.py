@@ -103,6 +103,15 @@ def _violation(A, lo, hi, x) -> float:
     return max(0.0, float((Ax - hi).max()), float((lo - Ax).max()))
 
 
+def _determined(kept_J) -> bool:
+    """Whether the levels' task rows kept as equalities fix every variable: rank N_X, with
+    a condition number under 1e6 (then x is theirs to 1e-6 of its size, OSQP's tolerance)."""
+    if sum(len(J) for J in kept_J) < N_X:
+        return False
+    s = np.linalg.svd(np.vstack(kept_J), compute_uv=False)
+    return bool(s[-1] > 1e-6 * s[0])
+
+
 class TaskPriorityController:
     """kin: a ``UvmsKinematics``; constraints: inequality tasks; levels: lists of equality
     tasks, highest priority first; damping: the regularisation weight, one number or one
@@ -155,6 +164,9 @@ class TaskPriorityController:
                 reasons.append(f"level {k + 1} ({names}): non-finite task (a NaN target?)")
                 residuals.append(np.nan)
                 bad_input = True
+                continue
+            if _determined(kept_J):  # the levels above fix x: this one cannot move it
+                residuals.append(float(np.linalg.norm(J @ x - e)))
                 continue
             P = J.T @ J + self._D
             q = -J.T @ e

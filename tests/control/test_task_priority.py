@@ -90,6 +90,28 @@ def test_lower_levels_never_disturb_higher_ones(kin):
         )
 
 
+def test_a_level_the_levels_above_fix_is_not_solved_and_keeps_their_answer(kin):
+    """The pose (6 rows) and an arm configuration (4) fix all 8 rates: a third level cannot
+    move x. It is left unsolved (no OSQP problem is made), counts as met, and x is the
+    two-level answer exactly; its residual is reported."""
+    rng = np.random.default_rng(4)
+    X, q = _state(rng)
+    T = _target(kin, X, q)
+    hard = [JointLimits(), VelocityLimits()]
+    two = TaskPriorityController(kin, hard, [[EndEffectorPose(T)], [ArmConfiguration(q + 0.3)]])
+    third = ArmConfiguration(q - 0.2)
+    three = TaskPriorityController(
+        kin, hard, [[EndEffectorPose(T)], [ArmConfiguration(q + 0.3)], [third]]
+    )
+    a, b = two.step(X, q), three.step(X, q)
+    assert b.ok and not b.reasons
+    assert three._qp[2].solver is None and three._qp[1].solver is not None
+    assert np.array_equal(a.x, b.x)
+    kin.set_state(X, q)
+    J3, e3 = third.evaluate(kin)
+    assert b.residuals[2] == pytest.approx(np.linalg.norm(J3 @ b.x - e3))
+
+
 def test_backends_agree_and_constraints_hold(kin):
     rng = np.random.default_rng(2)
     for _ in range(5):
