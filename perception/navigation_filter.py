@@ -36,6 +36,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 
 from perception import nav_sensors
 from perception.navigation import NavigationConfig
+from uvms.kernel_warmup import read_only
 from uvms.random_state import NAVIGATION, tick_generator, tick_index
 from uvms.so3 import (
     exp_so3,
@@ -300,7 +301,14 @@ class NavigationFilter(LeafSystem):
         self._use_fixes, self._floor_z = bool(use_fixes), floor_z
         self._c, self._mount = params(cfg, accel_noise), nav_sensors.dvl_mount(cfg)
         # compiled (or read from numba's cache) now, not in a timed run's first update
-        filter_step(initial_state(np.zeros(3), np.zeros(3), cfg), _WARM_UP, self._dt, self._c)
+        x0 = initial_state(np.zeros(3), np.zeros(3), cfg)
+        for x in (x0, read_only(x0)):  # and as the context's state reaches the update
+            filter_step(x, _WARM_UP, self._dt, self._c)
+            pose_error(x, np.eye(3), np.zeros(3))
+            pose_covariance(x)
+        exp_so3(np.zeros(3))
+        for R in (np.eye(3), np.eye(3).T):  # a rotation and a transposed one
+            rpy_from_rotation(R)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )

@@ -77,6 +77,8 @@ class Triangulator:
         lo, hi = RANGE_MARGIN
         self.r_min = lo * scanner.range_min
         self.r_max = hi * scanner.range_max
+        if table is not None and rays is not None:  # compiled here, not in a run's first sweep
+            self.cone(np.zeros((1, 2)), np.array([float(table.step_min)]))
 
     # --- exact ----------------------------------------------------------------------
     def _signed_distance(self, steps, alpha, oc, dc):

@@ -50,6 +50,7 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uvms.errors import SimulationError
 from uvms.frames import skew
+from uvms.kernel_warmup import read_only
 from uvms.hull import BodyParameters
 
 GRAVITY = 9.81  # m/s^2
@@ -382,11 +383,12 @@ class HydrodynamicForces(LeafSystem):
         self._tau, self._F_W = np.empty((n, 6)), np.empty((n, 6))  # scratch, out
         m, R = self._model, np.tile(np.eye(3), (n, 1, 1))
         _twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())
-        _forces_kernel(
-            m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
-            m.p_cg, R, zeros, np.zeros(6 * n + 1), False, 0.01, np.zeros(3), np.zeros(3),
-            self._tau, self._F_W,
-        )  # fmt: skip
+        x = read_only(np.zeros(6 * n + 1))  # the state as the context gives it
+        for c in (np.zeros(6), read_only(np.zeros(6))):  # an input, by its source
+            _forces_kernel(
+                m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
+                m.p_cg, R, zeros, x, False, 0.01, c[:3], c[3:], self._tau, self._F_W,
+            )  # fmt: skip
         self._forces = []
         for index in self._indices:
             F = ExternallyAppliedSpatialForce()

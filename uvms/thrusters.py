@@ -29,6 +29,7 @@ from pydrake.systems.framework import LeafSystem
 
 from uvms.config import param
 from uvms.errors import AllocationError, ConfigError
+from uvms.kernel_warmup import read_only
 
 
 @dataclasses.dataclass
@@ -211,9 +212,10 @@ class Thrusters(LeafSystem):
         )
         self._speed = self.DeclareDiscreteState(n)
         # compiled (or read from numba's cache) here, not in a timed run's first step
-        _speed_step(np.zeros(n), np.zeros(n), self._k, self._n_max, np.zeros(n, bool),
-                    self._decay, np.zeros(n))  # fmt: skip
-        _thrust(np.zeros(n), self._k, self._ones, np.zeros(n))
+        z = read_only(np.zeros(n))  # the state as the context gives it
+        for f in (np.zeros(n), z):  # the command input, by its source
+            _speed_step(z, f, self._k, self._n_max, np.zeros(n, bool), self._decay, np.zeros(n))
+        _thrust(z, self._k, self._ones, np.zeros(n))
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "thrust",
