@@ -50,8 +50,8 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from uvms.errors import SimulationError
 from uvms.frames import skew
-from uvms.kernel_warmup import read_only
 from uvms.hull import BodyParameters
+from uvms.kernel_warmup import read_only
 
 GRAVITY = 9.81  # m/s^2
 MAX_FOLD_LOOP_GAIN = 0.8
