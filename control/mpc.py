@@ -35,6 +35,10 @@ from control.osqp_tools import update as osqp_update
 from control.vehicle_model import VehicleParameters, VehicleVelocityDynamics, linearize
 from uvms.config import param
 
+# OSQP's tolerances before polishing (relative and absolute, N and m/s): polishing solves
+# the active set's equations, so the answer is the same as at 1e-6 once the set is right
+MPC_EPS = 1e-5
+
 
 @dataclasses.dataclass
 class MpcConfig:
@@ -246,10 +250,10 @@ class VehicleMpc:
                 l=lo,
                 u=hi,
                 verbose=False,
-                polishing=True,
+                polishing=True,  # the active set's exact answer: the tolerance only finds it
                 warm_starting=True,
-                eps_abs=1e-6,
-                eps_rel=1e-6,
+                eps_abs=MPC_EPS,
+                eps_rel=MPC_EPS,
                 max_iter=4000,
             )
         elif self._A_new:

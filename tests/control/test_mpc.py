@@ -77,6 +77,37 @@ def test_mpc_respects_saturation_and_tracks(params):
     assert mpc.failures == 0
 
 
+def test_the_loose_tolerance_gives_the_tight_ones_thrusts(params, monkeypatch):
+    """MPC_EPS mostly has to find the active set, which polishing then solves exactly: on
+    the states of a closed-loop run at 1e-6 (saturation, a current, reference jumps, noise),
+    a solver at MPC_EPS commands the same thrusts to 0.01 N (0.002 N seen at 1e-5)."""
+    import control.mpc as mpc_module
+
+    eps = mpc_module.MPC_EPS
+
+    def made(e):
+        monkeypatch.setattr(mpc_module, "MPC_EPS", e)
+        mpc = VehicleMpc(params, MpcConfig())
+        mpc.solve(np.zeros(6), np.zeros(6))  # its OSQP problem is set up now, at e
+        mpc.f_prev[:] = 0.0
+        return mpc
+
+    loose, tight = made(eps), made(1e-6)
+    rng, x = np.random.default_rng(3), np.zeros(6)
+    nu_c = np.array([0.2, -0.1, 0, 0, 0, 0])
+    diff, saturated = [], False
+    for k in range(150):
+        if k % 30 == 0:
+            ref = rng.uniform(-0.5, 0.5, 6) * [1, 1, 1, 0, 0, 1]
+        f_loose, f_tight = loose.solve(x, ref, nu_c), tight.solve(x, ref, nu_c)
+        diff.append(np.abs(f_loose - f_tight).max())
+        saturated |= bool(np.any(np.isclose(np.abs(f_tight), params.f_max, rtol=1e-6)))
+        Ad, Bd, cd = tight._lin
+        x = Ad @ x + Bd @ f_tight + cd + rng.normal(0, 1e-3, 6)
+    assert eps > 1e-6 and saturated and loose.failures == tight.failures == 0
+    assert max(diff) < 0.01  # N
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_disturbance_estimate_removes_the_offset_of_an_unmodelled_force(params, seed):
     """The MPC's own linear model plus a constant wrench it does not know (the arm's drag
