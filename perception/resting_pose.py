@@ -146,7 +146,7 @@ class RestingPose:
     def shifted(self, d_W) -> "RestingPose":
         """A copy with every fit (kept and rejected) moved by d_W (3, m, in the fits'
         frame): the frame the fits are expressed in has jumped by -d_W."""
-        other = copy.deepcopy(self)
+        other = self._copy()
         d = np.asarray(d_W, float).reshape(3)
         other._fits = collections.deque(((p + d, R, k) for p, R, k in self._fits),
                                         maxlen=self._fits.maxlen)  # fmt: skip
@@ -156,8 +156,16 @@ class RestingPose:
     def added(self, X: RigidTransform, rotation_known: bool = True):
         """(a copy with the fit offered as :meth:`add` does, whether it was accepted):
         this one is left as it was, for callers that keep it as an immutable value."""
-        other = copy.deepcopy(self)
+        other = self._copy()
         return other, other.add(X, rotation_known)
+
+    def _copy(self) -> "RestingPose":
+        """A copy whose windows :meth:`add` may change without changing this one's; the
+        fits themselves are shared (no method changes a fit's arrays)."""
+        other = copy.copy(self)
+        other._fits = collections.deque(self._fits, maxlen=self._fits.maxlen)
+        other._outliers = list(self._outliers)
+        return other
 
     def _remember_rotation(self) -> None:
         Rk = [f[1] for f in self._fits if f[2]]

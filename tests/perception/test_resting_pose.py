@@ -165,3 +165,27 @@ def test_a_short_run_does_not_overturn_a_full_window():
     # the fifteenth outweighs the window: the object was turned
     assert not f.add(_at(truth, turned))
     assert _deg(f.rotation, RollPitchYaw(*turned).ToRotationMatrix()) < 0.1
+
+
+def test_added_and_shifted_leave_the_value_they_came_from_as_it_was():
+    """A chain of values made by ``added`` (and a ``shifted`` one) follows one object fed
+    by ``add``, and every earlier value keeps the position, rotation and counts it had."""
+    rng = np.random.default_rng(8)
+    mutable = RestingPose(window=5, min_fits=3, axis_O=(0, 0, 1))
+    value, kept = RestingPose(window=5, min_fits=3, axis_O=(0, 0, 1)), []
+    for k in range(60):
+        off = rng.random() < 0.3  # outliers, and runs of them that replace the window
+        p = rng.normal(0, 0.002, 3) + (0.05 if off else 0.0)
+        X = _at(p, (rng.normal(0, 0.002), rng.normal(0, 0.002), 0.3 + rng.normal(0, 0.005)))
+        known = bool(rng.random() < 0.7)
+        kept.append((value, value.position, value.rejected, len(value._outliers)))
+        value, accepted = value.added(X, known)
+        assert accepted == mutable.add(X, known)
+        assert np.array_equal(value.position, mutable.position)
+        assert value.rejected == mutable.rejected
+        if k == 30:
+            moved = value.shifted([0.1, 0, 0])
+            np.testing.assert_allclose(moved.position, value.position + [0.1, 0, 0])
+    for before, position, rejected, outliers in kept:
+        same = before.position is None or np.array_equal(before.position, position)
+        assert same and before.rejected == rejected and len(before._outliers) == outliers
