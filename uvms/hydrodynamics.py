@@ -316,7 +316,7 @@ def twists_in_body(R_WB: np.ndarray, V_WB: np.ndarray) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _twists_kernel(X34, V_W, R_WB, nu):
+def twists_kernel(X34, V_W, R_WB, nu):
     """:func:`twists_in_body` from the poses' 3x4 matrices [R_WB | p_WB] (n,3,4), to the
     bit (einsum's order); R_WB (n,3,3) and nu (n,6) out. Returns whether nu is finite."""
     finite = True
@@ -338,7 +338,7 @@ def _twists_kernel(X34, V_W, R_WB, nu):
 
 
 @numba.njit(cache=True)
-def _forces_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
+def world_forces_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
                    R_WB, nu, nu_prev, have_prev, dt, v_c_W, a_c_W, tau, F_W):  # fmt: skip
     """The wrenches of :meth:`HydroModel.wrenches_compiled` with nu_dot = (nu - nu_prev) /
     dt (0 without a previous sample), expressed in W as Drake's coefficients [torque;
@@ -382,10 +382,10 @@ class HydrodynamicForces(LeafSystem):
         )
         self._tau, self._F_W = np.empty((n, 6)), np.empty((n, 6))  # scratch, out
         m, R = self._model, np.tile(np.eye(3), (n, 1, 1))
-        _twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())
+        twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())
         x = read_only(np.zeros(6 * n + 1))  # the state as the context gives it
         for c in (np.zeros(6), read_only(np.zeros(6))):  # an input, by its source
-            _forces_kernel(
+            world_forces_kernel(
                 m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
                 m.p_cg, R, zeros, x, False, 0.01, c[:3], c[3:], self._tau, self._F_W,
             )  # fmt: skip
@@ -442,7 +442,7 @@ class HydrodynamicForces(LeafSystem):
         V = self._velocities.Eval(context)
         n = len(self._indices)
         R_WB, nu = np.empty((n, 3, 3)), np.empty((n, 6))
-        finite = _twists_kernel(
+        finite = twists_kernel(
             np.array([X[i].GetAsMatrix34() for i in self._indices]),
             np.array([V[i].get_coeffs() for i in self._indices]),
             R_WB,
@@ -463,7 +463,7 @@ class HydrodynamicForces(LeafSystem):
         x = context.get_discrete_state_vector().value()
         c = self._current.Eval(context)
         m = self._model
-        _forces_kernel(
+        world_forces_kernel(
             m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
             m.p_cg, R_WB, nu, x, x[-1] > 0.5, self._dt, c[:3], c[3:], self._tau, self._F_W,
         )  # fmt: skip

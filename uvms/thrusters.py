@@ -94,7 +94,7 @@ def speed_for_thrust(f, gain, max_speed) -> np.ndarray:
 
 
 @numba.njit(cache=True)
-def _speed_step(n, f_cmd, gain, max_speed, unpowered, decay, out):
+def speed_step(n, f_cmd, gain, max_speed, unpowered, decay, out):
     """One step of the propeller speeds n (rad/s) towards the command's (``speed_for_thrust``
     of f_cmd, N; 0 where ``unpowered``), elementwise in numpy's order: the same numbers."""
     for i in range(n.shape[0]):
@@ -107,7 +107,7 @@ def _speed_step(n, f_cmd, gain, max_speed, unpowered, decay, out):
 
 
 @numba.njit(cache=True)
-def _thrust(n, gain, fraction, out):
+def thrust_from_speed(n, gain, fraction, out):
     """Thrust (N) gain n |n| of speeds n (rad/s), times ``fraction``, in numpy's order."""
     for i in range(n.shape[0]):
         out[i] = gain[i] * n[i] * abs(n[i]) * fraction[i]
@@ -214,8 +214,8 @@ class Thrusters(LeafSystem):
         # compiled (or read from numba's cache) here, not in a timed run's first step
         z = read_only(np.zeros(n))  # the state as the context gives it
         for f in (np.zeros(n), z):  # the command input, by its source
-            _speed_step(z, f, self._k, self._n_max, np.zeros(n, bool), self._decay, np.zeros(n))
-        _thrust(z, self._k, self._ones, np.zeros(n))
+            speed_step(z, f, self._k, self._n_max, np.zeros(n, bool), self._decay, np.zeros(n))
+        thrust_from_speed(z, self._k, self._ones, np.zeros(n))
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
         self.DeclareVectorOutputPort(
             "thrust",
@@ -270,7 +270,7 @@ class Thrusters(LeafSystem):
 
     def _update(self, context, discrete_state):
         n = context.get_discrete_state(self._speed).value()
-        _speed_step(
+        speed_step(
             n, self._cmd.Eval(context), self._k, self._n_max,
             context.get_time() >= self._fault_t, self._decay,
             discrete_state.get_mutable_vector(self._speed).get_mutable_value(),
@@ -280,7 +280,7 @@ class Thrusters(LeafSystem):
         """The thrust (n, N) each thruster gives now, from its speed and any degradation."""
         n = context.get_discrete_state(self._speed).value()
         f = np.empty(len(n))
-        _thrust(n, self._k, self.fraction_at(context.get_time()), f)
+        thrust_from_speed(n, self._k, self.fraction_at(context.get_time()), f)
         return f
 
     def _calc_thrust(self, context, output):

@@ -347,7 +347,7 @@ def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
     random states, with and without a previous sample; a non-finite twist is reported."""
     from scipy.spatial.transform import Rotation
 
-    from uvms.hydrodynamics import _forces_kernel, _twists_kernel
+    from uvms.hydrodynamics import twists_kernel, world_forces_kernel
 
     bodies = [
         HydroBody("a", derive([Cylinder(0.1, 1.0, (0.0, 0.01, 0.02), (1, 0, 0), 30.0)])),
@@ -361,7 +361,7 @@ def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
         X34 = np.concatenate([R, rng.normal(size=(2, 3, 1))], axis=2)
         V_W = rng.normal(size=(2, 6))
         R_out, nu = np.empty((2, 3, 3)), np.empty((2, 6))
-        assert _twists_kernel(X34, V_W, R_out, nu)
+        assert twists_kernel(X34, V_W, R_out, nu)
         assert np.array_equal(R_out, R) and np.array_equal(nu, twists_in_body(R, V_W))
         have_prev = k % 2 == 0
         x = np.concatenate([rng.normal(size=12), [1.0 if have_prev else 0.0]])
@@ -373,10 +373,10 @@ def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
             axis=1,
         )
         F_W = np.empty((2, 6))
-        _forces_kernel(
+        world_forces_kernel(
             m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb, m.p_cg,
             R, nu, x, have_prev, dt, v_c, a_c, np.empty((2, 6)), F_W,
         )  # fmt: skip
         assert np.array_equal(F_W, ref)
     V_W[1, 4] = np.nan
-    assert not _twists_kernel(X34, V_W, R_out, nu)
+    assert not twists_kernel(X34, V_W, R_out, nu)

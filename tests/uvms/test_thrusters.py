@@ -90,7 +90,7 @@ def test_the_compiled_speed_step_and_thrust_give_the_vector_rules_numbers_to_the
     """The Thrusters system's compiled update and thrust against the numpy rules they
     replace (``speed_for_thrust``, the exact lag, unpowered thrusters at 0; k n |n| times
     the degradation), on random commands that include 0, saturation and both signs."""
-    from uvms.thrusters import _speed_step, _thrust, speed_for_thrust
+    from uvms.thrusters import speed_for_thrust, speed_step, thrust_from_speed
 
     rng = np.random.default_rng(2)
     n_thr = 5
@@ -103,8 +103,8 @@ def test_the_compiled_speed_step_and_thrust_give_the_vector_rules_numbers_to_the
         n_cmd = speed_for_thrust(f, k, n_max)
         n_cmd[unpowered] = 0.0
         out = np.empty(n_thr)
-        _speed_step(n, f, k, n_max, unpowered, decay, out)
+        speed_step(n, f, k, n_max, unpowered, decay, out)
         assert np.array_equal(out, n_cmd + (n - n_cmd) * decay)
         fraction = np.where(rng.random(n_thr) < 0.3, rng.uniform(0, 1, n_thr), 1.0)
-        _thrust(n, k, fraction, out)
+        thrust_from_speed(n, k, fraction, out)
         assert np.array_equal(out, k * n * np.abs(n) * fraction)
