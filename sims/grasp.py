@@ -341,7 +341,6 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
     )
     for port, name in (
         (plant.get_body_poses_output_port(), "body_poses"),
-        (plant.get_contact_results_output_port(), "contact_results"),
         (sg.get_query_output_port(), "query"),
         (mission.GetOutputPort("memory"), "memory"),
         (perc.GetOutputPort("estimate"), "estimate"),

@@ -22,32 +22,36 @@ CLOUD_EVERY = 5  # a cloud in the log every this many publishes
 STATE_PERIOD_S = 0.05  # the log's plant-state topics: 20 Hz
 
 
-def robot_contacts(plant, results, inspector, robot_bodies) -> set:
-    """Names of the robot's bodies touching anything that is not the robot, from the
-    plant's ContactResults (point pairs and hydroelastic surfaces) and a SceneGraph
-    inspector; robot_bodies: the robot's body indices (ints)."""
+def robot_contacts(plant, query, robot_bodies) -> set:
+    """Names of the robot's bodies touching anything that is not the robot: the contacts
+    the plant's solver starts from (SceneGraph's query for the plant's contact model, point
+    pairs and hydroelastic surfaces) through a QueryObject; robot_bodies: the robot's body
+    indices (ints). Not the plant's ContactResults: evaluated between steps, those cost a
+    contact solve and a set of applied forces of their own (D-88)."""
+    from pydrake.multibody.plant import ContactModel
+
+    model = plant.get_contact_model()
+    surfaces, pairs = [], []
+    if model == ContactModel.kPoint:
+        pairs = query.ComputePointPairPenetration()
+    elif model == ContactModel.kHydroelastic:
+        surfaces = query.ComputeContactSurfaces(plant.get_contact_surface_representation())
+    else:
+        surfaces, pairs = query.ComputeContactSurfacesWithFallback(
+            plant.get_contact_surface_representation()
+        )
+    inspector = query.inspector()
     out = set()
-    for i in range(results.num_point_pair_contacts()):
-        c = results.point_pair_contact_info(i)
-        a, b = int(c.bodyA_index()), int(c.bodyB_index())
-        if (a in robot_bodies) != (b in robot_bodies):
-            out.add(
-                plant.get_body(c.bodyA_index() if a in robot_bodies else c.bodyB_index()).name()
-            )
-    for i in range(results.num_hydroelastic_contacts()):
-        surf = results.hydroelastic_contact_info(i).contact_surface()
-        bodies = [
-            plant.GetBodyFromFrameId(inspector.GetFrameId(g)) for g in (surf.id_M(), surf.id_N())
-        ]
-        inside = [int(b.index()) in robot_bodies for b in bodies]
+    for a, b in [(p.id_A, p.id_B) for p in pairs] + [(s.id_M(), s.id_N()) for s in surfaces]:
+        bodies = [plant.GetBodyFromFrameId(inspector.GetFrameId(g)) for g in (a, b)]
+        inside = [int(body.index()) in robot_bodies for body in bodies]
         if inside[0] != inside[1]:
             out.add(bodies[0].name() if inside[0] else bodies[1].name())
     return out
 
 
 class GraspRecorder(LeafSystem):
-    """Inputs: ``body_poses``, ``contact_results``, ``query`` (the plant's and
-    SceneGraph's), ``memory`` (the mission's), ``estimate``, ``cloud_W``,
+    """Inputs: ``body_poses``, ``query`` (the plant's and SceneGraph's), ``memory`` (the mission's), ``estimate``, ``cloud_W``,
     ``velocity_reference`` (6), ``arm_desired_state`` (10), ``thrust_command`` (n),
     ``thrust`` (n, the thrusters' produced thrust, N), ``arm_state`` (the arm's q rad and v
     rad/s), ``command`` (the mission's ArmVehicleCommand), ``X_WB_estimate`` (the
@@ -92,9 +96,6 @@ class GraspRecorder(LeafSystem):
         ]
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
-        )
-        self._contacts = self.DeclareAbstractInputPort(
-            "contact_results", plant.get_contact_results_output_port().Allocate()
         )
         self._query = self.DeclareAbstractInputPort(
             "query", h.scene_graph.get_query_output_port().Allocate()
@@ -178,10 +179,7 @@ class GraspRecorder(LeafSystem):
                     est.pose_known,
                 )
             )
-        touching = robot_contacts(
-            self._plant, self._contacts.Eval(context), self._query.Eval(context).inspector(),
-            self._robot,
-        )  # fmt: skip
+        touching = robot_contacts(self._plant, self._query.Eval(context), self._robot)
         if touching and not self._in_contact:
             self.collisions += 1
             self.contact_log.append({"t": t, "bodies": sorted(touching)})

@@ -134,7 +134,28 @@ def test_grasp_cli_bad_settings_exit_2(tmp_path, capsys):
     assert main(["sim", "grasp", "--out", str(tmp_path / "o"), "--trials", "0"]) == 2
 
 
-def test_contact_count_sees_the_vehicle_on_the_floor():
+def _touching_in_results(plant, results, inspector, robot) -> set:
+    """The robot's bodies touching something else, from the plant's ContactResults."""
+    out = set()
+    for i in range(results.num_point_pair_contacts()):
+        c = results.point_pair_contact_info(i)
+        a, b = int(c.bodyA_index()), int(c.bodyB_index())
+        if (a in robot) != (b in robot):
+            out.add(plant.get_body(c.bodyA_index() if a in robot else c.bodyB_index()).name())
+    for i in range(results.num_hydroelastic_contacts()):
+        surf = results.hydroelastic_contact_info(i).contact_surface()
+        bodies = [
+            plant.GetBodyFromFrameId(inspector.GetFrameId(g)) for g in (surf.id_M(), surf.id_N())
+        ]
+        inside = [int(b.index()) in robot for b in bodies]
+        if inside[0] != inside[1]:
+            out.add(bodies[0].name() if inside[0] else bodies[1].name())
+    return out
+
+
+def test_contact_count_sees_the_vehicle_on_the_floor_as_the_plants_contact_results_do():
+    """The recorder's contacts (SceneGraph's query) are the bodies the plant's own
+    ContactResults name, free, on the floor, and with the arm folded into it."""
     from pydrake.systems.analysis import Simulator
 
     from sims.grasp_recorder import robot_contacts
@@ -144,19 +165,20 @@ def test_contact_count_sees_the_vehicle_on_the_floor():
     g = build(sc, 0)
     plant, h = g.plant, g.h
     robot = {int(b) for inst in (h.vehicle, h.arm) for b in plant.GetBodyIndices(inst)}
-    for z, expect in ((-3.8, False), (-4.55, True)):
+    seen = []
+    for z, expect in ((-3.8, False), (-4.55, True), (-4.45, True), (-4.3, None)):
         sim = Simulator(g.diagram)
         ctx = sim.get_mutable_context()
         pctx = plant.GetMyMutableContextFromRoot(ctx)
         plant.SetFreeBodyPose(pctx, h.base_body, pose((-3.0, 0.0, z)))
         sim.AdvanceTo(0.05)
+        query = h.scene_graph.get_query_output_port().Eval(h.scene_graph.GetMyContextFromRoot(ctx))
+        touching = robot_contacts(plant, query, robot)
         results = plant.get_contact_results_output_port().Eval(pctx)
-        inspector = (
-            h.scene_graph.get_query_output_port()
-            .Eval(h.scene_graph.GetMyContextFromRoot(ctx))
-            .inspector()
-        )
-        assert bool(robot_contacts(plant, results, inspector, robot)) == expect, z
+        assert touching == _touching_in_results(plant, results, query.inspector(), robot), z
+        assert expect is None or bool(touching) == expect, z
+        seen.append(touching)
+    assert any(len(t) > 1 for t in seen)  # more than one body on the floor at once
 
 
 def test_inspection_pose_puts_the_amphora_on_the_camera_axis():
