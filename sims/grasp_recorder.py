@@ -51,11 +51,12 @@ def robot_contacts(plant, query, robot_bodies) -> set:
 
 
 class GraspRecorder(LeafSystem):
-    """Inputs: ``body_poses``, ``query`` (the plant's and SceneGraph's), ``memory`` (the mission's), ``estimate``, ``cloud_W``,
-    ``velocity_reference`` (6), ``arm_desired_state`` (10), ``thrust_command`` (n),
-    ``thrust`` (n, the thrusters' produced thrust, N), ``arm_state`` (the arm's q rad and v
-    rad/s), ``command`` (the mission's ArmVehicleCommand), ``X_WB_estimate`` (the
-    navigation's vehicle pose: the frame the mission and its targets live in, "odom").
+    """Inputs: ``body_poses``, ``query`` (the plant's and SceneGraph's), ``memory`` (the
+    mission's), ``estimate``, ``cloud_W``, ``velocity_reference`` (6), ``arm_desired_state``
+    (10), ``thrust_command`` (n), ``thrust`` (n, the thrusters' produced thrust, N),
+    ``arm_state`` (the arm's q rad and v rad/s), ``command`` (the mission's
+    ArmVehicleCommand), ``X_WB_estimate`` (the navigation's vehicle pose: the frame the
+    mission and its targets live in, "odom").
 
     The log (when given): at the mission period ``/mission/state``, ``/commands``,
     ``/amphora/truth`` and ``/amphora/estimate`` (W), ``/tf``, ``/cloud/world`` (W, every

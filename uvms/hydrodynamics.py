@@ -241,8 +241,8 @@ class HydroModel:
         return tau
 
     def wrenches_compiled(self, R_WB, nu, nu_dot, v_c_W, a_c_W) -> np.ndarray:
-        """:meth:`wrenches` through a compiled kernel, body by body: the same wrenches (to
-        rounding) at a fiftieth of the time, for the simulation's every step (float
+        """:meth:`wrenches` through the compiled kernel the simulation's every step runs
+        (``world_forces_kernel``), body by body: the same wrenches to rounding (float
         arguments only; :meth:`wrenches` is the reference, held to it by a test)."""
         tau = np.empty((len(nu), 6))
         _wrench_kernel(
@@ -377,9 +377,6 @@ class HydrodynamicForces(LeafSystem):
         n = len(self._hydro)
         # compiled (or read from numba's cache) here, not in a timed run's first step
         zeros = np.zeros((n, 6))
-        self._model.wrenches_compiled(
-            np.tile(np.eye(3), (n, 1, 1)), zeros, zeros, [0, 0, 0], [0, 0, 0]
-        )
         self._tau, self._F_W = np.empty((n, 6)), np.empty((n, 6))  # scratch, out
         m, R = self._model, np.tile(np.eye(3), (n, 1, 1))
         twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())

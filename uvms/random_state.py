@@ -71,11 +71,6 @@ def _entropy_words(entropy) -> np.ndarray:
     out = []
     for x in entropy:
         x = int(x)
-        if x < _M32:
-            if x < 0:
-                raise ValueError(f"seed words must be non-negative, got {x}")
-            out.append(x)
-            continue
         if x < 0:
             raise ValueError(f"seed words must be non-negative, got {x}")
         out.append(x & _M32)

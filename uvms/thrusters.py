@@ -195,7 +195,7 @@ class Thrusters(LeafSystem):
         self._degraded_t = np.full(len(specs), np.inf)  # s: when each thruster degrades
         self._fraction = np.ones(len(specs))  # the thrust left once degraded
         self._first_degraded_t = np.inf  # s: the first degradation's time
-        self._ones = np.ones(len(specs))
+        self._ones = read_only(np.ones(len(specs)))  # fraction_at's answer before then
         self._body_index = body.index()
         self._specs = specs
         n = len(specs)
@@ -264,9 +264,6 @@ class Thrusters(LeafSystem):
     def speed_for_thrust(self, f: np.ndarray) -> np.ndarray:
         """Propeller speed (rad/s) giving thrust f (N), saturated at max_speed."""
         return speed_for_thrust(f, self._k, self._n_max)
-
-    def thrust_of_speed(self, n: np.ndarray) -> np.ndarray:
-        return self._k * n * np.abs(n)
 
     def _update(self, context, discrete_state):
         n = context.get_discrete_state(self._speed).value()
