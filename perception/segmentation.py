@@ -17,6 +17,8 @@ import numba
 import numpy as np
 import open3d as o3d
 
+DENSE_CELLS = 4_000_000  # dbscan's cell table: at most this many cells (2 int64 each)
+
 
 @dataclasses.dataclass
 class SegmentationConfig:
@@ -86,14 +88,18 @@ def segment(
     return Segmentation(seabed, clusters, warnings)
 
 
-def dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
+def dbscan(
+    points: np.ndarray, eps: float, min_points: int, dense_cells: int = DENSE_CELLS
+) -> np.ndarray:
     """DBSCAN labels (n,) of points (n,3, m): -1 for noise, clusters 0, 1, ... as Open3D's
     ``cluster_dbscan`` numbers them. A point is a core point with at least ``min_points``
     points (itself included) nearer than ``eps`` (m); core points nearer than eps to each
     other share a cluster; a border point (not core, a core point nearer than eps) joins
     the first-numbered cluster among its core neighbours; clusters are numbered in the
     order of their lowest-indexed core point. Open3D's breadth-first search gives the same
-    labels; this finds the neighbours on a grid of eps-sized cells, compiled."""
+    labels; this finds each point's neighbours once, on a grid of eps-sized cells
+    (a table of every cell when the grid has at most ``dense_cells``, else a search among
+    the occupied ones), compiled."""
     p = np.ascontiguousarray(points, float).reshape(-1, 3)
     labels = np.full(len(p), -1, np.int64)
     if len(p) == 0:
@@ -102,32 +108,62 @@ def dbscan(points: np.ndarray, eps: float, min_points: int) -> np.ndarray:
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     order = np.argsort(key, kind="stable")
-    _dbscan_kernel(p, cell, dims, order, key[order], float(eps) ** 2, int(min_points), labels)
+    dense = float(dims[0]) * float(dims[1]) * float(dims[2]) <= dense_cells
+    _dbscan_kernel(
+        p, cell, dims, order, key[order], float(eps) ** 2, int(min_points), dense, labels
+    )
     return labels
 
 
 @numba.njit(cache=True)
-def _neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, out):
-    """The points nearer than eps to point i (itself included), from the 27 cells around
-    its cell, into ``out``; returns how many."""
-    n, count = p.shape[0], 0
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            for dk in range(-1, 2):
-                a, b, c = cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk
-                if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
-                    continue
-                k = (a * dims[1] + b) * dims[2] + c
-                lo = np.searchsorted(sorted_key, k, side="left")
-                if lo >= n or sorted_key[lo] != k:
-                    continue
-                for m in range(lo, ends[lo]):
-                    j = order[m]
-                    dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
-                    if dx * dx + dy * dy + dz * dz < eps2:
-                        out[count] = j
-                        count += 1
-    return count
+def _neighbour_lists(p, cell, dims, order, sorted_key, eps2, dense):
+    """Every point's neighbours nearer than eps (itself included), from the 27 cells
+    around its own: (offsets (n+1,), indices) with point i's in indices[offsets[i]:
+    offsets[i+1]]."""
+    n = p.shape[0]
+    if dense:  # the range of sorted points in each cell, by the cell's key
+        first = np.full(dims[0] * dims[1] * dims[2], -1, np.int64)
+        last = np.zeros(dims[0] * dims[1] * dims[2], np.int64)
+        for m in range(n):
+            if first[sorted_key[m]] < 0:
+                first[sorted_key[m]] = m
+            last[sorted_key[m]] = m + 1
+        ends = np.zeros(0, np.int64)
+    else:
+        first = last = np.zeros(0, np.int64)
+        ends = np.searchsorted(sorted_key, sorted_key, side="right")
+    offsets = np.zeros(n + 1, np.int64)
+    near = np.empty(max(32 * n, 1024), np.int64)
+    size = 0
+    for i in range(n):
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                for dk in range(-1, 2):
+                    a, b, c = cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk
+                    if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+                        continue
+                    k = (a * dims[1] + b) * dims[2] + c
+                    if dense:
+                        lo, hi = first[k], last[k]
+                        if lo < 0:
+                            continue
+                    else:
+                        lo = np.searchsorted(sorted_key, k, side="left")
+                        if lo >= n or sorted_key[lo] != k:
+                            continue
+                        hi = ends[lo]
+                    for m in range(lo, hi):
+                        j = order[m]
+                        dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                        if dx * dx + dy * dy + dz * dz < eps2:
+                            if size == near.shape[0]:
+                                grown = np.empty(2 * size, np.int64)
+                                grown[:size] = near
+                                near = grown
+                            near[size] = j
+                            size += 1
+        offsets[i + 1] = size
+    return offsets, near
 
 
 @numba.njit(cache=True)
@@ -138,28 +174,27 @@ def _root(parent, i):
 
 
 @numba.njit(cache=True)
-def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, labels):
+def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, dense, labels):
     n = p.shape[0]
-    ends = np.searchsorted(sorted_key, sorted_key, side="right")
-    near = np.empty(n, np.int64)
-    count = np.zeros(n, np.int64)
+    offsets, near = _neighbour_lists(p, cell, dims, order, sorted_key, eps2, dense)
+    core = np.empty(n, np.bool_)
     for i in range(n):
-        count[i] = _neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)
+        core[i] = offsets[i + 1] - offsets[i] >= min_points
     # core neighbours share a root: union by the lower root, so each root is its lowest
     parent = np.arange(n)
     for i in range(n):
-        if count[i] < min_points:
+        if not core[i]:
             continue
-        for m in range(_neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)):
+        for m in range(offsets[i], offsets[i + 1]):
             j = near[m]
-            if j > i and count[j] >= min_points:
+            if j > i and core[j]:
                 ri, rj = _root(parent, i), _root(parent, j)
                 parent[max(ri, rj)] = min(ri, rj)
     # core points: clusters numbered by their lowest core point
     rank = np.full(n, -1, np.int64)
     clusters = 0
     for i in range(n):
-        if count[i] >= min_points:
+        if core[i]:
             r = _root(parent, i)
             if rank[r] < 0:
                 rank[r] = clusters
@@ -167,11 +202,11 @@ def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, labels):
             labels[i] = rank[r]
     # border points: the lowest-numbered cluster among their core neighbours
     for i in range(n):
-        if count[i] >= min_points:
+        if core[i]:
             continue
         best = -1
-        for m in range(_neighbours(i, p, cell, dims, order, sorted_key, ends, eps2, near)):
+        for m in range(offsets[i], offsets[i + 1]):
             j = near[m]
-            if count[j] >= min_points and (best < 0 or labels[j] < best):
+            if core[j] and (best < 0 or labels[j] < best):
                 best = labels[j]
         labels[i] = best

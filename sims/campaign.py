@@ -103,6 +103,28 @@ def pin_to_one_core() -> int | None:
     return cpu
 
 
+# glibc's mallopt parameters, and the largest mmap threshold its dynamic rule reaches (64-bit)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX = -1, -3, 32 * 1024 * 1024
+
+
+def unfix_malloc_thresholds() -> bool:
+    """In a process started with ``MALLOC_TRIM_THRESHOLD_`` set (a Dask nanny's worker, in a
+    cluster the campaign did not start: D-89), raise glibc's mmap threshold to where its own
+    dynamic rule would take it (32 MiB, the trim threshold twice that): with the variable set,
+    every allocation of 128 KiB or more is mapped and unmapped at each use. Returns whether
+    it did."""
+    import ctypes
+
+    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+    except OSError:
+        return False
+    ok = libc.mallopt(_M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX) == 1
+    return bool(ok and libc.mallopt(_M_TRIM_THRESHOLD, 2 * _MMAP_THRESHOLD_MAX) == 1)
+
+
 _LOST = "Failed to communicate with scheduler during heartbeat"  # distributed.worker
 
 
@@ -122,7 +144,8 @@ def worker_plugin(own_cluster: bool):
 
     class SingleCore(WorkerPlugin):
         """Pins a Dask worker process to one core and one thread before it runs a trial
-        (not a worker inside the campaign's own process: that one stays as it is); in a
+        (not a worker inside the campaign's own process: that one stays as it is) and
+        undoes the nanny's fixed malloc thresholds (``unfix_malloc_thresholds``); in a
         cluster the campaign made, also quiets the workers' reports of its scheduler's end."""
 
         name = "uvms-single-core"
@@ -134,6 +157,7 @@ def worker_plugin(own_cluster: bool):
         def setup(self, worker):
             if os.getpid() != self.caller_pid:
                 pin_to_one_core()
+                unfix_malloc_thresholds()
                 _ignore_interrupts()
                 if self.own_cluster:
                     logging.getLogger("distributed.worker").addFilter(_LostSchedulerFilter())
@@ -371,6 +395,23 @@ def _record(out: Path, spec: Sim, k: int, seed: int, params: dict, result: dict)
     return row(meta, summary)
 
 
+def worker_config(dashboard: bool) -> dict:
+    """The Dask settings of the workers a campaign starts itself (D-89): glibc's own
+    ``malloc`` thresholds, not the ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny sets before it
+    spawns a worker (which fixes the mmap threshold at 128 KiB, so that every array that
+    large is mapped and unmapped, page faults and all, at each use), and Dask's sampling
+    profiler only with the dashboard that shows it."""
+    import dask
+    import distributed  # noqa: F401  (its defaults in dask.config)
+
+    env = dict(dask.config.get("distributed.nanny.pre-spawn-environ") or {})
+    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    return {
+        "distributed.nanny.pre-spawn-environ": env,
+        "distributed.worker.profile.enabled": bool(dashboard),
+    }
+
+
 @contextlib.contextmanager
 def dask_client(client, scheduler, workers, dashboard):
     """The Dask client to use: the one given, one connected to ``scheduler``, or a new
@@ -394,21 +435,24 @@ def dask_client(client, scheduler, workers, dashboard):
     import threading
     import warnings
 
+    import dask
+
     n = workers or len(os.sched_getaffinity(0))
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:  # the worker processes are born ignoring Ctrl-C (the campaign handles it)
         with warnings.catch_warnings():  # 8787 taken: another port, the printed link says
             warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
-            cluster = LocalCluster(
-                n_workers=n,
-                threads_per_worker=1,
-                processes=True,
-                dashboard_address=":8787" if dashboard else ":0",
-                scheduler_kwargs={"dashboard": dashboard},
-                silence_logs=logging.ERROR,
-                env=dict.fromkeys(_THREAD_VARS, "1"),
-            )
+            with dask.config.set(worker_config(dashboard)):
+                cluster = LocalCluster(
+                    n_workers=n,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=":8787" if dashboard else ":0",
+                    scheduler_kwargs={"dashboard": dashboard},
+                    silence_logs=logging.ERROR,
+                    env=dict.fromkeys(_THREAD_VARS, "1"),
+                )
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)

@@ -123,7 +123,7 @@ def test_segmentation_removes_the_seabed_and_splits_objects():
 def test_dbscan_labels_as_open3d_does(seed):
     """Blobs of random sizes and densities, some touching (border points between
     clusters), thin strings of points and scattered noise: the compiled DBSCAN gives
-    Open3D's labels, label for label."""
+    Open3D's labels, label for label, with its grid's cell table and without."""
     import open3d as o3d
 
     rng = np.random.default_rng(seed)
@@ -139,6 +139,8 @@ def test_dbscan_labels_as_open3d_does(seed):
     p = rng.permutation(np.vstack(parts))
     for eps, k in ((0.05, 8), (0.03, 4), (0.1, 20)):
         ours = dbscan(p, eps, k)
+        # the cell table and the search among occupied cells: the same neighbours
+        np.testing.assert_array_equal(dbscan(p, eps, k, dense_cells=0), ours)
         theirs = np.asarray(
             o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).cluster_dbscan(eps, k)
         )

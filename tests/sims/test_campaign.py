@@ -258,6 +258,52 @@ def test_only_the_campaigns_own_workers_drop_the_report_of_its_scheduler_gone(cl
     assert all(cluster.run(_worker_keeps, lost).values())
 
 
+def _faults_of_large_arrays() -> int:
+    """Minor page faults of this thread while it makes and drops a 1 MiB array 50 times."""
+    import resource
+
+    for _ in range(3):
+        np.ones(1 << 17)
+    before = resource.getrusage(resource.RUSAGE_THREAD).ru_minflt
+    for _ in range(50):
+        np.ones(1 << 17)
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_minflt - before
+
+
+def _worker_settings():
+    import dask
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_"), dask.config.get(
+        "distributed.worker.profile.enabled"
+    )
+
+
+def test_a_worker_reuses_its_large_arrays_instead_of_mapping_them_anew():
+    """D-89: with Dask's MALLOC_TRIM_THRESHOLD_, each 1 MiB array is mapped afresh (a page
+    fault per 4 KiB page: 256 an array); after ``unfix_malloc_thresholds`` it is not. The
+    campaign's own workers start without the variable and without Dask's profiler."""
+    from sims.campaign import dask_client
+
+    code = (
+        "import json, numpy as np\n"
+        "from tests.sims.test_campaign import _faults_of_large_arrays as f\n"
+        "from sims.campaign import unfix_malloc_thresholds\n"
+        "print(json.dumps([f(), unfix_malloc_thresholds(), f()]))\n"
+    )
+    env = dict(os.environ, MALLOC_TRIM_THRESHOLD_="65536")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
+                         cwd=Path(__file__).parents[2], check=True)  # fmt: skip
+    fixed, done, unfixed = json.loads(out.stdout)
+    assert fixed > 50 * 200 and done and unfixed < 50 * 20
+    assert subprocess.run(
+        [sys.executable, "-c", "from sims.campaign import unfix_malloc_thresholds as u; "
+         "raise SystemExit(int(u()))"], cwd=Path(__file__).parents[2],
+    ).returncode == 0  # without the variable it leaves malloc alone  # fmt: skip
+    with dask_client(None, None, 1, False) as c:
+        assert list(c.run(_worker_settings).values()) == [(None, False)]
+        assert max(c.run(_faults_of_large_arrays).values()) < 50 * 20
+
+
 def test_scheduler_runs_on_a_cluster_started_by_hand(tmp_path):
     """A `dask scheduler` and two `dask worker` processes on 127.0.0.1, then --scheduler."""
     dask = str(Path(sys.executable).parent / "dask")
