@@ -255,6 +255,7 @@ class VehicleMpc:
                 eps_abs=MPC_EPS,
                 eps_rel=MPC_EPS,
                 max_iter=4000,
+                check_termination=5,  # iterations between convergence tests (OSQP: 25)
             )
         elif self._A_new:
             osqp_update(self.solver, q=q, l=lo, u=hi, Ax=self._Apat.values(A))

@@ -331,7 +331,9 @@ class ModelMatcher:
                 T_OW = self._rotate(T_OW, angles[int(np.argmin(values))])
             T_OW = self._refine(source, T_OW, fine, lock_axis=True)
             if X_WO_prior is None or determined:  # a flat cost would let the turn walk
-                T_OW = self._best_turn(source, T_OW, np.radians(np.arange(-2.0, 2.01, 0.2)))
+                T_OW = self._best_turn(
+                    source, T_OW, np.radians(np.arange(-2.0, 2.01, 0.2)), fine[0]
+                )
         T_OW = self._refine(source, T_OW, fine, lock_axis=axial)
         fitness, rmse, cost = self._score(source, T_OW)
         X_WO = RigidTransform(np.linalg.inv(T_OW))
@@ -383,9 +385,10 @@ class ModelMatcher:
 
     def _yaw_costs(self, source, T_OW: np.ndarray, angles, dmax=None) -> np.ndarray:
         """The cost (``_score``'s third value) of T_OW turned by each of ``angles`` (rad)
-        about the axis. The wide search's costs (dmax the coarse ICP distance) come from
-        the model's distance grid, all turns in one lookup; the fine ones (dmax None: the
-        finest ICP distance) from exact distances."""
+        about the axis, truncated at dmax: from the model's distance grid, all turns in one
+        lookup, where the grid reaches dmax (the wide search, at the coarse ICP distance,
+        and the last fine turn, at the finest: D-90); else (dmax None: the finest ICP
+        distance) from exact distances."""
         if dmax is None or self._grid is None or dmax > self._grid.margin - self._grid.h:
             # (beyond the grid it reads infinity: a truncation as wide as that needs exact)
             return np.array([self._score(source, self._rotate(T_OW, a), dmax)[2] for a in angles])
