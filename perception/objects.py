@@ -4,9 +4,7 @@
 clustering (``perception.segmentation``); then, while the object is not yet held, a global
 fit of its model to every candidate cluster (largest first), keeping the best valid one;
 once held, only a refinement from the last pose on the cluster nearest it (tracking), with
-the cloud cut first to what the object can cover (within the track gate plus its radius of
-its last position, :meth:`ObjectTracker.near`), and a fall back to the global fit on the
-whole cloud when that fails. For an object whose model is symmetric
+a fall back to the global fit when that fails. For an object whose model is symmetric
 about an axis (the amphora), the rotation about the axis counts as known once a scan has
 determined it (the handle seen), and tracking keeps it through scans that do not.
 
@@ -78,19 +76,10 @@ class ObjectTracker:
         self.model = object_model(name)
         self.matcher = ModelMatcher(self.model, registration)
         self.seg_cfg = segmentation or SegmentationConfig()
-        self._radius = float(np.linalg.norm(np.asarray(self.model.mesh.vertices), axis=1).max())
         # compiled (or read from numba's cache) here, not in a timed run's first sweep
         dbscan(np.zeros((2, 3)), self.seg_cfg.cluster_eps_m, self.seg_cfg.cluster_min_points)
         self.max_candidates = int(max_candidates)
         self.memory = self.initial_memory()
-
-    def near(self, points_W: np.ndarray, p_WO: np.ndarray) -> np.ndarray:
-        """Mask of the points (n,3, W) within TRACK_GATE_M plus the model's radius about
-        its origin (and a clustering distance) of p_WO, horizontally (m): every point of an
-        object that moved at most the gate, and its seabed around it (D-92)."""
-        r = TRACK_GATE_M + self._radius + self.seg_cfg.cluster_eps_m
-        d2 = (points_W[:, 0] - p_WO[0]) ** 2 + (points_W[:, 1] - p_WO[1]) ** 2
-        return d2 <= r * r
 
     def initial_memory(self) -> TrackMemory:
         """Nothing held; the turn known only for an object without a symmetry axis."""
@@ -142,25 +131,21 @@ class ObjectTracker:
             )
             return res, m
 
-        points_W = np.asarray(points_W, float).reshape(-1, 3)
-        if m.X_WO is not None:
-            # tracking: only the points an object that moved at most the gate can have
-            near = self.near(points_W, m.X_WO.translation())
-            seg = segment(points_W[near], self.seg_cfg)
-            p = m.X_WO.translation()
-            d = [np.linalg.norm(c.mean(axis=0)[:2] - p[:2]) for c in seg.clusters]
-            i = int(np.argmin(d)) if d else -1
-            if d and d[i] < TRACK_GATE_M + np.max(self.model.extent):
-                est = self.matcher.estimate(seg.clusters[i], m.X_WO, seabed=seg.seabed)
-                if est.valid:
-                    m = dataclasses.replace(self._confirm(m, est), X_WO=est.X_WO)
-                    return done(True, est, "", "tracking", len(seg.clusters), m)
         seg = segment(points_W, self.seg_cfg)
         if not seg.clusters:
             return done(
                 False, None, "; ".join(seg.warnings) or "no cluster above the seabed", "none", 0, m
             )
         n = len(seg.clusters)
+        if m.X_WO is not None:
+            p = m.X_WO.translation()
+            d = [np.linalg.norm(c.mean(axis=0)[:2] - p[:2]) for c in seg.clusters]
+            i = int(np.argmin(d))
+            if d[i] < TRACK_GATE_M + np.max(self.model.extent):
+                est = self.matcher.estimate(seg.clusters[i], m.X_WO, seabed=seg.seabed)
+                if est.valid:
+                    m = dataclasses.replace(self._confirm(m, est), X_WO=est.X_WO)
+                    return done(True, est, "", "tracking", n, m)
         # acquire
         best, reasons = None, []
         for c in seg.clusters[: self.max_candidates]:

@@ -1,8 +1,6 @@
 """Object pose, recognition, tracking and grasp poses (perception), on model samples with
 known poses and on simulated 6 Hz scans."""
 
-import dataclasses
-
 import numpy as np
 import pytest
 from pydrake.math import RigidTransform, RollPitchYaw
@@ -174,42 +172,6 @@ def test_tracker_never_takes_another_object_for_the_amphora():
             np.vstack([floor, trial_view(name, _placed(name, 0.7))])
         )
         assert not res.found, (name, res.estimate)
-
-
-def test_tracking_segments_only_what_the_tracked_object_can_cover():
-    """D-92: an object moved up to the track gate, turned any way, lies wholly within the
-    tracker's crop about its last position; farther clutter does not; and tracking from a
-    last pose 2.5 cm off finds the amphora with a box 2.5 m away in the cloud, segmenting
-    only the amphora's neighbourhood (one cluster: the box is not in it)."""
-    from pydrake.common.eigen_geometry import Quaternion
-    from pydrake.math import RotationMatrix
-
-    from perception.objects import TRACK_GATE_M
-
-    tracker = ObjectTracker("amphora")
-    v_O = np.asarray(tracker.model.mesh.vertices)
-    rng = np.random.default_rng(3)
-    p0 = np.array([0.5, -0.2, 0.0])
-    for _ in range(200):
-        q = rng.normal(size=4)
-        heading = rng.uniform(0, 2 * np.pi)
-        shift = rng.uniform(0, TRACK_GATE_M) * np.array([np.cos(heading), np.sin(heading), 0])
-        X = RigidTransform(RotationMatrix(Quaternion(q / np.linalg.norm(q))), p0 + shift)
-        assert tracker.near(X.multiply(v_O.T).T, p0).all()
-    beyond = TRACK_GATE_M + np.linalg.norm(v_O, axis=1).max() + 0.1
-    assert not tracker.near(np.array([p0 + [beyond, 0.0, 0.0]]), p0).any()
-    floor = np.column_stack([rng.uniform(-2, 3.5, (40000, 2)), rng.normal(0, 0.005, 40000)])
-    X1 = _placed("amphora", 0.6, (0.5, -0.2))
-    cloud = np.vstack(
-        [floor, trial_view("amphora", X1), trial_view("box", _placed("box", 0.0, (3.0, 0.5)))]
-    )
-    first = tracker.update(cloud)
-    assert first.found and first.method == "global" and first.clusters == 2
-    off = RigidTransform(X1.rotation(), X1.translation() + [0.02, -0.015, 0.0])
-    tracker.memory = dataclasses.replace(tracker.memory, X_WO=off)
-    res = tracker.update(cloud)
-    assert res.found and res.method == "tracking" and res.clusters == 1
-    assert np.linalg.norm(res.estimate.X_WO.translation() - X1.translation()) < 0.002
 
 
 @pytest.fixture(scope="module")
