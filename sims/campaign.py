@@ -395,21 +395,22 @@ def _record(out: Path, spec: Sim, k: int, seed: int, params: dict, result: dict)
     return row(meta, summary)
 
 
-def worker_config(dashboard: bool) -> dict:
+def worker_config() -> dict:
     """The Dask settings of the workers a campaign starts itself (D-89): glibc's own
     ``malloc`` thresholds, not the ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny sets before it
     spawns a worker (which fixes the mmap threshold at 128 KiB, so that every array that
-    large is mapped and unmapped, page faults and all, at each use), and Dask's sampling
-    profiler only with the dashboard that shows it."""
+    large is mapped and unmapped, page faults and all, at each use), and no sampling
+    profiler (the dashboard's Profile page), unless ``DASK_DISTRIBUTED__WORKER__PROFILE__
+    ENABLED`` asks for it."""
     import dask
     import distributed  # noqa: F401  (its defaults in dask.config)
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ") or {})
     env.pop("MALLOC_TRIM_THRESHOLD_", None)
-    return {
-        "distributed.nanny.pre-spawn-environ": env,
-        "distributed.worker.profile.enabled": bool(dashboard),
-    }
+    out = {"distributed.nanny.pre-spawn-environ": env}
+    if "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED" not in os.environ:
+        out["distributed.worker.profile.enabled"] = False
+    return out
 
 
 @contextlib.contextmanager
@@ -443,7 +444,7 @@ def dask_client(client, scheduler, workers, dashboard):
     try:  # the worker processes are born ignoring Ctrl-C (the campaign handles it)
         with warnings.catch_warnings():  # 8787 taken: another port, the printed link says
             warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
-            with dask.config.set(worker_config(dashboard)):
+            with dask.config.set(worker_config()):
                 cluster = LocalCluster(
                     n_workers=n,
                     threads_per_worker=1,
