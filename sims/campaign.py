@@ -439,11 +439,15 @@ def dask_client(client, scheduler, workers, dashboard):
     import dask
 
     n = workers or len(os.sched_getaffinity(0))
+    trim = None
     main = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if main else None
     try:  # the worker processes are born ignoring Ctrl-C (the campaign handles it)
         with warnings.catch_warnings():  # 8787 taken: another port, the printed link says
             warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
+            # a nanny's variable left in this process by an earlier cluster (Dask sets it in
+            # the spawning process's own environment) is not passed on either (D-89)
+            trim = os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
             with dask.config.set(worker_config()):
                 cluster = LocalCluster(
                     n_workers=n,
@@ -457,6 +461,8 @@ def dask_client(client, scheduler, workers, dashboard):
     finally:
         if main:
             signal.signal(signal.SIGINT, previous)
+        if trim is not None:
+            os.environ["MALLOC_TRIM_THRESHOLD_"] = trim
     c = Client(cluster)
     try:
         yield c

@@ -278,10 +278,11 @@ def _worker_settings():
     )
 
 
-def test_a_worker_reuses_its_large_arrays_instead_of_mapping_them_anew():
+def test_a_worker_reuses_its_large_arrays_instead_of_mapping_them_anew(monkeypatch):
     """D-89: with Dask's MALLOC_TRIM_THRESHOLD_, each 1 MiB array is mapped afresh (a page
     fault per 4 KiB page: 256 an array); after ``unfix_malloc_thresholds`` it is not. The
-    campaign's own workers start without the variable and without Dask's profiler."""
+    campaign's own workers start without the variable, even where an earlier cluster left
+    it in this process's environment, and without Dask's profiler."""
     from sims.campaign import dask_client
 
     code = (
@@ -295,10 +296,13 @@ def test_a_worker_reuses_its_large_arrays_instead_of_mapping_them_anew():
                          cwd=Path(__file__).parents[2], check=True)  # fmt: skip
     fixed, done, unfixed = json.loads(out.stdout)
     assert fixed > 50 * 200 and done and unfixed < 50 * 20
+    plain = {k: v for k, v in os.environ.items() if k != "MALLOC_TRIM_THRESHOLD_"}
     assert subprocess.run(
         [sys.executable, "-c", "from sims.campaign import unfix_malloc_thresholds as u; "
-         "raise SystemExit(int(u()))"], cwd=Path(__file__).parents[2],
+         "raise SystemExit(int(u()))"], cwd=Path(__file__).parents[2], env=plain,
     ).returncode == 0  # without the variable it leaves malloc alone  # fmt: skip
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "65536")
+    monkeypatch.delenv("DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED", raising=False)
     with dask_client(None, None, 1, False) as c:
         assert list(c.run(_worker_settings).values()) == [(None, False)]
         assert max(c.run(_faults_of_large_arrays).values()) < 50 * 20
