@@ -105,6 +105,7 @@ def pin_to_one_core() -> int | None:
 
 # glibc's mallopt parameters, and the largest mmap threshold its dynamic rule reaches (64-bit)
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD, _MMAP_THRESHOLD_MAX = -1, -3, 32 * 1024 * 1024
+_TRIM_VAR = "MALLOC_TRIM_THRESHOLD_"  # what a Dask nanny sets in its worker's environment
 
 
 def unfix_malloc_thresholds() -> bool:
@@ -115,7 +116,7 @@ def unfix_malloc_thresholds() -> bool:
     it did."""
     import ctypes
 
-    if "MALLOC_TRIM_THRESHOLD_" not in os.environ or not sys.platform.startswith("linux"):
+    if _TRIM_VAR not in os.environ or not sys.platform.startswith("linux"):
         return False
     try:
         libc = ctypes.CDLL("libc.so.6")
@@ -400,13 +401,13 @@ def worker_config() -> dict:
     ``malloc`` thresholds, not the ``MALLOC_TRIM_THRESHOLD_`` Dask's nanny sets before it
     spawns a worker (which fixes the mmap threshold at 128 KiB, so that every array that
     large is mapped and unmapped, page faults and all, at each use), and no sampling
-    profiler (the dashboard's Profile page), unless ``DASK_DISTRIBUTED__WORKER__PROFILE__
-    ENABLED`` asks for it."""
+    profiler (the dashboard's Profile page) unless the environment's
+    ``DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED`` asks for it."""
     import dask
     import distributed  # noqa: F401  (its defaults in dask.config)
 
     env = dict(dask.config.get("distributed.nanny.pre-spawn-environ") or {})
-    env.pop("MALLOC_TRIM_THRESHOLD_", None)
+    env.pop(_TRIM_VAR, None)
     out = {"distributed.nanny.pre-spawn-environ": env}
     if "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED" not in os.environ:
         out["distributed.worker.profile.enabled"] = False
@@ -447,7 +448,7 @@ def dask_client(client, scheduler, workers, dashboard):
             warnings.filterwarnings("ignore", "Port .* is already in use", UserWarning)
             # a nanny's variable left in this process by an earlier cluster (Dask sets it in
             # the spawning process's own environment) is not passed on either (D-89)
-            trim = os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+            trim = os.environ.pop(_TRIM_VAR, None)
             with dask.config.set(worker_config()):
                 cluster = LocalCluster(
                     n_workers=n,
@@ -462,7 +463,7 @@ def dask_client(client, scheduler, workers, dashboard):
         if main:
             signal.signal(signal.SIGINT, previous)
         if trim is not None:
-            os.environ["MALLOC_TRIM_THRESHOLD_"] = trim
+            os.environ[_TRIM_VAR] = trim
     c = Client(cluster)
     try:
         yield c
