@@ -12,6 +12,8 @@ import time
 
 import numpy as np
 
+from scanner.calibration.chessboard import Chessboard
+from scanner.calibration.pattern_image import plane_hits
 from scanner.cone_table import CameraRayTable, ConeTable
 from scanner.files import default_sensor
 from scanner.triangulation import Triangulator
@@ -29,4 +31,7 @@ uv = np.array([[sensor.camera.cx, sensor.camera.cy]])
 steps = np.array([float(step)])
 for method in (tri.exact_compiled, tri.cone, tri.plane):
     method(uv, steps)
+# the calibration images'
+ray = np.ones((1, 3))
+Chessboard().shade(plane_hits(ray, ray, np.eye(3), np.ones(3))[1])
 print(f"numba kernels ready in {time.perf_counter() - started:.0f} s")

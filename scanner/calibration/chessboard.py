@@ -17,6 +17,7 @@ from __future__ import annotations
 import dataclasses
 
 import cv2
+import numba
 import numpy as np
 from pydrake.math import RigidTransform
 
@@ -44,13 +45,22 @@ class Chessboard:
     def shade(self, xy: np.ndarray) -> np.ndarray:
         """Intensity (DN) of board points xy (n,2) in O; NaN off the board (one white square
         of margin around the squares)."""
-        s = self.square
-        x, y = xy[:, 0] / s, xy[:, 1] / s
-        on = (x >= -2) & (x <= self.cols + 1) & (y >= -2) & (y <= self.rows + 1)
-        in_squares = (x >= -1) & (x < self.cols) & (y >= -1) & (y < self.rows)
-        black = ((np.floor(x) + np.floor(y)) % 2 == 0) & in_squares
-        val = np.where(black, self.black_dn, self.white_dn)
-        return np.where(on, val, np.nan)
+        out = np.empty(len(xy))
+        xy = np.ascontiguousarray(xy, float)
+        _shade_kernel(xy, self.square, self.cols, self.rows, self.black_dn, self.white_dn, out)
+        return out
+
+
+@numba.njit(cache=True)
+def _shade_kernel(xy, square, cols, rows, black_dn, white_dn, out):
+    for i in range(xy.shape[0]):
+        x, y = xy[i, 0] / square, xy[i, 1] / square
+        if not (x >= -2 and x <= cols + 1 and y >= -2 and y <= rows + 1):
+            out[i] = np.nan
+            continue
+        i_x, i_y = int(np.floor(x)), int(np.floor(y))  # the square, from (-1, -1)
+        in_squares = i_x >= -1 and i_x < cols and i_y >= -1 and i_y < rows
+        out[i] = black_dn if in_squares and (i_x + i_y) & 1 == 0 else white_dn
 
 
 def render_board(scanner, board: Chessboard, X_CO: RigidTransform, rng, **kwargs) -> np.ndarray:

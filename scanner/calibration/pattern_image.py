@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import cv2
+import numba
 import numpy as np
 import open3d as o3d
 from pydrake.math import RigidTransform
@@ -55,19 +56,47 @@ def render_pattern(
     H, W = cam.image_height, cam.image_width
     o, d = rays if rays is not None else pixel_rays(scanner, supersample)
     R, p = X_CO.rotation().matrix(), X_CO.translation()
-    n = R[:, 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        t = ((p - o) @ n) / (d @ n)
-    hit = o + t[:, None] * d
-    val = shade((hit - p) @ R[:, :2])
-    val = np.where(np.isfinite(t) & (t > 0) & np.isfinite(val), val, background_dn)
+    t, xy = plane_hits(o, d, R, p)
+    ahead = t > 0  # NaN (parallel to the plane) is not
+    if ahead.all():
+        val = shade(xy)
+        val = np.where(np.isfinite(val), val, background_dn)
+    else:
+        val = np.full(len(o), float(background_dn))
+        on = shade(xy[ahead])
+        val[ahead] = np.where(np.isfinite(on), on, background_dn)
     if occluders is not None:
         rays32 = np.concatenate([o, d], axis=1).astype(np.float32)
         t_occ = occluders.cast_rays(o3d.core.Tensor(rays32))["t_hit"].numpy()
-        blocked = np.isfinite(t_occ) & ~(np.isfinite(t) & (t > 0) & (t < t_occ))
+        blocked = np.isfinite(t_occ) & ~(ahead & (t < t_occ))
         val = np.where(blocked, occluder_dn, val)
     img = val.reshape(H, supersample, W, supersample).mean(axis=(1, 3))
     img = cv2.GaussianBlur(img, (0, 0), blur_px)
     electrons = rng.poisson(np.maximum(img, 0) * electrons_per_dn)
     img = electrons / electrons_per_dn + rng.normal(0, read_noise_dn, img.shape)
     return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+
+def plane_hits(o, d, R_CO, p_CO):
+    """Where rays o + t d (n,3, m, in C) meet the pattern's plane z_O = 0 (O at p_CO (3,)
+    with axes R_CO (3,3), in C): t (n,) m (NaN for a ray parallel to it) and the point's
+    x, y in O (n,2, m)."""
+    o, d = np.ascontiguousarray(o, float), np.ascontiguousarray(d, float)
+    t, xy = np.empty(len(o)), np.empty((len(o), 2))
+    R, p = np.ascontiguousarray(R_CO, float), np.ascontiguousarray(p_CO, float)
+    _plane_hits_kernel(o, d, R, p, t, xy)
+    return t, xy
+
+
+@numba.njit(cache=True)
+def _plane_hits_kernel(o, d, R, p, t, xy):
+    for i in range(o.shape[0]):
+        num = (p[0] - o[i, 0]) * R[0, 2] + (p[1] - o[i, 1]) * R[1, 2] + (p[2] - o[i, 2]) * R[2, 2]
+        den = d[i, 0] * R[0, 2] + d[i, 1] * R[1, 2] + d[i, 2] * R[2, 2]
+        ti = num / den if den != 0.0 else np.nan
+        t[i] = ti
+        q0 = o[i, 0] + ti * d[i, 0] - p[0]
+        q1 = o[i, 1] + ti * d[i, 1] - p[1]
+        q2 = o[i, 2] + ti * d[i, 2] - p[2]
+        xy[i, 0] = q0 * R[0, 0] + q1 * R[1, 0] + q2 * R[2, 0]
+        xy[i, 1] = q0 * R[0, 1] + q1 * R[1, 1] + q2 * R[2, 1]
