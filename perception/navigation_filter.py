@@ -238,7 +238,7 @@ _WARM_UP = nav_sensors.Readings(np.zeros(3), np.zeros(3), np.zeros(3), 1.0, np.z
 def filter_step(x: np.ndarray, readings: nav_sensors.Readings, dt: float, c: np.ndarray):
     """:func:`step` on one tick's readings (None: not come); c from :func:`params`."""
     return step(
-        np.asarray(x, float),
+        np.array(x, float),  # writable whatever its source: one compiled signature
         np.asarray(readings.dtheta_B, float),
         _NONE3 if readings.rpy is None else np.asarray(readings.rpy, float),
         _NONE3 if readings.v_D is None else np.asarray(readings.v_D, float),
@@ -302,10 +302,9 @@ class NavigationFilter(LeafSystem):
         self._c, self._mount = params(cfg, accel_noise), nav_sensors.dvl_mount(cfg)
         # compiled (or read from numba's cache) now, not in a timed run's first update
         x0 = initial_state(np.zeros(3), np.zeros(3), cfg)
-        for x in (x0, read_only(x0)):  # and as the context's state reaches the update
-            filter_step(x, _WARM_UP, self._dt, self._c)
-            pose_error(x, np.eye(3), np.zeros(3))
-            pose_covariance(x)
+        filter_step(read_only(x0), _WARM_UP, self._dt, self._c)  # as the context gives it
+        pose_error(x0, np.eye(3), np.zeros(3))
+        pose_covariance(x0)
         exp_so3(np.zeros(3))
         for R in (np.eye(3), np.eye(3).T):  # a rotation and a transposed one
             rpy_from_rotation(R)
