@@ -363,13 +363,19 @@ class HydrodynamicForces(LeafSystem):
     """Drake system: hydrodynamic spatial forces on a set of plant bodies.
 
     Input ports: ``body_poses`` and ``body_spatial_velocities`` (connect to the plant's),
-    ``current`` (6: v_c_W in m/s, its rate in m/s^2). Output port: ``spatial_forces``
-    (list of ExternallyAppliedSpatialForce, for the plant's applied_spatial_force input).
-    Discrete state: each body's twist at the last step, to estimate nu_dot, updated with
-    the plant's ``time_step`` (s).
+    ``current`` (6: v_c_W in m/s, its rate in m/s^2) and, with ``wrench_body`` (one of
+    ``bodies``), ``wrench_B`` (6: a wrench on that body at its origin, in its frame, torque
+    N m then force N: the thrusters', ``uvms.thrusters.Thrusters``). Output port:
+    ``spatial_forces`` (list of ExternallyAppliedSpatialForce, for the plant's
+    applied_spatial_force input): each body's, then the ``wrench_B`` in W, a force of its
+    own. Discrete state: each body's twist at the last step, to estimate nu_dot, updated
+    with the plant's ``time_step`` (s).
     """
 
-    def __init__(self, bodies, hydro_bodies: list[HydroBody], rho: float, time_step: float):
+    def __init__(
+        self, bodies, hydro_bodies: list[HydroBody], rho: float, time_step: float,
+        wrench_body=None,
+    ):  # fmt: skip
         super().__init__()
         self._indices = [b.index() for b in bodies]
         self._hydro = list(hydro_bodies)
@@ -400,6 +406,14 @@ class HydrodynamicForces(LeafSystem):
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
         )
         self._current = self.DeclareVectorInputPort("current", 6)
+        self._out = list(self._forces)
+        if wrench_body is not None:
+            self._wrench_k = self._indices.index(wrench_body.index())  # its row of R_WB
+            self._wrench = self.DeclareVectorInputPort("wrench_B", 6)
+            F = ExternallyAppliedSpatialForce()
+            F.body_index = wrench_body.index()
+            F.p_BoBq_B = np.zeros(3)
+            self._out.append(F)
         # the bodies' orientations and twists, computed once per input (``_twists``)
         self._twist_cache = self.DeclareCacheEntry(
             "R_WB and nu of the bodies",
@@ -466,4 +480,8 @@ class HydrodynamicForces(LeafSystem):
         )  # fmt: skip
         for F, row in zip(self._forces, self._F_W, strict=True):
             F.F_Bq_W = SpatialForce(row)
-        output.set_value(self._forces)
+        if len(self._out) > len(self._forces):
+            w = self._wrench.Eval(context)
+            R = np.asfortranarray(R_WB[self._wrench_k])  # column-major, as Drake's (D-95)
+            self._out[-1].F_Bq_W = SpatialForce(tau=R @ w[:3], f=R @ w[3:])
+        output.set_value(self._out)

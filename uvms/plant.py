@@ -293,20 +293,26 @@ def finish_hydrodynamics(
     dt = plant.time_step()
     hydro = builder.AddSystem(
         HydrodynamicForces(
-            [b for b, _ in registry.entries], [hb for _, hb in registry.entries], rho, dt
-        )
+            [b for b, _ in registry.entries],
+            [hb for _, hb in registry.entries],
+            rho,
+            dt,
+            wrench_body=h.base_body if h is not None else None,
+        )  # fmt: skip
     )
     hydro.set_name("hydrodynamics")
-    builder.Connect(plant.get_body_poses_output_port(), hydro.get_input_port(0))
-    builder.Connect(plant.get_body_spatial_velocities_output_port(), hydro.get_input_port(1))
-    builder.Connect(current.get_output_port(), hydro.get_input_port(2))
+    builder.Connect(plant.get_body_poses_output_port(), hydro.GetInputPort("body_poses"))
+    builder.Connect(
+        plant.get_body_spatial_velocities_output_port(),
+        hydro.GetInputPort("body_spatial_velocities"),
+    )
+    builder.Connect(current.get_output_port(), hydro.GetInputPort("current"))
     sources = [hydro.get_output_port()]
-    if h is not None:
+    if h is not None:  # the thrusters' wrench, applied with the water's forces
         specs = thrusters_from_plant(plant, h.base_body, G500_THRUSTERS)
-        thr = builder.AddSystem(Thrusters(h.base_body, specs, dt))
+        thr = builder.AddSystem(Thrusters(specs, dt))
         thr.set_name("thrusters")
-        builder.Connect(plant.get_body_poses_output_port(), thr.GetInputPort("body_poses"))
-        sources.append(thr.GetOutputPort("spatial_forces"))
+        builder.Connect(thr.GetOutputPort("wrench_B"), hydro.GetInputPort("wrench_B"))
         h.hydro, h.thrusters, h.thruster_specs, h.current = hydro, thr, specs, current
     sources.extend(extra_forces)
     mux = builder.AddSystem(ExternallyAppliedSpatialForceMultiplexer(len(sources)))

@@ -21,10 +21,6 @@ import dataclasses
 
 import numba
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
-from pydrake.multibody.math import SpatialForce
-from pydrake.multibody.plant import ExternallyAppliedSpatialForce
 from pydrake.systems.framework import LeafSystem
 
 from uvms.config import param
@@ -179,7 +175,8 @@ class Thrusters(LeafSystem):
     """Drake system: thruster dynamics and their forces on the vehicle body.
 
     Input ``thrust_command`` (n, N). Outputs ``thrust`` (n, N, the thrust produced now) and
-    ``spatial_forces`` (ExternallyAppliedSpatialForce list on the body). State: propeller
+    ``wrench_B`` (6: their resultant on the body at its origin, in B, Drake's order: torque
+    N m, then force N; ``uvms.hydrodynamics.HydrodynamicForces`` applies it). State: propeller
     speeds (rad/s), updated every ``time_step`` (s) with the exact discretisation of the
     first-order lag. ``thrust`` stands for the drives' speed feedback (what a real
     thruster controller reports), from which faults are detected
@@ -189,27 +186,21 @@ class Thrusters(LeafSystem):
     its speed's thrust from its time on.
     """
 
-    def __init__(self, body, specs: list[ThrusterSpec], time_step: float):
+    def __init__(self, specs: list[ThrusterSpec], time_step: float):
         super().__init__()
         self._fault_t = np.full(len(specs), np.inf)  # s: when each thruster loses power
         self._degraded_t = np.full(len(specs), np.inf)  # s: when each thruster degrades
         self._fraction = np.ones(len(specs))  # the thrust left once degraded
         self._first_degraded_t = np.inf  # s: the first degradation's time
         self._ones = read_only(np.ones(len(specs)))  # fraction_at's answer before then
-        self._body_index = body.index()
         self._specs = specs
         n = len(specs)
         self._k = np.array([s.gain for s in specs])
         self._n_max = np.array([s.max_speed for s in specs])
         self._decay = np.exp(-time_step / np.array([s.time_constant for s in specs]))
-        self._B = allocation_matrix(specs)  # 6 x n: body wrench [f; tau] per N of thrust
-        self._force = ExternallyAppliedSpatialForce()
-        self._force.body_index = self._body_index
-        self._force.p_BoBq_B = np.zeros(3)
+        B = allocation_matrix(specs)  # 6 x n: body wrench [f; tau] per N of thrust
+        self._B_tau_f = np.ascontiguousarray(np.vstack([B[3:], B[:3]]))  # [tau; f] per N
         self._cmd = self.DeclareVectorInputPort("thrust_command", n)
-        self._body_pose_port = self.DeclareAbstractInputPort(
-            "body_poses", AbstractValue.Make([RigidTransform()])
-        )
         self._speed = self.DeclareDiscreteState(n)
         # compiled (or read from numba's cache) here, not in a timed run's first step
         z = read_only(np.zeros(n))  # the state as the context gives it
@@ -223,15 +214,11 @@ class Thrusters(LeafSystem):
             self._calc_thrust,
             {self.discrete_state_ticket(self._speed), self.time_ticket()},
         )
-        self.DeclareAbstractOutputPort(
-            "spatial_forces",
-            lambda: AbstractValue.Make([ExternallyAppliedSpatialForce()]),
-            self._calc_forces,
-            {
-                self.discrete_state_ticket(self._speed),
-                self.input_port_ticket(self._body_pose_port.get_index()),
-                self.time_ticket(),
-            },
+        self.DeclareVectorOutputPort(
+            "wrench_B",
+            6,
+            self._calc_wrench,
+            {self.discrete_state_ticket(self._speed), self.time_ticket()},
         )
 
     def set_faults(self, faults: list) -> None:
@@ -283,10 +270,5 @@ class Thrusters(LeafSystem):
     def _calc_thrust(self, context, output):
         output.SetFromVector(self._thrust_now(context))
 
-    def _calc_forces(self, context, output):
-        f = self._thrust_now(context)
-        X_WB = self._body_pose_port.Eval(context)[self._body_index]
-        R_WB = X_WB.rotation().matrix()
-        w_B = self._B @ f
-        self._force.F_Bq_W = SpatialForce(tau=R_WB @ w_B[3:], f=R_WB @ w_B[:3])
-        output.set_value([self._force])
+    def _calc_wrench(self, context, output):
+        output.SetFromVector(self._B_tau_f @ self._thrust_now(context))

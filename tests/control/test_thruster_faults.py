@@ -71,18 +71,12 @@ def test_mpc_spreads_the_thrust_over_the_thrusters_left(params):
 
 def _thruster_rig(faults, seconds, seed=0):
     """The thrusters alone, commanded sinusoids of +-60 N, watched by the monitor."""
-    from pydrake.multibody.plant import MultibodyPlant
-    from pydrake.multibody.tree import SpatialInertia
-
     from uvms.thrusters import ThrusterSpec
 
-    plant = MultibodyPlant(0.0)
-    body = plant.AddRigidBody("b", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
-    plant.Finalize()
     rng = np.random.default_rng(seed)
     specs = [ThrusterSpec(n, np.zeros(3), np.array([1.0, 0, 0])) for n in G500_THRUSTERS]
     builder = DiagramBuilder()
-    thr = builder.AddSystem(Thrusters(body, specs, 0.01))
+    thr = builder.AddSystem(Thrusters(specs, 0.01))
     thr.set_faults(faults)
     src = builder.AddSystem(Sine(np.full(5, 60.0), rng.uniform(0.5, 2.0, 5), rng.uniform(0, 6, 5)))
     mon = builder.AddSystem(ThrusterMonitor(specs, 0.01, seed=seed))
@@ -90,7 +84,7 @@ def _thruster_rig(faults, seconds, seed=0):
     builder.Connect(src.get_output_port(0), mon.GetInputPort("thrust_command"))
     builder.Connect(thr.GetOutputPort("thrust"), mon.GetInputPort("thrust"))
     diagram = builder.Build()
-    sim = Simulator(diagram)  # nothing asks for the forces: body_poses stays unconnected
+    sim = Simulator(diagram)
     sim.AdvanceTo(seconds)
     mctx = mon.GetMyContextFromRoot(sim.get_context())
     health = mon.GetOutputPort("health").Eval(mctx)
