@@ -304,7 +304,8 @@ class NavigationFilter(LeafSystem):
         x0 = initial_state(np.zeros(3), np.zeros(3), cfg)
         filter_step(read_only(x0), _WARM_UP, self._dt, self._c)  # as the context gives it
         pose_error(x0, np.eye(3), np.zeros(3))
-        pose_covariance(x0)
+        for x in (x0, read_only(x0)):  # the update's and the context's
+            pose_covariance(x)
         exp_so3(np.zeros(3))
         for R in (np.eye(3), np.eye(3).T):  # a rotation and a transposed one
             rpy_from_rotation(R)
