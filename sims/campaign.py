@@ -185,8 +185,8 @@ def _worker_name() -> str:
 
 
 def run_trial(sim: str, scenario_yaml: str, k: int, keep_logs: str) -> dict:
-    """One trial in a worker: the scenario from its YAML text, run in a scratch folder.
-    Returns {trial, summary | error (the traceback), worker, core, trial_wall_time_s, files
+    """One trial in a worker: the scenario from its YAML text, run in a scratch folder
+    (with ``keep_logs`` none, without outputs: its summary is all that is kept). Returns {trial, summary | error (the traceback), worker, core, trial_wall_time_s, files
     (name -> bytes: the run.mcap when kept)}; a trial that raises is returned, not raised."""
     from uvms.config import loads_yaml
 
@@ -196,7 +196,8 @@ def run_trial(sim: str, scenario_yaml: str, k: int, keep_logs: str) -> dict:
     with tempfile.TemporaryDirectory(prefix=f"uvms-trial-{k}-") as scratch:
         try:
             sc = spec.validate(loads_yaml(scenario_yaml, spec.schema_type()), f"trial {k}")
-            summary = spec.run(sc, sc.random_seed, Path(scratch))
+            # a log no one keeps is not written (D-96)
+            summary = spec.run(sc, sc.random_seed, Path(scratch) if keep_logs != "none" else None)
             result["summary"] = json.loads(json.dumps(summary, default=_plain))
         except Exception:
             result["error"] = traceback.format_exc()

@@ -58,7 +58,8 @@ class Sim(NamedTuple):
         return self._scenario_attr("trial_scenario")(sc, seed, k)
 
     def run(self, sc, seed: int, out) -> dict:
-        """One run without replay, its outputs (run.mcap, summary.json, ...) in ``out``."""
+        """One run without replay, its outputs (run.mcap, summary.json, ...) in ``out``
+        (None: none written, the summary returned)."""
         return importlib.import_module(self.module).run(sc, seed, out, **self.run_kwargs)
 
     def outcome(self, summary: dict) -> tuple[bool, str]:

@@ -415,11 +415,14 @@ def _figure(path: Path, r: PassResult) -> None:
 
 
 def run(sc: ScanPassScenario, seed: int, out, progress=None) -> dict:
-    """One pass; writes run.mcap, deskew.png and summary.json to ``out``."""
-    out = prepare_output_dir(out)
+    """One pass; writes run.mcap, deskew.png and summary.json to ``out`` (None: only
+    returns the summary)."""
+    out = prepare_output_dir(out) if out is not None else None
     if progress:
         progress("simulating the pass, the sweep and the navigation sensors ...")
     r = scan_pass(sc, seed)
+    if out is None:
+        return r.summary
     if progress:
         progress("writing run.mcap and deskew.png ...")
     write_log(out / "run.mcap", sc, seed, r)
