@@ -43,6 +43,7 @@ OCCLUSION_TOLERANCE = 1e-3  # m: a camera ray may hit the scene this much before
 SURFACE_JUMP = 0.005  # m: a gap this wide between fan samples may be a depth jump ...
 JUMP_RATIO = 4.0  # ... if it is also this many times wider than the gaps beside it
 EDGE_BISECTIONS = 16  # halvings of a jump's fan interval: the edge to 1/65536 of a sample
+EDGE_LEVELS_PER_CAST = 4  # ... resolved 4 at a time: each cast holds 15 mid-rays per jump
 
 
 @dataclasses.dataclass
@@ -283,18 +284,33 @@ class ScanSimulator:
         lo, hi = al[k], al[k + 1]
         pA, pB = p_C[k], p_C[k + 1]
         poses = _LinePoses(R_all, p_all, li[k])
-        for _ in range(EDGE_BISECTIONS):
-            mid = 0.5 * (lo + hi)
-            pm, _ = self._lit_many(steps[li[k]], mid, poses)
-            dA = np.linalg.norm(pm - pA, axis=1)
-            dB = np.linalg.norm(pm - pB, axis=1)
-            hitm = np.isfinite(pm[:, 0])
+        m, levels = len(k), EDGE_LEVELS_PER_CAST
+        nodes = 2**levels - 1  # the mid-rays of a bisection tree that deep, cast at once
+        probe_poses = _LinePoses(R_all, p_all, np.tile(li[k], nodes))
+        probe_steps = np.tile(steps[li[k]], nodes)
+        pA_n, pB_n = np.tile(pA, (nodes, 1)), np.tile(pB, (nodes, 1))
+        for _ in range(EDGE_BISECTIONS // levels):
+            # node i of a level has children 2i (the edge below its mid) and 2i + 1 (above)
+            los, his, mids = lo[None], hi[None], []
+            for _ in range(levels):
+                mid = 0.5 * (los + his)
+                mids.append(mid)
+                los = np.stack([los, mid], axis=1).reshape(-1, m)
+                his = np.stack([mid, his], axis=1).reshape(-1, m)
+            pm, _ = self._lit_many(probe_steps, np.concatenate(mids).ravel(), probe_poses)
+            dA = np.linalg.norm(pm - pA_n, axis=1)
+            dB = np.linalg.norm(pm - pB_n, axis=1)
             on_a = np.where(
-                hitm,
+                np.isfinite(pm[:, 0]),
                 np.nan_to_num(dA, nan=np.inf) <= np.nan_to_num(dB, nan=np.inf),
-                ~np.isfinite(pA[:, 0]),
-            )
-            lo, hi = np.where(on_a, mid, lo), np.where(on_a, hi, mid)
+                ~np.isfinite(pA_n[:, 0]),
+            ).reshape(nodes, m)
+            node, first, cols = np.zeros(m, int), 0, np.arange(m)
+            for level in range(levels):  # down the tree, as one halving after the other
+                a = on_a[first + node, cols]
+                mid = mids[level][node, cols]
+                lo, hi = np.where(a, mid, lo), np.where(a, hi, mid)
+                node, first = 2 * node + a, first + 2**level
         out = []
         for sample, edge_alpha, side in ((k, lo, 0), (k + 1, hi, 1)):
             pe, _ = self._lit_many(steps[li[k]], edge_alpha, poses)
@@ -312,6 +328,8 @@ class ScanSimulator:
         times = np.asarray(times, float)
         line, uv_true, p_C, p_W = self.lines(steps, poses)
         kept, uv = self.imaging.detect(line, uv_true, np.linalg.norm(p_C, axis=1), self.rng)
+        if kept.all():  # every detection found (the Gaussian imaging): nothing to copy out
+            kept = slice(None)
         return Scan(
             uv=uv[kept],
             steps=steps[line[kept]].astype(float),

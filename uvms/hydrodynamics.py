@@ -378,6 +378,7 @@ class HydrodynamicForces(LeafSystem):
     ):  # fmt: skip
         super().__init__()
         self._indices = [b.index() for b in bodies]
+        self._rows = [int(i) for i in self._indices]  # into the plant's lists of bodies
         self._hydro = list(hydro_bodies)
         self._model = HydroModel(self._hydro, rho)
         n = len(self._hydro)
@@ -454,8 +455,8 @@ class HydrodynamicForces(LeafSystem):
         n = len(self._indices)
         R_WB, nu = np.empty((n, 3, 3)), np.empty((n, 6))
         finite = twists_kernel(
-            np.array([X[i].GetAsMatrix34() for i in self._indices]),
-            np.array([V[i].get_coeffs() for i in self._indices]),
+            np.array([X[i].GetAsMatrix34() for i in self._rows]),
+            np.array([V[i].get_coeffs() for i in self._rows]),
             R_WB,
             nu,
         )

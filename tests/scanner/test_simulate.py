@@ -190,3 +190,21 @@ def test_a_line_is_imaged_up_to_the_edge_of_the_surface_it_lights():
     for k in lines:
         y = s.p_C_true[front & (s.line == k), 1]
         assert y.min() < -0.1 + 1.5 * row_m and y.max() > 0.1 - 1.5 * row_m, (k, y.min(), y.max())
+
+
+def test_the_edge_search_several_halvings_a_cast_is_one_halving_at_a_time(monkeypatch):
+    """The edges of depth jumps are bisected 16 times, several halvings resolved per cast
+    (a tree of mid-rays): the detections are those of one halving per cast, to the bit."""
+    import scanner.simulate as simulate
+
+    wall, box = _wall_and_box()
+    scans = {}
+    for levels in (1, 2, simulate.EDGE_LEVELS_PER_CAST):
+        monkeypatch.setattr(simulate, "EDGE_LEVELS_PER_CAST", levels)
+        sim = ScanSimulator(SCANNER, [wall, box], pixel_noise_px=0.0, fan_samples=150, seed=1)
+        scans[levels] = sim.scan(RigidTransform(), np.arange(-400, 401, 100))
+    one = scans.pop(1)
+    assert len(one) > 1000
+    for s in scans.values():
+        np.testing.assert_array_equal(s.uv, one.uv)
+        np.testing.assert_array_equal(s.p_C_true, one.p_C_true)
