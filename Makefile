@@ -10,12 +10,14 @@ OUT    ?= out/demo
 
 setup: $(STAMP)
 
+# --no-compile: Python compiles what is imported when it is first imported, not all
+# of every package at install (half the install's time)
 $(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
 	@bash tools/ensure_system_deps.sh
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found; install Python 3.11 (apt-get install python3.11 python3.11-venv)"; exit 1; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV) || { echo "error: could not create a venv; install python3.11-venv"; exit 1; }
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[dev]'
+	$(PY) -m pip install -q --no-compile -c constraints.txt -e '.[dev]'
 	@touch $(STAMP)
 
 demo: $(STAMP)
