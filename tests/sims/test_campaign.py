@@ -130,9 +130,6 @@ def test_two_workers_give_each_trial_the_summary_of_a_sequential_run_bit_for_bit
         alone = spec.run(trial, trial.random_seed, tmp_path / f"alone{k}")
         got = json.loads((tmp_path / "c" / "trials" / str(k) / "summary.json").read_text())
         assert _untimed(got) == _untimed(json.loads(json.dumps(alone))), k
-        if k == 0:  # run without a log (a campaign's trials when no log is kept): the same
-            bare = spec.run(trial, trial.random_seed, None)
-            assert _untimed(json.loads(json.dumps(bare))) == _untimed(got)
         row = c.rows[k]
         assert row["param.amphora_x_m"] == params["amphora_x_m"]
         assert row["ee_error_at_grasp_mm"] == alone["ee_error_at_grasp_mm"]

@@ -65,12 +65,14 @@ def test_a_hand_20_mm_off_the_handle_gets_no_hold():
     assert s["amphora_lifted_m"] is None or abs(s["amphora_lifted_m"]) < 0.01
 
 
-def test_a_run_is_a_function_of_scenario_and_seed(truth_run):
+def test_a_run_is_a_function_of_scenario_and_seed(truth_run, tmp_path):
     """The same (scenario, seed) on a fresh diagram gives the same summary, a second
-    simulation of one built diagram too; another seed gives another run (the navigation's
+    simulation of one built diagram too, and with its outputs written as without (the
+    log's recorder publishes more); another seed gives another run (the navigation's
     noise, the thruster feedback's)."""
     sc = load_grasp_scenario(overrides=[*TRUTH, "mission.max_time_s=80"])
-    again = run(sc, seed=0)
+    again = run(sc, seed=0, out=tmp_path / "again")
+    assert (tmp_path / "again" / "run.mcap").stat().st_size > 1000
     assert _same_run(truth_run, again)
     other = run(sc, seed=1)
     assert other["success"]
