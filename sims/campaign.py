@@ -186,8 +186,9 @@ def _worker_name() -> str:
 
 def run_trial(sim: str, scenario_yaml: str, k: int, keep_logs: str) -> dict:
     """One trial in a worker: the scenario from its YAML text, run in a scratch folder
-    (with ``keep_logs`` none, without outputs: its summary is all that is kept). Returns {trial, summary | error (the traceback), worker, core, trial_wall_time_s, files
-    (name -> bytes: the run.mcap when kept)}; a trial that raises is returned, not raised."""
+    (with ``keep_logs`` none, without outputs: its summary is all that is kept). Returns
+    {trial, summary | error (the traceback), worker, core, trial_wall_time_s, files (name
+    -> bytes: the run.mcap when kept)}; a trial that raises is returned, not raised."""
     from uvms.config import loads_yaml
 
     spec = sim_named(sim)

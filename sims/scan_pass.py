@@ -417,7 +417,8 @@ def _figure(path: Path, r: PassResult) -> None:
 def run(sc: ScanPassScenario, seed: int, out, progress=None) -> dict:
     """One pass; writes run.mcap, deskew.png and summary.json to ``out`` (None: only
     returns the summary)."""
-    out = prepare_output_dir(out) if out is not None else None
+    if out is not None:
+        out = prepare_output_dir(out)  # before the pass: a folder it cannot write fails now
     if progress:
         progress("simulating the pass, the sweep and the navigation sensors ...")
     r = scan_pass(sc, seed)

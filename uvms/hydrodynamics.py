@@ -359,6 +359,14 @@ def world_forces_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_c
             F_W[b, 3 + i] = (R[i, 0] * tau[b, 0] + R[i, 2] * tau[b, 2]) + R[i, 1] * tau[b, 1]
 
 
+def _force_at_origin(body_index) -> ExternallyAppliedSpatialForce:
+    """A spatial force on a body, applied at its origin (set its F_Bq_W, in W)."""
+    F = ExternallyAppliedSpatialForce()
+    F.body_index = body_index
+    F.p_BoBq_B = np.zeros(3)
+    return F
+
+
 class HydrodynamicForces(LeafSystem):
     """Drake system: hydrodynamic spatial forces on a set of plant bodies.
 
@@ -393,12 +401,7 @@ class HydrodynamicForces(LeafSystem):
                 m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
                 m.p_cg, R, zeros, x, False, 0.01, c[:3], c[3:], self._tau, self._F_W,
             )  # fmt: skip
-        self._forces = []
-        for index in self._indices:
-            F = ExternallyAppliedSpatialForce()
-            F.body_index = index
-            F.p_BoBq_B = np.zeros(3)
-            self._forces.append(F)
+        self._forces = [_force_at_origin(index) for index in self._indices]
         self._dt = float(time_step)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
@@ -407,14 +410,11 @@ class HydrodynamicForces(LeafSystem):
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
         )
         self._current = self.DeclareVectorInputPort("current", 6)
-        self._out = list(self._forces)
+        self._wrench, self._out = None, self._forces
         if wrench_body is not None:
             self._wrench_k = self._indices.index(wrench_body.index())  # its row of R_WB
             self._wrench = self.DeclareVectorInputPort("wrench_B", 6)
-            F = ExternallyAppliedSpatialForce()
-            F.body_index = wrench_body.index()
-            F.p_BoBq_B = np.zeros(3)
-            self._out.append(F)
+            self._out = [*self._forces, _force_at_origin(wrench_body.index())]
         # the bodies' orientations and twists, computed once per input (``_twists``)
         self._twist_cache = self.DeclareCacheEntry(
             "R_WB and nu of the bodies",
@@ -481,7 +481,7 @@ class HydrodynamicForces(LeafSystem):
         )  # fmt: skip
         for F, row in zip(self._forces, self._F_W, strict=True):
             F.F_Bq_W = SpatialForce(row)
-        if len(self._out) > len(self._forces):
+        if self._wrench is not None:
             w = self._wrench.Eval(context)
             R = np.asfortranarray(R_WB[self._wrench_k])  # column-major, as Drake's (D-95)
             self._out[-1].F_Bq_W = SpatialForce(tau=R @ w[:3], f=R @ w[3:])

@@ -58,13 +58,10 @@ def render_pattern(
     R, p = X_CO.rotation().matrix(), X_CO.translation()
     t, xy = plane_hits(o, d, R, p)
     ahead = t > 0  # NaN (parallel to the plane) is not
-    if ahead.all():
-        val = shade(xy)
-        val = np.where(np.isfinite(val), val, background_dn)
-    else:
-        val = np.full(len(o), float(background_dn))
-        on = shade(xy[ahead])
-        val[ahead] = np.where(np.isfinite(on), on, background_dn)
+    sel = slice(None) if ahead.all() else ahead  # the board is seldom behind a pixel's ray
+    on = shade(xy[sel])
+    val = np.full(len(o), float(background_dn))
+    val[sel] = np.where(np.isfinite(on), on, background_dn)
     if occluders is not None:
         rays32 = np.concatenate([o, d], axis=1).astype(np.float32)
         t_occ = occluders.cast_rays(o3d.core.Tensor(rays32))["t_hit"].numpy()
