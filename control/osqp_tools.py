@@ -13,7 +13,7 @@ OSQP catches SIGINT itself while it solves (it ends the solve with status "inter
 and then puts Python's handler back: a Ctrl-C that lands in a solve never reaches Python.
 A controller solving at every step spends much of a run in OSQP, so ``uvms sim`` runs
 went on to the end after Ctrl-C now and then (a flaky test found it). :func:`solve`
-raises ``KeyboardInterrupt`` for that status.
+hands that SIGINT on to Python's handler.
 """
 
 import dataclasses
@@ -93,14 +93,23 @@ def update(solver, *, Px=None, Ax=None, q=None, l=None, u=None):
 
 
 def solve(solver) -> Result:
-    """``solver.solve(raise_error=False)`` on the compiled solver with fd 1 silenced; a
-    solve interrupted by SIGINT raises KeyboardInterrupt (OSQP swallowed the signal)."""
+    """``solver.solve(raise_error=False)`` on the compiled solver with fd 1 silenced. A
+    SIGINT that OSQP swallowed is raised again for Python's handler: Python's default one
+    raises KeyboardInterrupt (said to come from the solve); one that only takes note
+    (``sims.stop_request``) returns, and the problem is solved again, whole."""
+    import signal
+
     from osqp.ext_builtin import OSQP_SIGINT
 
     raw = solver._solver
-    with QuietCStdout():
-        raw.solve()
+    while True:
+        with QuietCStdout():
+            raw.solve()
+        if raw.info.status_val != OSQP_SIGINT:
+            break
+        try:
+            signal.raise_signal(signal.SIGINT)
+        except KeyboardInterrupt:
+            raise KeyboardInterrupt("interrupted during an OSQP solve") from None
     info = raw.info
-    if info.status_val == OSQP_SIGINT:
-        raise KeyboardInterrupt("interrupted during an OSQP solve")
     return Result(raw.solution.x, str(info.status), int(info.status_val), int(info.iter))

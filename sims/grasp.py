@@ -49,6 +49,7 @@ from sims.grasp_scenario import (
     validate,
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
+from sims.stop_request import StopRequest
 from uvms.errors import SimulationError
 from uvms.faults import (
     JOINT_KINDS,
@@ -403,24 +404,28 @@ def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
     sim.Initialize()
     if g.visualizer is not None:
         g.visualizer.StartRecording()
-    mctx = g.mission.GetMyContextFromRoot(ctx)
+    mctx, mode = g.mission.GetMyContextFromRoot(ctx), g.mission.GetOutputPort("mode")
     cfg, k, status = sc.mission, 0, "completed"
     end = cfg.max_time_s + cfg.abort_limit_s + 5.0
     t_wall = time.perf_counter()
     try:
-        while k * cfg.period_s < end and g.mission.GetOutputPort("mode").Eval(mctx) not in TERMINAL:
-            k += 1
-            t = k * cfg.period_s  # the mission's own event times, not a running sum (D-17)
-            try:
-                sim.AdvanceTo(t)
-            except RuntimeError as e:
-                raise SimulationError(
-                    f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
-                ) from e
-            _weld_if_held(g, ctx)
-            if progress and k % 50 == 0:
-                progress(f"t = {t:5.1f} s: {g.mission.GetOutputPort('mode').Eval(mctx).value}")
-    except KeyboardInterrupt:
+        with StopRequest() as stop:
+            while k * cfg.period_s < end and mode.Eval(mctx) not in TERMINAL:
+                if stop.requested:
+                    status = "interrupted"
+                    break
+                k += 1
+                t = k * cfg.period_s  # the mission's own event times, not a running sum (D-17)
+                try:
+                    sim.AdvanceTo(t)
+                except RuntimeError as e:
+                    raise SimulationError(
+                        f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
+                    ) from e
+                _weld_if_held(g, ctx)
+                if progress and k % 50 == 0:
+                    progress(f"t = {t:5.1f} s: {mode.Eval(mctx).value}")
+    except KeyboardInterrupt:  # a second Ctrl-C
         status = "interrupted"
     return sim, status, time.perf_counter() - t_wall
 

@@ -55,6 +55,7 @@ from scanner.system import ScannerSystem, sweep_core
 from sims.obstacles_recorder import ObstaclesRecorder
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
+from sims.stop_request import StopRequest
 from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
@@ -430,26 +431,30 @@ def simulate(g: ObstaclesDiagram, sc: ObstacleScenario, progress=None):
     k, status = 0, "completed"
     t_wall = time.perf_counter()
     try:
-        while not all_done(memory.Eval(ectx), g.cfg):
-            if k * sc.control_period_s >= sc.max_time_s:
-                status = "time limit"
-                break
-            k += 1
-            t = k * sc.control_period_s  # the executive's own event times (D-17)
-            try:
-                sim.AdvanceTo(t)
-            except RuntimeError as e:
-                raise SimulationError(
-                    f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
-                ) from e
-            if progress and k % 100 == 0:
-                m, mon = memory.Eval(ectx), g.executive.monitor
-                done = sum(r["reached"] for r in m.results)
-                progress(
-                    f"t = {t:5.1f} s: {mon.goal_name}, {mon.status}; "
-                    f"{done}/{len(m.results)} way-points reached, {mon.total_replans} replans"
-                )
-    except KeyboardInterrupt:
+        with StopRequest() as stop:
+            while not all_done(memory.Eval(ectx), g.cfg):
+                if stop.requested:
+                    status = "interrupted"
+                    break
+                if k * sc.control_period_s >= sc.max_time_s:
+                    status = "time limit"
+                    break
+                k += 1
+                t = k * sc.control_period_s  # the executive's own event times (D-17)
+                try:
+                    sim.AdvanceTo(t)
+                except RuntimeError as e:
+                    raise SimulationError(
+                        f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
+                    ) from e
+                if progress and k % 100 == 0:
+                    m, mon = memory.Eval(ectx), g.executive.monitor
+                    done = sum(r["reached"] for r in m.results)
+                    progress(
+                        f"t = {t:5.1f} s: {mon.goal_name}, {mon.status}; "
+                        f"{done}/{len(m.results)} way-points reached, {mon.total_replans} replans"
+                    )
+    except KeyboardInterrupt:  # a second Ctrl-C
         status = "interrupted"
     return sim, status, time.perf_counter() - t_wall
 

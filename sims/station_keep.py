@@ -24,12 +24,13 @@ from control.station_keeping import (
 )
 from sims.outputs import prepare_output_dir, write_replay, write_summary
 from sims.randomize import check_intervals, trial_rng, trial_seed, uniform
+from sims.stop_request import StopRequest
 from uvms.config import load_scenario as load_typed
 from uvms.config import param
 from uvms.current import CurrentConfig, OceanCurrent
 from uvms.errors import ConfigError, SimulationError
 from uvms.hydrodynamics import GRAVITY
-from uvms.log import McapLog, raise_on_sigterm
+from uvms.log import McapLog
 from uvms.plant import (
     add_scene_object,
     add_uvms,
@@ -42,6 +43,7 @@ from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
+STOP_CHECK_S = 1.0  # simulated time between looks at a stop request, s
 
 
 @dataclasses.dataclass
@@ -294,7 +296,6 @@ def run(
         from pydrake.geometry import Meshcat
 
         meshcat = Meshcat()
-    raise_on_sigterm()
     status = "completed"
     wall = 0.0
     try:
@@ -312,15 +313,20 @@ def run(
         if vis is not None:
             vis.StartRecording()
         t_wall = time.perf_counter()
-        step = max(1.0, sc.duration_s / 20)
-        t = 0.0
+        report_every = max(1.0, sc.duration_s / 20)  # s of simulated time
+        t, k, next_report = 0.0, 0, report_every
         try:
-            while t < sc.duration_s - 1e-9:
-                t = min(sc.duration_s, t + step)
-                sim.AdvanceTo(t)
-                if progress:
-                    progress(t, sc.duration_s)
-        except KeyboardInterrupt:
+            with StopRequest() as stop:
+                while t < sc.duration_s - 1e-9 and not stop.requested:
+                    k += 1
+                    t = min(sc.duration_s, k * STOP_CHECK_S)
+                    sim.AdvanceTo(t)
+                    if progress and (t >= next_report - 1e-9 or t >= sc.duration_s - 1e-9):
+                        progress(t, sc.duration_s)
+                        next_report += report_every
+                if stop.requested:
+                    status = "interrupted"
+        except KeyboardInterrupt:  # a second Ctrl-C
             status = "interrupted"
         except RuntimeError as e:
             raise SimulationError(f"simulation failed at t = {ctx.get_time():.2f} s: {e}") from e

@@ -222,22 +222,6 @@ def _jsonable(x):
     raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
 
 
-class _Terminated(KeyboardInterrupt):
-    pass
-
-
-def raise_on_sigterm() -> None:
-    """Turn SIGTERM into KeyboardInterrupt so that logs are finished on the way out (in the
-    main thread only: a campaign's worker runs its trials in another one)."""
-    import threading
-
-    def handler(signum, frame):
-        raise _Terminated()
-
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, handler)
-
-
 def summarize(path: str | Path) -> dict:
     """Topics, message counts, time span, the scenario and the summary record of an MCAP
     log, a cut-off one too (``uvms.run_log.RunLog.describe``)."""

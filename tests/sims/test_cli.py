@@ -85,8 +85,9 @@ def test_interrupted_run_leaves_a_valid_log(tmp_path):
     assert b"simulated" in seen, seen[-500:]
     time.sleep(1.0)
     p.send_signal(signal.SIGINT)
-    p.wait(timeout=60)
+    _, err = p.communicate(timeout=60)
     s = summarize(out / "run.mcap")
+    assert s["summary"] is not None, (p.returncode, (seen + err)[-2000:].decode())
     assert s["summary"]["status"] == "interrupted"
     assert s["topics"]["/vehicle/pose"] > 10
 
