@@ -92,6 +92,34 @@ def test_interrupted_run_leaves_a_valid_log(tmp_path):
     assert s["topics"]["/vehicle/pose"] > 10
 
 
+def test_an_interrupted_grasp_ends_at_a_mission_period_with_its_summary(tmp_path):
+    """Ctrl-C once the mission runs: the run ends at its next period as it would at its
+    end (exit 1, status interrupted in summary.json and in the whole log), well before
+    the mission would have."""
+    out = tmp_path / "grasp"
+    p = subprocess.Popen(
+        [*UVMS, "sim", "grasp", "--out", str(out), "--no-replay",
+         "--set", "perception=!TruthPerception {}"],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    deadline, seen = time.time() + 180, b""
+    while time.time() < deadline and b"t = " not in seen and p.poll() is None:
+        if select.select([p.stderr], [], [], 0.5)[0]:
+            seen += os.read(p.stderr.fileno(), 4096)
+    assert b"t = " in seen, seen[-500:]
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 1, (seen + err)[-2000:].decode()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert summary["sim_time_s"] < 15.0  # the mission's first stage, not its end
+    period = 0.05  # the default scenario's mission.period_s
+    assert abs(summary["sim_time_s"] / period - round(summary["sim_time_s"] / period)) < 1e-6
+    log = summarize(out / "run.mcap")
+    assert not log["truncated"] and log["summary"]["status"] == "interrupted"
+
+
 def test_help_mentions_units(capsys):
     with contextlib.suppress(SystemExit):
         main(["sim", "station-keep", "--help"])
