@@ -8,8 +8,12 @@ solves, for level k = 1..K over the controlled velocities x (8, ``control.kinema
     s.t. lo <= A x <= hi                 (the hard constraints)
          J_i x = J_i x_i*   for i < k    (what every level above achieved)
 
-so a lower level can never disturb a higher one. Each level is one OSQP problem made once
-with a fixed (dense) sparsity pattern, updated in place every step (``update``), warm
+so a lower level can never disturb a higher one. The equalities (and any hard constraint
+whose bounds meet) are solved for before the QP (``eliminate_equalities``): x moves only in
+their null space, and the QP has inequalities alone, which ADMM settles in tens of
+iterations even where the levels above are near singular. Each level is one OSQP problem
+made once per shape with a fixed (dense) sparsity pattern, updated in place every step
+(``update``), warm
 started from the last solution, polished, and its answer checked (status and constraint
 violation, ``max_violation``) before it is trusted. A level that fails gives way: the
 answer of the levels above stands, the levels below still act in what is left, and the
@@ -37,6 +41,7 @@ from control.osqp_tools import update as osqp_update
 
 INF = 1e20
 VIOLATION_TOL = 1e-6
+RANK_TOL = 1e-6  # singular values at most this fraction of the largest count as zero
 
 
 @dataclasses.dataclass
@@ -63,10 +68,10 @@ class _Level:
         self.solver = None
 
     def solve(self, P, q, A, lo, hi):
-        if self.solver is not None and A.shape != self.shape:
-            self.solver = None  # a level above gave way: this one has fewer rows now
+        if self.solver is not None and (P.shape, A.shape) != self.shape:
+            self.solver = None  # a level above gave way, or its equalities' rank changed
         if self.solver is None:
-            self.shape = A.shape
+            self.shape = (P.shape, A.shape)
             self.solver = osqp.OSQP()
             self.solver.setup(
                 P=dense_pattern(P.shape, upper=True).csc(P),
@@ -109,7 +114,27 @@ def _determined(kept_J) -> bool:
     if sum(len(J) for J in kept_J) < N_X:
         return False
     s = np.linalg.svd(np.vstack(kept_J), compute_uv=False)
-    return bool(s[-1] > 1e-6 * s[0])
+    return bool(s[-1] > RANK_TOL * s[0])
+
+
+def eliminate_equalities(A, lo, hi, x):
+    """The rows of lo <= A x <= hi with lo == hi (what the levels above achieved, rates
+    held fixed) solved for, so that the QP keeps inequalities only: x = x0 + N z, with x0
+    (N_X,) the nearest point to x that meets them and N (N_X, d) an orthonormal basis of
+    their null space (directions whose singular value is at most RANK_TOL of the largest
+    count as free, as in ``_determined``). Returns x0, N and the inequality rows in z:
+    (A_in N, lo_in - A_in x0, hi_in - A_in x0)."""
+    eq = lo == hi
+    if not eq.any():
+        return x, np.eye(N_X), A, lo, hi
+    E, f = A[eq], lo[eq]
+    U, s, Vt = np.linalg.svd(E)
+    r = int(np.sum(s > RANK_TOL * s[0])) if s[0] > 0 else 0
+    x0 = x + Vt[:r].T @ ((U[:, :r].T @ (f - E @ x)) / s[:r])
+    N = Vt[r:].T
+    A_in = A[~eq]
+    shift = A_in @ x0
+    return x0, N, A_in @ N, lo[~eq] - shift, hi[~eq] - shift
 
 
 class TaskPriorityController:
@@ -173,7 +198,13 @@ class TaskPriorityController:
             A = np.vstack([A_h, *kept_J]) if kept_J else A_h
             lo = np.concatenate([lo_h, *kept_b])
             hi = np.concatenate([hi_h, *kept_b])
-            xk, status = self._solve(k, P, q, A, lo, hi, qps)
+            x0, N, A_z, lo_z, hi_z = eliminate_equalities(A, lo, hi, x)
+            if N.shape[1] == 0:  # the equalities fix x
+                xk, status = x0, "solved"
+            else:
+                P_z = N.T @ P @ N
+                z, status = self._solve(k, P_z, N.T @ (P @ x0 + q), A_z, lo_z, hi_z, qps)
+                xk = None if z is None else x0 + N @ z
             viol = _violation(A, lo, hi, xk)
             if status != "solved" or viol > 10 * VIOLATION_TOL:
                 reasons.append(

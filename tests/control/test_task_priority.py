@@ -301,3 +301,53 @@ def test_manipulability_gradient_against_central_differences(kin):
         # the task's row is the gradient (m well above the difference step)
         A, _ = Manipulability().evaluate(kin)
         np.testing.assert_allclose(A[0, 4:], g, rtol=0, atol=0)
+
+
+class _Rows:
+    """A task of fixed rows: evaluate gives (J, e) whatever the state."""
+
+    def __init__(self, name, J, e):
+        self.name, self._J, self._e = name, J, e
+
+    def evaluate(self, kin):
+        return self._J, self._e
+
+
+class _Box:
+    """A hard constraint |x_i| <= bound on every rate."""
+
+    name = "box"
+
+    def __init__(self, bound):
+        self._b = bound
+
+    def evaluate(self, kin):
+        return np.eye(8), (np.full(8, -self._b), np.full(8, self._b))
+
+
+def test_a_near_singular_level_above_still_gives_the_exact_lower_level_quickly(kin):
+    """A first level of 6 rows whose smallest singular value is 2e-4 of its largest (an
+    arm near a singular pose), a second of 4 rows below it, a box that does not bind:
+    every level solves, in a few dozen ADMM iterations, to the answer of the KKT
+    equations (the first level's damped least squares, then the second's with the first's
+    rates held)."""
+    rng = np.random.default_rng(12)
+    U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    V, _ = np.linalg.qr(rng.normal(size=(8, 8)))
+    J1 = U @ np.diag([1.0, 0.9, 0.8, 0.5, 0.3, 2e-4]) @ V[:, :6].T
+    e1, J2, e2 = rng.normal(size=6), rng.normal(size=(4, 8)), rng.normal(size=4)
+    damping = 1e-4
+    c = TaskPriorityController(
+        kin, [_Box(50.0)], [[_Rows("first", J1, e1)], [_Rows("second", J2, e2)]], damping
+    )
+    X, q = _state(rng)
+    out = c.step(X, q)
+    assert out.ok, out.reasons
+    D = damping * np.eye(8)
+    x1 = np.linalg.solve(J1.T @ J1 + D, J1.T @ e1)
+    K = np.block([[J2.T @ J2 + D, J1.T], [J1, np.zeros((6, 6))]])
+    x2 = np.linalg.solve(K, np.concatenate([J2.T @ e2, J1 @ x1]))[:8]
+    np.testing.assert_allclose(J1 @ out.x, J1 @ x1, atol=1e-6)  # the first level held
+    np.testing.assert_allclose(out.x, x2, atol=1e-4 * np.linalg.norm(x2))
+    for level in c._qp:
+        assert level.solver._solver.info.iter <= 100
