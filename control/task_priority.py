@@ -1,4 +1,4 @@
-"""The task-priority controller: strict priorities solved as a cascade of QPs on OSQP.
+"""The task-priority controller: strict priorities solved as a cascade of QPs (OSQP).
 
 Given hard constraints (inequality tasks: joint limits, velocity limits, manipulability)
 and levels of equality tasks in priority order (``control.tasks``), each control step
@@ -11,11 +11,12 @@ solves, for level k = 1..K over the controlled velocities x (8, ``control.kinema
 so a lower level can never disturb a higher one. The equalities (and any hard constraint
 whose bounds meet) are solved for before the QP (``eliminate_equalities``): x moves only in
 their null space, and the QP has inequalities alone, which ADMM settles in tens of
-iterations even where the levels above are near singular. Each level is one OSQP problem
-made once per shape with a fixed (dense) sparsity pattern, updated in place every step
-(``update``), warm
-started from the last solution, polished, and its answer checked (status and constraint
-violation, ``max_violation``) before it is trusted. A level that fails gives way: the
+iterations even where the levels above are near singular. Where no hard constraint binds
+at the level's own minimum (a linear solve), that minimum is its answer; else the QP goes
+to OSQP. Each level is one OSQP problem made once per shape with a fixed (dense) sparsity
+pattern, updated in place when it is solved (``update``), warm started from its last
+solution, polished, and its answer checked (status and constraint violation,
+``max_violation``) before it is trusted. A level that fails gives way: the
 answer of the levels above stands, the levels below still act in what is left, and the
 reason is reported. A task that is not finite (a NaN target), or hard constraints that
 cannot be met, give a safe hold (all zero) with the reason: the controller never raises
@@ -97,6 +98,20 @@ class _Level:
             )
         r = osqp_solve(self.solver)
         return r.x, r.status
+
+
+def _unconstrained_minimum(P, q, A, lo, hi):
+    """The minimum of 1/2 z'P z + q'z (P positive definite: the damping) when it meets lo <=
+    A z <= hi, which it then solves exactly; None when a bound is broken there or P is
+    singular."""
+    try:
+        z = np.linalg.solve(P, -q)
+    except np.linalg.LinAlgError:
+        return None
+    Az = A @ z
+    if np.all(np.isfinite(z)) and np.all(Az >= lo) and np.all(Az <= hi):
+        return z
+    return None
 
 
 def _violation(A, lo, hi, x) -> float:
@@ -203,7 +218,11 @@ class TaskPriorityController:
                 xk, status = x0, "solved"
             else:
                 P_z = N.T @ P @ N
-                z, status = self._solve(k, P_z, N.T @ (P @ x0 + q), A_z, lo_z, hi_z, qps)
+                q_z = N.T @ (P @ x0 + q)
+                z = _unconstrained_minimum(P_z, q_z, A_z, lo_z, hi_z)
+                status = "solved"
+                if z is None:  # a hard constraint binds there: the QP
+                    z, status = self._solve(k, P_z, q_z, A_z, lo_z, hi_z, qps)
                 xk = None if z is None else x0 + N @ z
             viol = _violation(A, lo, hi, xk)
             if status != "solved" or viol > 10 * VIOLATION_TOL:

@@ -313,41 +313,51 @@ class _Rows:
         return self._J, self._e
 
 
-class _Box:
-    """A hard constraint |x_i| <= bound on every rate."""
+class _Bound:
+    """A hard constraint |x_j| <= bound on one rate."""
 
-    name = "box"
+    name = "bound"
 
-    def __init__(self, bound):
-        self._b = bound
+    def __init__(self, j, bound):
+        self._j, self._b = j, bound
 
     def evaluate(self, kin):
-        return np.eye(8), (np.full(8, -self._b), np.full(8, self._b))
+        A = np.zeros((1, 8))
+        A[0, self._j] = 1.0
+        return A, (np.array([-self._b]), np.array([self._b]))
 
 
 def test_a_near_singular_level_above_still_gives_the_exact_lower_level_quickly(kin):
     """A first level of 6 rows whose smallest singular value is 2e-4 of its largest (an
-    arm near a singular pose), a second of 4 rows below it, a box that does not bind:
-    every level solves, in a few dozen ADMM iterations, to the answer of the KKT
-    equations (the first level's damped least squares, then the second's with the first's
-    rates held)."""
+    arm near a singular pose), a second of 4 rows below it, and a bound on one rate that
+    the second level's own minimum breaks and the first's does not. The first level is
+    its damped least squares exactly; the second binds the bound and is solved by OSQP
+    in at most 100 iterations, to the KKT equations' answer with the first's rates held
+    and the bound met as an equality."""
     rng = np.random.default_rng(12)
     U, _ = np.linalg.qr(rng.normal(size=(6, 6)))
     V, _ = np.linalg.qr(rng.normal(size=(8, 8)))
     J1 = U @ np.diag([1.0, 0.9, 0.8, 0.5, 0.3, 2e-4]) @ V[:, :6].T
     e1, J2, e2 = rng.normal(size=6), rng.normal(size=(4, 8)), rng.normal(size=4)
-    damping = 1e-4
+    D = 1e-4 * np.eye(8)
+    x1 = np.linalg.solve(J1.T @ J1 + D, J1.T @ e1)
+
+    def kkt(E, f):  # min |J2 x - e2|^2 + x'D x subject to E x = f
+        K = np.block([[J2.T @ J2 + D, E.T], [E, np.zeros((len(E), len(E)))]])
+        return np.linalg.solve(K, np.concatenate([J2.T @ e2, f]))[:8]
+
+    free = kkt(J1, J1 @ x1)  # the second level with no bound
+    j = int(np.argmax(np.abs(free) - np.abs(x1)))
+    bound = 0.5 * (abs(x1[j]) + abs(free[j]))  # met by the first level, broken by the second
+    assert abs(x1[j]) < bound < abs(free[j])
     c = TaskPriorityController(
-        kin, [_Box(50.0)], [[_Rows("first", J1, e1)], [_Rows("second", J2, e2)]], damping
+        kin, [_Bound(j, bound)], [[_Rows("first", J1, e1)], [_Rows("second", J2, e2)]], 1e-4
     )
     X, q = _state(rng)
     out = c.step(X, q)
     assert out.ok, out.reasons
-    D = damping * np.eye(8)
-    x1 = np.linalg.solve(J1.T @ J1 + D, J1.T @ e1)
-    K = np.block([[J2.T @ J2 + D, J1.T], [J1, np.zeros((6, 6))]])
-    x2 = np.linalg.solve(K, np.concatenate([J2.T @ e2, J1 @ x1]))[:8]
-    np.testing.assert_allclose(J1 @ out.x, J1 @ x1, atol=1e-6)  # the first level held
-    np.testing.assert_allclose(out.x, x2, atol=1e-4 * np.linalg.norm(x2))
-    for level in c._qp:
-        assert level.solver._solver.info.iter <= 100
+    E = np.vstack([J1, np.eye(8)[j]])
+    x2 = kkt(E, np.concatenate([J1 @ x1, [np.sign(free[j]) * bound]]))
+    np.testing.assert_allclose(out.x, x2, atol=1e-7 * np.linalg.norm(x2))
+    assert c._qp[0].solver is None  # the first level's own minimum met the bound
+    assert c._qp[1].solver._solver.info.iter <= 100
