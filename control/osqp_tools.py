@@ -19,6 +19,7 @@ hands that SIGINT on to Python's handler.
 import dataclasses
 import functools
 import os
+import signal
 import sys
 
 import numpy as np
@@ -97,8 +98,6 @@ def solve(solver) -> Result:
     SIGINT that OSQP swallowed is raised again for Python's handler: Python's default one
     raises KeyboardInterrupt (said to come from the solve); one that only takes note
     (``sims.stop_request``) returns, and the problem is solved again, whole."""
-    import signal
-
     from osqp.ext_builtin import OSQP_SIGINT
 
     raw = solver._solver

@@ -50,7 +50,6 @@ from sims.grasp_scenario import (
 )
 from sims.outputs import build_and_simulate, open_outputs, write_replay, write_summary
 from sims.stop_request import StopRequest
-from uvms.errors import SimulationError
 from uvms.faults import (
     JOINT_KINDS,
     LASTING_KINDS,
@@ -61,7 +60,7 @@ from uvms.faults import (
     windows,
 )
 from uvms.gripper import GripperSystem
-from uvms.sim_config import make_simulator
+from uvms.sim_config import advance_to, make_simulator
 from uvms.thrusters import SATURATED
 
 # Seeds of the run's random systems, offset from the run's seed (one stream each).
@@ -416,12 +415,7 @@ def simulate(g: GraspDiagram, sc: GraspScenario, progress=None):
                     break
                 k += 1
                 t = k * cfg.period_s  # the mission's own event times, not a running sum (D-17)
-                try:
-                    sim.AdvanceTo(t)
-                except RuntimeError as e:
-                    raise SimulationError(
-                        f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
-                    ) from e
+                advance_to(sim, t)
                 _weld_if_held(g, ctx)
                 if progress and k % 50 == 0:
                     progress(f"t = {t:5.1f} s: {mode.Eval(mctx).value}")

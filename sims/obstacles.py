@@ -60,7 +60,7 @@ from uvms.config import check_values, param
 from uvms.config import load_scenario as load_typed
 from uvms.errors import ConfigError, SimulationError
 from uvms.scene_meshes import SceneMeshes
-from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
+from uvms.sim_config import PlantConfig, SimulatorSettings, advance_to, make_simulator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "obstacles.yaml"
 FLOOR_Z = -2.0  # the gantry tank's floor top (m, W)
@@ -441,12 +441,7 @@ def simulate(g: ObstaclesDiagram, sc: ObstacleScenario, progress=None):
                     break
                 k += 1
                 t = k * sc.control_period_s  # the executive's own event times (D-17)
-                try:
-                    sim.AdvanceTo(t)
-                except RuntimeError as e:
-                    raise SimulationError(
-                        f"simulation failed at t = {ctx.get_time():.2f} s: {e}"
-                    ) from e
+                advance_to(sim, t)
                 if progress and k % 100 == 0:
                     m, mon = memory.Eval(ectx), g.executive.monitor
                     done = sum(r["reached"] for r in m.results)

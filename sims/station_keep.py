@@ -39,7 +39,7 @@ from uvms.plant import (
     make_plant,
     pose,
 )
-from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
+from uvms.sim_config import PlantConfig, SimulatorSettings, advance_to, make_simulator
 from uvms.thrusters import ThrusterAllocator
 
 DEFAULT_SCENARIO = Path(__file__).parent / "scenarios" / "station_keep.yaml"
@@ -320,7 +320,7 @@ def run(
                 while t < sc.duration_s - 1e-9 and not stop.requested:
                     k += 1
                     t = min(sc.duration_s, k * STOP_CHECK_S)
-                    sim.AdvanceTo(t)
+                    advance_to(sim, t)
                     if progress and (t >= next_report - 1e-9 or t >= sc.duration_s - 1e-9):
                         progress(t, sc.duration_s)
                         next_report += report_every
@@ -328,8 +328,6 @@ def run(
                     status = "interrupted"
         except KeyboardInterrupt:  # a second Ctrl-C
             status = "interrupted"
-        except RuntimeError as e:
-            raise SimulationError(f"simulation failed at t = {ctx.get_time():.2f} s: {e}") from e
         wall = time.perf_counter() - t_wall
         summary = summarize(sc, rec, ctx.get_time(), wall, status, seed)
         if log:

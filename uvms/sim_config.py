@@ -69,3 +69,15 @@ def make_simulator(diagram, settings: SimulatorSettings | None = None):
     sim = Simulator(diagram)
     (settings or SimulatorSettings()).apply(sim)
     return sim
+
+
+def advance_to(simulator, t: float) -> None:
+    """``simulator.AdvanceTo(t)`` (t in s); a failure inside Drake (a solver, a system's
+    callback) raises SimulationError saying when."""
+    try:
+        simulator.AdvanceTo(t)
+    except RuntimeError as e:
+        from uvms.errors import SimulationError
+
+        at = simulator.get_context().get_time()
+        raise SimulationError(f"simulation failed at t = {at:.2f} s: {e}") from e

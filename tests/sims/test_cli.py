@@ -12,6 +12,7 @@ import time
 
 import pytest
 
+from sims.catalog import SIMS
 from sims.cli import main
 from uvms.log import summarize
 
@@ -114,7 +115,7 @@ def test_an_interrupted_grasp_ends_at_a_mission_period_with_its_summary(tmp_path
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted"
     assert summary["sim_time_s"] < 15.0  # the mission's first stage, not its end
-    period = 0.05  # the default scenario's mission.period_s
+    period = SIMS["grasp"].load(None, []).mission.period_s
     assert abs(summary["sim_time_s"] / period - round(summary["sim_time_s"] / period)) < 1e-6
     log = summarize(out / "run.mcap")
     assert not log["truncated"] and log["summary"]["status"] == "interrupted"

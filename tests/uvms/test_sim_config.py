@@ -2,12 +2,14 @@
 contact approximation and contact settings asked for, the simulator its real-time rate,
 and the defaults are the plant Drake makes by itself (so no run moved with them)."""
 
+import pytest
 from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
-from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from sims.grasp_scenario import load_grasp_scenario
 from uvms.plant import make_plant
-from uvms.sim_config import PlantConfig, SimulatorSettings, make_simulator
+from uvms.errors import SimulationError
+from uvms.sim_config import PlantConfig, SimulatorSettings, advance_to, make_simulator
 
 
 def test_the_plant_config_reaches_the_plant():
@@ -42,3 +44,22 @@ def test_the_scenarios_sections_reach_drake():
     p.Finalize()
     assert make_simulator(b.Build()).get_target_realtime_rate() == 0.0
     assert SimulatorSettings().publish_every_time_step is False
+
+
+def test_a_failure_inside_drake_is_a_simulation_error_saying_when():
+    class FailsAtHalf(LeafSystem):
+        def __init__(self):
+            super().__init__()
+            self.DeclareDiscreteState(1)
+            self.DeclarePeriodicDiscreteUpdateEvent(0.25, 0.0, self._update)
+
+        def _update(self, context, state):
+            if context.get_time() >= 0.5:
+                raise RuntimeError("the solver diverged")
+
+    b = DiagramBuilder()
+    b.AddSystem(FailsAtHalf())
+    sim = make_simulator(b.Build())
+    advance_to(sim, 0.4)
+    with pytest.raises(SimulationError, match=r"t = 0\.50 s: .*the solver diverged"):
+        advance_to(sim, 2.0)
