@@ -7,8 +7,8 @@ from pydrake.multibody.plant import DiscreteContactApproximation, MultibodyPlant
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
 from sims.grasp_scenario import load_grasp_scenario
-from uvms.plant import make_plant
 from uvms.errors import SimulationError
+from uvms.plant import make_plant
 from uvms.sim_config import PlantConfig, SimulatorSettings, advance_to, make_simulator
 
 
