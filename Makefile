@@ -10,6 +10,10 @@ OUT    ?= out/demo
 
 setup: $(STAMP)
 
+# Python writes the bytecode of what it imports (__pycache__/, ignored by git), so every
+# process after the first reads it rather than compiling each module again (D-101)
+unexport PYTHONDONTWRITEBYTECODE
+
 # --no-compile: Python compiles what is imported when it is first imported, not all
 # of every package at install (half the install's time)
 $(STAMP): pyproject.toml constraints.txt tools/ensure_system_deps.sh
