@@ -38,6 +38,7 @@ Not for: thrusters (``uvms.thrusters``) or the current's own dynamics (``uvms.cu
 from __future__ import annotations
 
 import dataclasses
+import itertools
 
 import numba
 import numpy as np
@@ -339,24 +340,34 @@ def twists_kernel(X34, V_W, R_WB, nu):
 
 @numba.njit(cache=True)
 def world_forces_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
-                   R_WB, nu, nu_prev, have_prev, dt, v_c_W, a_c_W, tau, F_W):  # fmt: skip
+                        R_WB, nu, x, dt, current, w_B, k, tau, F_W):  # fmt: skip
     """The wrenches of :meth:`HydroModel.wrenches_compiled` with nu_dot = (nu - nu_prev) /
-    dt (0 without a previous sample), expressed in W as Drake's coefficients [torque;
-    force] (n,6) in F_W, rotated in einsum's order so the numbers are the vectorised
-    rule's to the bit; tau (n,6) is scratch (in B)."""
+    dt from the system's state x = [nu_prev (6n); have_prev] (0 without a previous
+    sample) and current = [v_c_W (m/s); its rate (m/s^2)], expressed in W as Drake's
+    coefficients [torque; force] in F_W's first n rows, rotated in einsum's order so the
+    numbers are the vectorised rule's to the bit; tau (n,6) is scratch (in B). With
+    k >= 0, F_W's row n is the wrench w_B = [torque N m; force N] on body k at its origin,
+    in B, rotated into W column by column (``RotationMatrix.matrix() @ w``'s rounding,
+    D-95)."""
     n = nu.shape[0]
+    have_prev = x[6 * n] > 0.5
     nu_dot = np.empty((n, 6))
     for b in range(n):
         for j in range(6):
-            prev = nu_prev[6 * b + j] if have_prev else nu[b, j]
+            prev = x[6 * b + j] if have_prev else nu[b, j]
             nu_dot[b, j] = (nu[b, j] - prev) / dt
     _wrench_kernel(M_rem, M_fold, M_A, D_l, D_q, buoyancy, fold_weight, p_cb, p_cg,
-                   R_WB, nu, nu_dot, v_c_W, a_c_W, tau)  # fmt: skip
+                   R_WB, nu, nu_dot, current[:3], current[3:], tau)  # fmt: skip
     for b in range(n):
         R = R_WB[b]
         for i in range(3):
             F_W[b, i] = (R[i, 0] * tau[b, 3] + R[i, 2] * tau[b, 5]) + R[i, 1] * tau[b, 4]
             F_W[b, 3 + i] = (R[i, 0] * tau[b, 0] + R[i, 2] * tau[b, 2]) + R[i, 1] * tau[b, 1]
+    if k >= 0:
+        R = R_WB[k]
+        for i in range(3):
+            F_W[n, i] = (R[i, 0] * w_B[0] + R[i, 1] * w_B[1]) + R[i, 2] * w_B[2]
+            F_W[n, 3 + i] = (R[i, 0] * w_B[3] + R[i, 1] * w_B[4]) + R[i, 2] * w_B[5]
 
 
 def _force_at_origin(body_index) -> ExternallyAppliedSpatialForce:
@@ -390,19 +401,26 @@ class HydrodynamicForces(LeafSystem):
         self._hydro = list(hydro_bodies)
         self._model = HydroModel(self._hydro, rho)
         n = len(self._hydro)
+        self._dt = float(time_step)
+        self._forces = [_force_at_origin(index) for index in self._indices]
+        self._wrench, self._wrench_k, self._out = None, -1, self._forces
+        self._no_wrench = np.zeros(6)
+        if wrench_body is not None:
+            self._wrench_k = self._indices.index(wrench_body.index())  # its row of R_WB
+            self._out = [*self._forces, _force_at_origin(wrench_body.index())]
+        # the bodies' forces in W, then the wrench_B's; tau: scratch, in B
+        self._tau, self._F_W = np.empty((n, 6)), np.empty((len(self._out), 6))
         # compiled (or read from numba's cache) here, not in a timed run's first step
         zeros = np.zeros((n, 6))
-        self._tau, self._F_W = np.empty((n, 6)), np.empty((n, 6))  # scratch, out
         m, R = self._model, np.tile(np.eye(3), (n, 1, 1))
         twists_kernel(np.zeros((n, 3, 4)), zeros, R.copy(), zeros.copy())
         x = read_only(np.zeros(6 * n + 1))  # the state as the context gives it
-        for c in (np.zeros(6), read_only(np.zeros(6))):  # an input, by its source
+        inputs = (np.zeros(6), read_only(np.zeros(6)))  # an input, by its source
+        for c, w in itertools.product(inputs, inputs):
             world_forces_kernel(
                 m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
-                m.p_cg, R, zeros, x, False, 0.01, c[:3], c[3:], self._tau, self._F_W,
+                m.p_cg, R, zeros, x, self._dt, c, w, self._wrench_k, self._tau, self._F_W,
             )  # fmt: skip
-        self._forces = [_force_at_origin(index) for index in self._indices]
-        self._dt = float(time_step)
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", AbstractValue.Make([RigidTransform()])
         )
@@ -410,11 +428,8 @@ class HydrodynamicForces(LeafSystem):
             "body_spatial_velocities", AbstractValue.Make([SpatialVelocity()])
         )
         self._current = self.DeclareVectorInputPort("current", 6)
-        self._wrench, self._out = None, self._forces
         if wrench_body is not None:
-            self._wrench_k = self._indices.index(wrench_body.index())  # its row of R_WB
             self._wrench = self.DeclareVectorInputPort("wrench_B", 6)
-            self._out = [*self._forces, _force_at_origin(wrench_body.index())]
         # the bodies' orientations and twists, computed once per input (``_twists``)
         self._twist_cache = self.DeclareCacheEntry(
             "R_WB and nu of the bodies",
@@ -472,17 +487,13 @@ class HydrodynamicForces(LeafSystem):
 
     def _calc_forces(self, context, output):
         R_WB, nu, _ = self._twists(context)
-        x = context.get_discrete_state_vector().value()
-        c = self._current.Eval(context)
+        w = self._no_wrench if self._wrench is None else self._wrench.Eval(context)
         m = self._model
         world_forces_kernel(
             m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb,
-            m.p_cg, R_WB, nu, x, x[-1] > 0.5, self._dt, c[:3], c[3:], self._tau, self._F_W,
+            m.p_cg, R_WB, nu, context.get_discrete_state_vector().value(), self._dt,
+            self._current.Eval(context), w, self._wrench_k, self._tau, self._F_W,
         )  # fmt: skip
-        for F, row in zip(self._forces, self._F_W, strict=True):
+        for F, row in zip(self._out, self._F_W, strict=True):
             F.F_Bq_W = SpatialForce(row)
-        if self._wrench is not None:
-            w = self._wrench.Eval(context)
-            R = np.asfortranarray(R_WB[self._wrench_k])  # column-major, as Drake's (D-95)
-            self._out[-1].F_Bq_W = SpatialForce(tau=R @ w[:3], f=R @ w[3:])
         output.set_value(self._out)

@@ -344,7 +344,9 @@ def test_compiled_wrenches_agree_with_the_numpy_model_on_random_states():
 def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
     """The system's compiled twists and world wrenches against the vectorised route they
     replace (``twists_in_body``; ``wrenches_compiled`` then einsum into W), bit for bit on
-    random states, with and without a previous sample; a non-finite twist is reported."""
+    random states, with and without a previous sample; the thrusters' wrench rotated into
+    W as numpy rotates it column-major, or left alone without one; a non-finite twist is
+    reported."""
     from scipy.spatial.transform import Rotation
 
     from uvms.hydrodynamics import twists_kernel, world_forces_kernel
@@ -372,11 +374,19 @@ def test_the_systems_kernels_give_the_vectorised_rules_numbers_to_the_bit():
             [np.einsum("nij,nj->ni", R, tau[:, 3:]), np.einsum("nij,nj->ni", R, tau[:, :3])],
             axis=1,
         )
-        F_W = np.empty((2, 6))
+        w_B = rng.normal(size=6) * 100  # a wrench on body k (torque, force), in B
+        k_w = k % 3 - 1  # none, the first body, the second
+        ref_w = np.concatenate([np.asfortranarray(R[k_w]) @ w_B[:3],
+                                np.asfortranarray(R[k_w]) @ w_B[3:]])  # fmt: skip
+        F_W = np.full((3, 6), np.nan)
         world_forces_kernel(
             m.M_rem, m.M_fold, m.M_A, m.D_l, m.D_q, m.buoyancy, m.fold_weight, m.p_cb, m.p_cg,
-            R, nu, x, have_prev, dt, v_c, a_c, np.empty((2, 6)), F_W,
+            R, nu, x, dt, np.concatenate([v_c, a_c]), w_B, k_w, np.empty((2, 6)), F_W,
         )  # fmt: skip
-        assert np.array_equal(F_W, ref)
+        assert np.array_equal(F_W[:2], ref)
+        if k_w >= 0:  # as RotationMatrix.matrix() @ w rounds it (D-95)
+            assert np.array_equal(F_W[2], ref_w)
+        else:
+            assert np.isnan(F_W[2]).all()
     V_W[1, 4] = np.nan
     assert not twists_kernel(X34, V_W, R_out, nu)
