@@ -238,6 +238,9 @@ class ArmVehicleCommand:
     phase: int = 0
     jaw: float = 0.5
 
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of the abstract state are the value itself
+
 
 @dataclasses.dataclass(frozen=True)
 class Memory:

@@ -48,6 +48,7 @@ class ThrusterMonitor(LeafSystem):
         self._steps = max(1, int(round(detect_s / time_step)))
         self._abs, self._rel, self._noise = abs_tol_N, rel_tol, noise_N
         self._seed, self._dt = int(seed), float(time_step)
+        self._stream = (self._seed, THRUSTER_MONITOR)
         self._lost_below = float(lost_below)
         self._forget = float(np.exp(-4.0 * time_step / detect_s))  # the ratio's window
         self._cmd = self.DeclareVectorInputPort("thrust_command", n)
@@ -88,15 +89,13 @@ class ThrusterMonitor(LeafSystem):
         return context.get_discrete_state(self._x).value()[4 * n : 5 * n].copy()
 
     def _update(self, context, state):
-        x = context.get_discrete_state(self._x).value().copy()
-        rng = tick_generator([self._seed, THRUSTER_MONITOR], context.get_time(), self._dt)
-        noise = self._noise * rng.standard_normal(len(self.names))
-        measured = np.asarray(self._meas.Eval(context), float) + noise
-        command = np.asarray(self._cmd.Eval(context), float)
-        monitor_step(x, measured, command, self._k, self._n_max, self._decay, self._abs,
-                     self._rel, self._forget, self._steps, self._lost_below,
-                     context.get_time())  # fmt: skip
-        state.get_mutable_vector(self._x).SetFromVector(x)
+        t = context.get_time()
+        x = state.get_mutable_vector(self._x).get_mutable_value()  # stepped in place
+        x[:] = context.get_discrete_state(self._x).value()
+        rng = tick_generator(self._stream, t, self._dt)
+        measured = self._meas.Eval(context) + self._noise * rng.standard_normal(len(self.names))
+        monitor_step(x, measured, self._cmd.Eval(context), self._k, self._n_max, self._decay,
+                     self._abs, self._rel, self._forget, self._steps, self._lost_below, t)  # fmt: skip
 
 
 @numba.njit(cache=True)
