@@ -105,18 +105,27 @@ def _log_summary(args) -> int:
 
 
 def _bench_sim(args) -> int:
+    import statistics
+
     from sims.station_keep import load_scenario, run
 
+    if args.repeat < 1:
+        raise ConfigError(f"--repeat must be at least 1, got {args.repeat}")
     sc = load_scenario(args.scenario, [f"duration_s={args.duration!r}", f"random_seed={args.seed}"])
     t0 = time.perf_counter()
-    summary = run(sc, sc.random_seed, None, replay=False)
+    runs = [run(sc, sc.random_seed, None, replay=False) for _ in range(args.repeat)]
+    rtf = [s["real_time_factor"] for s in runs]
     result = {
         "benchmark": "sim",
         "scenario": "station-keep",
-        "sim_time_s": summary["sim_time_s"],
-        "wall_time_s": summary["wall_time_s"],
-        "real_time_factor": summary["real_time_factor"],
-        "build_time_s": time.perf_counter() - t0 - summary["wall_time_s"],
+        "sim_time_s": runs[0]["sim_time_s"],
+        "wall_time_s": statistics.median(s["wall_time_s"] for s in runs),
+        # the median of the runs: one run alone moves by a fifth with the machine's load
+        "real_time_factor": statistics.median(rtf),
+        "real_time_factor_best": max(rtf),
+        "real_time_factor_runs": rtf,
+        "build_time_s": (time.perf_counter() - t0 - sum(s["wall_time_s"] for s in runs))
+        / len(runs),
         "with_arm": sc.with_arm,
         "time_step_s": sc.plant.time_step_s,
         "goal_real_time_factor": 40.0,
@@ -124,7 +133,8 @@ def _bench_sim(args) -> int:
     print(
         json.dumps(result, indent=2)
         if args.json
-        else f"real-time factor {result['real_time_factor']:.1f} (sim s per wall s, goal 40)"
+        else f"real-time factor {result['real_time_factor']:.1f} (sim s per wall s, goal 40; "
+        f"median of {len(rtf)} runs, best {result['real_time_factor_best']:.1f})"
     )
     return 0
 
@@ -162,7 +172,7 @@ def _bench_campaign(args) -> int:
 def _bench_grasp(args) -> int:
     from sims.benches.grasp import bench
 
-    r = bench(trials=args.trials, seed=args.seed, workers=args.workers,
+    r = bench(trials=args.trials, seed=args.seed, workers=args.workers, repeat=args.repeat,
               progress=None if args.json else _say)  # fmt: skip
     if args.json:
         print(json.dumps(r, indent=2))
@@ -1040,10 +1050,13 @@ def parser() -> argparse.ArgumentParser:
     bs = benches.add_parser(
         "sim",
         help="real-time factor of the station-keeping sim",
-        description="Runs station keeping without logs or replay on one core and "
-        "prints real_time_factor (simulated s per wall s; goal at least 40).",
+        description="Runs station keeping without logs or replay --repeat times and "
+        "prints real_time_factor, the median of the runs (simulated s per wall s; goal at "
+        "least 40), with the best and every run's. Pin it to one core (taskset -c 0) for "
+        "one core's figure.",
     )
     bs.add_argument("--json", action="store_true", help="print JSON")
+    bs.add_argument("--repeat", type=int, default=5, help="runs, their median reported (default 5)")
     bs.add_argument("--duration", type=float, default=60.0, help="simulated time, s (default 60)")
     bs.add_argument("--scenario", help="scenario YAML")
     bs.add_argument("--seed", type=int, default=0)
@@ -1086,6 +1099,9 @@ def parser() -> argparse.ArgumentParser:
     bgr.add_argument("--trials", type=int, default=8)
     bgr.add_argument("--seed", type=int, default=0)
     bgr.add_argument("--workers", type=int, default=1)
+    bgr.add_argument(
+        "--repeat", type=int, default=1, help="runs of each trial, its best taken (default 1)"
+    )
     bgr.set_defaults(func=_bench_grasp)
     bd = benches.add_parser(
         "deskew",

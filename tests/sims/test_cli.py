@@ -121,6 +121,20 @@ def test_an_interrupted_grasp_ends_at_a_mission_period_with_its_summary(tmp_path
     assert not log["truncated"] and log["summary"]["status"] == "interrupted"
 
 
+def test_bench_sim_reports_the_median_of_its_runs_and_refuses_no_runs(capsys):
+    """``uvms bench sim --repeat 3``: three runs of the same simulated time, the figure
+    their median, the best their largest; --repeat 0 exits 2 before simulating."""
+    import statistics
+
+    assert main(["bench", "sim", "--json", "--duration", "1", "--repeat", "3"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["sim_time_s"] == pytest.approx(1.0) and len(r["real_time_factor_runs"]) == 3
+    assert r["real_time_factor"] == statistics.median(r["real_time_factor_runs"])
+    assert r["real_time_factor_best"] == max(r["real_time_factor_runs"]) > 0
+    assert main(["bench", "sim", "--repeat", "0"]) == 2
+    assert "--repeat must be at least 1" in capsys.readouterr().err
+
+
 def test_help_mentions_units(capsys):
     with contextlib.suppress(SystemExit):
         main(["sim", "station-keep", "--help"])
