@@ -70,6 +70,28 @@ def test_each_callback_is_counted_and_timed_and_its_result_handed_through():
         del sys.modules[mod.__name__]
 
 
+def test_the_loop_is_timed_where_a_run_imported_advance_to():
+    """A module holding ``uvms.sim_config.advance_to`` gets the timed one; it still
+    advances the simulator, and its calls and time are counted."""
+    import uvms.sim_config as sim_config
+
+    mod = types.ModuleType("made_up_run")
+    mod.advance_to = sim_config.advance_to
+    sys.modules[mod.__name__] = mod
+    try:
+        stats = {}
+        callback_times.time_the_loop([mod.__name__], stats)
+        assert mod.advance_to is not sim_config.advance_to
+        builder = DiagramBuilder()
+        builder.AddSystem(LeafSystem())
+        sim = Simulator(builder.Build())
+        mod.advance_to(sim, 0.5)
+        mod.advance_to(sim, 1.0)
+        assert sim.get_context().get_time() == 1.0 and stats["loop"][0] == 2
+    finally:
+        del sys.modules[mod.__name__]
+
+
 def test_no_command_exits_2(capsys):
     assert callback_times.main([]) == 2
     assert "give a uvms command" in capsys.readouterr().err

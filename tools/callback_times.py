@@ -1,7 +1,8 @@
 """How long each Python system callback takes per call while a run simulates: every
 private method of the project's Drake systems (the ``LeafSystem`` subclasses defined in
 its packages) timed with ``time.perf_counter``, then a ``uvms`` command run in this
-process, then a table of calls, microseconds a call and seconds in all, largest first.
+process, then a table of calls, microseconds a call, seconds in all and the share of the
+simulation loop (the time inside ``uvms.sim_config.advance_to``), largest first.
 
     OMP_NUM_THREADS=1 taskset -c 0 .venv/bin/python tools/callback_times.py -- \\
         sim grasp --perception truth --no-replay --no-plots --quiet --out DIR
@@ -81,6 +82,29 @@ def instrument(classes) -> dict:
     return stats
 
 
+def time_the_loop(modules, stats: dict) -> None:
+    """Time ``uvms.sim_config.advance_to`` (the runs' one way of advancing the simulator)
+    as ``stats["loop"]``, in every one of ``modules`` (names) that holds it."""
+    import uvms.sim_config as sim_config
+
+    original = sim_config.advance_to
+    entry = stats.setdefault("loop", [0, 0.0])
+
+    @functools.wraps(original)
+    def advance_to(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return original(*args, **kwargs)
+        finally:
+            entry[0] += 1
+            entry[1] += time.perf_counter() - t0
+
+    for name in modules:
+        mod = sys.modules.get(name)
+        if mod is not None and getattr(mod, "advance_to", None) is original:
+            mod.advance_to = advance_to
+
+
 def table(stats: dict, wall_s: float, top: int = 25) -> list[str]:
     """The rows, largest total first: calls, us a call, s in all, share of ``wall_s``."""
     rows = sorted(((k, n, t) for k, (n, t) in stats.items() if n), key=lambda r: -r[2])
@@ -99,14 +123,20 @@ def main(argv=None) -> int:
     if not command:
         print("give a uvms command after --, e.g. -- sim station-keep --out DIR", file=sys.stderr)
         return 2
-    stats = instrument(system_classes(project_modules()))
+    modules = project_modules()
+    stats = instrument(system_classes(modules))
+    loop: dict = {}
+    time_the_loop(modules, loop)
     from sims.cli import main as uvms
 
     t0 = time.perf_counter()
     rc = uvms(command)
     wall = time.perf_counter() - t0
-    print(f"uvms {' '.join(command)}: exit {rc}, {wall:.2f} s (shares are of this)")
-    for row in table(stats, wall, args.top):
+    n, in_loop = loop["loop"]
+    base, what = (in_loop, "the simulation loop") if n else (wall, "the whole command")
+    print(f"uvms {' '.join(command)}: exit {rc}, {wall:.2f} s, {in_loop:.2f} s in the loop "
+          f"(shares are of {what})")  # fmt: skip
+    for row in table(stats, base, args.top):
         print(row)
     return rc
 
