@@ -55,30 +55,31 @@ def project_modules(root: Path | None = None) -> list[str]:
     return names
 
 
+def _timed(entry: list, f):
+    """f, adding its calls and wall time (s) to entry = [calls, seconds]."""
+
+    @functools.wraps(f)
+    def wrapper(*args, **kwargs):
+        t0 = time.perf_counter()
+        try:
+            return f(*args, **kwargs)
+        finally:
+            entry[0] += 1
+            entry[1] += time.perf_counter() - t0
+
+    return wrapper
+
+
 def instrument(classes) -> dict:
     """Wrap each private method (not dunder) of ``classes`` with a timer; returns the
     stats, {"Class.method": [calls, seconds]}, filled in as the methods run. Methods are
     wrapped on the class, so systems made afterwards declare the timed ones."""
     stats: dict = {}
-
-    def timed(key, f):
-        entry = stats.setdefault(key, [0, 0.0])
-
-        @functools.wraps(f)
-        def wrapper(*args, **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return f(*args, **kwargs)
-            finally:
-                entry[0] += 1
-                entry[1] += time.perf_counter() - t0
-
-        return wrapper
-
     for cls in classes:
         for name, f in list(vars(cls).items()):
             if name.startswith("_") and not name.startswith("__") and inspect.isfunction(f):
-                setattr(cls, name, timed(f"{cls.__name__}.{name}", f))
+                key = f"{cls.__name__}.{name}"
+                setattr(cls, name, _timed(stats.setdefault(key, [0, 0.0]), f))
     return stats
 
 
@@ -88,17 +89,7 @@ def time_the_loop(modules, stats: dict) -> None:
     import uvms.sim_config as sim_config
 
     original = sim_config.advance_to
-    entry = stats.setdefault("loop", [0, 0.0])
-
-    @functools.wraps(original)
-    def advance_to(*args, **kwargs):
-        t0 = time.perf_counter()
-        try:
-            return original(*args, **kwargs)
-        finally:
-            entry[0] += 1
-            entry[1] += time.perf_counter() - t0
-
+    advance_to = _timed(stats.setdefault("loop", [0, 0.0]), original)
     for name in modules:
         mod = sys.modules.get(name)
         if mod is not None and getattr(mod, "advance_to", None) is original:

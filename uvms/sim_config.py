@@ -9,6 +9,7 @@ Not for: building the robots (``uvms.plant``).
 import dataclasses
 
 from uvms.config import param
+from uvms.errors import SimulationError
 
 CONTACT_APPROXIMATIONS = ("tamsi", "sap", "similar", "lagged")
 
@@ -77,7 +78,5 @@ def advance_to(simulator, t: float) -> None:
     try:
         simulator.AdvanceTo(t)
     except RuntimeError as e:
-        from uvms.errors import SimulationError
-
         at = simulator.get_context().get_time()
         raise SimulationError(f"simulation failed at t = {at:.2f} s: {e}") from e
