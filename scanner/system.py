@@ -30,6 +30,7 @@ from pydrake.systems.framework import LeafSystem
 
 from scanner.simulate import Scan, ScanSimulator
 from scanner.triangulation import Triangulator
+from uvms.between_steps import pose_at, time_to_step_end
 from uvms.scene_meshes import frame_poses
 
 
@@ -221,7 +222,9 @@ class ScannerSystem(LeafSystem):
     for every sim.
 
     The camera's true pose comes from the plant (``camera``: (plant, body B, X_BC the
-    camera in B), input ``body_poses``) or from an ``X_WC`` input (AbstractValue of
+    camera in B), inputs ``body_poses`` and ``body_spatial_velocities``: between the
+    plant's steps the pose at the line's instant, not at the step's end) or from an
+    ``X_WC`` input (AbstractValue of
     RigidTransform, W); with a plant, input ``X_WB`` (optional: the navigation's pose of
     B, W) gives each line's recorded pose (unconnected: the true one). With ``scene`` (a
     ``uvms.scene_meshes.SceneMeshes``), input ``query`` places the scene at each sweep's
@@ -247,6 +250,11 @@ class ScannerSystem(LeafSystem):
             self._poses = self.DeclareAbstractInputPort(
                 "body_poses", plant.get_body_poses_output_port().Allocate()
             )
+            self._velocities = self.DeclareAbstractInputPort(
+                "body_spatial_velocities",
+                plant.get_body_spatial_velocities_output_port().Allocate(),
+            )
+            self._time_step = float(plant.time_step())
             self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         else:
             self._poses = self._nav = None
@@ -267,10 +275,16 @@ class ScannerSystem(LeafSystem):
         return 1.0 / self.core.sim.scanner.camera_fps
 
     def _camera_poses(self, context):
-        """The camera's true pose and the pose the line records (None: the true one)."""
+        """The camera's true pose at the context's time (between the plant's steps, taken
+        back from the step's end along the body's velocity: ``uvms.between_steps``) and
+        the pose the line records (None: the true one)."""
         if self._poses is None:
             return RigidTransform(self._X_WC.Eval(context)), None
-        X_WC = RigidTransform(self._poses.Eval(context)[self._body].multiply(self._X_BC))
+        tau = time_to_step_end(context.get_time(), self._time_step)
+        X_WB = self._poses.Eval(context)[self._body]
+        if tau > 0.0:
+            X_WB = pose_at(X_WB, self._velocities.Eval(context)[self._body], tau)
+        X_WC = RigidTransform(X_WB.multiply(self._X_BC))
         if not self._nav.HasValue(context):
             return X_WC, None
         return X_WC, RigidTransform(self._nav.Eval(context).multiply(self._X_BC))

@@ -187,6 +187,10 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
         )
         scanner.set_name("scanner")
         builder.Connect(plant.get_body_poses_output_port(), scanner.GetInputPort("body_poses"))
+        builder.Connect(
+            plant.get_body_spatial_velocities_output_port(),
+            scanner.GetInputPort("body_spatial_velocities"),
+        )
         builder.Connect(sg.get_query_output_port(), scanner.GetInputPort("query"))
         builder.Connect(nav, scanner.GetInputPort("X_WB"))
         perc = builder.AddSystem(

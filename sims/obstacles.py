@@ -371,6 +371,10 @@ def build(sc: ObstacleScenario, seed: int, meshcat=None, log=None) -> ObstaclesD
     builder.Connect(query, executive.GetInputPort("query"))
     builder.Connect(mapper.GetOutputPort("sweep"), executive.GetInputPort("sweep"))
     builder.Connect(poses, scanner.GetInputPort("body_poses"))
+    builder.Connect(
+        plant.get_body_spatial_velocities_output_port(),
+        scanner.GetInputPort("body_spatial_velocities"),
+    )
     builder.Connect(query, scanner.GetInputPort("query"))
     builder.Connect(scanner.GetOutputPort("sweep"), mapper.GetInputPort("sweep"))
     builder.Connect(query, mapper.GetInputPort("query"))

@@ -127,3 +127,53 @@ def test_scanner_system_keeps_its_sweep_in_the_context():
     scanner._seed = 4
     _, other = run()
     assert not np.array_equal(other.scan.uv[:, 0], first.scan.uv[:, 0])
+
+
+def test_line_poses_between_plant_steps_are_the_bodys_at_the_line_time():
+    """A free body drifting and spinning at constant velocity in a discrete plant whose step
+    (0.01 s) is longer than the camera frame: each line's true camera pose is the body's at
+    the line's own instant, not the one the plant's state holds for its step's end."""
+    from pydrake.common.eigen_geometry import AngleAxis
+    from pydrake.math import RollPitchYaw, RotationMatrix
+    from pydrake.multibody.math import SpatialVelocity
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+    from pydrake.multibody.tree import SpatialInertia, UnitInertia
+
+    h, w, v = 0.01, np.array([0.0, 0.0, 0.8]), np.array([0.3, -0.1, 0.05])
+    b = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(b, h)
+    plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
+    body = plant.AddRigidBody("cam", SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1)))
+    plant.Finalize()
+    sim = ScanSimulator(SCANNER, [_wall()], pixel_noise_px=0.0, fan_samples=50)
+    core = ScannerCore(sim, Triangulator(SCANNER), STEPS, method="exact", batch=True)
+    X_BC = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.05, 0.0, 0.1])
+    scanner = b.AddSystem(ScannerSystem(core, camera=(plant, body, X_BC)))
+    b.Connect(plant.get_body_poses_output_port(), scanner.GetInputPort("body_poses"))
+    b.Connect(
+        plant.get_body_spatial_velocities_output_port(),
+        scanner.GetInputPort("body_spatial_velocities"),
+    )
+    d = b.Build()
+    s = Simulator(d)
+    ctx = s.get_mutable_context()
+    pctx = plant.GetMyMutableContextFromRoot(ctx)
+    X_W0 = RigidTransform(RollPitchYaw(0.2, 0.1, -0.4), [0.1, 0.2, -0.3])
+    plant.SetFreeBodyPose(pctx, body, X_W0)
+    plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(w, v))
+    s.AdvanceTo(8.5 / SCANNER.camera_fps)  # 9 lines of the first sweep
+    lines = scanner.GetMyContextFromRoot(ctx).get_abstract_state(0).get_value().lines
+    assert len(lines) == 9
+    held = []
+    for t, X_WC, _ in lines:
+        R = RotationMatrix(AngleAxis(np.linalg.norm(w) * t, w / np.linalg.norm(w)))
+        X_WB = RigidTransform(R.multiply(X_W0.rotation()), X_W0.translation() + v * t)
+        X_WC_true = X_WB.multiply(X_BC)
+        # the step moves p by h v exactly; q by h N(q) w, normalised: exp to second order
+        np.testing.assert_allclose(X_WC.translation(), X_WC_true.translation(), atol=1e-9)
+        np.testing.assert_allclose(
+            X_WC.rotation().matrix(), X_WC_true.rotation().matrix(), atol=1e-6
+        )
+        t_end = np.ceil(t / h - 1e-9) * h  # the step's end, whose pose the state holds
+        held.append(np.linalg.norm(X_WC.translation() - (X_WB.translation() + v * (t_end - t))))
+    assert max(held) > 1e-3  # the lines fall between the steps: holding would be off
