@@ -3,7 +3,7 @@
 # uvms sim grasp --set mission.ee_gain=0.5 --set perception='!TruthPerception {}'
 random_seed: 0
 plant:
-  time_step_s: 0.01
+  time_step_s: 0.025        # s; what the contacts and the hydrodynamics need (docs/decisions.md D-105)
 amphora:
   xy_m: [1.6, 0.0]
   yaw_rad: 3.14159          # the handle faces -x, towards the vehicle's start

@@ -3,7 +3,7 @@
 random_seed: 0
 duration_s: 60.0
 plant:
-  time_step_s: 0.01
+  time_step_s: 0.025        # s; what the contacts and the hydrodynamics need (docs/decisions.md D-105)
 control_period_s: 0.05
 settle_s: 10.0
 with_arm: false
