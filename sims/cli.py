@@ -185,6 +185,38 @@ def _bench_grasp(args) -> int:
     return 0
 
 
+def _bench_step(args) -> int:
+    from sims.benches.time_step import bench
+
+    r = bench(
+        steps=args.steps, reference_s=args.reference, duration_s=args.duration,
+        grasp=not args.no_grasp, plot=args.plot, progress=None if args.json else _say,
+    )  # fmt: skip
+    if args.json:
+        print(json.dumps(r, indent=2))
+        return 0
+    for name in ("station_keep", "grasp"):
+        if name not in r:
+            continue
+        print(f"{name} (default step {r[name]['default_step_s']} s), against "
+              f"{r['reference_step_s']} s:")  # fmt: skip
+        for x in r[name]["steps"]:
+            dev = x["deviation"]
+            extra = (
+                f"position error rms {1e3 * x['position_error_rms_m']:.2f} mm"
+                if name == "station_keep"
+                else f"grasp error {x['ee_error_at_grasp_mm']:.2f} mm"
+                if x["grasped"]
+                else "no grasp"
+            )
+            print(f"  step {x['step_s']:.4f} s: real-time factor {x['real_time_factor']:5.1f}, "
+                  f"deviation max {1e3 * dev['max_m']:6.2f} mm, median "
+                  f"{1e3 * dev['median_m']:5.2f} mm, {extra}")  # fmt: skip
+    if args.plot:
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def _sim_prism(args) -> int:
     from sims.prism import load_scenario, progress_printer, run
 
@@ -1103,6 +1135,24 @@ def parser() -> argparse.ArgumentParser:
         "--repeat", type=int, default=1, help="runs of each trial, its best taken (default 1)"
     )
     bgr.set_defaults(func=_bench_grasp)
+    bst = benches.add_parser(
+        "step",
+        help="how far station keeping and the truth grasp move with the plant's time step",
+        description="Station keeping and the default truth grasp at --reference and at each "
+        "of --steps (s), nothing else changed: each step's real-time factor, the vehicle's "
+        "largest and median deviation from the reference run, station keeping's position "
+        "error rms and the grasp's end-effector error (sims/benches/time_step.py).",
+    )
+    bst.add_argument("--json", action="store_true", help="print JSON")
+    bst.add_argument(
+        "--steps", type=lambda s: [float(x) for x in s.split(",")],
+        default=[0.005, 0.01, 0.02, 0.025], help="comma-separated steps, s",
+    )  # fmt: skip
+    bst.add_argument("--reference", type=float, default=0.001, help="the fine step, s")
+    bst.add_argument("--duration", type=float, default=60.0, help="station keeping's, s")
+    bst.add_argument("--no-grasp", action="store_true", help="station keeping alone")
+    bst.add_argument("--plot", help="a PNG of the deviations and speeds against the step")
+    bst.set_defaults(func=_bench_step)
     bd = benches.add_parser(
         "deskew",
         help="motion-distortion correction at 0.1, 0.2 and 0.3 m/s with a 5 deg/s turn",

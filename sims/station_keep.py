@@ -170,6 +170,7 @@ class RunRecorder(LeafSystem):
         )
         self.DeclarePeriodicPublishEvent(period, 0.0, self._publish)
         self.t, self.pos_err, self.yaw_err, self.rp = [], [], [], []
+        self.p_WB = []  # p_WBo at each sample (3, m, W)
         self.thrust_sq = []  # sum of the thrusts squared at each sample, N^2
 
     def _publish(self, context):
@@ -180,6 +181,7 @@ class RunRecorder(LeafSystem):
         X_WB = self._poses.Eval(context)[self._h.base_body.index()]
         rpy = RollPitchYaw(X_WB.rotation())
         self.t.append(t)
+        self.p_WB.append(X_WB.translation().copy())
         self.pos_err.append(np.linalg.norm(X_WB.translation() - self._X_WT.translation()))
         self.yaw_err.append(
             wrap_angle(rpy.yaw_angle() - RollPitchYaw(self._X_WT.rotation()).yaw_angle())
