@@ -13,7 +13,10 @@ QP over the horizon (N steps of dt): variables x_1..x_N (nu, 6 each) and f_0..f_
 sum |x_k - nu_ref|_Q^2 + |f_k|_R^2 + |f_k - f_{k-1}|_S^2, plus a penalty (off by default)
 on the roll and pitch moments the thrusts make. Fixed sparsity (every block entry
 stored), warm start, polish, and the answer's constraint violation checked: when the
-solve fails the last good command is held (and the failure counted).
+solve fails the last good command is held (and the failure counted). Before OSQP, the
+same QP with the states eliminated (thrusts alone, its Hessian factored at each
+linearisation): where its unconstrained minimum keeps every thrust within its bound, that
+is the QP's answer and OSQP is not called (``unconstrained`` counts those solves).
 
 :class:`VelocityPid`: PI-D per controlled axis (u, v, w, r) plus the net-buoyancy
 feed-forward, through the least-squares allocator with uniform saturation scaling
@@ -109,6 +112,7 @@ class VehicleMpc:
         self.fraction = np.ones(self.m)  # the thrust each gives of its command's
         self.solves = 0
         self.failures = 0
+        self.unconstrained = 0  # solves answered by the condensed QP's unconstrained minimum
         self.last_solve_ms = 0.0
         self.last_status = ""  # OSQP's, and "rejected: ..." where its answer was not used
         self.last_linearize_ms = 0.0
@@ -147,7 +151,7 @@ class VehicleMpc:
         self.f_prev = np.zeros(self.m)
         self.f_max = np.asarray(self.p.f_max, float).copy()
         self.fraction = np.ones(self.m)
-        self.solves = self.failures = 0
+        self.solves = self.failures = self.unconstrained = 0
         self.last_status = ""
         self.last_prediction = np.zeros(self.n)
         self._P = self._cost(self.cfg.q, self.cfg.moment_weight)
@@ -214,7 +218,41 @@ class VehicleMpc:
             M[r0 : r0 + n, N * n + k * m : N * n + (k + 1) * m] = Bd
         M[N * n :, N * n :] = np.eye(N * m)
         self._A, self._A_new = M, True
+        self._condense(Ad, Bd)
         self.last_linearize_ms = 1e3 * (time.perf_counter() - t)
+
+    def _condense(self, Ad, Bd) -> None:
+        """The QP in the thrusts F (N m) alone, the states eliminated: the stacked twists
+        X = T nu + G F + C c (c the model's drift a step), so that the cost is
+        1/2 F' H F + F' (G' Qb (T nu + C c - ref) + qf) with H = G' Qb G + P_ff. Kept:
+        H^-1 G' Qb, T, C and H^-1's first m columns (qf is -S f_prev on f_0 alone)."""
+        N, n, m = self.cfg.horizon, self.n, self.m
+        powers = [np.eye(n)]
+        for _ in range(N):
+            powers.append(Ad @ powers[-1])
+        AB = [Ak @ Bd for Ak in powers[:N]]
+        G = np.zeros((N * n, N * m))
+        for k in range(N):
+            for j in range(k + 1):
+                G[k * n : (k + 1) * n, j * m : (j + 1) * m] = AB[k - j]
+        qd = np.tile(np.diag(self._Q), N)
+        GQ = G.T * qd
+        H = GQ @ G + self._P[N * n :, N * n :]
+        cho = scipy.linalg.cho_factor(H)
+        self._cond = (
+            scipy.linalg.cho_solve(cho, GQ),
+            np.vstack(powers[1:]),
+            np.vstack(np.cumsum(powers[:N], axis=0)),
+            scipy.linalg.cho_solve(cho, np.eye(N * m)[:, :m]),
+        )
+
+    def _unconstrained(self, nu, ref, cd):
+        """The condensed QP's minimum F (N m) when it keeps every thrust within its bound
+        (then it is the QP's answer, the QP being convex), else None."""
+        K, T, C, Hf0 = self._cond
+        N = self.cfg.horizon
+        F = -(K @ (T @ nu + C @ cd - np.tile(ref, N)) + Hf0 @ (-self._S @ self.f_prev))
+        return F if np.all(np.abs(F) <= np.tile(self.f_max, N)) else None
 
     def solve(self, nu, nu_ref, nu_c=None, d=None) -> np.ndarray:
         """Thrusts (n,) N for the current twist nu (6), a reference twist (6) held over the
@@ -229,6 +267,16 @@ class VehicleMpc:
         if d is not None:
             cd = cd + np.asarray(d, float)
         t = time.perf_counter()
+        ref = np.asarray(nu_ref, float)
+        F = self._unconstrained(nu, ref, cd)
+        if F is not None:
+            self.solves += 1
+            self.unconstrained += 1
+            self.f_prev = F[:m].copy()
+            self.last_status = "solved"
+            self.last_prediction = Ad @ nu + Bd @ self.f_prev + cd
+            self.last_solve_ms = 1e3 * (time.perf_counter() - t)
+            return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
         A = self._A
         lo = np.zeros(self._Apat.shape[0])
         lo[: N * n] = np.tile(-cd, N)
@@ -237,7 +285,6 @@ class VehicleMpc:
         lo[N * n :] = -np.tile(self.f_max, N)
         hi[N * n :] = np.tile(self.f_max, N)
         q = np.zeros(self.nz)
-        ref = np.asarray(nu_ref, float)
         for k in range(N):
             q[k * n : k * n + n] = -self._Q @ ref
         q[N * n : N * n + m] += -self._S @ self.f_prev  # change from the last command

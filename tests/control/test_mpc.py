@@ -108,6 +108,32 @@ def test_the_loose_tolerance_gives_the_tight_ones_thrusts(params, monkeypatch):
     assert max(diff) < 0.01  # N
 
 
+def test_the_condensed_minimum_is_the_qps_answer_where_no_thrust_saturates(params, monkeypatch):
+    """The thrusts from the QP with the states eliminated, where its unconstrained minimum
+    keeps every thrust within its bound, against OSQP on the full sparse QP (no shortcut,
+    tight tolerance: its answer tends to the minimum's as the tolerance shrinks, within
+    1e-4 N at 1e-8 and 1e-5 N at 1e-10) along the same closed-loop run; where a thrust
+    saturates both take OSQP's."""
+    import control.mpc as mpc_module
+
+    monkeypatch.setattr(mpc_module, "MPC_EPS", 1e-10)  # ADMM leaves 1e-4 N at 1e-8
+    fast, full = VehicleMpc(params, MpcConfig()), VehicleMpc(params, MpcConfig())
+    full._unconstrained = lambda *a: None
+    rng, x = np.random.default_rng(5), np.zeros(6)
+    nu_c = np.array([0.15, 0.05, 0, 0, 0, 0])
+    diff = []
+    for k in range(200):
+        if k % 40 == 0:  # reference jumps, some beyond what the thrusters give in a step
+            ref = rng.uniform(-0.4, 0.4, 6) * [1, 1, 1, 0, 0, 1] * (3 if k == 80 else 1)
+        f_fast, f_full = fast.solve(x, ref, nu_c), full.solve(x, ref, nu_c)
+        diff.append(np.abs(f_fast - f_full).max())
+        Ad, Bd, cd = full._lin
+        x = Ad @ x + Bd @ f_full + cd + rng.normal(0, 1e-3, 6)
+    assert 0.5 * fast.solves < fast.unconstrained < fast.solves  # both routes taken
+    assert full.unconstrained == 0 and fast.failures == full.failures == 0
+    assert max(diff) < 5e-5  # N, of thrusts up to 140
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_disturbance_estimate_removes_the_offset_of_an_unmodelled_force(params, seed):
     """The MPC's own linear model plus a constant wrench it does not know (the arm's drag
