@@ -15,8 +15,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-from pydrake.common.eigen_geometry import AngleAxis
+from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
 
 
@@ -38,14 +37,16 @@ def time_to_step_end(t: float, time_step: float) -> float:
 
 def pose_at(X_WB: RigidTransform, V_WB, tau: float) -> RigidTransform:
     """X_WB moved back ``tau`` s (tau >= 0) along the spatial velocity V_WB (its angular
-    velocity w_WB and the velocity of Bo, both in W): R = exp(-tau [w]) R_WB and
-    p = p_WBo - tau v_WBo."""
+    velocity w_WB and the velocity of Bo, both in W): R = exp(-tau [w]) R_WB (through the
+    unit quaternion of that turn) and p = p_WBo - tau v_WBo."""
     if tau == 0.0:
         return RigidTransform(X_WB)
-    w = np.asarray(V_WB.rotational(), float)
-    v = np.asarray(V_WB.translational(), float)
-    angle = float(np.linalg.norm(w)) * tau
+    wx, wy, wz, vx, vy, vz = V_WB.get_coeffs()
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # rad/s
     R = X_WB.rotation()
-    if angle > 0.0:
-        R = RotationMatrix(AngleAxis(-angle, w / np.linalg.norm(w))).multiply(R)
-    return RigidTransform(R, X_WB.translation() - tau * v)
+    if rate > 0.0:
+        half = -0.5 * rate * tau  # half the turn's angle, rad
+        s = math.sin(half) / rate
+        R = RotationMatrix(Quaternion(math.cos(half), s * wx, s * wy, s * wz)).multiply(R)
+    p = X_WB.translation()
+    return RigidTransform(R, [p[0] - tau * vx, p[1] - tau * vy, p[2] - tau * vz])
