@@ -64,8 +64,9 @@ class ScanObjectEstimator(LeafSystem):
     tracking). Outputs: ``estimate`` (:class:`Estimate`, its time the sweep's), ``cloud_W``
     (:class:`Cloud`: the sweep without the robot's own points).
 
-    It looks for a new sweep every ``period_s`` (the scanner's line period: a sweep is
-    taken one line after it ends, as a consumer of a Drake state sees it, D-49). The
+    It looks for a new sweep every ``period_s`` (s): the scanner's sweep period takes each
+    sweep one line after it ends, as a consumer of a Drake state sees it (D-49), with no
+    call in between; its line period does the same for sweeps of any timing. The
     tracker's memory (``perception.objects.TrackMemory``) is in the state."""
 
     def __init__(

@@ -195,7 +195,7 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
         builder.Connect(nav, scanner.GetInputPort("X_WB"))
         perc = builder.AddSystem(
             ScanObjectEstimator(
-                plant, sg, sg_ctx, [h.vehicle, h.arm], "amphora", scanner.line_period_s,
+                plant, sg, sg_ctx, [h.vehicle, h.arm], "amphora", scanner.core.sweep_period,
                 p.self_filter_padding_m, base_body=h.base_body,
             )
         )  # fmt: skip
