@@ -26,7 +26,7 @@ import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from scanner.simulate import Scan, ScanSimulator
 from scanner.triangulation import Triangulator
@@ -255,6 +255,22 @@ class ScannerSystem(LeafSystem):
                 plant.get_body_spatial_velocities_output_port().Allocate(),
             )
             self._time_step = float(plant.time_step())
+            # the body's X_WB and V_WB at the plant step's end: computed once a step, not
+            # once a line (its inputs change with the plant's state, not with time)
+            self._body_motion = self.DeclareCacheEntry(
+                "the camera body's pose and spatial velocity",
+                ValueProducer(
+                    allocate=lambda: AbstractValue.Make((RigidTransform(), None)),
+                    calc=lambda context, value: value.set_value(
+                        (
+                            self._poses.Eval(context)[self._body],
+                            self._velocities.Eval(context)[self._body],
+                        )
+                    ),
+                ),
+                {self.input_port_ticket(self._poses.get_index()),
+                 self.input_port_ticket(self._velocities.get_index())},
+            )  # fmt: skip
             self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
         else:
             self._poses = self._nav = None
@@ -281,9 +297,9 @@ class ScannerSystem(LeafSystem):
         if self._poses is None:
             return RigidTransform(self._X_WC.Eval(context)), None
         tau = time_to_step_end(context.get_time(), self._time_step)
-        X_WB = self._poses.Eval(context)[self._body]
+        X_WB, V_WB = self._body_motion.Eval(context)
         if tau > 0.0:
-            X_WB = pose_at(X_WB, self._velocities.Eval(context)[self._body], tau)
+            X_WB = pose_at(X_WB, V_WB, tau)
         X_WC = RigidTransform(X_WB.multiply(self._X_BC))
         if not self._nav.HasValue(context):
             return X_WC, None
