@@ -97,14 +97,17 @@ def dbscan(
     other share a cluster; a border point (not core, a core point nearer than eps) joins
     the first-numbered cluster among its core neighbours; clusters are numbered in the
     order of their lowest-indexed core point. Open3D's breadth-first search gives the same
-    labels; this finds each point's neighbours once, on a grid of eps-sized cells
-    (a table of every cell when the grid has at most ``dense_cells``, else a search among
-    the occupied ones), compiled."""
+    labels. This runs on a grid of cells of side eps / sqrt(3), whose points are all
+    nearer than eps to each other (a table of every cell when the grid has at most
+    ``dense_cells``, else a search among the occupied ones), compiled: a point's
+    neighbours are counted up to min_points, a cell's core points joined at once, and two
+    cells' clusters by the first core pair found nearer than eps."""
     p = np.ascontiguousarray(points, float).reshape(-1, 3)
     labels = np.full(len(p), -1, np.int64)
     if len(p) == 0:
         return labels
-    cell = np.floor((p - p.min(axis=0)) / eps).astype(np.int64)
+    side = eps / np.sqrt(3.0) * (1.0 - 1e-9)  # m: any two points of a cell are nearer than eps
+    cell = np.floor((p - p.min(axis=0)) / side).astype(np.int64)
     dims = cell.max(axis=0) + 1
     key = (cell[:, 0] * dims[1] + cell[:, 1]) * dims[2] + cell[:, 2]
     order = np.argsort(key, kind="stable")
@@ -116,54 +119,78 @@ def dbscan(
 
 
 @numba.njit(cache=True)
-def _neighbour_lists(p, cell, dims, order, sorted_key, eps2, dense):
-    """Every point's neighbours nearer than eps (itself included), from the 27 cells
-    around its own: (offsets (n+1,), indices) with point i's in indices[offsets[i]:
-    offsets[i+1]]."""
-    n = p.shape[0]
-    if dense:  # the range of sorted points in each cell, by the cell's key
+def _cell_table(dims, sorted_key, dense):
+    """Where each cell's points are among the sorted ones: dense, (first, last) by the
+    cell's key (first -1: empty); else ends[m], one past the last point of m's cell."""
+    n = sorted_key.shape[0]
+    if dense:
         first = np.full(dims[0] * dims[1] * dims[2], -1, np.int64)
         last = np.zeros(dims[0] * dims[1] * dims[2], np.int64)
         for m in range(n):
             if first[sorted_key[m]] < 0:
                 first[sorted_key[m]] = m
             last[sorted_key[m]] = m + 1
-        ends = np.zeros(0, np.int64)
-    else:
-        first = last = np.zeros(0, np.int64)
-        ends = np.searchsorted(sorted_key, sorted_key, side="right")
-    offsets = np.zeros(n + 1, np.int64)
-    near = np.empty(max(32 * n, 1024), np.int64)
-    size = 0
+        return first, last, np.zeros(0, np.int64)
+    empty = np.zeros(0, np.int64)
+    return empty, empty, np.searchsorted(sorted_key, sorted_key, side="right")
+
+
+@numba.njit(cache=True, inline="always")
+def _cell_range(a, b, c, dims, sorted_key, dense, first, last, ends):
+    """(lo, hi): cell (a, b, c)'s points among the sorted ones (lo == hi: none)."""
+    if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+        return 0, 0
+    k = (a * dims[1] + b) * dims[2] + c
+    if dense:
+        lo = first[k]
+        return (0, 0) if lo < 0 else (lo, last[k])
+    lo = np.searchsorted(sorted_key, k, side="left")
+    if lo >= sorted_key.shape[0] or sorted_key[lo] != k:
+        return 0, 0
+    return lo, ends[lo]
+
+
+REACH = 2  # cells of side eps / sqrt(3): a neighbour nearer than eps is at most 2 cells off
+
+
+@numba.njit(cache=True)
+def _core_points(p, cell, dims, order, sorted_key, eps2, min_points, dense, first, last, ends):
+    """Whether each point has at least min_points points (itself included) nearer than
+    eps: its own cell's all are, then those of the cells around it (the count stops at
+    min_points)."""
+    n = p.shape[0]
+    core = np.zeros(n, np.bool_)
     for i in range(n):
-        for di in range(-1, 2):
-            for dj in range(-1, 2):
-                for dk in range(-1, 2):
-                    a, b, c = cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk
-                    if a < 0 or b < 0 or c < 0 or a >= dims[0] or b >= dims[1] or c >= dims[2]:
+        lo, hi = _cell_range(cell[i, 0], cell[i, 1], cell[i, 2], dims, sorted_key, dense,
+                             first, last, ends)  # fmt: skip
+        count = hi - lo
+        for di in range(-REACH, REACH + 1):
+            if count >= min_points:
+                break
+            for dj in range(-REACH, REACH + 1):
+                if count >= min_points:
+                    break
+                for dk in range(-REACH, REACH + 1):
+                    if count >= min_points:
+                        break
+                    if di == 0 and dj == 0 and dk == 0:
                         continue
-                    k = (a * dims[1] + b) * dims[2] + c
-                    if dense:
-                        lo, hi = first[k], last[k]
-                        if lo < 0:
-                            continue
-                    else:
-                        lo = np.searchsorted(sorted_key, k, side="left")
-                        if lo >= n or sorted_key[lo] != k:
-                            continue
-                        hi = ends[lo]
+                    lo, hi = _cell_range(cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk,
+                                         dims, sorted_key, dense, first, last, ends)  # fmt: skip
                     for m in range(lo, hi):
                         j = order[m]
                         dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
                         if dx * dx + dy * dy + dz * dz < eps2:
-                            if size == near.shape[0]:
-                                grown = np.empty(2 * size, np.int64)
-                                grown[:size] = near
-                                near = grown
-                            near[size] = j
-                            size += 1
-        offsets[i + 1] = size
-    return offsets, near
+                            count += 1
+        core[i] = count >= min_points
+    return core
+
+
+@numba.njit(cache=True)
+def _union(parent, i, j):
+    """Join i's and j's sets under the lower root (so each root is its set's lowest)."""
+    ri, rj = _root(parent, i), _root(parent, j)
+    parent[max(ri, rj)] = min(ri, rj)
 
 
 @numba.njit(cache=True)
@@ -176,20 +203,59 @@ def _root(parent, i):
 @numba.njit(cache=True)
 def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, dense, labels):
     n = p.shape[0]
-    offsets, near = _neighbour_lists(p, cell, dims, order, sorted_key, eps2, dense)
-    core = np.empty(n, np.bool_)
-    for i in range(n):
-        core[i] = offsets[i + 1] - offsets[i] >= min_points
-    # core neighbours share a root: union by the lower root, so each root is its lowest
+    first, last, ends = _cell_table(dims, sorted_key, dense)
+    core = _core_points(p, cell, dims, order, sorted_key, eps2, min_points, dense, first,
+                        last, ends)  # fmt: skip
+    # each cell's first core point (by sorted position of the cell's first point; -1: none)
+    # and the cell's core points joined to it: they are all nearer than eps to each other
     parent = np.arange(n)
-    for i in range(n):
-        if not core[i]:
+    cell_core = np.full(n, -1, np.int64)
+    start = 0
+    for m in range(n + 1):
+        if m == n or sorted_key[m] != sorted_key[start]:
+            for k in range(start, m):
+                i = order[k]
+                if core[i]:
+                    if cell_core[start] < 0:
+                        cell_core[start] = i
+                    else:
+                        _union(parent, cell_core[start], i)
+            start = m
+    # two cells' core points join at the first pair found nearer than eps
+    start = 0
+    for m in range(n + 1):
+        if m < n and sorted_key[m] == sorted_key[start]:
             continue
-        for m in range(offsets[i], offsets[i + 1]):
-            j = near[m]
-            if j > i and core[j]:
-                ri, rj = _root(parent, i), _root(parent, j)
-                parent[max(ri, rj)] = min(ri, rj)
+        a = cell_core[start]
+        if a >= 0:
+            c0, c1, c2 = cell[a, 0], cell[a, 1], cell[a, 2]
+            for di in range(-REACH, REACH + 1):
+                for dj in range(-REACH, REACH + 1):
+                    for dk in range(-REACH, REACH + 1):
+                        lo, hi = _cell_range(c0 + di, c1 + dj, c2 + dk, dims, sorted_key,
+                                             dense, first, last, ends)  # fmt: skip
+                        if hi == lo or sorted_key[lo] <= sorted_key[start]:
+                            continue  # empty, or the pair is (or was) done from the other
+                        b = cell_core[lo]
+                        if b < 0 or _root(parent, a) == _root(parent, b):
+                            continue
+                        found = False
+                        for ka in range(start, m):
+                            i = order[ka]
+                            if not core[i]:
+                                continue
+                            for kb in range(lo, hi):
+                                j = order[kb]
+                                if not core[j]:
+                                    continue
+                                dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                                if dx * dx + dy * dy + dz * dz < eps2:
+                                    _union(parent, i, j)
+                                    found = True
+                                    break
+                            if found:
+                                break
+        start = m
     # core points: clusters numbered by their lowest core point
     rank = np.full(n, -1, np.int64)
     clusters = 0
@@ -205,8 +271,16 @@ def _dbscan_kernel(p, cell, dims, order, sorted_key, eps2, min_points, dense, la
         if core[i]:
             continue
         best = -1
-        for m in range(offsets[i], offsets[i + 1]):
-            j = near[m]
-            if core[j] and (best < 0 or labels[j] < best):
-                best = labels[j]
+        for di in range(-REACH, REACH + 1):
+            for dj in range(-REACH, REACH + 1):
+                for dk in range(-REACH, REACH + 1):
+                    lo, hi = _cell_range(cell[i, 0] + di, cell[i, 1] + dj, cell[i, 2] + dk,
+                                         dims, sorted_key, dense, first, last, ends)  # fmt: skip
+                    for m in range(lo, hi):
+                        j = order[m]
+                        if not core[j] or (best >= 0 and labels[j] >= best):
+                            continue
+                        dx, dy, dz = p[i, 0] - p[j, 0], p[i, 1] - p[j, 1], p[i, 2] - p[j, 2]
+                        if dx * dx + dy * dy + dz * dz < eps2:
+                            best = labels[j]
         labels[i] = best
