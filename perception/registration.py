@@ -92,12 +92,10 @@ class PoseEstimate:
 
 
 def as_point_cloud(points: np.ndarray, cfg: RegistrationConfig):
+    """The points downsampled to ``cfg.voxel_m``, without normals: point-to-plane ICP reads
+    the model's; the features estimate the cloud's own when they need them (``_fpfh``)."""
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points, float)))
-    pc = pc.voxel_down_sample(cfg.voxel_m)
-    pc.estimate_normals(
-        o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.normal_radius_vox * cfg.voxel_m, max_nn=30)
-    )
-    return pc
+    return pc.voxel_down_sample(cfg.voxel_m)
 
 
 def _seabed_height(plane: np.ndarray, xy) -> float:
@@ -107,6 +105,12 @@ def _seabed_height(plane: np.ndarray, xy) -> float:
 
 
 def _fpfh(pc, cfg: RegistrationConfig):
+    if not pc.has_normals():
+        pc.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(
+                radius=cfg.normal_radius_vox * cfg.voxel_m, max_nn=30
+            )
+        )
     return o3d.pipelines.registration.compute_fpfh_feature(
         pc,
         o3d.geometry.KDTreeSearchParamHybrid(radius=cfg.fpfh_radius_vox * cfg.voxel_m, max_nn=100),
