@@ -256,12 +256,14 @@ def pose_covariance(x: np.ndarray) -> np.ndarray:
     return P[np.ix_(idx, idx)]
 
 
-def pose_error(x: np.ndarray, R_true, p_true) -> tuple[np.ndarray, float]:
+def pose_error(x: np.ndarray, R_true, p_true, P=None) -> tuple[np.ndarray, float]:
     """(the error [dtheta (rad, W), dp (m, W)] of the estimate against the truth, its
-    normalised square on the filter's own pose covariance)."""
+    normalised square on the filter's own pose covariance; P: that covariance, when made
+    already)."""
     R = x[R_WB].reshape(3, 3)
     e = np.concatenate([log_so3(R_true @ R.T), np.asarray(p_true) - x[P_W]])
-    return e, float(e @ np.linalg.solve(pose_covariance(x), e))
+    P = pose_covariance(x) if P is None else P
+    return e, float(e @ np.linalg.solve(P, e))
 
 
 class NavigationFilter(LeafSystem):
@@ -368,8 +370,9 @@ class NavigationFilter(LeafSystem):
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(x)
         state.get_mutable_vector(self._t).SetFromVector([t])
-        e, nees = pose_error(x, R, p)
-        sigma = float(np.sqrt(np.trace(pose_covariance(x)[3:, 3:])))
+        P = pose_covariance(x)
+        e, nees = pose_error(x, R, p, P)
+        sigma = float(np.sqrt(np.trace(P[3:, 3:])))
         self.errors.append(
             (t, float(np.linalg.norm(e[3:5])), float(np.linalg.norm(e[:3])), float(e[5]), nees,
              sigma)
