@@ -258,7 +258,7 @@ class VehicleMpc:
         """Thrusts (n,) N for the current twist nu (6), a reference twist (6) held over the
         horizon, the current's twist nu_c (6, in B) and the disturbance d (6, m/s a step,
         B; none: zero). ``last_prediction`` is then the model's twist one dt on."""
-        cfg, N, n, m = self.cfg, self.cfg.horizon, self.n, self.m
+        cfg, m = self.cfg, self.m
         nu = np.asarray(nu, float)
         nu_c = np.zeros(6) if nu_c is None else np.asarray(nu_c, float)
         if self._lin is None or self.solves % cfg.relinearize_every == 0:
@@ -270,13 +270,20 @@ class VehicleMpc:
         ref = np.asarray(nu_ref, float)
         F = self._unconstrained(nu, ref, cd)
         if F is not None:
-            self.solves += 1
             self.unconstrained += 1
             self.f_prev = F[:m].copy()
             self.last_status = "solved"
-            self.last_prediction = Ad @ nu + Bd @ self.f_prev + cd
-            self.last_solve_ms = 1e3 * (time.perf_counter() - t)
-            return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
+        else:
+            self._solve_qp(nu, ref, Ad, cd)
+        self.solves += 1
+        self.last_prediction = Ad @ nu + Bd @ self.f_prev + cd
+        self.last_solve_ms = 1e3 * (time.perf_counter() - t)
+        return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
+
+    def _solve_qp(self, nu, ref, Ad, cd) -> None:
+        """The full sparse QP on OSQP: ``f_prev`` becomes its first thrusts when its answer
+        is solved and feasible, else stays (a failure counted); ``last_status`` says which."""
+        N, n, m = self.cfg.horizon, self.n, self.m
         A = self._A
         lo = np.zeros(self._Apat.shape[0])
         lo[: N * n] = np.tile(-cd, N)
@@ -310,21 +317,16 @@ class VehicleMpc:
             osqp_update(self.solver, q=q, l=lo, u=hi)
         self._A_new = False
         r = osqp_solve(self.solver)
-        self.solves += 1
         ok = r.status == "solved" and r.x is not None and np.all(np.isfinite(r.x))
         if ok:
             z = r.x
             viol = max(0.0, np.max(A @ z - hi), np.max(lo - A @ z))
             ok = viol < 1e-4 * max(1.0, np.max(np.abs(hi[np.isfinite(hi)])))
         if ok:
-            f = np.clip(z[N * n : N * n + m], -self.f_max, self.f_max)
-            self.f_prev = f
+            self.f_prev = np.clip(z[N * n : N * n + m], -self.f_max, self.f_max)
         else:
             self.failures += 1
         self.last_status = r.status if ok else f"rejected: {r.status} (the last command held)"
-        self.last_prediction = Ad @ nu + Bd @ self.f_prev + cd
-        self.last_solve_ms = 1e3 * (time.perf_counter() - t)
-        return np.divide(self.f_prev, self.fraction, out=np.zeros(m), where=self.fraction > 0)
 
 
 @dataclasses.dataclass

@@ -298,12 +298,10 @@ class ScannerSystem(LeafSystem):
             return RigidTransform(self._X_WC.Eval(context)), None
         tau = time_to_step_end(context.get_time(), self._time_step)
         X_WB, V_WB = self._body_motion.Eval(context)
-        if tau > 0.0:
-            X_WB = pose_at(X_WB, V_WB, tau)
-        X_WC = RigidTransform(X_WB.multiply(self._X_BC))
+        X_WC = pose_at(X_WB, V_WB, tau).multiply(self._X_BC)  # a new transform
         if not self._nav.HasValue(context):
             return X_WC, None
-        return X_WC, RigidTransform(self._nav.Eval(context).multiply(self._X_BC))
+        return X_WC, self._nav.Eval(context).multiply(self._X_BC)
 
     def _line(self, context, state):
         p = context.get_abstract_state(int(self._progress)).get_value()

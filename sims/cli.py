@@ -1144,11 +1144,13 @@ def parser() -> argparse.ArgumentParser:
         "error rms and the grasp's end-effector error (sims/benches/time_step.py).",
     )
     bst.add_argument("--json", action="store_true", help="print JSON")
+    from sims.benches.time_step import DEFAULT_STEPS, REFERENCE_STEP_S
+
     bst.add_argument(
         "--steps", type=lambda s: [float(x) for x in s.split(",")],
-        default=[0.005, 0.01, 0.02, 0.025], help="comma-separated steps, s",
+        default=list(DEFAULT_STEPS), help="comma-separated steps, s",
     )  # fmt: skip
-    bst.add_argument("--reference", type=float, default=0.001, help="the fine step, s")
+    bst.add_argument("--reference", type=float, default=REFERENCE_STEP_S, help="the fine step, s")
     bst.add_argument("--duration", type=float, default=60.0, help="station keeping's, s")
     bst.add_argument("--no-grasp", action="store_true", help="station keeping alone")
     bst.add_argument("--plot", help="a PNG of the deviations and speeds against the step")

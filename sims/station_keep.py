@@ -286,6 +286,19 @@ def build(sc: StationKeepScenario, seed: int, log: McapLog | None, meshcat=None)
     return diagram, plant, h, rec, vis
 
 
+def start(sc: StationKeepScenario, seed: int, log: McapLog | None = None, meshcat=None):
+    """The run's diagram built, the vehicle at its start and the simulator initialised at
+    t = 0: (simulator, recorder, visualizer or None)."""
+    diagram, plant, h, rec, vis = build(sc, seed, log, meshcat)
+    sim = make_simulator(diagram, sc.simulator)
+    plant.SetFreeBodyPose(
+        plant.GetMyContextFromRoot(sim.get_mutable_context()), h.base_body,
+        pose(sc.start_xyz_m, sc.start_rpy_rad),
+    )  # fmt: skip
+    sim.Initialize()
+    return sim, rec, vis
+
+
 def run(
     sc: StationKeepScenario, seed: int, out: Path | None, replay: bool = True, progress=None
 ) -> dict:
@@ -305,13 +318,8 @@ def run(
             log.write_json(
                 "/scenario", {"name": "station-keep", "seed": seed, **dataclasses.asdict(sc)}, 0.0
             )
-        diagram, plant, h, rec, vis = build(sc, seed, log, meshcat)
-        sim = make_simulator(diagram, sc.simulator)
-        ctx = sim.get_mutable_context()
-        plant.SetFreeBodyPose(
-            plant.GetMyContextFromRoot(ctx), h.base_body, pose(sc.start_xyz_m, sc.start_rpy_rad)
-        )
-        sim.Initialize()
+        sim, rec, vis = start(sc, seed, log, meshcat)
+        ctx = sim.get_context()
         if vis is not None:
             vis.StartRecording()
         t_wall = time.perf_counter()

@@ -38,9 +38,9 @@ def time_to_step_end(t: float, time_step: float) -> float:
 def pose_at(X_WB: RigidTransform, V_WB, tau: float) -> RigidTransform:
     """X_WB moved back ``tau`` s (tau >= 0) along the spatial velocity V_WB (its angular
     velocity w_WB and the velocity of Bo, both in W): R = exp(-tau [w]) R_WB (through the
-    unit quaternion of that turn) and p = p_WBo - tau v_WBo."""
+    unit quaternion of that turn) and p = p_WBo - tau v_WBo; X_WB itself for tau 0."""
     if tau == 0.0:
-        return RigidTransform(X_WB)
+        return X_WB
     wx, wy, wz, vx, vy, vz = V_WB.get_coeffs()
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # rad/s
     R = X_WB.rotation()

@@ -20,7 +20,7 @@ import time
 
 import numpy as np
 
-from uvms.errors import ConfigError
+from uvms.errors import ConfigError, SimulationError
 
 DEFAULT_STEPS = (0.005, 0.01, 0.02, 0.025)  # s
 REFERENCE_STEP_S = 0.001  # s
@@ -33,16 +33,10 @@ def _with_step(sc, h: float):
 def _station_keep(sc, h: float) -> dict:
     """(t (n,), p_WBo (n,3) m, real-time factor, position error rms after settling m)."""
     from sims import station_keep
-    from uvms.plant import pose
-    from uvms.sim_config import advance_to, make_simulator
+    from uvms.sim_config import advance_to
 
     sc = _with_step(sc, h)
-    diagram, plant, h_, rec, _ = station_keep.build(sc, sc.random_seed, None, None)
-    sim = make_simulator(diagram, sc.simulator)
-    ctx = sim.get_mutable_context()
-    X_WB0 = pose(sc.start_xyz_m, sc.start_rpy_rad)
-    plant.SetFreeBodyPose(plant.GetMyContextFromRoot(ctx), h_.base_body, X_WB0)
-    sim.Initialize()
+    sim, rec, _ = station_keep.start(sc, sc.random_seed)
     wall = time.perf_counter()
     advance_to(sim, sc.duration_s)
     wall = time.perf_counter() - wall
@@ -78,7 +72,7 @@ def _deviation(run: dict, ref: dict) -> dict:
     """The vehicle's distance from the reference run at their common samples (m)."""
     n = min(len(run["t"]), len(ref["t"]))
     if n == 0 or not np.allclose(run["t"][:n], ref["t"][:n]):
-        raise ConfigError("the runs' samples differ: the recorders' periods must not change")
+        raise SimulationError("the runs' samples differ: the recorders' periods must not change")
     d = np.linalg.norm(run["p"][:n] - ref["p"][:n], axis=1)
     return {"max_m": float(d.max()), "median_m": float(np.median(d))}
 
