@@ -27,6 +27,7 @@ from pydrake.geometry import (
     Role,
     Sphere,
 )
+from pydrake.math import RigidTransform
 
 from uvms.errors import ConfigError
 
@@ -143,4 +144,5 @@ def frame_poses(query) -> dict:
     """Every SceneGraph frame's pose in W (FrameId -> RigidTransform) from a QueryObject:
     the scene of one moment, kept as plain values."""
     inspector = query.inspector()
-    return {f: query.GetPoseInWorld(f) for f in inspector.GetAllFrameIds()}
+    # GetPoseInWorld is a view of SceneGraph's cache, which the next evaluation rewrites
+    return {f: RigidTransform(query.GetPoseInWorld(f)) for f in inspector.GetAllFrameIds()}

@@ -54,3 +54,25 @@ def test_meshes_follow_the_bodies():
     t_pairs = mesh_scene(pairs).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
     t_legacy = mesh_scene(m).cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
     np.testing.assert_array_equal(t_pairs, t_legacy)
+
+
+def test_frame_poses_keep_the_moment_they_were_taken():
+    """A sweep's scene is placed by the frames' poses at its start: values, not views of
+    SceneGraph's cache that a later evaluation rewrites."""
+    from uvms.scene_meshes import frame_poses
+
+    b = DiagramBuilder()
+    plant, sg = make_plant(b, 0.01)
+    body = plant.AddRigidBody("ball", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.RegisterVisualGeometry(body, RigidTransform(), Sphere(0.1), "ball", [1, 0, 0, 1])
+    plant.Finalize()
+    d = b.Build()
+    ctx = d.CreateDefaultContext()
+    pc, sgc = plant.GetMyContextFromRoot(ctx), sg.GetMyContextFromRoot(ctx)
+    frame = plant.GetBodyFrameIdOrThrow(body.index())
+    plant.SetFreeBodyPose(pc, body, RigidTransform([0.5, 0.3, 0.0]))
+    then = frame_poses(sg.get_query_output_port().Eval(sgc))
+    plant.SetFreeBodyPose(pc, body, RigidTransform([-1.0, 2.0, 3.0]))
+    now = frame_poses(sg.get_query_output_port().Eval(sgc))
+    np.testing.assert_array_equal(then[frame].translation(), [0.5, 0.3, 0.0])
+    np.testing.assert_array_equal(now[frame].translation(), [-1.0, 2.0, 3.0])
