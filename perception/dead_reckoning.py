@@ -25,7 +25,8 @@ a campaign, so the loop gets its error instead, built from the same sensor figur
 moves it, so it drifts slowly but never jumps; what local work (a grasp) wants.
 
 Inputs ``body_poses``, ``body_velocities`` (the plant's). Output ``X_WB`` (AbstractValue of
-RigidTransform: the estimate of the vehicle's base frame). Updated every ``period`` s.
+RigidTransform: the estimate of the vehicle's base frame) and ``X_WB_track`` (the same as
+a ``uvms.between_steps.PoseTrack``, fixed: it moves with the plant's state only). Updated every ``period`` s.
 ``errors`` keeps the last ``ERROR_RECORDS`` (t, horizontal position error m, attitude error
 rad, depth error m) for the summary, emptied when a simulation starts. The k-th update's
 noise is drawn from (seed, k) (``uvms.random_state``); the DVL's scale error and the
@@ -40,6 +41,7 @@ from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.framework import LeafSystem
 
 from perception.navigation import NavigationConfig
+from uvms.between_steps import PoseTrack
 from uvms.random_state import NAVIGATION, tick_generator
 
 ERROR_RECORDS = 100_000  # the error records kept (a ring buffer): 5000 s at 20 Hz
@@ -83,6 +85,11 @@ class DeadReckoning(LeafSystem):
         self.DeclareAbstractOutputPort(
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc
         )
+        self.DeclareAbstractOutputPort(  # it moves with the plant's state only
+            "X_WB_track",
+            lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
+            lambda context, output: output.set_value(PoseTrack.fixed(self._pose(context))),
+        )
         self.errors = collections.deque(maxlen=ERROR_RECORDS)
 
     def _initialise(self, context, state):
@@ -125,9 +132,12 @@ class DeadReckoning(LeafSystem):
             )
         )
 
-    def _calc(self, context, output):
+    def _pose(self, context) -> RigidTransform:
         x = context.get_discrete_state(self._x).value()
         X_WB = self._poses.Eval(context)[self._i]
         rpy = RollPitchYaw(X_WB.rotation()).vector() + x[:3] + x[6:9]
         p = X_WB.translation() + np.array([x[3], x[4], x[9]])
-        output.set_value(RigidTransform(RollPitchYaw(rpy), p))
+        return RigidTransform(RollPitchYaw(rpy), p)
+
+    def _calc(self, context, output):
+        output.set_value(self._pose(context))

@@ -19,7 +19,8 @@ with covariance P (16 x 16).
 No truth enters the filter except at its start, where the odometry frame is defined: the
 position is the true start (frame ``odom``), the attitude the first AHRS reading. The
 system's outputs are ``X_WB`` (the estimate, carried from its last update to the present
-with its velocity and the gyro's rate) and ``covariance`` (6 x 6, [dtheta, dp],
+with its velocity and the gyro's rate; ``X_WB_track`` the same for any instant until the
+next update) and ``covariance`` (6 x 6, [dtheta, dp],
 rad and m: Drake's spatial ordering). ``errors`` keeps the last ``ERROR_RECORDS`` (t,
 horizontal position error m, attitude error rad, depth error m, the pose's normalised
 error squared) against the truth, for the summary only.
@@ -31,11 +32,12 @@ import dataclasses
 import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from perception import nav_sensors
 from perception.navigation import NavigationConfig
+from uvms.between_steps import PoseTrack
 from uvms.kernel_warmup import read_only
 from uvms.random_state import NAVIGATION, tick_generator, tick_index
 from uvms.so3 import (
@@ -271,7 +273,8 @@ class NavigationFilter(LeafSystem):
     simulate its sensors (``nav_sensors``), every ``period`` s.
 
     Inputs ``body_poses``, ``body_velocities`` (the plant's). Outputs ``X_WB``
-    (RigidTransform), ``covariance`` (36, the 6 x 6 of :func:`pose_covariance`,
+    (RigidTransform), ``X_WB_track`` (``uvms.between_steps.PoseTrack``: the same at any
+    instant until the next update), ``covariance`` (36, the 6 x 6 of :func:`pose_covariance`,
     row-major) and ``velocity_sigma`` (1: the velocity's 1-sigma, m/s, the root of its
     covariance's trace). Discrete states: the filter (:data:`SIZE`) and the sensors' errors
     (``nav_sensors.SENSOR_STATE_SIZE``), both set at initialisation from the seed.
@@ -326,6 +329,11 @@ class NavigationFilter(LeafSystem):
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
             prerequisites_of_calc={self.time_ticket(), self.xd_ticket()},
         )  # fmt: skip
+        self.DeclareAbstractOutputPort(
+            "X_WB_track", lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
+            lambda context, output: output.set_value(self._track(context)),
+            prerequisites_of_calc={self.xd_ticket()},
+        )  # fmt: skip
         self.DeclareVectorOutputPort(
             "covariance", BasicVector(36), self._calc_cov,
             prerequisites_of_calc={self.discrete_state_ticket(self._x)},
@@ -378,13 +386,15 @@ class NavigationFilter(LeafSystem):
              sigma)
         )  # fmt: skip
 
-    def _calc_pose(self, context, output):
-        """The estimate carried from its last update to now with its velocity and the
-        gyro's last rate (as a navigator publishes between its updates, D-56)."""
+    def _track(self, context) -> PoseTrack:
+        """The estimate from its last update on, carried with its velocity and the gyro's
+        last rate (as a navigator publishes between its updates, D-56)."""
         x = context.get_discrete_state(self._x).value()
-        tau = context.get_time() - context.get_discrete_state(self._t).value()[0]
-        R = x[R_WB].reshape(3, 3) @ exp_so3(x[W_B] * tau)
-        output.set_value(RigidTransform(RotationMatrix(R), x[P_W] + x[V_W] * tau))
+        t0 = context.get_discrete_state(self._t).value()[0]
+        return PoseTrack(x[R_WB], x[P_W], t0, x[W_B], x[V_W])
+
+    def _calc_pose(self, context, output):
+        output.set_value(self._track(context).at(context.get_time()))
 
     def _calc_velocity_sigma(self, context, output):
         P = covariance(context.get_discrete_state(self._x).value())

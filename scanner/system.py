@@ -30,7 +30,8 @@ from pydrake.systems.framework import LeafSystem, ValueProducer
 
 from scanner.simulate import Scan, ScanSimulator
 from scanner.triangulation import Triangulator
-from uvms.between_steps import pose_at, time_to_step_end
+from uvms.between_steps import PoseTrack, pose_at, time_to_step_end
+from uvms.errors import ConfigError
 from uvms.scene_meshes import frame_poses
 
 
@@ -217,6 +218,9 @@ class Sweep:
         return self  # immutable: Drake's copies of the abstract state are the value itself
 
 
+SWEEP_END_DELAY_S = 1e-7  # s: the catch-up event after a sweep's last line, safely after it
+
+
 class ScannerSystem(LeafSystem):
     """The scanner in a diagram, one laser line every camera frame (1 / fps s), the same
     for every sim.
@@ -224,26 +228,38 @@ class ScannerSystem(LeafSystem):
     The camera's true pose comes from the plant (``camera``: (plant, body B, X_BC the
     camera in B), inputs ``body_poses`` and ``body_spatial_velocities``: between the
     plant's steps the pose at the line's instant, not at the step's end) or from an
-    ``X_WC`` input (AbstractValue of
-    RigidTransform, W); with a plant, input ``X_WB`` (optional: the navigation's pose of
-    B, W) gives each line's recorded pose (unconnected: the true one). With ``scene`` (a
+    ``X_WC`` input (AbstractValue of RigidTransform, W); with a plant, input ``X_WB_track``
+    (optional: the navigation's pose of B, a ``uvms.between_steps.PoseTrack``) gives each
+    line's recorded pose (unconnected: the true one). With ``scene`` (a
     ``uvms.scene_meshes.SceneMeshes``), input ``query`` places the scene at each sweep's
     start; without, the simulator's own meshes stand. Sweep k's noise is drawn from
     ``[seed, k]`` (seed None: the simulator's own generator). ``blackouts``: (start,
     end) times (s) in which the line detector finds nothing (turbid water, the laser off):
     the lines imaged then have no detections.
 
+    Line j is imaged at t_j = j / fps (Drake's periodic event times, in floating point).
+    With a discrete plant that steps slower than the camera, its state (and the
+    navigation's) holds still over a step, so the lines are recorded at the step's end
+    and just after each sweep's last line, each from the state of its own step, instead
+    of at one event a line (``per_line_events`` None or False; True: an event a line):
+    the same lines, poses and sweeps, a fifth of the events. The navigation must then
+    update at the plant's steps (a ``ConfigError`` says so).
+
     Output ``sweep`` (AbstractValue of :class:`Sweep`): the last finished sweep, from the
-    state. The sweep in progress (its lines' times and poses, the scene's frames at its
-    start) is a :class:`SweepInProgress` in the state too: the system keeps no memory of
-    its own (the ray-casting scene is rebuilt at each sweep's end from the state)."""
+    state, published at its last line (or ``SWEEP_END_DELAY_S`` after it). The sweep in
+    progress (its lines' times and poses, the scene's frames at its start) is a
+    :class:`SweepInProgress` in the state too, up to the last event: the system keeps no
+    memory of its own (the ray-casting scene is rebuilt at each sweep's end from the
+    state)."""
 
     def __init__(
-        self, core: ScannerCore, camera=None, scene=None, seed: int | None = None, blackouts=()
-    ):
+        self, core: ScannerCore, camera=None, scene=None, seed: int | None = None, blackouts=(),
+        per_line_events: bool | None = None,
+    ):  # fmt: skip
         super().__init__()
         self.core, self._scene, self._seed = core, scene, seed
         self._blackouts = [(float(a), float(b)) for a, b in blackouts]
+        self._time_step = 0.0
         if camera is not None:
             plant, body, X_BC = camera
             self._body, self._X_BC = body.index(), RigidTransform(X_BC)
@@ -271,7 +287,9 @@ class ScannerSystem(LeafSystem):
                 {self.input_port_ticket(self._poses.get_index()),
                  self.input_port_ticket(self._velocities.get_index())},
             )  # fmt: skip
-            self._nav = self.DeclareAbstractInputPort("X_WB", AbstractValue.Make(RigidTransform()))
+            self._nav = self.DeclareAbstractInputPort(
+                "X_WB_track", AbstractValue.Make(PoseTrack.fixed(RigidTransform()))
+            )
         else:
             self._poses = self._nav = None
             self._X_WC = self.DeclareAbstractInputPort("X_WC", AbstractValue.Make(RigidTransform()))
@@ -282,7 +300,25 @@ class ScannerSystem(LeafSystem):
         self._progress = self.DeclareAbstractState(AbstractValue.Make(SweepInProgress()))
         self._sweep = self.DeclareAbstractState(AbstractValue.Make(Sweep()))
         self.DeclareStateOutputPort("sweep", self._sweep)
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.line_period_s, 0.0, self._line)
+        can_batch = self._poses is not None and self._time_step > self.line_period_s
+        if per_line_events is None:
+            per_line_events = not can_batch
+        if not per_line_events and not can_batch:
+            raise ConfigError(
+                "the scanner can record its lines at the plant's steps only with a discrete "
+                f"plant that steps slower than its camera ({self.line_period_s:.4g} s)"
+            )
+        self.per_line_events = bool(per_line_events)
+        if self.per_line_events:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(self.line_period_s, 0.0, self._catch_up)
+        else:
+            L = len(self.core.steps)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(self._time_step, 0.0, self._catch_up)
+            self.DeclarePeriodicUnrestrictedUpdateEvent(
+                L * self.line_period_s,
+                (L - 1) * self.line_period_s + SWEEP_END_DELAY_S,
+                self._catch_up,
+            )
         self.sweep_ms = collections.deque(maxlen=4096)  # wall time of each sweep's imaging
 
     @property
@@ -290,35 +326,57 @@ class ScannerSystem(LeafSystem):
         """The time between lines: one camera frame (s)."""
         return 1.0 / self.core.sim.scanner.camera_fps
 
-    def _camera_poses(self, context):
-        """The camera's true pose at the context's time (between the plant's steps, taken
+    def _camera_poses(self, context, t: float):
+        """The camera's true pose at line time t (s; between the plant's steps, taken
         back from the step's end along the body's velocity: ``uvms.between_steps``) and
-        the pose the line records (None: the true one)."""
+        the pose the line records (None: the true one); t lies in the plant step the
+        context holds."""
         if self._poses is None:
             return RigidTransform(self._X_WC.Eval(context)), None
-        tau = time_to_step_end(context.get_time(), self._time_step)
         X_WB, V_WB = self._body_motion.Eval(context)
-        X_WC = pose_at(X_WB, V_WB, tau).multiply(self._X_BC)  # a new transform
+        X_WC = pose_at(X_WB, V_WB, time_to_step_end(t, self._time_step)).multiply(self._X_BC)
         if not self._nav.HasValue(context):
             return X_WC, None
-        return X_WC, self._nav.Eval(context).multiply(self._X_BC)
-
-    def _line(self, context, state):
-        p = context.get_abstract_state(int(self._progress)).get_value()
-        X_WF = p.X_WF
-        if not p.lines and self._scene is not None:
-            X_WF = frame_poses(self._query.Eval(context))
-        lines = (*p.lines, (context.get_time(), *self._camera_poses(context)))
-        if len(lines) < len(self.core.steps):
-            state.get_mutable_abstract_state(int(self._progress)).set_value(
-                SweepInProgress(p.count, lines, X_WF)
+        track = self._nav.Eval(context)
+        if track.t0 > t:
+            raise ConfigError(
+                f"the navigation updated at {track.t0:.6f} s, after the scanner's line at "
+                f"{t:.6f} s: with lines recorded at the plant's steps, it must update at "
+                "those steps (or give the scanner per_line_events=True)"
             )
+        return X_WC, track.at(t).multiply(self._X_BC)
+
+    def _catch_up(self, context, state):
+        """Record every line due by now (line j at j / fps s), each from the state of the
+        plant step it falls in (the context's: the events come at least once a step);
+        finish a sweep at its last line."""
+        p = context.get_abstract_state(int(self._progress)).get_value()
+        now, L, lp = context.get_time(), len(self.core.steps), self.line_period_s
+        j = p.count * L + len(p.lines)  # the next line's index
+        if j * lp > now:
             return
+        lines, X_WF = p.lines, p.X_WF
+        while j * lp <= now:
+            t = j * lp
+            if not lines and self._scene is not None:
+                X_WF = frame_poses(self._query.Eval(context))
+            lines = (*lines, (t, *self._camera_poses(context, t)))
+            j += 1
+            if len(lines) == L:
+                self._finish(state, p.count, lines, X_WF)
+                p, lines, X_WF = SweepInProgress(p.count + 1), (), None
+        state.get_mutable_abstract_state(int(self._progress)).set_value(
+            SweepInProgress(p.count, lines, X_WF)
+        )
+
+    def _finish(self, state, count: int, lines: tuple, X_WF) -> None:
+        """Image sweep ``count`` (its lines' times and poses, the scene's frames at its
+        start) and publish it as the last sweep."""
         t0 = time.perf_counter()
         if X_WF is not None:
             self.core.sim.set_meshes(self._scene.arrays_at_poses(X_WF))
         if self._seed is not None:
-            self.core.sim.rng = np.random.default_rng([self._seed, p.count])
+            self.core.sim.rng = np.random.default_rng([self._seed, count])
         scan, points_C, ok = self.core.image_lines(lines)
         if self._blackouts:
             dark = np.zeros(len(scan), bool)
@@ -331,8 +389,5 @@ class ScannerSystem(LeafSystem):
             a.flags.writeable = False
         self.sweep_ms.append(1e3 * (time.perf_counter() - t0))
         state.get_mutable_abstract_state(int(self._sweep)).set_value(
-            Sweep(p.count + 1, context.get_time(), scan, points_C, ok, p_W, X_WF)
-        )
-        state.get_mutable_abstract_state(int(self._progress)).set_value(
-            SweepInProgress(p.count + 1)
+            Sweep(count + 1, lines[-1][0], scan, points_C, ok, p_W, X_WF)
         )

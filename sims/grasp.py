@@ -90,7 +90,8 @@ class GraspDiagram(typing.NamedTuple):
 
 
 def _navigation(builder, plant, h, sc, seed):
-    """The vehicle's pose estimate (output X_WB): the filter, the error model or the truth."""
+    """The vehicle's pose estimate (outputs X_WB and X_WB_track): the filter, the error
+    model or the truth."""
     from perception.dead_reckoning import DeadReckoning
     from perception.navigation import load_navigation_config, scaled_noise
     from perception.navigation_filter import NavigationFilter
@@ -156,14 +157,15 @@ def _velocity_control(builder, plant, h, sc, current, seed):
     return vctrl
 
 
-def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
+def _perception(builder, plant, sg, h, sc, body_O, nav_system, seed):
     """The scanner (``scanner.system.ScannerSystem``) and the amphora's tracker, or the
-    true pose; both place what they see in W through the navigation's ``nav`` port."""
+    true pose; both place what they see in W through the navigation's pose."""
     from perception.object_estimate import ScanObjectEstimator, TrueObjectEstimator
     from scanner.system import ScannerSystem, sweep_core
     from uvms.scene_meshes import SceneMeshes
 
     p = sc.perception
+    nav, nav_track = (nav_system.GetOutputPort(n) for n in ("X_WB", "X_WB_track"))
     if isinstance(p, ScannerPerception):
         X_BC = plant.CalcRelativeTransform(  # the camera in the vehicle's base frame
             plant.CreateDefaultContext(),
@@ -192,7 +194,7 @@ def _perception(builder, plant, sg, h, sc, body_O, nav, seed):
             scanner.GetInputPort("body_spatial_velocities"),
         )
         builder.Connect(sg.get_query_output_port(), scanner.GetInputPort("query"))
-        builder.Connect(nav, scanner.GetInputPort("X_WB"))
+        builder.Connect(nav_track, scanner.GetInputPort("X_WB_track"))
         perc = builder.AddSystem(
             ScanObjectEstimator(
                 plant, sg, sg_ctx, [h.vehicle, h.arm], "amphora", scanner.core.sweep_period,
@@ -294,7 +296,7 @@ def build(sc: GraspScenario, seed: int, meshcat=None, log=None) -> GraspDiagram:
         )
     )  # fmt: skip
     controller.set_name("task_priority")
-    perc = _perception(builder, plant, sg, h, sc, body_O, nav, seed)
+    perc = _perception(builder, plant, sg, h, sc, body_O, nav_system, seed)
     for port, system in ((nav, mission), (nav, controller)):
         builder.Connect(port, system.GetInputPort("X_WB"))
     builder.Connect(monitor.GetOutputPort("health"), mission.GetInputPort("thruster_health"))

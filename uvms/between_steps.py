@@ -8,6 +8,11 @@ at the step's end, up to h ahead. :func:`pose_at` takes it back along the body's
 velocity in the same state, which is the straight path from q_n to q_{n+1} the step took
 (to second order in h for a rotation).
 
+A navigation estimate moves between its updates too: :class:`PoseTrack` is where an
+estimator puts a body at any instant until its next update, a value a system that needs
+the estimate at several instants can read once (the scanner, whose lines fall between the
+plant's steps).
+
 Not for: poses at the plant's own step instants (the state is already theirs there).
 """
 
@@ -15,8 +20,11 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from pydrake.common.eigen_geometry import Quaternion
 from pydrake.math import RigidTransform, RotationMatrix
+
+from uvms.so3 import exp_so3
 
 
 def time_to_step_end(t: float, time_step: float) -> float:
@@ -50,3 +58,38 @@ def pose_at(X_WB: RigidTransform, V_WB, tau: float) -> RigidTransform:
         R = RotationMatrix(Quaternion(math.cos(half), s * wx, s * wy, s * wz)).multiply(R)
     p = X_WB.translation()
     return RigidTransform(R, [p[0] - tau * vx, p[1] - tau * vy, p[2] - tau * vz])
+
+
+class PoseTrack:
+    """Where an estimator puts body B at any instant t (s) until its next update
+    (immutable): the pose at ``t0`` carried on at the constant angular velocity ``w_B``
+    (rad/s, in B: R_WB(t) = R_WB Exp(w_B (t - t0))) and velocity ``v_W`` (m/s, of Bo in
+    W), or (:meth:`fixed`) one pose at every instant. ``at(t)`` is the estimate the
+    estimator's own pose output gives at t."""
+
+    __slots__ = ("_X", "_R", "_p", "_w", "_v", "t0")
+
+    def __init__(self, R_WB, p_WB, t0: float, w_B, v_W):
+        self._X = None
+        self._R = np.array(R_WB, float).reshape(3, 3)
+        self._p, self._w, self._v = (np.array(a, float) for a in (p_WB, w_B, v_W))
+        self.t0 = float(t0)
+
+    @classmethod
+    def fixed(cls, X_WB: RigidTransform, t0: float = -math.inf) -> PoseTrack:
+        """X_WB (W) at every instant from ``t0`` (s) on."""
+        track = cls.__new__(cls)
+        track._X, track.t0 = RigidTransform(X_WB), float(t0)
+        return track
+
+    def at(self, t: float) -> RigidTransform:
+        """X_WB at t (s, at or after t0)."""
+        if self._X is not None:
+            return self._X
+        tau = t - self.t0
+        return RigidTransform(
+            RotationMatrix(self._R @ exp_so3(self._w * tau)), self._p + self._v * tau
+        )
+
+    def __deepcopy__(self, memo):
+        return self  # immutable: Drake's copies of an abstract value are the value itself

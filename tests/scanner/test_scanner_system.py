@@ -3,8 +3,9 @@ moving sensor's sweep distorted exactly as its per-line poses say."""
 
 import numpy as np
 import open3d as o3d
+import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.math import RigidTransform
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder, LeafSystem
 
@@ -12,6 +13,8 @@ from scanner.sensor import default_scanner
 from scanner.simulate import ScanSimulator
 from scanner.system import ScannerCore, ScannerSystem
 from scanner.triangulation import Triangulator
+from uvms.between_steps import PoseTrack
+from uvms.errors import ConfigError
 
 SCANNER = default_scanner()
 STEPS = np.arange(-1250, 1251, 250)  # 11 lines a sweep
@@ -129,41 +132,94 @@ def test_scanner_system_keeps_its_sweep_in_the_context():
     assert not np.array_equal(other.scan.uv[:, 0], first.scan.uv[:, 0])
 
 
-def test_line_poses_between_plant_steps_are_the_bodys_at_the_line_time():
-    """A free body drifting and spinning at constant velocity in a discrete plant whose step
-    (0.01 s) is longer than the camera frame: each line's true camera pose is the body's at
-    the line's own instant, not the one the plant's state holds for its step's end."""
-    from pydrake.common.eigen_geometry import AngleAxis
-    from pydrake.math import RollPitchYaw, RotationMatrix
+class StepTrack(LeafSystem):
+    """A navigation stand-in: updates every ``period`` s; between updates its track carries
+    a pose that depends on the update's time on at a turn rate and a velocity."""
+
+    def __init__(self, period):
+        super().__init__()
+        self._t = self.DeclareDiscreteState(1)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            period, 0.0, lambda c, s: s.get_mutable_vector().SetFromVector([c.get_time()])
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WB_track", lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
+            self._calc,
+        )  # fmt: skip
+
+    def _calc(self, context, out):
+        t0 = context.get_discrete_state(0).value()[0]
+        R0 = RollPitchYaw(0.1, 0.2, t0).ToRotationMatrix().matrix()
+        out.set_value(PoseTrack(R0, [t0, 0.2, -0.3], t0, [0.0, 0.1, 0.7], [0.2, -0.1, 0.0]))
+
+
+def _moving_scene_diagram(per_line_events, h=0.01, nav_period=0.02):
+    """A camera body drifting and spinning in a discrete plant of step h (longer than the
+    camera frame) in front of a wall that drifts and turns too (a SceneGraph geometry),
+    the navigation a :class:`StepTrack`."""
+    from pydrake.geometry import Box
     from pydrake.multibody.math import SpatialVelocity
     from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
     from pydrake.multibody.tree import SpatialInertia, UnitInertia
 
-    h, w, v = 0.01, np.array([0.0, 0.0, 0.8]), np.array([0.3, -0.1, 0.05])
+    from uvms.scene_meshes import SceneMeshes
+
     b = DiagramBuilder()
-    plant, _ = AddMultibodyPlantSceneGraph(b, h)
+    plant, sg = AddMultibodyPlantSceneGraph(b, h)
     plant.mutable_gravity_field().set_gravity_vector(np.zeros(3))
-    body = plant.AddRigidBody("cam", SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1)))
+    M = SpatialInertia(1.0, np.zeros(3), UnitInertia.SolidSphere(0.1))
+    body = plant.AddRigidBody("cam", M)
+    wall = plant.AddRigidBody("wall", M)
+    plant.RegisterVisualGeometry(wall, RigidTransform(), Box(6, 6, 0.01), "wall", [1, 1, 1, 1])
     plant.Finalize()
-    sim = ScanSimulator(SCANNER, [_wall()], pixel_noise_px=0.0, fan_samples=50)
+    sim = ScanSimulator(SCANNER, [], pixel_noise_px=0.3, fan_samples=50)
     core = ScannerCore(sim, Triangulator(SCANNER), STEPS, method="exact", batch=True)
     X_BC = RigidTransform(RollPitchYaw(0.1, -0.2, 0.3), [0.05, 0.0, 0.1])
-    scanner = b.AddSystem(ScannerSystem(core, camera=(plant, body, X_BC)))
+    scene = SceneMeshes(sg, sg.CreateDefaultContext())
+    scanner = b.AddSystem(
+        ScannerSystem(core, camera=(plant, body, X_BC), scene=scene, seed=7,
+                      per_line_events=per_line_events)
+    )  # fmt: skip
     b.Connect(plant.get_body_poses_output_port(), scanner.GetInputPort("body_poses"))
     b.Connect(
         plant.get_body_spatial_velocities_output_port(),
         scanner.GetInputPort("body_spatial_velocities"),
     )
-    d = b.Build()
-    s = Simulator(d)
+    b.Connect(sg.get_query_output_port(), scanner.GetInputPort("query"))
+    nav = b.AddSystem(StepTrack(nav_period))
+    b.Connect(nav.get_output_port(), scanner.GetInputPort("X_WB_track"))
+    s = Simulator(b.Build())
     ctx = s.get_mutable_context()
     pctx = plant.GetMyMutableContextFromRoot(ctx)
+    w, v = np.array([0.0, 0.0, 0.8]), np.array([0.3, -0.1, 0.05])
     X_W0 = RigidTransform(RollPitchYaw(0.2, 0.1, -0.4), [0.1, 0.2, -0.3])
     plant.SetFreeBodyPose(pctx, body, X_W0)
     plant.SetFreeBodySpatialVelocity(pctx, body, SpatialVelocity(w, v))
-    s.AdvanceTo(8.5 / SCANNER.camera_fps)  # 9 lines of the first sweep
+    plant.SetFreeBodyPose(pctx, wall, RigidTransform([0.0, 0.0, 1.5]))
+    plant.SetFreeBodySpatialVelocity(
+        pctx, wall, SpatialVelocity([0.02, -0.03, 0.4], [0.05, 0.02, 0.0])
+    )
+    return s, scanner, X_W0, w, v, X_BC
+
+
+@pytest.mark.parametrize("per_line_events", [True, False])
+def test_line_poses_between_plant_steps_are_the_bodys_at_the_line_time(per_line_events):
+    """A free body drifting and spinning at constant velocity in a discrete plant whose step
+    (0.01 s) is longer than the camera frame: each line's true camera pose is the body's at
+    the line's own instant, not the one the plant's state holds for its step's end, with an
+    event a line or with the lines recorded at the plant's steps."""
+    from pydrake.common.eigen_geometry import AngleAxis
+    from pydrake.math import RotationMatrix
+
+    h = 0.01
+    s, scanner, X_W0, w, v, X_BC = _moving_scene_diagram(per_line_events, h)
+    assert scanner.per_line_events == per_line_events
+    s.AdvanceTo(0.04)  # a plant step, before the sweep's last line
+    s.AdvancePendingEvents()  # those at 0.04 s too
+    ctx = s.get_context()
     lines = scanner.GetMyContextFromRoot(ctx).get_abstract_state(0).get_value().lines
-    assert len(lines) == 9
+    lp = 1.0 / SCANNER.camera_fps
+    assert len(lines) == sum(1 for j in range(100) if j * lp <= 0.04) < len(STEPS)
     held = []
     for t, X_WC, _ in lines:
         R = RotationMatrix(AngleAxis(np.linalg.norm(w) * t, w / np.linalg.norm(w)))
@@ -177,3 +233,37 @@ def test_line_poses_between_plant_steps_are_the_bodys_at_the_line_time():
         t_end = np.ceil(t / h - 1e-9) * h  # the step's end, whose pose the state holds
         held.append(np.linalg.norm(X_WC.translation() - (X_WB.translation() + v * (t_end - t))))
     assert max(held) > 1e-3  # the lines fall between the steps: holding would be off
+
+
+def test_lines_at_the_plant_steps_give_the_sweeps_of_an_event_a_line():
+    """The two event schedules, on a moving camera before a moving wall with a navigation
+    between its updates: the same sweeps to the bit (lines, poses, scene, points, times),
+    published by the same instants; the batched one with a fifth of the events or fewer."""
+    period = len(STEPS) / SCANNER.camera_fps
+    runs = []
+    for per_line in (True, False):
+        s, scanner, *_ = _moving_scene_diagram(per_line)
+        sweeps, ctx = [], s.get_context()
+        for k in range(1, 4):
+            s.AdvanceTo(k * period + 0.5 / SCANNER.camera_fps)  # half a line after a sweep
+            sweeps.append(scanner.GetOutputPort("sweep").Eval(scanner.GetMyContextFromRoot(ctx)))
+        runs.append((sweeps, s.get_num_unrestricted_updates()))
+    (a, n_line), (b, n_batch) = runs
+    for x, y in zip(a, b, strict=True):
+        assert x.count == y.count and x.t_s == y.t_s and len(x.scan) > 50
+        for f in ("uv", "times", "line", "p_W_true", "line_times"):
+            np.testing.assert_array_equal(getattr(x.scan, f), getattr(y.scan, f))
+        np.testing.assert_array_equal(x.p_W, y.p_W)
+        for X, Y in zip(x.scan.X_WC, y.scan.X_WC, strict=True):
+            assert X.IsExactlyEqualTo(Y)
+        assert all(
+            x.X_WF[f].IsExactlyEqualTo(Y) for f, Y in zip(x.X_WF, y.X_WF.values(), strict=True)
+        )
+    assert len({x.X_WF[f].translation()[0] for x in a for f in x.X_WF}) > 2  # the wall moved
+    assert n_batch < 0.75 * n_line
+
+
+def test_lines_at_the_plant_steps_refuse_a_navigation_between_them():
+    s, _, *_ = _moving_scene_diagram(False, h=0.01, nav_period=0.015)
+    with pytest.raises(ConfigError, match="navigation updated"):
+        s.AdvanceTo(0.2)
