@@ -84,20 +84,25 @@ def _to_water(ox, oy, oz, dx, dy, dz, port):
 
 
 @numba.njit(cache=True, inline="always")
-def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
-    """``LaserScanner.laser_rays`` of one fan angle alpha (rad) at one mirror step, in C:
-    (ok, point on the laser viewport's outer face (3), unit direction in water (3))."""
+def _mirror(step, R_CM, p_CM, rho, delta):
+    """The mirror's plane n.p = c at one step, in C: (nx, ny, nz, c), n = R_CM Rx(rho step) z."""
+    st, ct = np.sin(rho * step), np.cos(rho * step)
+    nx = -R_CM[0, 1] * st + R_CM[0, 2] * ct
+    ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
+    nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
+    return nx, ny, nz, nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
+
+
+@numba.njit(cache=True, inline="always")
+def _laser_ray_off(alpha, R_CL, p_CL, nx, ny, nz, c, port):
+    """``LaserScanner.laser_rays`` of one fan angle alpha (rad) off the mirror plane
+    n.p = c (``_mirror``), in C: (ok, point on the laser viewport's outer face (3), unit
+    direction in water (3))."""
     # the fan ray r(alpha, 0) = R_CL [sin alpha, 0, cos alpha] from the laser
     sa, ca = np.sin(alpha), np.cos(alpha)
     ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
     ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
     az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
-    # the mirror n.p = c at this step: n = R_CM Rx(rho step) z
-    st, ct = np.sin(rho * step), np.cos(rho * step)
-    nx = -R_CM[0, 1] * st + R_CM[0, 2] * ct
-    ny = -R_CM[1, 1] * st + R_CM[1, 2] * ct
-    nz = -R_CM[2, 1] * st + R_CM[2, 2] * ct
-    c = nx * p_CM[0] + ny * p_CM[1] + nz * p_CM[2] + delta
     dn = ax * nx + ay * ny + az * nz
     s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / dn
     if not (s > 0 and np.isfinite(s)):
@@ -108,16 +113,27 @@ def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
     )  # fmt: skip
 
 
+@numba.njit(cache=True, inline="always")
+def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
+    """``LaserScanner.laser_rays`` of one fan angle alpha (rad) at one mirror step, in C:
+    (ok, point on the laser viewport's outer face (3), unit direction in water (3))."""
+    nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
+    return _laser_ray_off(alpha, R_CL, p_CL, nx, ny, nz, c, port)
+
+
 @numba.njit(cache=True)
 def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, delta, port,
                   o_C, d_C, ok, o_W, d_W):  # fmt: skip
+    step = np.nan
+    nx = ny = nz = c = np.nan
     for i in range(alpha.shape[0]):
         ok[i] = False
         for j in range(3):
             o_C[i, j] = d_C[i, j] = o_W[i, j] = d_W[i, j] = np.nan
-        good, px, py, pz, wx, wy, wz = _laser_ray(
-            steps[i], alpha[i], R_CL, p_CL, R_CM, p_CM, rho, delta, port
-        )
+        if steps[i] != step:  # a line's rays share their step's mirror plane
+            step = steps[i]
+            nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
+        good, px, py, pz, wx, wy, wz = _laser_ray_off(alpha[i], R_CL, p_CL, nx, ny, nz, c, port)
         if not good:
             continue
         ok[i] = True

@@ -326,25 +326,32 @@ class ScannerSystem(LeafSystem):
         """The time between lines: one camera frame (s)."""
         return 1.0 / self.core.sim.scanner.camera_fps
 
-    def _camera_poses(self, context, t: float):
-        """The camera's true pose at line time t (s; between the plant's steps, taken
-        back from the step's end along the body's velocity: ``uvms.between_steps``) and
-        the pose the line records (None: the true one); t lies in the plant step the
-        context holds."""
+    def _line_poses(self, context):
+        """A function of a line time t (s) in the plant step the context holds: the
+        camera's true pose then (between the plant's steps, taken back from the step's end
+        along the body's velocity: ``uvms.between_steps``) and the pose the line records
+        (None: the true one). The context's inputs are read once, for all of a step's
+        lines."""
         if self._poses is None:
-            return RigidTransform(self._X_WC.Eval(context)), None
+            X_WC = RigidTransform(self._X_WC.Eval(context))
+            return lambda t: (X_WC, None)
         X_WB, V_WB = self._body_motion.Eval(context)
-        X_WC = pose_at(X_WB, V_WB, time_to_step_end(t, self._time_step)).multiply(self._X_BC)
-        if not self._nav.HasValue(context):
-            return X_WC, None
-        track = self._nav.Eval(context)
-        if track.t0 > t:
-            raise ConfigError(
-                f"the navigation updated at {track.t0:.6f} s, after the scanner's line at "
-                f"{t:.6f} s: with lines recorded at the plant's steps, it must update at "
-                "those steps (or give the scanner per_line_events=True)"
-            )
-        return X_WC, track.at(t).multiply(self._X_BC)
+        h, X_BC = self._time_step, self._X_BC
+        track = self._nav.Eval(context) if self._nav.HasValue(context) else None
+
+        def poses(t):
+            X_WC = pose_at(X_WB, V_WB, time_to_step_end(t, h)).multiply(X_BC)
+            if track is None:
+                return X_WC, None
+            if track.t0 > t:
+                raise ConfigError(
+                    f"the navigation updated at {track.t0:.6f} s, after the scanner's line at "
+                    f"{t:.6f} s: with lines recorded at the plant's steps, it must update at "
+                    "those steps (or give the scanner per_line_events=True)"
+                )
+            return X_WC, track.at(t).multiply(X_BC)
+
+        return poses
 
     def _catch_up(self, context, state):
         """Record every line due by now (line j at j / fps s), each from the state of the
@@ -356,11 +363,12 @@ class ScannerSystem(LeafSystem):
         if j * lp > now:
             return
         lines, X_WF = p.lines, p.X_WF
+        poses = self._line_poses(context)
         while j * lp <= now:
             t = j * lp
             if not lines and self._scene is not None:
                 X_WF = frame_poses(self._query.Eval(context))
-            lines = (*lines, (t, *self._camera_poses(context, t)))
+            lines = (*lines, (t, *poses(t)))
             j += 1
             if len(lines) == L:
                 self._finish(state, p.count, lines, X_WF)
