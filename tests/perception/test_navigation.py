@@ -301,3 +301,44 @@ def test_dead_reckoning_depth_error_is_the_complementary_filters():
     assert max(np.abs(np.diff(zs)).max() for zs in z) < 0.2 * cfg.depth.sigma_m
     z = np.concatenate(z)
     assert 0.75 * expect < np.std(z) < 1.25 * expect, (np.std(z), expect)
+
+
+def test_the_pose_tracks_give_the_estimate_at_every_instant_between_updates():
+    """``X_WB_track`` (what the scanner reads once for a plant step's lines) is the
+    estimate ``X_WB`` gives at each instant: the filter's carried on with its velocity and
+    gyro rate between its updates, the dead reckoning's fixed."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.multibody.math import SpatialVelocity
+    from pydrake.multibody.plant import MultibodyPlant
+    from pydrake.multibody.tree import SpatialInertia
+    from pydrake.systems.analysis import Simulator
+
+    from perception.navigation import load_navigation_config
+    from perception.navigation_filter import NavigationFilter
+
+    from perception.dead_reckoning import DeadReckoning
+
+    cfg = load_navigation_config()
+    plant = MultibodyPlant(0.0)
+    body = plant.AddRigidBody("b", SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.Finalize()
+    X = RigidTransform(RollPitchYaw(0.1, -0.05, 0.4), [1.0, 2.0, -3.0])
+    V = SpatialVelocity([0.02, -0.01, 0.3], [0.2, 0.1, 0.0])
+    dr = DeadReckoning(plant, body, cfg, period=0.05, seed=3)
+    nav = NavigationFilter(plant, body, cfg, period=0.05, seed=3, floor_z=-5.0)
+    for system in (dr, nav):
+        sim = Simulator(system)
+        ctx = sim.get_mutable_context()
+        system.GetInputPort("body_poses").FixValue(ctx, [RigidTransform(), X])
+        system.GetInputPort("body_velocities").FixValue(ctx, [SpatialVelocity.Zero(), V])
+        sim.AdvanceTo(1.0)
+        track = system.GetOutputPort("X_WB_track").Eval(ctx)
+        if system is dr:
+            assert track.at(0.3).IsExactlyEqualTo(dr.GetOutputPort("X_WB").Eval(ctx))
+    moved = []
+    for t in (1.0, 1.013, 1.031, 1.049):
+        ctx.SetTime(t)  # between the updates at 1.0 and 1.05 s
+        X_t = nav.GetOutputPort("X_WB").Eval(ctx)
+        assert track.at(t).IsExactlyEqualTo(X_t)
+        moved.append(np.array(X_t.translation()))  # the port gives a view of its cache
+    assert np.linalg.norm(moved[-1] - moved[0]) > 1e-3  # it does move between updates
