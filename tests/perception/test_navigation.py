@@ -313,10 +313,9 @@ def test_the_pose_tracks_give_the_estimate_at_every_instant_between_updates():
     from pydrake.multibody.tree import SpatialInertia
     from pydrake.systems.analysis import Simulator
 
+    from perception.dead_reckoning import DeadReckoning
     from perception.navigation import load_navigation_config
     from perception.navigation_filter import NavigationFilter
-
-    from perception.dead_reckoning import DeadReckoning
 
     cfg = load_navigation_config()
     plant = MultibodyPlant(0.0)
