@@ -15,6 +15,7 @@ moved away from it (remembering such voxels as the robot's for good hid a box's 
 was first seen as the creeping arm reached it).
 """
 
+import numba
 import numpy as np
 import open3d as o3d
 from pydrake.geometry import Role
@@ -49,19 +50,14 @@ class SelfFilter:
             )
         if not meshes or not keep.any():
             return keep
-        # only points inside the robot's box (grown by the padding) need the query
-        idx = np.flatnonzero(keep)
+        # only points inside one link's box grown by the padding need the query (farther
+        # from every box is farther than the padding from the robot, and outside it)
         pad = self.padding_m
         V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
         boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
-        idx = idx[_in_box(p[idx], boxes[:, 0].min(axis=0), boxes[:, 1].max(axis=0))]
-        # ... and inside one link's box grown by it (farther from every box is farther
-        # than the padding from the robot, and outside it)
-        q = p[idx]
-        inside = np.zeros(len(idx), bool)
-        for b_lo, b_hi in boxes:
-            inside |= _in_box(q, b_lo, b_hi)
-        idx = idx[inside]
+        near = np.empty(len(p), np.bool_)
+        _in_any_box(np.ascontiguousarray(p), keep, np.ascontiguousarray(boxes), near)
+        idx = np.flatnonzero(near)
         if len(idx) == 0:
             return keep
         scene = mesh_scene(meshes)
@@ -70,12 +66,27 @@ class SelfFilter:
         return keep
 
 
-def _in_box(q: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Mask (n,) of the points q (n,3) with lo <= q <= hi, axis by axis."""
-    inside = (q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0])
-    for k in (1, 2):
-        inside &= (q[:, k] >= lo[k]) & (q[:, k] <= hi[k])
-    return inside
+@numba.njit(cache=True)
+def _in_any_box(p, candidate, boxes, out):
+    """out[i]: candidate point p[i] (m) lies in one of the boxes (b, 2: lo and hi, 3)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for b in range(boxes.shape[0]):  # the box of them all first
+        for k in range(3):
+            lo[k] = min(lo[k], boxes[b, 0, k])
+            hi[k] = max(hi[k], boxes[b, 1, k])
+    for i in range(p.shape[0]):
+        out[i] = False
+        x, y, z = p[i, 0], p[i, 1], p[i, 2]
+        if not (
+            candidate[i] and lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
+        ):
+            continue
+        for b in range(boxes.shape[0]):
+            if (boxes[b, 0, 0] <= x <= boxes[b, 1, 0] and boxes[b, 0, 1] <= y <= boxes[b, 1, 1]
+                    and boxes[b, 0, 2] <= z <= boxes[b, 1, 2]):  # fmt: skip
+                out[i] = True
+                break
 
 
 class OwnVoxels:
