@@ -82,13 +82,15 @@ class DeadReckoning(LeafSystem):
         self._seed = int(seed)
         self.DeclarePeriodicDiscreteUpdateEvent(self._dt, 0.0, self._update)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialise)
-        self.DeclareAbstractOutputPort(
-            "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc
-        )
-        self.DeclareAbstractOutputPort(  # it moves with the plant's state only
+        track = self.DeclareAbstractOutputPort(  # it moves with the plant's state only
             "X_WB_track",
             lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
             lambda context, output: output.set_value(PoseTrack.fixed(self._pose(context))),
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WB",
+            lambda: AbstractValue.Make(RigidTransform()),
+            lambda context, output: output.set_value(track.Eval(context).at(context.get_time())),
         )
         self.errors = collections.deque(maxlen=ERROR_RECORDS)
 
@@ -138,6 +140,3 @@ class DeadReckoning(LeafSystem):
         rpy = RollPitchYaw(X_WB.rotation()).vector() + x[:3] + x[6:9]
         p = X_WB.translation() + np.array([x[3], x[4], x[9]])
         return RigidTransform(RollPitchYaw(rpy), p)
-
-    def _calc(self, context, output):
-        output.set_value(self._pose(context))

@@ -329,7 +329,7 @@ class NavigationFilter(LeafSystem):
             "X_WB", lambda: AbstractValue.Make(RigidTransform()), self._calc_pose,
             prerequisites_of_calc={self.time_ticket(), self.xd_ticket()},
         )  # fmt: skip
-        self.DeclareAbstractOutputPort(
+        self._track_port = self.DeclareAbstractOutputPort(
             "X_WB_track", lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
             lambda context, output: output.set_value(self._track(context)),
             prerequisites_of_calc={self.xd_ticket()},
@@ -394,7 +394,7 @@ class NavigationFilter(LeafSystem):
         return PoseTrack(x[R_WB], x[P_W], t0, x[W_B], x[V_W])
 
     def _calc_pose(self, context, output):
-        output.set_value(self._track(context).at(context.get_time()))
+        output.set_value(self._track_port.Eval(context).at(context.get_time()))
 
     def _calc_velocity_sigma(self, context, output):
         P = covariance(context.get_discrete_state(self._x).value())

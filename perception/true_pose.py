@@ -17,13 +17,13 @@ class TruePose(LeafSystem):
         self._poses = self.DeclareAbstractInputPort(
             "body_poses", plant.get_body_poses_output_port().Allocate()
         )
-        self.DeclareAbstractOutputPort(
-            "X_WB",
-            lambda: AbstractValue.Make(RigidTransform()),
-            lambda c, o: o.set_value(RigidTransform(self._poses.Eval(c)[self._i])),
-        )
-        self.DeclareAbstractOutputPort(
+        track = self.DeclareAbstractOutputPort(
             "X_WB_track",
             lambda: AbstractValue.Make(PoseTrack.fixed(RigidTransform())),
             lambda c, o: o.set_value(PoseTrack.fixed(self._poses.Eval(c)[self._i])),
+        )
+        self.DeclareAbstractOutputPort(
+            "X_WB",
+            lambda: AbstractValue.Make(RigidTransform()),
+            lambda c, o: o.set_value(track.Eval(c).at(c.get_time())),
         )

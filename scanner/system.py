@@ -242,7 +242,8 @@ class ScannerSystem(LeafSystem):
     navigation's) holds still over a step, so the lines are recorded at the step's end
     and just after each sweep's last line, each from the state of its own step, instead
     of at one event a line (``per_line_events`` None or False; True: an event a line):
-    the same lines, poses and sweeps, a fifth of the events. The navigation must then
+    the same lines, poses and sweeps, with a fifth of the events at a 0.025 s step and
+    225 frames a second. The navigation must then
     update at the plant's steps (a ``ConfigError`` says so).
 
     Output ``sweep`` (AbstractValue of :class:`Sweep`): the last finished sweep, from the
@@ -315,7 +316,7 @@ class ScannerSystem(LeafSystem):
             L = len(self.core.steps)
             self.DeclarePeriodicUnrestrictedUpdateEvent(self._time_step, 0.0, self._catch_up)
             self.DeclarePeriodicUnrestrictedUpdateEvent(
-                L * self.line_period_s,
+                self.core.sweep_period,
                 (L - 1) * self.line_period_s + SWEEP_END_DELAY_S,
                 self._catch_up,
             )

@@ -32,7 +32,6 @@ from pydrake.math import RigidTransform
 from uvms.errors import ConfigError
 
 HALF_SPACE_SIZE = 40.0  # m: side of the square standing in for a half-space
-CYLINDER_SIDES = 48  # a cylinder is a prism of this many faces, each one strip of 2 triangles
 
 
 def _mesh_file(shape) -> str:
@@ -50,12 +49,10 @@ def shape_to_mesh(shape) -> o3d.geometry.TriangleMesh | None:
     if isinstance(shape, Sphere):
         return o3d.geometry.TriangleMesh.create_sphere(shape.radius(), resolution=24)
     if isinstance(shape, Cylinder):
-        return o3d.geometry.TriangleMesh.create_cylinder(
-            shape.radius(), shape.length(), CYLINDER_SIDES, split=1
-        )
+        return o3d.geometry.TriangleMesh.create_cylinder(shape.radius(), shape.length(), 48)
     if isinstance(shape, Capsule):
         return o3d.geometry.TriangleMesh.create_cylinder(
-            shape.radius(), shape.length() + 2 * shape.radius(), CYLINDER_SIDES, split=1
+            shape.radius(), shape.length() + 2 * shape.radius(), 48
         )
     if isinstance(shape, Ellipsoid):
         m = o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=24)
