@@ -1,6 +1,8 @@
 """Compiled light paths of the scanner, ray by ray: the scan simulator's inner loop (numba).
 
-Three kernels, each one pass over its rays with no array temporaries:
+Three kernels, each one pass over its rays with no array temporaries (the projection's in
+blocks of ``PROJECT_LANES`` points whose loops compile to SIMD lanes: every step computed
+for each lane and its failures only flagged, no branch, the same arithmetic):
 
 - :func:`laser_rays_in_world`: the laser's rays r(alpha, 3) in water, each at its own
   mirror step (``LaserScanner.laser_rays``: the fan direction from the laser, the mirror's
@@ -231,70 +233,147 @@ def _radial_offset(s, depth, port):
     return (a + g + w) * s, a / (q_a * q_a) + g / (q_g * q_g) + w / (q_w * q_w)
 
 
-@numba.njit(cache=True)
-def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv, ok, seg_W):
+PROJECT_LANES = 128  # points solved side by side (the compiled loops run them as SIMD lanes)
+
+
+@numba.njit(cache=True, inline="always")
+def _to_water_lanes(dx, dy, dz, port):
+    """``_to_water`` of a ray from the camera's centre, every step computed and the
+    failures only flagged (so that a loop of them compiles to SIMD lanes): (ok, point on
+    the outer face (3), unit direction in water (3)); the same arithmetic where ok."""
     mx, my, mz = port[0], port[1], port[2]
     distance, thickness = port[3], port[4]
     n_air, n_glass, n_water = port[5], port[6], port[7]
+    denom = dx * mx + dy * my + dz * mz
+    s0 = distance / denom  # the ray starts at the centre: o.m = 0
+    good = (denom > 0) & (abs(denom) > 1e-12) & (s0 >= 0) & np.isfinite(s0)
+    p0x, p0y, p0z = 0.0 + s0 * dx, 0.0 + s0 * dy, 0.0 + s0 * dz
+    # the air-glass refraction (``_refract``), then the glass-water one
+    sign = -1.0 if denom > 0 else 1.0
+    cos_i = abs(denom)
+    eta = n_air / n_glass
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    good = good & (k >= 0.0)
+    c = sign * (eta * cos_i - np.sqrt(k))
+    gx, gy, gz = eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
+    den1 = gx * mx + gy * my + gz * mz
+    s1 = (distance + thickness - (p0x * mx + p0y * my + p0z * mz)) / den1
+    good = good & (abs(den1) > 1e-12) & (s1 >= 0) & np.isfinite(s1)
+    sign = -1.0 if den1 > 0 else 1.0
+    cos_i = abs(den1)
+    eta = n_glass / n_water
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    good = good & (k >= 0.0)
+    c = sign * (eta * cos_i - np.sqrt(k))
+    return (
+        good, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz,
+        eta * gx + c * mx, eta * gy + c * my, eta * gz + c * mz,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _newton_lanes(S, LO, HI, Z, R, A, n, iterations, port):
+    """The safeguarded Newton solve of ``_project_kernel`` for lanes 0..n-1 side by side:
+    S the air ray's sine (start in, root out), LO/HI its bracket, Z the depth along the
+    port's axis and R the radial offset (m) of each point, A the lanes still solving (a
+    lane stops where |f| < 1e-13 m, as alone; each does at most ``iterations``)."""
+    for _ in range(iterations):
+        active = 0
+        for i in range(n):
+            s = S[i]
+            f, df = _radial_offset(s, Z[i], port)
+            f -= R[i]
+            go = A[i] & (not abs(f) < 1e-13)
+            neg = f < 0
+            lo = s if neg else LO[i]
+            hi = HI[i] if neg else s
+            step = s - f / df
+            bad = not (np.isfinite(step) & (lo <= step) & (step <= hi))
+            S[i] = (0.5 * (lo + hi) if bad else step) if go else s
+            LO[i] = lo if go else LO[i]
+            HI[i] = hi if go else HI[i]
+            A[i] = go
+            active += go
+        if active == 0:
+            return
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv, ok, seg_W):
+    mx, my, mz = port[0], port[1], port[2]
+    distance, thickness = port[3], port[4]
+    n_air, n_water = port[5], port[7]
     fx, fy, cx, cy, k1, k2, k3, p1, p2, width, height = (
         lens[0], lens[1], lens[2], lens[3], lens[4], lens[5], lens[6], lens[7], lens[8],
         lens[9], lens[10],
     )  # fmt: skip
-    s_max = min(1.0, n_water / n_air, n_glass / n_air) * (1 - 1e-12)
-    for i in range(p_C.shape[0]):
-        ok[i] = False
-        uv[i, 0] = uv[i, 1] = np.nan
-        for j in range(6):
-            seg_W[i, j] = np.nan
-        px, py, pz = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+    s_max = min(1.0, n_water / n_air, port[6] / n_air) * (1 - 1e-12)
+    B = PROJECT_LANES
+    S, LO, HI, Z, R = np.empty(B), np.empty(B), np.empty(B), np.empty(B), np.empty(B)
+    A, inside = np.empty(B, np.bool_), np.empty(B, np.bool_)
+    EX, EY, EZ = np.empty(B), np.empty(B), np.empty(B)
+    U, V = np.empty(B), np.empty(B)
+    OX, OY, OZ = np.empty(B), np.empty(B), np.empty(B)
+    WX, WY, WZ = np.empty(B), np.empty(B), np.empty(B)
+    for b0 in range(0, p_C.shape[0], B):
+        n = min(B, p_C.shape[0] - b0)
         # from_water: the air ray's sine s, in the plane of the port's axis and the point
-        z = px * mx + py * my + pz * mz
-        if not z > distance + thickness:
-            continue
-        rx, ry, rz = px - z * mx, py - z * my, pz - z * mz
-        r = np.sqrt(rx * rx + ry * ry + rz * rz)
-        if r > 1e-15:
-            ex, ey, ez = rx / r, ry / r, rz / r
-        else:
-            ex = ey = ez = 0.0
-        water = z - distance - thickness
-        s = min(max(r / np.hypot(r, water) * n_water / n_air, 0.0), s_max)
-        lo, hi = 0.0, s_max
-        for _ in range(iterations):
-            f, df = _radial_offset(s, z, port)
-            f -= r
-            if abs(f) < 1e-13:  # m
-                break
-            if f < 0:
-                lo = s
-            else:
-                hi = s
-            step = s - f / df
-            s = 0.5 * (lo + hi) if not (np.isfinite(step) and lo <= step <= hi) else step
-        c = np.sqrt(1.0 - s * s)
-        dx, dy, dz = c * mx + s * ex, c * my + s * ey, c * mz + s * ez
-        if not dz > 1e-9:
-            continue
-        # the lens: OpenCV's plumb_bob distortion, then the pixel (camera.pixels_of_normalized)
-        x, y = dx / dz, dy / dz
-        r2 = x * x + y * y
-        radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-        u, v = fx * xd + cx, fy * yd + cy
-        if not (-0.5 <= u <= width - 0.5 and -0.5 <= v <= height - 0.5):
-            continue
-        # the camera's water ray towards the point, from the camera's centre (to_water)
-        good, ox, oy, oz, wx, wy, wz = _to_water(0.0, 0.0, 0.0, dx, dy, dz, port)
-        if not good:
-            continue
-        ok[i] = True
-        uv[i, 0], uv[i, 1] = u, v
-        span = np.sqrt((px - ox) ** 2 + (py - oy) ** 2 + (pz - oz) ** 2) - tolerance
-        k = line[i]
-        for j in range(3):
-            seg_W[i, j] = R_WC[k, j, 0] * ox + R_WC[k, j, 1] * oy + R_WC[k, j, 2] * oz + p_WC[k, j]
-            seg_W[i, 3 + j] = span * (R_WC[k, j, 0] * wx + R_WC[k, j, 1] * wy + R_WC[k, j, 2] * wz)
+        for k in range(n):
+            px, py, pz = p_C[b0 + k, 0], p_C[b0 + k, 1], p_C[b0 + k, 2]
+            z = px * mx + py * my + pz * mz
+            Z[k], LO[k], HI[k], S[k], R[k] = z, 0.0, s_max, 0.0, 0.0
+            EX[k] = EY[k] = EZ[k] = 0.0
+            inside[k] = A[k] = z > distance + thickness
+            if not inside[k]:
+                continue
+            rx, ry, rz = px - z * mx, py - z * my, pz - z * mz
+            r = np.sqrt(rx * rx + ry * ry + rz * rz)
+            if r > 1e-15:
+                EX[k], EY[k], EZ[k] = rx / r, ry / r, rz / r
+            water = z - distance - thickness
+            R[k] = r
+            S[k] = min(max(r / np.hypot(r, water) * n_water / n_air, 0.0), s_max)
+        _newton_lanes(S, LO, HI, Z, R, A, n, iterations, port)
+        # the pixel and the camera's water ray of each lane, side by side
+        for k in range(n):
+            s = S[k]
+            c = np.sqrt(1.0 - s * s)
+            dx, dy, dz = c * mx + s * EX[k], c * my + s * EY[k], c * mz + s * EZ[k]
+            # the lens: OpenCV's plumb_bob distortion, then the pixel
+            # (camera.pixels_of_normalized)
+            x, y = dx / dz, dy / dz
+            r2 = x * x + y * y
+            radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+            yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+            u, v = fx * xd + cx, fy * yd + cy
+            # the camera's water ray towards the point, from the camera's centre (to_water)
+            good, OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(dx, dy, dz, port)
+            A[k] = (
+                good & inside[k] & (dz > 1e-9)
+                & (u >= -0.5) & (u <= width - 0.5) & (v >= -0.5) & (v <= height - 0.5)
+            )  # fmt: skip
+            U[k], V[k] = u, v
+        for k in range(n):
+            i, good = b0 + k, A[k]
+            ok[i] = good
+            if not good:
+                uv[i, 0] = uv[i, 1] = np.nan
+                for j in range(6):
+                    seg_W[i, j] = np.nan
+                continue
+            uv[i, 0], uv[i, 1] = U[k], V[k]
+            ox, oy, oz, wx, wy, wz = OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k]
+            px, py, pz = p_C[i, 0], p_C[i, 1], p_C[i, 2]
+            span = np.sqrt((px - ox) ** 2 + (py - oy) ** 2 + (pz - oz) ** 2) - tolerance
+            q = line[i]
+            for j in range(3):
+                seg_W[i, j] = (
+                    R_WC[q, j, 0] * ox + R_WC[q, j, 1] * oy + R_WC[q, j, 2] * oz + p_WC[q, j]
+                )
+                seg_W[i, 3 + j] = span * (
+                    R_WC[q, j, 0] * wx + R_WC[q, j, 1] * wy + R_WC[q, j, 2] * wz
+                )
 
 
 def _port(v) -> np.ndarray:

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from scanner.light_paths import laser_rays_in_world, project_in_world
+from scanner.light_paths import PROJECT_LANES, laser_rays_in_world, project_in_world
 from scanner.sensor import default_scanner
 
 
@@ -67,3 +67,24 @@ def test_projection_agrees_with_the_sensor_model_and_its_segment_ends_short_of_t
     np.testing.assert_allclose(np.linalg.norm(p_W[ok] - end, axis=1), tol, atol=2e-5)
     along = np.einsum("ni,ni->n", p_W[ok] - end, np.einsum("nij,nj->ni", R[line], d_ref)[ok])
     np.testing.assert_allclose(along, tol, atol=2e-5)
+
+
+def test_projection_of_a_point_does_not_depend_on_the_points_solved_beside_it():
+    # the points are solved in blocks of lanes: each lane's result, to the bit, is the
+    # point's alone, whatever its neighbours (valid or not, converging fast or slowly)
+    s, rng = _sensor(), np.random.default_rng(9)
+    n = 3 * PROJECT_LANES + 17
+    z = rng.uniform(-0.05, 3.0, n)
+    p_C = np.column_stack([z * rng.uniform(-0.5, 0.5, n), z * rng.uniform(-0.5, 0.5, n), z])
+    p_C[rng.random(n) < 0.05] = np.nan  # rays that lit nothing
+    R, p = _poses(rng)
+    line = rng.integers(0, len(R), n)
+    together = project_in_world(s, p_C, line, R, p, tolerance=1e-3)
+    order = rng.permutation(n)
+    shuffled = project_in_world(s, p_C[order], line[order], R, p, tolerance=1e-3)
+    alone = [project_in_world(s, p_C[i : i + 1], line[i : i + 1], R, p, 1e-3) for i in range(n)]
+    assert 0.2 < together[1].mean() < 0.9
+    for k, name in enumerate(("uv", "ok", "seg")):
+        one = np.concatenate([a[k] for a in alone])
+        np.testing.assert_array_equal(together[k], one, err_msg=name)
+        np.testing.assert_array_equal(shuffled[k], together[k][order], err_msg=name)
