@@ -1,7 +1,7 @@
 """Compiled light paths of the scanner, ray by ray: the scan simulator's inner loop (numba).
 
 Three kernels, each one pass over its rays with no array temporaries (the projection's in
-blocks of ``PROJECT_LANES`` points whose loops compile to SIMD lanes: every step computed
+blocks of ``LANES`` points whose loops compile to SIMD lanes: every step computed
 for each lane and its failures only flagged, no branch, the same arithmetic):
 
 - :func:`laser_rays_in_world`: the laser's rays r(alpha, 3) in water, each at its own
@@ -123,28 +123,68 @@ def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
     return _laser_ray_off(alpha, R_CL, p_CL, nx, ny, nz, c, port)
 
 
-@numba.njit(cache=True)
+LANES = 128  # rays or points computed side by side (the compiled loops run them as SIMD lanes)
+
+
+@numba.njit(cache=True, error_model="numpy")
 def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, delta, port,
                   o_C, d_C, ok, o_W, d_W):  # fmt: skip
     step = np.nan
     nx = ny = nz = c = np.nan
-    for i in range(alpha.shape[0]):
-        ok[i] = False
-        for j in range(3):
-            o_C[i, j] = d_C[i, j] = o_W[i, j] = d_W[i, j] = np.nan
-        if steps[i] != step:  # a line's rays share their step's mirror plane
-            step = steps[i]
-            nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
-        good, px, py, pz, wx, wy, wz = _laser_ray_off(alpha[i], R_CL, p_CL, nx, ny, nz, c, port)
-        if not good:
-            continue
-        ok[i] = True
-        o_C[i, 0], o_C[i, 1], o_C[i, 2] = px, py, pz
-        d_C[i, 0], d_C[i, 1], d_C[i, 2] = wx, wy, wz
-        k = line[i]
-        for j in range(3):
-            o_W[i, j] = R_WC[k, j, 0] * px + R_WC[k, j, 1] * py + R_WC[k, j, 2] * pz + p_WC[k, j]
-            d_W[i, j] = R_WC[k, j, 0] * wx + R_WC[k, j, 1] * wy + R_WC[k, j, 2] * wz
+    B = LANES
+    SA, CA, NX, NY, NZ, NC = (
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+    )
+    G = np.empty(B, np.bool_)
+    PX, PY, PZ, WX, WY, WZ = (
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+        np.empty(B),
+    )
+    for b0 in range(0, alpha.shape[0], B):
+        n = min(B, alpha.shape[0] - b0)
+        for k in range(n):  # the step's mirror plane (a line's rays share it), the fan angle
+            if steps[b0 + k] != step:
+                step = steps[b0 + k]
+                nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
+            NX[k], NY[k], NZ[k], NC[k] = nx, ny, nz, c
+            SA[k], CA[k] = np.sin(alpha[b0 + k]), np.cos(alpha[b0 + k])
+        for k in range(n):  # ``_laser_ray_off``, lane by lane
+            sa, ca, mx, my, mz = SA[k], CA[k], NX[k], NY[k], NZ[k]
+            ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
+            ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
+            az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
+            dn = ax * mx + ay * my + az * mz
+            s = (NC[k] - (p_CL[0] * mx + p_CL[1] * my + p_CL[2] * mz)) / dn
+            good, PX[k], PY[k], PZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(
+                p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
+                ax - 2 * dn * mx, ay - 2 * dn * my, az - 2 * dn * mz, port,
+            )  # fmt: skip
+            G[k] = good & (s > 0) & np.isfinite(s)
+        for k in range(n):
+            i = b0 + k
+            ok[i] = G[k]
+            if not G[k]:
+                for j in range(3):
+                    o_C[i, j] = d_C[i, j] = o_W[i, j] = d_W[i, j] = np.nan
+                continue
+            px, py, pz, wx, wy, wz = PX[k], PY[k], PZ[k], WX[k], WY[k], WZ[k]
+            o_C[i, 0], o_C[i, 1], o_C[i, 2] = px, py, pz
+            d_C[i, 0], d_C[i, 1], d_C[i, 2] = wx, wy, wz
+            q = line[i]
+            for j in range(3):
+                o_W[i, j] = (
+                    R_WC[q, j, 0] * px + R_WC[q, j, 1] * py + R_WC[q, j, 2] * pz + p_WC[q, j]
+                )
+                d_W[i, j] = R_WC[q, j, 0] * wx + R_WC[q, j, 1] * wy + R_WC[q, j, 2] * wz
 
 
 @numba.njit(cache=True, inline="always")
@@ -233,21 +273,18 @@ def _radial_offset(s, depth, port):
     return (a + g + w) * s, a / (q_a * q_a) + g / (q_g * q_g) + w / (q_w * q_w)
 
 
-PROJECT_LANES = 128  # points solved side by side (the compiled loops run them as SIMD lanes)
-
-
 @numba.njit(cache=True, inline="always")
-def _to_water_lanes(dx, dy, dz, port):
-    """``_to_water`` of a ray from the camera's centre, every step computed and the
-    failures only flagged (so that a loop of them compiles to SIMD lanes): (ok, point on
-    the outer face (3), unit direction in water (3)); the same arithmetic where ok."""
+def _to_water_lanes(ox, oy, oz, dx, dy, dz, port):
+    """``_to_water`` with every step computed and its failures only flagged, so that a
+    loop of them compiles to SIMD lanes: (ok, point on the outer face (3), unit direction
+    in water (3)), the same arithmetic where ok."""
     mx, my, mz = port[0], port[1], port[2]
     distance, thickness = port[3], port[4]
     n_air, n_glass, n_water = port[5], port[6], port[7]
     denom = dx * mx + dy * my + dz * mz
-    s0 = distance / denom  # the ray starts at the centre: o.m = 0
+    s0 = (distance - (ox * mx + oy * my + oz * mz)) / denom
     good = (denom > 0) & (abs(denom) > 1e-12) & (s0 >= 0) & np.isfinite(s0)
-    p0x, p0y, p0z = 0.0 + s0 * dx, 0.0 + s0 * dy, 0.0 + s0 * dz
+    p0x, p0y, p0z = ox + s0 * dx, oy + s0 * dy, oz + s0 * dz
     # the air-glass refraction (``_refract``), then the glass-water one
     sign = -1.0 if denom > 0 else 1.0
     cos_i = abs(denom)
@@ -308,7 +345,7 @@ def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv
         lens[9], lens[10],
     )  # fmt: skip
     s_max = min(1.0, n_water / n_air, port[6] / n_air) * (1 - 1e-12)
-    B = PROJECT_LANES
+    B = LANES
     S, LO, HI, Z, R = np.empty(B), np.empty(B), np.empty(B), np.empty(B), np.empty(B)
     A, inside = np.empty(B, np.bool_), np.empty(B, np.bool_)
     EX, EY, EZ = np.empty(B), np.empty(B), np.empty(B)
@@ -348,7 +385,9 @@ def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv
             yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
             u, v = fx * xd + cx, fy * yd + cy
             # the camera's water ray towards the point, from the camera's centre (to_water)
-            good, OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(dx, dy, dz, port)
+            good, OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(
+                0.0, 0.0, 0.0, dx, dy, dz, port
+            )
             A[k] = (
                 good & inside[k] & (dz > 1e-9)
                 & (u >= -0.5) & (u <= width - 0.5) & (v >= -0.5) & (v <= height - 0.5)

@@ -8,7 +8,7 @@ import dataclasses
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from scanner.light_paths import PROJECT_LANES, laser_rays_in_world, project_in_world
+from scanner.light_paths import LANES, laser_rays_in_world, project_in_world
 from scanner.sensor import default_scanner
 
 
@@ -73,7 +73,7 @@ def test_projection_of_a_point_does_not_depend_on_the_points_solved_beside_it():
     # the points are solved in blocks of lanes: each lane's result, to the bit, is the
     # point's alone, whatever its neighbours (valid or not, converging fast or slowly)
     s, rng = _sensor(), np.random.default_rng(9)
-    n = 3 * PROJECT_LANES + 17
+    n = 3 * LANES + 17
     z = rng.uniform(-0.05, 3.0, n)
     p_C = np.column_stack([z * rng.uniform(-0.5, 0.5, n), z * rng.uniform(-0.5, 0.5, n), z])
     p_C[rng.random(n) < 0.05] = np.nan  # rays that lit nothing
@@ -87,4 +87,23 @@ def test_projection_of_a_point_does_not_depend_on_the_points_solved_beside_it():
     for k, name in enumerate(("uv", "ok", "seg")):
         one = np.concatenate([a[k] for a in alone])
         np.testing.assert_array_equal(together[k], one, err_msg=name)
+        np.testing.assert_array_equal(shuffled[k], together[k][order], err_msg=name)
+
+
+def test_laser_ray_does_not_depend_on_the_rays_computed_beside_it():
+    s, rng = _sensor(), np.random.default_rng(10)
+    n = 3 * LANES + 29
+    steps = rng.integers(s.step_min - 10000, s.step_max + 10000, n)
+    steps[: n // 2] = np.sort(steps[: n // 2])  # runs of one step (a line) and changes
+    alpha = rng.uniform(-1.5, 1.5, n)
+    R, p = _poses(rng)
+    line = rng.integers(0, len(R), n)
+    together = laser_rays_in_world(s, steps, alpha, line, R, p)
+    order = rng.permutation(n)
+    shuffled = laser_rays_in_world(s, steps[order], alpha[order], line[order], R, p)
+    alone = [laser_rays_in_world(s, steps[i : i + 1], alpha[i : i + 1], line[i : i + 1], R, p)
+             for i in range(n)]  # fmt: skip
+    assert 0.2 < together[2].mean() < 1.0
+    for k, name in enumerate(("o_C", "d_C", "ok", "o_W", "d_W")):
+        np.testing.assert_array_equal(together[k], np.concatenate([a[k] for a in alone]), name)
         np.testing.assert_array_equal(shuffled[k], together[k][order], err_msg=name)
