@@ -23,6 +23,8 @@ DENSE_CELLS = 4_000_000  # dbscan's cell table: at most this many cells (2 int64
 @dataclasses.dataclass
 class SegmentationConfig:
     """voxel_m: downsampling before anything else; plane_distance_m: RANSAC inlier distance;
+    ransac_iterations: at most; ransac_confidence: RANSAC stops once a sample of inliers
+    only has been drawn with this probability (at the best plane's inlier share);
     seabed_band_m: removed above the plane; max_seabed_tilt_deg; cluster_eps_m,
     cluster_min_points: DBSCAN; min_points, min_extent_m: a cluster's least size."""
 
@@ -35,6 +37,7 @@ class SegmentationConfig:
     min_points: int = 60
     min_extent_m: float = 0.05
     ransac_iterations: int = 300
+    ransac_confidence: float = 0.999
 
 
 @dataclasses.dataclass
@@ -59,7 +62,9 @@ def segment(
         return Segmentation(None, [], [f"only {len(p)} finite points"])
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p)).voxel_down_sample(cfg.voxel_m)
     o3d.utility.random.seed(seed)
-    plane, inliers = pc.segment_plane(cfg.plane_distance_m, 3, cfg.ransac_iterations)
+    plane, inliers = pc.segment_plane(
+        cfg.plane_distance_m, 3, cfg.ransac_iterations, probability=cfg.ransac_confidence
+    )
     plane = np.asarray(plane, float)
     plane /= np.linalg.norm(plane[:3])
     if plane[2] < 0:
