@@ -55,20 +55,23 @@ class SelfFilter:
         pad = self.padding_m
         V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
         boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
-        near = np.empty(len(p), np.bool_)
-        _in_any_box(np.ascontiguousarray(p), keep, np.ascontiguousarray(boxes), near)
+        near, used = np.empty(len(p), np.bool_), np.zeros(len(boxes), np.bool_)
+        _in_any_box(np.ascontiguousarray(p), keep, np.ascontiguousarray(boxes), near, used)
         idx = np.flatnonzero(near)
         if len(idx) == 0:
             return keep
-        scene = mesh_scene(meshes)
+        # the links whose padded box holds a point: the others are farther than the padding
+        # from every point and, closed, add an even count to a point's inside test
+        scene = mesh_scene([m for m, u in zip(meshes, used, strict=True) if u])
         d = scene.compute_signed_distance(o3d.core.Tensor(p[idx].astype(np.float32))).numpy()
         keep[idx[d <= pad]] = False
         return keep
 
 
 @numba.njit(cache=True)
-def _in_any_box(p, candidate, boxes, out):
-    """out[i]: candidate point p[i] (m) lies in one of the boxes (b, 2: lo and hi, 3)."""
+def _in_any_box(p, candidate, boxes, out, used):
+    """out[i]: candidate point p[i] (m) lies in one of the boxes (b, 2: lo and hi, 3);
+    used[b] set where box b holds one."""
     lo = np.full(3, np.inf)
     hi = np.full(3, -np.inf)
     for b in range(boxes.shape[0]):  # the box of them all first
@@ -85,8 +88,7 @@ def _in_any_box(p, candidate, boxes, out):
         for b in range(boxes.shape[0]):
             if (boxes[b, 0, 0] <= x <= boxes[b, 1, 0] and boxes[b, 0, 1] <= y <= boxes[b, 1, 1]
                     and boxes[b, 0, 2] <= z <= boxes[b, 1, 2]):  # fmt: skip
-                out[i] = True
-                break
+                out[i] = used[b] = True
 
 
 class OwnVoxels:

@@ -138,7 +138,7 @@ def test_self_filter_removes_the_arm_and_keeps_the_rest():
 
 def test_self_filter_queries_only_points_near_a_link_and_loses_none():
     """The filter asks the signed distance only of points inside a link's box grown by
-    the padding: on points scattered through the whole robot's box, at random joint
+    the padding, and only of the links whose grown box holds one: on points scattered through the whole robot's box, at random joint
     states, the mask is the signed distance's own over all of them (d > padding kept)."""
     import open3d as o3d
 
