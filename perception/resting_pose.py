@@ -88,6 +88,7 @@ class RestingPose:
         self.rejected = 0
         self._outliers: list = []  # the rejected fits since the last accepted one
         self._R_known: RotationMatrix | None = None  # the last mean of known rotations
+        self._position = None  # the fits' median, once asked, until the fits change
 
     def _tilted(self, R, fits) -> bool:
         """Whether a fit's symmetry axis is tilted from the fits' mean axis (with axis_O)."""
@@ -135,10 +136,12 @@ class RestingPose:
             ):
                 self._fits.clear()
                 self._fits.extend(run)
+                self._position = None
                 self._outliers = []
                 self._remember_rotation()
             return False
         self._fits.append(fit)
+        self._position = None
         self._outliers = []
         self._remember_rotation()
         return True
@@ -151,6 +154,7 @@ class RestingPose:
         other._fits = collections.deque(((p + d, R, k) for p, R, k in self._fits),
                                         maxlen=self._fits.maxlen)  # fmt: skip
         other._outliers = [((f[0] + d, f[1], f[2]), tilted) for f, tilted in self._outliers]
+        other._position = None
         return other
 
     def added(self, X: RigidTransform, rotation_known: bool = True):
@@ -177,7 +181,10 @@ class RestingPose:
         """The median of the accepted fits' positions (3,), None before the first."""
         if not self._fits:
             return None
-        return np.median(np.array([f[0] for f in self._fits]), axis=0)
+        if self._position is None:
+            self._position = np.median(np.array([f[0] for f in self._fits]), axis=0)
+            self._position.flags.writeable = False
+        return self._position
 
     @property
     def rotation(self) -> RotationMatrix | None:

@@ -49,7 +49,9 @@ def bench(trials: int = 8, seed: int = 0, workers: int = 1, repeat: int = 1,
                     )  # fmt: skip
                 runs.append(sorted(c.rows, key=lambda r: r["trial"]))
             rows = runs[0]
-            per_run = [[r.get("real_time_factor") for r in rr] for rr in runs]
+            # by trial: a run that lost a trial (its worker died) gives it no figure
+            by_trial = [{r["trial"]: r.get("real_time_factor") for r in rr} for rr in runs]
+            per_run = [[run.get(k) for k in range(trials)] for run in by_trial]
             rtf = [None if None in xs else max(xs) for xs in zip(*per_run, strict=True)]
             done = [x for x in rtf if x is not None]
             out[f"{name}_real_time_factor"] = statistics.median(done) if done else None
