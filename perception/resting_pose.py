@@ -99,15 +99,17 @@ class RestingPose:
         return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))) > self.outlier_tilt_deg
 
     def _off(self, p, R, known, fits) -> bool:
-        """Whether a fit lies off the given fits: position, or rotation when known."""
-        pos = np.array([f[0] for f in fits])
-        if np.linalg.norm(p - np.median(pos, axis=0)) > self.outlier_m:
+        """Whether a fit lies off the given fits: position, or rotation when known (the
+        window's own median and mean rotation are those it keeps)."""
+        own = fits is self._fits
+        centre = self.position if own else np.median(np.array([f[0] for f in fits]), axis=0)
+        if np.linalg.norm(p - centre) > self.outlier_m:
             return True
         Rk = [f[1] for f in fits if f[2]]
         return (
             known
             and len(Rk) >= self.min_fits
-            and _angle_deg(R, mean_rotation(Rk)) > self.outlier_deg
+            and _angle_deg(R, self._R_known if own else mean_rotation(Rk)) > self.outlier_deg
         )
 
     def add(self, X: RigidTransform, rotation_known: bool = True) -> bool:
