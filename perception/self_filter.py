@@ -21,6 +21,7 @@ import open3d as o3d
 from pydrake.geometry import Role
 
 from scanner.simulate import mesh_scene
+from uvms.kernel_warmup import read_only
 from uvms.scene_meshes import SceneMeshes
 
 
@@ -37,6 +38,11 @@ class SelfFilter:
             exclude=lambda frame: not frame.startswith(names),
         )
         self.padding_m = float(padding_m)
+        # the box test compiled (or read from numba's cache) here, not in a timed loop:
+        # for the points a sweep gives (read-only) and for those moved into another frame
+        box = np.zeros((1, 2, 3))
+        for p in (read_only(np.zeros((1, 3))), np.zeros((1, 3))):
+            _in_any_box(p, np.ones(1, np.bool_), box, np.empty(1, np.bool_), np.zeros(1, np.bool_))
 
     def keep(self, points_W: np.ndarray, sg_context=None, query=None, meshes=None) -> np.ndarray:
         """Mask (n,) of the points (n,3, m, W) that are not on the robot, the robot placed
