@@ -49,15 +49,15 @@ def pose_at(X_WB: RigidTransform, V_WB, tau: float) -> RigidTransform:
     unit quaternion of that turn) and p = p_WBo - tau v_WBo; X_WB itself for tau 0."""
     if tau == 0.0:
         return X_WB
-    wx, wy, wz, vx, vy, vz = V_WB.get_coeffs()
+    wx, wy, wz, vx, vy, vz = V_WB.get_coeffs().tolist()  # Python floats: the same sums
     rate = math.sqrt(wx * wx + wy * wy + wz * wz)  # rad/s
     R = X_WB.rotation()
     if rate > 0.0:
         half = -0.5 * rate * tau  # half the turn's angle, rad
         s = math.sin(half) / rate
         R = RotationMatrix(Quaternion(math.cos(half), s * wx, s * wy, s * wz)).multiply(R)
-    p = X_WB.translation()
-    return RigidTransform(R, [p[0] - tau * vx, p[1] - tau * vy, p[2] - tau * vz])
+    px, py, pz = X_WB.translation().tolist()
+    return RigidTransform(R, np.array([px - tau * vx, py - tau * vy, pz - tau * vz]))
 
 
 class PoseTrack:
