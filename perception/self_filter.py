@@ -42,7 +42,7 @@ class SelfFilter:
         # for the points a sweep gives (read-only) and for those moved into another frame
         box = np.zeros((1, 2, 3))
         for p in (read_only(np.zeros((1, 3))), np.zeros((1, 3))):
-            _in_any_box(p, np.ones(1, np.bool_), box, np.empty(1, np.bool_), np.zeros(1, np.bool_))
+            in_any_box(p, np.ones(1, np.bool_), box, np.empty(1, np.bool_), np.zeros(1, np.bool_))
 
     def keep(self, points_W: np.ndarray, sg_context=None, query=None, meshes=None) -> np.ndarray:
         """Mask (n,) of the points (n,3, m, W) that are not on the robot, the robot placed
@@ -62,7 +62,7 @@ class SelfFilter:
         V = [m[0] if isinstance(m, tuple) else np.asarray(m.vertices) for m in meshes]
         boxes = np.array([(v.min(axis=0) - pad, v.max(axis=0) + pad) for v in V])
         near, used = np.empty(len(p), np.bool_), np.zeros(len(boxes), np.bool_)
-        _in_any_box(np.ascontiguousarray(p), keep, np.ascontiguousarray(boxes), near, used)
+        in_any_box(np.ascontiguousarray(p), keep, np.ascontiguousarray(boxes), near, used)
         idx = np.flatnonzero(near)
         if len(idx) == 0:
             return keep
@@ -75,7 +75,7 @@ class SelfFilter:
 
 
 @numba.njit(cache=True)
-def _in_any_box(p, candidate, boxes, out, used):
+def in_any_box(p, candidate, boxes, out, used):
     """out[i]: candidate point p[i] (m) lies in one of the boxes (b, 2: lo and hi, 3);
     used[b] set where box b holds one."""
     lo = np.full(3, np.inf)

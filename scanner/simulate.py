@@ -112,16 +112,16 @@ def _blocked(scene, segments: np.ndarray) -> np.ndarray:
     return scene.test_occlusions(o3d.core.Tensor(segments), tfar=1.0).numpy()
 
 
-def _norms(v: np.ndarray) -> np.ndarray:
+def row_lengths(v: np.ndarray) -> np.ndarray:
     """The lengths (n,) of the rows of v (n,3), as ``np.linalg.norm(v, axis=1)`` sums
     them (x x + y y, then + z z), in one compiled pass."""
     out = np.empty(len(v))
-    _norms_kernel(np.ascontiguousarray(v, float), out)
+    _row_lengths_kernel(np.ascontiguousarray(v, float), out)
     return out
 
 
 @numba.njit(cache=True)
-def _norms_kernel(v, out):
+def _row_lengths_kernel(v, out):
     for i in range(v.shape[0]):
         out[i] = np.sqrt(v[i, 0] * v[i, 0] + v[i, 1] * v[i, 1] + v[i, 2] * v[i, 2])
 
@@ -178,7 +178,7 @@ class ScanSimulator:
         one, origin = np.eye(3)[None], np.zeros((1, 3))
         laser_rays_in_world(scanner, [scanner.step_min], [0.0], [0], one, origin)
         project_in_world(scanner, np.array([[0.0, 0.0, 1.0]]), [0], one, origin)
-        _norms(origin)
+        row_lengths(origin)
 
     def set_meshes(self, meshes: list) -> None:
         """Replace the scene (meshes in W, as ``mesh_scene`` takes them), e.g. when objects
@@ -256,7 +256,7 @@ class ScanSimulator:
         p_C, _ = self._lit_many(steps[li], al, fan)
         uv, seen = self._seen_many(p_C, fan)
         same = li[:-1] == li[1:]  # neighbours within one line
-        gap = _norms(p_C[1:] - p_C[:-1])
+        gap = row_lengths(p_C[1:] - p_C[:-1])
         gap_f = np.where(np.isfinite(gap) & same, gap, np.inf)
         before = np.concatenate([[np.inf], np.where(same[:-1], gap_f[:-1], np.inf)])
         after = np.concatenate([np.where(same[1:], gap_f[1:], np.inf), [np.inf]])
@@ -320,8 +320,8 @@ class ScanSimulator:
                 los = np.stack([los, mid], axis=1).reshape(-1, m)
                 his = np.stack([mid, his], axis=1).reshape(-1, m)
             pm, _ = self._lit_many(probe_steps, np.concatenate(mids).ravel(), probe_poses)
-            dA = _norms(pm - pA_n)
-            dB = _norms(pm - pB_n)
+            dA = row_lengths(pm - pA_n)
+            dB = row_lengths(pm - pB_n)
             on_a = np.where(
                 np.isfinite(pm[:, 0]),
                 np.nan_to_num(dA, nan=np.inf) <= np.nan_to_num(dB, nan=np.inf),
@@ -349,7 +349,7 @@ class ScanSimulator:
         steps = np.asarray(steps, dtype=int)
         times = np.asarray(times, float)
         line, uv_true, p_C, p_W = self.lines(steps, poses)
-        kept, uv = self.imaging.detect(line, uv_true, _norms(p_C), self.rng)
+        kept, uv = self.imaging.detect(line, uv_true, row_lengths(p_C), self.rng)
         if kept.all():  # every detection found (the Gaussian imaging): nothing to copy out
             kept = slice(None)
         return Scan(
@@ -397,7 +397,7 @@ class ScanSimulator:
         uv_true = np.concatenate([p[3] for p in parts]) if n else np.zeros((0, 2))
         line = np.concatenate([np.full(len(p[3]), p[0]) for p in parts]) if n else np.zeros(0, int)
         p_C = np.concatenate([p[4] for p in parts]) if n else np.zeros((0, 3))
-        kept, uv = self.imaging.detect(line, uv_true, _norms(p_C), self.rng)
+        kept, uv = self.imaging.detect(line, uv_true, row_lengths(p_C), self.rng)
         return Scan(
             uv=uv[kept],
             steps=np.concatenate([np.full(len(p[3]), p[1]) for p in parts])[kept]

@@ -139,16 +139,16 @@ def test_self_filter_removes_the_arm_and_keeps_the_rest():
 def test_self_filter_compiles_its_box_test_at_construction():
     """A sweep's points (read-only) and points moved into another frame reach the box test
     with the signatures the filter compiled when it was built: none compiles in the loop."""
-    from perception.self_filter import _in_any_box
+    from perception.self_filter import in_any_box
     from uvms.kernel_warmup import read_only
 
     _, _, sgc, f = _gantry_self_filter()
-    known = set(_in_any_box.signatures)
+    known = set(in_any_box.signatures)
     V = np.vstack([np.asarray(m.vertices) for m in f.meshes(sgc)])
     p = np.random.default_rng(2).uniform(V.min(axis=0), V.max(axis=0), (2000, 3))
     assert 0 < f.keep(read_only(p), sgc).sum() < len(p)  # some points on the arm
     f.keep(p @ np.eye(3), sgc)
-    assert set(_in_any_box.signatures) == known
+    assert set(in_any_box.signatures) == known
 
 
 def test_self_filter_queries_only_points_near_a_link_and_loses_none():

@@ -213,11 +213,11 @@ def test_the_edge_search_several_halvings_a_cast_is_one_halving_at_a_time(monkey
 def test_row_lengths_are_numpys_to_the_bit():
     # the simulator's compiled row lengths sum as np.linalg.norm does: the rows resampled
     # between fan samples, and every depth jump found from them, must not move
-    from scanner.simulate import _norms
+    from scanner.simulate import row_lengths
 
     rng = np.random.default_rng(4)
     for scale in (1e-7, 1.0, 3e3):
         v = rng.normal(size=(50000, 3)) * scale
         v[::11] = np.nan
-        np.testing.assert_array_equal(_norms(v), np.linalg.norm(v, axis=1))
-    assert _norms(np.zeros((0, 3))).shape == (0,)
+        np.testing.assert_array_equal(row_lengths(v), np.linalg.norm(v, axis=1))
+    assert row_lengths(np.zeros((0, 3))).shape == (0,)
