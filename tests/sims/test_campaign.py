@@ -318,10 +318,14 @@ def test_scheduler_runs_on_a_cluster_started_by_hand(tmp_path):
                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     ]  # fmt: skip
     try:
-        deadline = time.monotonic() + 60
-        while not file.is_file() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        address = json.loads(file.read_text())["address"]
+        # the scheduler creates its file before it writes it: wait for the whole of it
+        deadline, address = time.monotonic() + 60, None
+        while address is None and time.monotonic() < deadline:
+            try:
+                address = json.loads(file.read_text())["address"]
+            except (FileNotFoundError, json.JSONDecodeError, KeyError):
+                time.sleep(0.1)
+        assert address is not None, "the dask scheduler wrote no address within 60 s"
         for _ in range(2):
             procs.append(
                 subprocess.Popen([dask, "worker", address, "--nthreads", "1",
