@@ -33,56 +33,40 @@ import numpy as np
 
 
 @numba.njit(cache=True, inline="always")
-def _refract(dx, dy, dz, mx, my, mz, n1, n2):
-    """``optics.refract`` of one unit direction d at the unit normal m (either way):
-    (ok, tx, ty, tz)."""
-    cos_d = dx * mx + dy * my + dz * mz
-    sign = -1.0 if cos_d > 0 else 1.0
-    cos_i = abs(cos_d)
-    eta = n1 / n2
-    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
-    if not k >= 0.0:
-        return False, np.nan, np.nan, np.nan
-    c = sign * (eta * cos_i - np.sqrt(k))
-    return True, eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
-
-
-@numba.njit(cache=True, inline="always")
-def _plane_parameter(ox, oy, oz, dx, dy, dz, mx, my, mz, offset):
-    """``optics.intersect_plane`` of one ray: s where o + s d meets m.p = offset (NaN when
-    parallel or behind)."""
-    denom = dx * mx + dy * my + dz * mz
-    if not abs(denom) > 1e-12:
-        return np.nan
-    s = (offset - (ox * mx + oy * my + oz * mz)) / denom
-    return s if s >= 0 else np.nan
-
-
-@numba.njit(cache=True, inline="always")
 def _to_water(ox, oy, oz, dx, dy, dz, port):
     """``FlatViewport.to_water`` of one ray from inside the housing; ``port`` = (normal
     (3), distance, thickness, n_air, n_glass, n_water). Returns (ok, point on the outer
-    face (3), unit direction in water (3))."""
+    face (3), unit direction in water (3)): every step is computed and its failures
+    (behind or along a face, total reflection) only flagged, so that a loop of rays
+    compiles to SIMD lanes; the point and direction mean nothing where not ok."""
     mx, my, mz = port[0], port[1], port[2]
     distance, thickness = port[3], port[4]
     n_air, n_glass, n_water = port[5], port[6], port[7]
-    bad = (False, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan)
-    if not dx * mx + dy * my + dz * mz > 0:
-        return bad
-    s0 = _plane_parameter(ox, oy, oz, dx, dy, dz, mx, my, mz, distance)
-    if not np.isfinite(s0):
-        return bad
+    denom = dx * mx + dy * my + dz * mz
+    s0 = (distance - (ox * mx + oy * my + oz * mz)) / denom
+    good = (denom > 0) & (abs(denom) > 1e-12) & (s0 >= 0) & np.isfinite(s0)
     p0x, p0y, p0z = ox + s0 * dx, oy + s0 * dy, oz + s0 * dz
-    ok1, gx, gy, gz = _refract(dx, dy, dz, mx, my, mz, n_air, n_glass)
-    if not ok1:
-        return bad
-    s1 = _plane_parameter(p0x, p0y, p0z, gx, gy, gz, mx, my, mz, distance + thickness)
-    if not np.isfinite(s1):
-        return bad
-    ok2, wx, wy, wz = _refract(gx, gy, gz, mx, my, mz, n_glass, n_water)
-    if not ok2:
-        return bad
-    return True, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz, wx, wy, wz
+    # the air-glass refraction (``_refract``), then the glass-water one
+    sign = -1.0 if denom > 0 else 1.0
+    cos_i = abs(denom)
+    eta = n_air / n_glass
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    good = good & (k >= 0.0)
+    c = sign * (eta * cos_i - np.sqrt(k))
+    gx, gy, gz = eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
+    den1 = gx * mx + gy * my + gz * mz
+    s1 = (distance + thickness - (p0x * mx + p0y * my + p0z * mz)) / den1
+    good = good & (abs(den1) > 1e-12) & (s1 >= 0) & np.isfinite(s1)
+    sign = -1.0 if den1 > 0 else 1.0
+    cos_i = abs(den1)
+    eta = n_glass / n_water
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    good = good & (k >= 0.0)
+    c = sign * (eta * cos_i - np.sqrt(k))
+    return (
+        good, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz,
+        eta * gx + c * mx, eta * gy + c * my, eta * gz + c * mz,
+    )  # fmt: skip
 
 
 @numba.njit(cache=True, inline="always")
@@ -96,23 +80,21 @@ def _mirror(step, R_CM, p_CM, rho, delta):
 
 
 @numba.njit(cache=True, inline="always")
-def _laser_ray_off(alpha, R_CL, p_CL, nx, ny, nz, c, port):
-    """``LaserScanner.laser_rays`` of one fan angle alpha (rad) off the mirror plane
-    n.p = c (``_mirror``), in C: (ok, point on the laser viewport's outer face (3), unit
-    direction in water (3))."""
+def _laser_ray_off(sa, ca, R_CL, p_CL, nx, ny, nz, c, port):
+    """``LaserScanner.laser_rays`` of one fan angle alpha (its sine and cosine) off the
+    mirror plane n.p = c (``_mirror``), in C: (ok, point on the laser viewport's outer
+    face (3), unit direction in water (3)); as ``_to_water``, failures only flagged."""
     # the fan ray r(alpha, 0) = R_CL [sin alpha, 0, cos alpha] from the laser
-    sa, ca = np.sin(alpha), np.cos(alpha)
     ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
     ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
     az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
     dn = ax * nx + ay * ny + az * nz
     s = (c - (p_CL[0] * nx + p_CL[1] * ny + p_CL[2] * nz)) / dn
-    if not (s > 0 and np.isfinite(s)):
-        return False, np.nan, np.nan, np.nan, np.nan, np.nan, np.nan
-    return _to_water(
+    good, px, py, pz, wx, wy, wz = _to_water(
         p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
         ax - 2 * dn * nx, ay - 2 * dn * ny, az - 2 * dn * nz, port,
     )  # fmt: skip
+    return good & (s > 0) & np.isfinite(s), px, py, pz, wx, wy, wz
 
 
 @numba.njit(cache=True, inline="always")
@@ -120,7 +102,7 @@ def _laser_ray(step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
     """``LaserScanner.laser_rays`` of one fan angle alpha (rad) at one mirror step, in C:
     (ok, point on the laser viewport's outer face (3), unit direction in water (3))."""
     nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
-    return _laser_ray_off(alpha, R_CL, p_CL, nx, ny, nz, c, port)
+    return _laser_ray_off(np.sin(alpha), np.cos(alpha), R_CL, p_CL, nx, ny, nz, c, port)
 
 
 LANES = 128  # rays or points computed side by side (the compiled loops run them as SIMD lanes)
@@ -132,23 +114,11 @@ def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, d
     step = np.nan
     nx = ny = nz = c = np.nan
     B = LANES
-    SA, CA, NX, NY, NZ, NC = (
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-    )
+    SA, CA, NX, NY, NZ, NC = (np.empty(B), np.empty(B), np.empty(B), np.empty(B),
+                              np.empty(B), np.empty(B))  # fmt: skip
+    PX, PY, PZ, WX, WY, WZ = (np.empty(B), np.empty(B), np.empty(B), np.empty(B),
+                              np.empty(B), np.empty(B))  # fmt: skip
     G = np.empty(B, np.bool_)
-    PX, PY, PZ, WX, WY, WZ = (
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-        np.empty(B),
-    )
     for b0 in range(0, alpha.shape[0], B):
         n = min(B, alpha.shape[0] - b0)
         for k in range(n):  # the step's mirror plane (a line's rays share it), the fan angle
@@ -157,18 +127,10 @@ def _laser_kernel(steps, alpha, line, R_WC, p_WC, R_CL, p_CL, R_CM, p_CM, rho, d
                 nx, ny, nz, c = _mirror(step, R_CM, p_CM, rho, delta)
             NX[k], NY[k], NZ[k], NC[k] = nx, ny, nz, c
             SA[k], CA[k] = np.sin(alpha[b0 + k]), np.cos(alpha[b0 + k])
-        for k in range(n):  # ``_laser_ray_off``, lane by lane
-            sa, ca, mx, my, mz = SA[k], CA[k], NX[k], NY[k], NZ[k]
-            ax = R_CL[0, 0] * sa + R_CL[0, 2] * ca
-            ay = R_CL[1, 0] * sa + R_CL[1, 2] * ca
-            az = R_CL[2, 0] * sa + R_CL[2, 2] * ca
-            dn = ax * mx + ay * my + az * mz
-            s = (NC[k] - (p_CL[0] * mx + p_CL[1] * my + p_CL[2] * mz)) / dn
-            good, PX[k], PY[k], PZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(
-                p_CL[0] + s * ax, p_CL[1] + s * ay, p_CL[2] + s * az,
-                ax - 2 * dn * mx, ay - 2 * dn * my, az - 2 * dn * mz, port,
-            )  # fmt: skip
-            G[k] = good & (s > 0) & np.isfinite(s)
+        for k in range(n):  # the rays side by side
+            G[k], PX[k], PY[k], PZ[k], WX[k], WY[k], WZ[k] = _laser_ray_off(
+                SA[k], CA[k], R_CL, p_CL, NX[k], NY[k], NZ[k], NC[k], port
+            )
         for k in range(n):
             i = b0 + k
             ok[i] = G[k]
@@ -205,7 +167,7 @@ def _ray_gap(o, d, step, alpha, R_CL, p_CL, R_CM, p_CM, rho, delta, port):
     return -(wx * cx + wy * cy + wz * cz) / norm, t
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _exact_kernel(oc, dc, steps, R_CL, p_CL, R_CM, p_CM, rho, delta, port, fan, grid,
                   iterations, r_min, r_max, out):  # fmt: skip
     """``Triangulator.exact`` detection by detection: the fan angle where the camera ray
@@ -271,41 +233,6 @@ def _radial_offset(s, depth, port):
     g = thickness * k_g / q_g
     w = (depth - distance - thickness) * k_w / q_w
     return (a + g + w) * s, a / (q_a * q_a) + g / (q_g * q_g) + w / (q_w * q_w)
-
-
-@numba.njit(cache=True, inline="always")
-def _to_water_lanes(ox, oy, oz, dx, dy, dz, port):
-    """``_to_water`` with every step computed and its failures only flagged, so that a
-    loop of them compiles to SIMD lanes: (ok, point on the outer face (3), unit direction
-    in water (3)), the same arithmetic where ok."""
-    mx, my, mz = port[0], port[1], port[2]
-    distance, thickness = port[3], port[4]
-    n_air, n_glass, n_water = port[5], port[6], port[7]
-    denom = dx * mx + dy * my + dz * mz
-    s0 = (distance - (ox * mx + oy * my + oz * mz)) / denom
-    good = (denom > 0) & (abs(denom) > 1e-12) & (s0 >= 0) & np.isfinite(s0)
-    p0x, p0y, p0z = ox + s0 * dx, oy + s0 * dy, oz + s0 * dz
-    # the air-glass refraction (``_refract``), then the glass-water one
-    sign = -1.0 if denom > 0 else 1.0
-    cos_i = abs(denom)
-    eta = n_air / n_glass
-    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
-    good = good & (k >= 0.0)
-    c = sign * (eta * cos_i - np.sqrt(k))
-    gx, gy, gz = eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
-    den1 = gx * mx + gy * my + gz * mz
-    s1 = (distance + thickness - (p0x * mx + p0y * my + p0z * mz)) / den1
-    good = good & (abs(den1) > 1e-12) & (s1 >= 0) & np.isfinite(s1)
-    sign = -1.0 if den1 > 0 else 1.0
-    cos_i = abs(den1)
-    eta = n_glass / n_water
-    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
-    good = good & (k >= 0.0)
-    c = sign * (eta * cos_i - np.sqrt(k))
-    return (
-        good, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz,
-        eta * gx + c * mx, eta * gy + c * my, eta * gz + c * mz,
-    )  # fmt: skip
 
 
 @numba.njit(cache=True, error_model="numpy")
@@ -385,7 +312,7 @@ def _project_kernel(p_C, line, R_WC, p_WC, port, iterations, lens, tolerance, uv
             yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
             u, v = fx * xd + cx, fy * yd + cy
             # the camera's water ray towards the point, from the camera's centre (to_water)
-            good, OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k] = _to_water_lanes(
+            good, OX[k], OY[k], OZ[k], WX[k], WY[k], WZ[k] = _to_water(
                 0.0, 0.0, 0.0, dx, dy, dz, port
             )
             A[k] = (

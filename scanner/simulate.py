@@ -214,8 +214,9 @@ class ScanSimulator:
         t = np.full(len(alpha), np.nan)
         if ok.any():
             sel = slice(None) if ok.all() else ok  # a whole sweep's rays are seldom cut
-            rays = np.empty((len(alpha) if ok.all() else int(ok.sum()), 6), np.float32)
-            rays[:, :3], rays[:, 3:] = o_W[sel], d_W[sel]  # rounded once, to Open3D's floats
+            o_sel, d_sel = o_W[sel], d_W[sel]
+            rays = np.empty((len(o_sel), 6), np.float32)
+            rays[:, :3], rays[:, 3:] = o_sel, d_sel  # rounded once, to Open3D's floats
             t[sel] = _cast(self.scene, rays)
         if self.blind_range_m is not None:
             t[t < self.blind_range_m] = np.nan  # too near to be detected
