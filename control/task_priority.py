@@ -11,7 +11,9 @@ solves, for level k = 1..K over the controlled velocities x (8, ``control.kinema
 so a lower level can never disturb a higher one. The equalities (and any hard constraint
 whose bounds meet) are solved for before the QP (``eliminate_equalities``): x moves only in
 their null space, and the QP has inequalities alone, which ADMM settles in tens of
-iterations even where the levels above are near singular. Where no hard constraint binds
+iterations even where the levels above are near singular. A level's algebra is one compiled
+call (``level_terms``: the same products on the same layouts as its numpy reference,
+``level_terms_reference``, so the same bits). Where no hard constraint binds
 at the level's own minimum (a linear solve), that minimum is its answer; else the QP goes
 to OSQP. Each level is one OSQP problem made once per shape with a fixed (dense) sparsity
 pattern, updated in place when it is solved (``update``), warm started from its last
@@ -32,6 +34,7 @@ Output (:class:`ControlOutput`): the vehicle body-velocity reference [u v w p q 
 import dataclasses
 import time
 
+import numba
 import numpy as np
 import osqp
 
@@ -119,8 +122,14 @@ def _violation(A, lo, hi, x) -> float:
         return np.inf
     if len(lo) == 0:
         return 0.0
-    Ax = A @ x
-    return max(0.0, float((Ax - hi).max()), float((lo - Ax).max()))
+    return _violation_kernel(A, lo, hi, np.asarray(x, float))
+
+
+@numba.njit(cache=True)
+def _violation_kernel(A, lo, hi, x):
+    """max(0, A x - hi, lo - A x) over the rows (at least one), x finite."""
+    Ax = _mv(A, x)
+    return max(0.0, (Ax - hi).max(), (lo - Ax).max())
 
 
 def _determined(kept_J) -> bool:
@@ -152,6 +161,89 @@ def eliminate_equalities(A, lo, hi, x):
     return x0, N, A_in @ N, lo[~eq] - shift, hi[~eq] - shift
 
 
+@numba.njit(cache=True)
+def _mv(A, v):
+    """A @ v as numpy computes it: a one-row A is a dot product."""
+    if A.shape[0] == 1:
+        out = np.empty(1)
+        out[0] = np.dot(np.ascontiguousarray(A[0]), v)
+        return out
+    return A @ v
+
+
+@numba.njit(cache=True)
+def _mm(A, B):
+    """A @ B as numpy computes it: a one-column or one-row product is a matrix-vector
+    one."""
+    m, p = A.shape[0], B.shape[1]
+    if p == 1:
+        out = np.empty((m, 1))
+        out[:, 0] = _mv(A, np.ascontiguousarray(B[:, 0]))
+        return out
+    if m == 1:
+        out = np.empty((1, p))
+        out[0] = B.T @ np.ascontiguousarray(A[0])
+        return out
+    return A @ B
+
+
+@numba.njit(cache=True)
+def level_terms(J, e, D, A, lo, hi, x):
+    """One level's algebra as the numpy of ``eliminate_equalities`` and
+    ``_unconstrained_minimum`` computes it (the same products on the same layouts: the
+    same bits): P = J'J + D, q = -J'e, the equalities of lo <= A x <= hi eliminated, the
+    minimum without the inequalities. Returns (code, xk, x0, N, P_z, q_z, A_z, lo_z,
+    hi_z): code 0, the equalities fix x (xk = x0); 1, the minimum meets every bound (xk
+    its x); 2, a bound binds there or it is not finite: the QP in z is (P_z, q_z, A_z,
+    lo_z, hi_z), with x = x0 + N z."""
+    n = x.size
+    P = _mm(J.T, J) + D
+    q = _mv(-J.T, e)
+    eq = lo == hi
+    if not eq.any():
+        x0, N, A_z, lo_z, hi_z = x, np.asfortranarray(np.eye(n)), A, lo, hi
+    else:
+        E, f = A[eq], lo[eq]
+        U, s, Vt = np.linalg.svd(E)
+        U, Vt = np.ascontiguousarray(U), np.ascontiguousarray(Vt)  # numpy's layout
+        r = int(np.sum(s > RANK_TOL * s[0])) if s[0] > 0 else 0
+        if r > 0:
+            w = _mv(np.asfortranarray(U[:, :r].T), f - _mv(E, x)) / s[:r]
+            x0 = x + _mv(Vt[:r].T, w)
+        else:
+            x0 = x + np.zeros(n)
+        N = Vt[r:].T
+        A_in = A[~eq]
+        shift = _mv(A_in, x0)
+        A_z, lo_z, hi_z = _mm(A_in, N), lo[~eq] - shift, hi[~eq] - shift
+    d = N.shape[1]
+    if d == 0:
+        return 0, x0, x0, N, np.zeros((0, 0)), np.zeros(0), A_z, lo_z, hi_z
+    P_z = _mm(_mm(N.T, P), N)
+    q_z = _mv(N.T, _mv(P, x0) + q)
+    z = np.linalg.solve(P_z, -q_z)
+    Az = _mv(A_z, z)
+    if np.all(np.isfinite(z)) and np.all(Az >= lo_z) and np.all(Az <= hi_z):
+        return 1, x0 + _mv(N, z), x0, N, P_z, q_z, A_z, lo_z, hi_z
+    return 2, x0, x0, N, P_z, q_z, A_z, lo_z, hi_z
+
+
+def level_terms_reference(J, e, D, A, lo, hi, x):
+    """:func:`level_terms` in numpy: its reference, and the path where P_z is singular
+    (no damping), which the compiled solve refuses."""
+    P = J.T @ J + D
+    q = -J.T @ e
+    x0, N, A_z, lo_z, hi_z = eliminate_equalities(A, lo, hi, x)
+    if N.shape[1] == 0:
+        return 0, x0, x0, N, np.zeros((0, 0)), np.zeros(0), A_z, lo_z, hi_z
+    P_z = N.T @ P @ N
+    q_z = N.T @ (P @ x0 + q)
+    z = _unconstrained_minimum(P_z, q_z, A_z, lo_z, hi_z)
+    if z is None:
+        return 2, x0, x0, N, P_z, q_z, A_z, lo_z, hi_z
+    return 1, x0 + N @ z, x0, N, P_z, q_z, A_z, lo_z, hi_z
+
+
 class TaskPriorityController:
     """kin: a ``UvmsKinematics``; constraints: inequality tasks; levels: lists of equality
     tasks, highest priority first; damping: the regularisation weight, one number or one
@@ -167,6 +259,11 @@ class TaskPriorityController:
         self.backend = backend
         self._qp = [_Level() for _ in self.levels]
         self._qp_measured = [_Level() for _ in self.levels]  # the second pass (``step``)
+        # compiled (or read from numba's cache) here, not in a timed run's first step
+        A, b = np.vstack([np.eye(N_X), np.eye(N_X)[:1]]), np.zeros(N_X + 1)
+        level_terms(np.eye(N_X)[:1], np.zeros(1), np.eye(N_X), A, b - 1.0, b + 1.0, np.zeros(N_X))
+        level_terms(np.eye(N_X)[:1], np.zeros(1), np.eye(N_X), A, b, b, np.zeros(N_X))
+        _violation_kernel(A, b, b, np.zeros(N_X))
 
     def _solve(self, k, P, q, A, lo, hi, qps):
         if self.backend == "osqp":
@@ -195,7 +292,8 @@ class TaskPriorityController:
         level's evaluated (J, e) pairs. Returns x, reasons, residuals, bad_input."""
         x = np.zeros(N_X)  # satisfies every constraint task by construction (they allow rest)
         reasons, residuals, bad_input = [], [], False
-        kept_J, kept_b = [], []
+        kept_J = []
+        A, lo, hi = A_h, lo_h, hi_h  # and each kept level's rows, fixed at what it achieved
         for k, (level, evaluated) in enumerate(zip(self.levels, tasks, strict=True)):
             J = np.vstack([t[0] for t in evaluated])
             e = np.concatenate([t[1] for t in evaluated])
@@ -208,21 +306,17 @@ class TaskPriorityController:
             if _determined(kept_J):  # the levels above fix x: this one cannot move it
                 residuals.append(float(np.linalg.norm(J @ x - e)))
                 continue
-            P = J.T @ J + self._D
-            q = -J.T @ e
-            A = np.vstack([A_h, *kept_J]) if kept_J else A_h
-            lo = np.concatenate([lo_h, *kept_b])
-            hi = np.concatenate([hi_h, *kept_b])
-            x0, N, A_z, lo_z, hi_z = eliminate_equalities(A, lo, hi, x)
-            if N.shape[1] == 0:  # the equalities fix x
-                xk, status = x0, "solved"
-            else:
-                P_z = N.T @ P @ N
-                q_z = N.T @ (P @ x0 + q)
-                z = _unconstrained_minimum(P_z, q_z, A_z, lo_z, hi_z)
-                status = "solved"
-                if z is None:  # a hard constraint binds there: the QP
-                    z, status = self._solve(k, P_z, q_z, A_z, lo_z, hi_z, qps)
+            try:
+                code, xk, x0, N, P_z, q_z, A_z, lo_z, hi_z = level_terms(
+                    J, e, self._D, A, lo, hi, x
+                )
+            except np.linalg.LinAlgError:  # a singular P_z (no damping): the numpy path's QP
+                code, xk, x0, N, P_z, q_z, A_z, lo_z, hi_z = level_terms_reference(
+                    J, e, self._D, A, lo, hi, x
+                )
+            status = "solved"
+            if code == 2:  # a hard constraint binds at the minimum: the QP
+                z, status = self._solve(k, P_z, q_z, A_z, lo_z, hi_z, qps)
                 xk = None if z is None else x0 + N @ z
             viol = _violation(A, lo, hi, xk)
             if status != "solved" or viol > 10 * VIOLATION_TOL:
@@ -234,7 +328,8 @@ class TaskPriorityController:
             x = xk
             residuals.append(float(np.linalg.norm(J @ x - e)))
             kept_J.append(J)
-            kept_b.append(J @ x)
+            b = J @ x
+            A, lo, hi = np.vstack([A, J]), np.concatenate([lo, b]), np.concatenate([hi, b])
         return x, reasons, residuals, bad_input
 
     def step(self, X_WB, q_arm, v_vehicle=None) -> ControlOutput:

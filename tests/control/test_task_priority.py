@@ -6,7 +6,7 @@ from pydrake.common.eigen_geometry import AngleAxis
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 
 from control.kinematics import UvmsKinematics
-from control.task_priority import TaskPriorityController
+from control.task_priority import TaskPriorityController, level_terms, level_terms_reference
 from control.tasks import (
     ArmConfiguration,
     EndEffectorPose,
@@ -361,3 +361,57 @@ def test_a_near_singular_level_above_still_gives_the_exact_lower_level_quickly(k
     np.testing.assert_allclose(out.x, x2, atol=1e-7 * np.linalg.norm(x2))
     assert c._qp[0].solver is None  # the first level's own minimum met the bound
     assert c._qp[1].solver._solver.info.iter <= 100
+
+
+def _random_level(rng):
+    """A level's (J, e, D, A, lo, hi, x) as the cascade makes them: hard rows, the rows of
+    the levels above fixed at what they achieved, now and then a bound that meets."""
+    n_h = int(rng.integers(4, 20))
+    A_h = rng.standard_normal((n_h, 8))
+    scale = rng.choice([0.1, 10.0])
+    lo_h, hi_h = -rng.random(n_h) * scale, rng.random(n_h) * scale
+    x = 0.01 * rng.standard_normal(8)
+    kept = [rng.standard_normal((int(rng.integers(1, 6)), 8)) for _ in range(rng.integers(0, 3))]
+    A = np.vstack([A_h, *kept])
+    lo = np.concatenate([lo_h, *[K @ x for K in kept]])
+    hi = np.concatenate([hi_h, *[K @ x for K in kept]])
+    if rng.random() < 0.2:  # a locked joint's rate bound
+        k = rng.integers(n_h)
+        lo[k] = hi[k] = 0.0
+    J = rng.standard_normal((int(rng.integers(1, 7)), 8))
+    return J, rng.standard_normal(len(J)), np.diag(1e-3 * rng.random(8)), A, lo, hi, x
+
+
+def test_compiled_level_terms_are_their_numpy_reference_to_the_bit():
+    """Every output of the compiled level (its case, x, the QP in z) is the numpy
+    reference's to the bit, over all three cases: the equalities fix x, the free minimum
+    meets the bounds, a bound binds."""
+    rng = np.random.default_rng(11)
+    cases = set()
+    for _ in range(600):
+        args = _random_level(rng)
+        got, ref = level_terms(*args), level_terms_reference(*args)
+        assert got[0] == ref[0]
+        cases.add(int(got[0]))
+        for a, b in zip(got[1:], ref[1:], strict=True):
+            assert a.shape == b.shape and np.array_equal(a, b)
+    assert cases == {0, 1, 2}
+
+
+def test_an_undamped_singular_level_is_solved_as_before(kin):
+    """Without damping a one-row level's P_z is singular: the compiled solve refuses it and
+    the level goes to the QP as the numpy path sends it, with the same answer as daqp."""
+    one_row, free = np.eye(8)[:1], np.ones(8)
+    with pytest.raises(np.linalg.LinAlgError):
+        level_terms(one_row, np.ones(1), np.zeros((8, 8)), np.eye(8), -free, free, np.zeros(8))
+    rng = np.random.default_rng(5)
+    X, q = _state(rng)
+    T = _target(kin, X, q, dp=np.array([0.05, 0.0, 0.0]))
+    hard = [JointLimits(), VelocityLimits()]
+    levels = [[ArmConfiguration(q + 0.1)], [EndEffectorPose(T)]]
+    outs = [
+        TaskPriorityController(kin, hard, levels, damping=0.0, backend=b).step(X, q)
+        for b in ("osqp", "qpsolvers:daqp")
+    ]
+    assert outs[0].ok and not outs[0].hold, outs[0].reasons
+    np.testing.assert_allclose(outs[0].x, outs[1].x, atol=1e-5)
