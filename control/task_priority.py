@@ -244,6 +244,19 @@ def level_terms_reference(J, e, D, A, lo, hi, x):
     return 1, x0 + N @ z, x0, N, P_z, q_z, A_z, lo_z, hi_z
 
 
+def _warm_up() -> None:
+    """The kernels compiled (or read from numba's cache) at import, not in a timed run's
+    first step (a controller is made on first use, in the loop): a task's rows stacked
+    from one task come Fortran-ordered."""
+    A, b = np.vstack([np.eye(N_X), np.eye(N_X)[:1]]), np.zeros(N_X + 1)
+    for J in (np.eye(N_X)[:2], np.asfortranarray(np.eye(N_X)[:2])):
+        level_terms(J, np.zeros(2), np.eye(N_X), A, b - 1.0, b + 1.0, np.zeros(N_X))
+    _violation_kernel(A, b, b, np.zeros(N_X))
+
+
+_warm_up()
+
+
 class TaskPriorityController:
     """kin: a ``UvmsKinematics``; constraints: inequality tasks; levels: lists of equality
     tasks, highest priority first; damping: the regularisation weight, one number or one
@@ -259,11 +272,6 @@ class TaskPriorityController:
         self.backend = backend
         self._qp = [_Level() for _ in self.levels]
         self._qp_measured = [_Level() for _ in self.levels]  # the second pass (``step``)
-        # compiled (or read from numba's cache) here, not in a timed run's first step
-        A, b = np.vstack([np.eye(N_X), np.eye(N_X)[:1]]), np.zeros(N_X + 1)
-        level_terms(np.eye(N_X)[:1], np.zeros(1), np.eye(N_X), A, b - 1.0, b + 1.0, np.zeros(N_X))
-        level_terms(np.eye(N_X)[:1], np.zeros(1), np.eye(N_X), A, b, b, np.zeros(N_X))
-        _violation_kernel(A, b, b, np.zeros(N_X))
 
     def _solve(self, k, P, q, A, lo, hi, qps):
         if self.backend == "osqp":

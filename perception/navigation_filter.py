@@ -268,6 +268,32 @@ def pose_error(x: np.ndarray, R_true, p_true, P=None) -> tuple[np.ndarray, float
     return e, float(e @ np.linalg.solve(P, e))
 
 
+_POSE_IDX = np.array([6, 7, 8, 0, 1, 2])  # [dtheta, dp] in the error states
+
+
+@numba.njit(cache=True)
+def error_record(x: np.ndarray, R_true: np.ndarray, p_true: np.ndarray):
+    """What ``NavigationFilter.errors`` keeps of an estimate x against the true pose
+    (R_true, p_true m; W): (horizontal error m, attitude error rad, depth error m, the
+    normalised error squared, the position 1-sigma m), as :func:`pose_error` and
+    :func:`pose_covariance` give them, in one compiled call (the same operations on
+    numpy's layouts: the same bits)."""
+    C = covariance(x)
+    P = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = C[_POSE_IDX[i], _POSE_IDX[j]]
+    R = np.ascontiguousarray(x[R_WB]).reshape(3, 3)
+    e = np.empty(6)
+    e[:3] = log_so3(R_true @ R.T)
+    e[3:] = p_true - x[P_W]
+    nees = np.dot(e, np.linalg.solve(P, e))
+    sigma = np.sqrt(P[3, 3] + P[4, 4] + P[5, 5])
+    h = e[3:5]
+    a = e[:3]
+    return np.sqrt(np.dot(h, h)), np.sqrt(np.dot(a, a)), e[5], nees, sigma
+
+
 class NavigationFilter(LeafSystem):
     """The filter in the loop: reads the plant's true base pose and velocity only to
     simulate its sensors (``nav_sensors``), every ``period`` s.
@@ -309,6 +335,9 @@ class NavigationFilter(LeafSystem):
         x0 = initial_state(np.zeros(3), np.zeros(3), cfg)
         filter_step(read_only(x0), _WARM_UP, self._dt, self._c)  # as the context gives it
         pose_error(x0, np.eye(3), np.zeros(3))
+        # the plant's rotation (Fortran-ordered) and translation (read-only), and plain ones
+        error_record(x0, np.eye(3).T, read_only(np.zeros(3)))
+        error_record(x0, np.eye(3), np.zeros(3))
         for x in (x0, read_only(x0)):  # the update's and the context's
             pose_covariance(x)
         exp_so3(np.zeros(3))
@@ -378,13 +407,7 @@ class NavigationFilter(LeafSystem):
         state.get_mutable_vector(self._s).SetFromVector(s)
         state.get_mutable_vector(self._x).SetFromVector(x)
         state.get_mutable_vector(self._t).SetFromVector([t])
-        P = pose_covariance(x)
-        e, nees = pose_error(x, R, p, P)
-        sigma = float(np.sqrt(np.trace(P[3:, 3:])))
-        self.errors.append(
-            (t, float(np.linalg.norm(e[3:5])), float(np.linalg.norm(e[:3])), float(e[5]), nees,
-             sigma)
-        )  # fmt: skip
+        self.errors.append((t, *error_record(x, R, p)))
 
     def _track(self, context) -> PoseTrack:
         """The estimate from its last update on, carried with its velocity and the gyro's

@@ -379,6 +379,8 @@ def _random_level(rng):
         k = rng.integers(n_h)
         lo[k] = hi[k] = 0.0
     J = rng.standard_normal((int(rng.integers(1, 7)), 8))
+    if rng.random() < 0.5:  # one task's rows, as np.vstack passes them on
+        J = np.asfortranarray(J)
     return J, rng.standard_normal(len(J)), np.diag(1e-3 * rng.random(8)), A, lo, hi, x
 
 

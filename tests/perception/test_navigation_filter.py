@@ -194,3 +194,30 @@ def test_the_gyro_reads_the_true_rotation_and_the_dvl_its_mount():
         )
         == 2
     )
+
+
+def test_the_kept_error_record_is_pose_error_and_pose_covariance_to_the_bit():
+    """``error_record`` (one compiled call an update) gives what the numpy route of
+    ``pose_error`` and ``pose_covariance`` gives, to the bit, for either order of the true
+    rotation's matrix (the plant's is Fortran-ordered)."""
+    rng = np.random.default_rng(8)
+    for _ in range(300):
+        x = nf.initial_state(rng.standard_normal(3), rng.uniform(-1, 1, 3), CFG)
+        M = rng.standard_normal((nf.N_ERR, nf.N_ERR))
+        x[nf.COV] = (M @ M.T + np.eye(nf.N_ERR)).ravel()
+        R_true = exp_so3(rng.uniform(-0.5, 0.5, 3)) @ x[nf.R_WB].reshape(3, 3)
+        if rng.random() < 0.5:
+            R_true = np.asfortranarray(R_true)
+        p_true = x[nf.P_W] + 0.05 * rng.standard_normal(3)
+        P = nf.pose_covariance(x)
+        e, nees = nf.pose_error(x, R_true, p_true, P)
+        want = (
+            np.linalg.norm(e[3:5]),
+            np.linalg.norm(e[:3]),
+            e[5],
+            nees,
+            np.sqrt(np.trace(P[3:, 3:])),
+        )
+        assert tuple(float(v) for v in nf.error_record(x, R_true, p_true)) == tuple(
+            float(v) for v in want
+        )
