@@ -57,6 +57,7 @@ from perception.object_estimate import Estimate
 from perception.resting_pose import RestingPose
 from uvms.config import param
 from uvms.plant import ARM_JOINTS
+from uvms.records import replaced
 from uvms.thrusters import SATURATED, allocation_matrix, controllable
 
 PRECISION_DOFS = (0, 1, 2, 4, 5)  # X Y Z M N: what the grasp needs of the thrusters
@@ -325,12 +326,12 @@ def fresh_resting(cfg: MissionConfig, geo: Geometry) -> RestingPose:
 
 
 def _note(m: Memory, t: float, text: str) -> Memory:
-    return dataclasses.replace(m, events=(*m.events, (t, m.mode.value, text)))
+    return replaced(m, events=(*m.events, (t, m.mode.value, text)))
 
 
 def go(m: Memory, t: float, mode: Mode, note: str = "") -> Memory:
     """The transition to ``mode`` at t, logged; the per-mode timers restart."""
-    return dataclasses.replace(
+    return replaced(
         m,
         events=(*m.events, (t, mode.value, note)),
         mode=mode,
@@ -537,20 +538,20 @@ def follow_navigation(m: Memory, obs: Observation, cfg: MissionConfig) -> Memory
     the place the frame left."""
     p = np.asarray(obs.X_WB.translation(), float)
     if m.p_nav is None:
-        return dataclasses.replace(m, p_nav=tuple(p))
+        return replaced(m, p_nav=tuple(p))
     d = p - np.asarray(m.p_nav)
     jump = d - np.asarray(m.d_nav)
     settling = m.t_nav_certain is not None and obs.t - m.t_nav_certain < cfg.navigation_settle_s
     if np.linalg.norm(jump) <= cfg.navigation_jump_m or m.hold_reason == "navigation" or settling:
         # (while the navigation is uncertain, and as it settles after, a step is the filter
         # correcting its coast, not a frame jump: the fits are taken afresh instead, D-68)
-        return dataclasses.replace(m, p_nav=tuple(p), d_nav=tuple(d))
-    m = dataclasses.replace(m, p_nav=tuple(p))  # the step before stays the velocity's
+        return replaced(m, p_nav=tuple(p), d_nav=tuple(d))
+    m = replaced(m, p_nav=tuple(p))  # the step before stays the velocity's
     if m.X_WO_used is not None:
         X = m.X_WO_used
-        m = dataclasses.replace(m, X_WO_used=RigidTransform(X.rotation(), X.translation() + jump))
+        m = replaced(m, X_WO_used=RigidTransform(X.rotation(), X.translation() + jump))
     if m.resting is not None:
-        m = dataclasses.replace(m, resting=m.resting.shifted(jump))
+        m = replaced(m, resting=m.resting.shifted(jump))
     return _note(
         m, obs.t, f"navigation jumped {1e3 * np.linalg.norm(jump):.0f} mm: the amphora's "
         "estimate moved with the frame",
@@ -569,7 +570,7 @@ def check_joints(m: Memory, obs: Observation) -> Memory:
         name = ARM_JOINTS[j]
         if name not in noted:
             noted[name] = "dropped from the hierarchy"
-            m = dataclasses.replace(m, fault_actions=tuple(noted.items()))
+            m = replaced(m, fault_actions=tuple(noted.items()))
             m = _note(
                 m, obs.t, f"arm joint {name} not following its command (locked or weak): "
                 "left out of the hierarchy",
@@ -590,7 +591,7 @@ def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
         name = geo.thruster_names[j]
         if name not in noted:
             noted[name] = "re-weighted"
-            m = dataclasses.replace(m, fault_actions=tuple(noted.items()))
+            m = replaced(m, fault_actions=tuple(noted.items()))
             m = _note(
                 m, obs.t, f"thruster {name} degraded to {100 * health[j]:.0f} % of its "
                 "thrust: allocation re-weighted",
@@ -600,12 +601,12 @@ def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
     lost = [geo.thruster_names[j] for j in np.flatnonzero(was & ~available)]
     if not lost:
         return m
-    m = dataclasses.replace(m, available=tuple(bool(a) for a in available))
+    m = replaced(m, available=tuple(bool(a) for a in available))
     names = ", ".join(lost)
     go_on = controllable(geo.B, available, PRECISION_DOFS)
     actions = dict(m.fault_actions)
     actions.update({n: "redistributed" if go_on else "abort" for n in lost})
-    m = dataclasses.replace(m, fault_actions=tuple(actions.items()))
+    m = replaced(m, fault_actions=tuple(actions.items()))
     if go_on:
         return _note(m, obs.t, f"thruster {names} failed: thrust redistributed")
     if m.mode in TERMINAL or m.mode == Mode.ABORT:
@@ -616,7 +617,7 @@ def check_thrusters(m: Memory, obs: Observation, geo: Geometry) -> Memory:
         if keeps
         else "u, v, w and r are no longer independently controllable"
     )
-    m = dataclasses.replace(m, abort_reason=reason)
+    m = replaced(m, abort_reason=reason)
     return go(m, obs.t, Mode.ABORT, reason)
 
 
@@ -635,7 +636,7 @@ def grasp_for(m: Memory, obs: Observation, geo: Geometry):
             .angle()
             for turned in (False, True)
         ]
-        m = dataclasses.replace(m, flip=bool(angle[1] < angle[0]))
+        m = replaced(m, flip=bool(angle[1] < angle[0]))
     return m, grasp_poses(geo.model, m.X_WO_used, turned=m.flip)
 
 
@@ -647,7 +648,7 @@ def inspection_pose(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geomet
     p = m.X_WO_used.translation()
     if m.inspect_t0 is None:
         d = obs.X_WB.translation() - p
-        m = dataclasses.replace(m, inspect_t0=obs.t, inspect_phi0=float(np.arctan2(d[1], d[0])))
+        m = replaced(m, inspect_t0=obs.t, inspect_phi0=float(np.arctan2(d[1], d[0])))
     phi = m.inspect_phi0 + cfg.inspect_rate_radps * (obs.t - m.inspect_t0)
     R = RotationMatrix.MakeZRotation(phi + np.pi)  # the vehicle's heading: at the object
     X_WV = RigidTransform(R, p - R.multiply(geo.p_VT))
@@ -663,22 +664,22 @@ def take_estimate(m: Memory, obs: Observation) -> Memory:
     if est.X_WO is not None and (est.pose_known or m.mode == Mode.APPROACH or near):
         if est.t != m.fit_t:  # a new fit
             resting = m.resting.added(est.X_WO, rotation_known=est.pose_known and not near)
-            m = dataclasses.replace(m, fit_t=est.t, resting=resting[0])
+            m = replaced(m, fit_t=est.t, resting=resting[0])
             if not resting[1]:  # a run of rejections is noted at its start and its end
                 if m.rejected_run == 0:
                     m = _note(m, obs.t, "amphora fit rejected: an outlier")
-                m = dataclasses.replace(m, rejected_run=m.rejected_run + 1)
+                m = replaced(m, rejected_run=m.rejected_run + 1)
             elif m.rejected_run:
                 if m.rejected_run > 1:
                     m = _note(m, obs.t, f"amphora fit taken after {m.rejected_run} rejected")
-                m = dataclasses.replace(m, rejected_run=0)
+                m = replaced(m, rejected_run=0)
         if near and m.X_WO_used is not None:
             used = RigidTransform(m.X_WO_used.rotation(), m.resting.position)
         elif est.pose_known:
             used = m.resting.pose
         else:
             used = est.X_WO
-        m = dataclasses.replace(m, X_WO_used=used)
+        m = replaced(m, X_WO_used=used)
     return m
 
 
@@ -687,7 +688,7 @@ def _errors(m, obs, cfg, geo, target):
     geo.kin.set_state(obs.X_WB, obs.q_arm)
     E = geo.kin.X_WE
     pe = float(np.linalg.norm(E.translation() - target.translation()))
-    m = dataclasses.replace(
+    m = replaced(
         m, near=m.mode in (Mode.PRE_GRASP, Mode.GRASP) and pe < cfg.close_range_m
     )
     ae = float(np.degrees(target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()))
@@ -695,11 +696,11 @@ def _errors(m, obs, cfg, geo, target):
     if m.mode == Mode.GRASP:  # grasp_tolerance_m first, for up to grasp_patience_s (D-9)
         t = obs.t
         if m.t_near is None and pe < tol:
-            m = dataclasses.replace(m, t_near=t)
+            m = replaced(m, t_near=t)
         if m.t_near is None or t - m.t_near < cfg.grasp_patience_s:
             tol = cfg.grasp_tolerance_m
         elif not m.patience_out:
-            m = dataclasses.replace(m, patience_out=True)
+            m = replaced(m, patience_out=True)
             m = _note(
                 m, t,
                 f"not within {1e3 * cfg.grasp_tolerance_m:.0f} mm for {cfg.settle_s:.0f} s in "
@@ -716,29 +717,29 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         obs = obs._replace(estimate=est)
     m = take_estimate(m, obs)
     if m.X_WO_used is None and m.mode == Mode.APPROACH:
-        m = dataclasses.replace(m, X_WO_used=geo.prior_X_WO, on_prior=True)
+        m = replaced(m, X_WO_used=geo.prior_X_WO, on_prior=True)
     if m.on_prior and est.X_WO is not None:  # go round the object itself from here
-        m = dataclasses.replace(m, X_WO_used=est.X_WO, on_prior=False, flip=None, inspect_t0=None)
+        m = replaced(m, X_WO_used=est.X_WO, on_prior=False, flip=None, inspect_t0=None)
     stale = m.mode == Mode.PRE_GRASP and obs.t - est.t > cfg.stale_s and not m.near
     lost = estimate_lost(m, obs, cfg)
     if lost is not None:
         m, stale = go(m, obs.t, Mode.APPROACH, lost), False
     hold = ArmVehicleCommand("hold", phase=m.phase, jaw=m.jaw)
     if m.X_WO_used is None:
-        return dataclasses.replace(m, hold_reason=est.reason or "no estimate yet"), hold
+        return replaced(m, hold_reason=est.reason or "no estimate yet"), hold
     if stale:
         if m.hold_reason != "stale":
             m = _note(m, obs.t, f"holding: no estimate for {obs.t - est.t:.1f} s")
-        return dataclasses.replace(m, hold_reason="stale"), hold
+        return replaced(m, hold_reason="stale"), hold
     if navigation_uncertain(m, obs, cfg):
         if m.hold_reason != "navigation":
             m = _note(
                 m, obs.t, f"holding: the navigation's velocity 1-sigma is "
                 f"{1e3 * obs.nav_velocity_sigma_mps:.0f} mm/s (DVL lock lost?)",
             )  # fmt: skip
-        return dataclasses.replace(m, hold_reason="navigation"), hold
+        return replaced(m, hold_reason="navigation"), hold
     if m.hold_reason == "navigation":  # its fits were made in a frame that has drifted
-        m = dataclasses.replace(
+        m = replaced(
             m,
             resting=fresh_resting(cfg, geo),
             t_nav_certain=obs.t,
@@ -747,10 +748,10 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
             m, obs.t, Mode.APPROACH,
             "navigation certain again, its drift unknown: re-acquiring the amphora",
         )  # fmt: skip
-    m = dataclasses.replace(m, hold_reason="")
+    m = replaced(m, hold_reason="")
     if m.ref_mode != m.mode:  # the references of this mode (D-10)
         q_pref = {Mode.GRASP: tuple(float(q) for q in obs.q_arm), Mode.APPROACH: geo.q_start}
-        m = dataclasses.replace(
+        m = replaced(
             m,
             ref_mode=m.mode,
             yaw_ref=RollPitchYaw(obs.X_WB.rotation()).yaw_angle(),
@@ -766,12 +767,12 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         jaw=m.jaw,
     )  # fmt: skip
     m, errors = _errors(m, obs, cfg, geo, target)
-    m = dataclasses.replace(m, last_errors=errors)
+    m = replaced(m, last_errors=errors)
     if m.mode == Mode.APPROACH:
         fired = _first(m, obs, cfg, m.mode)
     else:
         best = errors[0] if m.best_error is None else min(m.best_error, errors[0])
-        m = dataclasses.replace(
+        m = replaced(
             m, t_ok=(m.t_ok if m.t_ok is not None else obs.t) if errors[2] else None,
             best_error=best,
         )  # fmt: skip
@@ -782,7 +783,7 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
                 m = back_off(m, obs, cfg, geo, why)
                 return m, ArmVehicleCommand("hold", phase=m.phase, jaw=m.jaw)
         if fired is not None and m.mode == Mode.GRASP:
-            m = dataclasses.replace(
+            m = replaced(
                 m, grasp_record=(obs.t, errors[0], errors[1]), attempts=m.attempts + 1
             )
     if fired is not None:
@@ -811,9 +812,9 @@ def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why
         )
     if cause is not None:
         reason = f"{why}: {cause}, aborting"
-        m = dataclasses.replace(m, abort_reason=reason)
+        m = replaced(m, abort_reason=reason)
         return go(m, obs.t, Mode.ABORT, reason)
-    m = dataclasses.replace(
+    m = replaced(
         m,
         backoffs=m.backoffs + 1,
         attempt_t0=obs.t,
@@ -827,10 +828,10 @@ def back_off(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry, why
 def _count_saturation(m: Memory, obs: Observation, geo: Geometry) -> Memory:
     """The mode's ticks, and each thruster's ticks commanded at its largest thrust."""
     if obs.thrust_N is None:
-        return dataclasses.replace(m, ticks=m.ticks + 1)
+        return replaced(m, ticks=m.ticks + 1)
     at_max = np.abs(np.asarray(obs.thrust_N, float)) >= SATURATED * np.asarray(geo.thrust_max_N)
     counts = np.asarray(m.saturated, int) if m.saturated else np.zeros(len(at_max), int)
-    return dataclasses.replace(
+    return replaced(
         m, ticks=m.ticks + 1, saturated=tuple(int(c) for c in counts + at_max)
     )
 
@@ -857,21 +858,21 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
     cmd = ArmVehicleCommand("still", phase=m.phase, jaw=m.jaw)
     fired = None
     if m.mode == Mode.CLOSE:
-        m = dataclasses.replace(
+        m = replaced(
             m, jaw=max(cfg.jaw_closed_rad, m.jaw - cfg.jaw_rate_radps * cfg.period_s), closing=True
         )
-        cmd = dataclasses.replace(cmd, jaw=m.jaw)
+        cmd = replaced(cmd, jaw=m.jaw)
         fired = _first(m, obs, cfg, m.mode)
         if fired is not None and fired[1] == Mode.PRE_GRASP:  # a miss: open, aim afresh
-            m = dataclasses.replace(m, jaw=cfg.jaw_open_rad, closing=False, flip=None)
-            cmd = dataclasses.replace(cmd, jaw=m.jaw)
+            m = replaced(m, jaw=cfg.jaw_open_rad, closing=False, flip=None)
+            cmd = replaced(cmd, jaw=m.jaw)
     elif m.mode == Mode.HOLD:
         fired = _first(m, obs, cfg, m.mode)
     elif m.mode == Mode.SURFACE:  # up until the held object has risen surface_m
         geo.kin.set_state(obs.X_WB, obs.q_arm)
         z_ee = float(geo.kin.X_WE.translation()[2])
         if m.z_surface0 is None:
-            m = dataclasses.replace(m, z_surface0=z_ee)
+            m = replaced(m, z_surface0=z_ee)
         cmd = ArmVehicleCommand(
             "rise", v_B=(0.0, 0.0, cfg.surface_speed_mps, 0.0, 0.0, 0.0), phase=m.phase, jaw=m.jaw
         )
@@ -883,7 +884,7 @@ def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
         fired = _first(m, obs, cfg, m.mode)
     if fired is not None:
         m = go(m, t, fired[1], fired[0])
-    return m, dataclasses.replace(cmd, phase=m.phase)
+    return m, replaced(cmd, phase=m.phase)
 
 
 def mission_geometry(plant, h, model, q_start, inspect_range_m, floor_z, prior_X_WO) -> Geometry:
