@@ -11,6 +11,7 @@ layout (``sims.grasp``). Units SI; poses in W.
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform, RollPitchYaw
+from pydrake.multibody.plant import ContactModel
 from pydrake.systems.framework import LeafSystem
 
 from control.grasp_mission import ArmVehicleCommand, Memory, Mode
@@ -22,14 +23,14 @@ CLOUD_EVERY = 5  # a cloud in the log every this many publishes
 STATE_PERIOD_S = 0.05  # the log's plant-state topics: 20 Hz
 
 
-def robot_contacts(plant, query, robot_bodies) -> set:
+def robot_contacts(plant, query, robot_bodies, known: dict | None = None) -> set:
     """Names of the robot's bodies touching anything that is not the robot: the contacts
     the plant's solver starts from (SceneGraph's query for the plant's contact model, point
     pairs and hydroelastic surfaces) through a QueryObject; robot_bodies: the robot's body
-    indices (ints). Not the plant's ContactResults: evaluated between steps, those cost a
-    contact solve and a set of applied forces of their own (D-88)."""
-    from pydrake.multibody.plant import ContactModel
-
+    indices (ints); known: a dict to keep each geometry's (body name, is the robot's) in
+    from one call to the next (the same plant and robot). Not the plant's ContactResults:
+    evaluated between steps, those cost a contact solve and a set of applied forces of
+    their own (D-88)."""
     model = plant.get_contact_model()
     surfaces, pairs = [], []
     if model == ContactModel.kPoint:
@@ -40,13 +41,22 @@ def robot_contacts(plant, query, robot_bodies) -> set:
         surfaces, pairs = query.ComputeContactSurfacesWithFallback(
             plant.get_contact_surface_representation()
         )
+    if not pairs and not surfaces:
+        return set()
+    known = {} if known is None else known
     inspector = query.inspector()
+
+    def body_of(g):
+        if g not in known:
+            body = plant.GetBodyFromFrameId(inspector.GetFrameId(g))
+            known[g] = (body.name(), int(body.index()) in robot_bodies)
+        return known[g]
+
     out = set()
     for a, b in [(p.id_A, p.id_B) for p in pairs] + [(s.id_M(), s.id_N()) for s in surfaces]:
-        bodies = [plant.GetBodyFromFrameId(inspector.GetFrameId(g)) for g in (a, b)]
-        inside = [int(body.index()) in robot_bodies for body in bodies]
-        if inside[0] != inside[1]:
-            out.add(bodies[0].name() if inside[0] else bodies[1].name())
+        (name_a, in_a), (name_b, in_b) = body_of(a), body_of(b)
+        if in_a != in_b:
+            out.add(name_a if in_a else name_b)
     return out
 
 
@@ -141,6 +151,7 @@ class GraspRecorder(LeafSystem):
         self.track = []  # (t s, p_WB (3, m, W)) at every publish
         self.thrust_use = []  # |commanded thrust| / its largest (n) at every publish
         self._ticks = 0
+        self._geometry_bodies = {}  # GeometryId -> (body name, is the robot's)
         self._events_logged = 0
         self._next_state_t = 0.0
 
@@ -180,7 +191,9 @@ class GraspRecorder(LeafSystem):
                     est.pose_known,
                 )
             )
-        touching = robot_contacts(self._plant, self._query.Eval(context), self._robot)
+        touching = robot_contacts(
+            self._plant, self._query.Eval(context), self._robot, self._geometry_bodies
+        )
         if touching and not self._in_contact:
             self.collisions += 1
             self.contact_log.append({"t": t, "bodies": sorted(touching)})

@@ -167,7 +167,7 @@ def test_contact_count_sees_the_vehicle_on_the_floor_as_the_plants_contact_resul
     g = build(sc, 0)
     plant, h = g.plant, g.h
     robot = {int(b) for inst in (h.vehicle, h.arm) for b in plant.GetBodyIndices(inst)}
-    seen = []
+    seen, known = [], {}  # known: the geometries' bodies, kept from call to call
     for z, expect in ((-3.8, False), (-4.55, True), (-4.45, True), (-4.3, None)):
         sim = Simulator(g.diagram)
         ctx = sim.get_mutable_context()
@@ -176,6 +176,7 @@ def test_contact_count_sees_the_vehicle_on_the_floor_as_the_plants_contact_resul
         sim.AdvanceTo(0.05)
         query = h.scene_graph.get_query_output_port().Eval(h.scene_graph.GetMyContextFromRoot(ctx))
         touching = robot_contacts(plant, query, robot)
+        assert robot_contacts(plant, query, robot, known) == touching
         results = plant.get_contact_results_output_port().Eval(pctx)
         assert touching == _touching_in_results(plant, results, query.inspector(), robot), z
         assert expect is None or bool(touching) == expect, z
