@@ -4,7 +4,8 @@ For every mirror step of a sweep, at that line's time t_k = t_0 + k / fps and th
 pose X_WC(t_k) it is given:
 
 1. the refracted laser rays r(alpha, 3) of the step (``fan_samples`` fan angles) are cast
-   into the scene (Open3D ``RaycastingScene``); the first hits are the lit points;
+   into the scene (Open3D ``RaycastingScene``); the first hits are the lit points (the
+   scene holds only the meshes a ray can reach: none behind both viewports, D-118);
 2. each lit point is projected exactly to its pixel through the camera viewport, and kept
    only if the camera sees it: the refracted camera ray towards it must not hit the scene
    first (occlusion);
@@ -45,6 +46,9 @@ SURFACE_JUMP = 0.005  # m: a gap this wide between fan samples may be a depth ju
 JUMP_RATIO = 4.0  # ... if it is also this many times wider than the gaps beside it
 EDGE_BISECTIONS = 16  # halvings of a jump's fan interval: the edge to 1/65536 of a sample
 EDGE_LEVELS_PER_CAST = 4  # ... resolved 4 at a time: each cast holds 15 mid-rays per jump
+# m: a mesh this far behind both viewports' outer faces, at every line's pose, is left out
+# of the cast scene (far beyond float32's rounding of the rays and Embree's hit test)
+REACH_MARGIN_M = 1e-3
 
 
 @dataclasses.dataclass
@@ -182,8 +186,52 @@ class ScanSimulator:
 
     def set_meshes(self, meshes: list) -> None:
         """Replace the scene (meshes in W, as ``mesh_scene`` takes them), e.g. when objects
-        have moved."""
-        self.scene = mesh_scene(meshes)
+        have moved. The ray-casting scene is built when lines are imaged, of the meshes
+        their rays can reach (:meth:`reachable`)."""
+        self._meshes = list(meshes)
+        V = [np.asarray(m[0] if isinstance(m, tuple) else m.vertices, float) for m in meshes]
+        V = [v if len(v) else np.zeros((1, 3)) for v in V] or [np.zeros((1, 3))]
+        starts = np.cumsum([0] + [len(v) for v in V[:-1]])
+        allV = np.concatenate(V)
+        lo, hi = np.minimum.reduceat(allV, starts), np.maximum.reduceat(allV, starts)
+        self._box_c, self._box_h = 0.5 * (lo + hi), 0.5 * (hi - lo)  # the meshes' boxes in W
+        self._scene, self._scene_keep, self._scene_poses = None, None, None
+
+    def reachable(self, R_WC: np.ndarray, p_WC: np.ndarray) -> np.ndarray:
+        """Which of the scene's meshes (bool, one each) a ray of lines imaged from the
+        camera poses (R_WC (L,3,3), p_WC (L,3) m) can meet. A laser ray leaves the laser
+        viewport's outer face into the water (m.p >= distance + thickness along it, in C),
+        and a camera's occlusion segment runs from the camera viewport's outer face to a
+        point in front of it: a mesh whose box lies more than REACH_MARGIN_M behind both
+        faces at every pose is met by neither, and leaving it out changes no hit."""
+        if not self._meshes:
+            return np.zeros(0, bool)
+        s = self.scanner
+        ports = (s.laser_viewport, s.camera_viewport)
+        n_C = np.array([np.asarray(v.normal, float) for v in ports])  # (2, 3)
+        face = np.array([v.distance + v.thickness for v in ports])
+        n_W = np.einsum("kij,pj->kpi", np.asarray(R_WC, float), n_C)  # (L, 2, 3)
+        D_W = face + np.einsum("kpi,ki->kp", n_W, np.asarray(p_WC, float))
+        n_W, D_W = n_W.reshape(-1, 3), D_W.ravel()
+        top = self._box_c @ n_W.T + self._box_h @ np.abs(n_W).T  # each box's farthest point
+        return (top > D_W - REACH_MARGIN_M).any(axis=1)
+
+    def _scene_for(self, poses: _LinePoses):
+        """The cast scene for rays of these line poses: the one built, if it holds every
+        mesh they can reach (a mesh they cannot reach changes no hit), else one built of
+        those (``reachable``)."""
+        if (
+            self._scene_poses is not None
+            and poses.R is self._scene_poses[0]
+            and (poses.p is self._scene_poses[1])
+        ):
+            return self._scene
+        keep = self.reachable(poses.R, poses.p)
+        if self._scene is None or (keep & ~self._scene_keep).any():
+            self._scene = mesh_scene([m for m, k in zip(self._meshes, keep, strict=True) if k])
+            self._scene_keep = keep
+        self._scene_poses = (poses.R, poses.p)
+        return self._scene
 
     @staticmethod
     def _one_pose(X_WC: RigidTransform, n: int) -> _LinePoses:
@@ -217,7 +265,7 @@ class ScanSimulator:
             o_sel, d_sel = o_W[sel], d_W[sel]
             rays = np.empty((len(o_sel), 6), np.float32)
             rays[:, :3], rays[:, 3:] = o_sel, d_sel  # rounded once, to Open3D's floats
-            t[sel] = _cast(self.scene, rays)
+            t[sel] = _cast(self._scene_for(poses), rays)
         if self.blind_range_m is not None:
             t[t < self.blind_range_m] = np.nan  # too near to be detected
         t = t[:, None]
@@ -237,7 +285,7 @@ class ScanSimulator:
         seen = ok.copy()
         if ok.any():
             sel = slice(None) if ok.all() else ok
-            seen[sel] = ~_blocked(self.scene, seg_W[sel])
+            seen[sel] = ~_blocked(self._scene_for(poses), seg_W[sel])
         return uv, seen
 
     def lines(self, steps, poses: list[RigidTransform]):

@@ -221,3 +221,70 @@ def test_row_lengths_are_numpys_to_the_bit():
         v[::11] = np.nan
         np.testing.assert_array_equal(row_lengths(v), np.linalg.norm(v, axis=1))
     assert row_lengths(np.zeros((0, 3))).shape == (0,)
+
+
+def _ports(s):
+    return [
+        (np.asarray(v.normal, float), v.distance + v.thickness)
+        for v in (s.laser_viewport, s.camera_viewport)
+    ]
+
+
+def test_rays_and_occlusion_segments_lie_in_front_of_their_viewports():
+    """What leaving a mesh out of the cast scene rests on: every laser ray (fan and steps
+    at random) starts on the laser viewport's outer face and runs into the water, and
+    every occlusion segment runs from the camera viewport's outer face to a point in front
+    of it, all in C."""
+    from scanner.files import default_sensor
+    from scanner.light_paths import laser_rays_in_world, project_in_world
+
+    s = default_sensor()
+    (n_L, D_L), (n_C, D_C) = _ports(s)
+    rng = np.random.default_rng(4)
+    k = 4000
+    steps = rng.integers(s.step_min, s.step_max + 1, k)
+    alpha = rng.uniform(-s.fan_half_angle, s.fan_half_angle, k)
+    R, p = np.eye(3)[None], np.zeros((1, 3))
+    o, d, ok, _, _ = laser_rays_in_world(s, steps, alpha, np.zeros(k, int), R, p)
+    assert ok.mean() > 0.9
+    assert np.all(o[ok] @ n_L >= D_L - 1e-12) and np.all(d[ok] @ n_L > 0)
+    pts = rng.uniform([-1.5, -1.5, -0.5], [1.5, 1.5, 3.0], (k, 3))
+    uv, seen, seg = project_in_world(s, pts, np.zeros(k, int), R, p, 1e-3)
+    assert 300 < seen.sum() < k * 0.95  # points beside and behind the camera are refused
+    seg = seg[seen].astype(float)  # rounded to float32 for Open3D: 1e-8 m here
+    start, end = seg[:, :3], seg[:, :3] + seg[:, 3:]
+    assert np.all(start @ n_C >= D_C - 1e-7) and np.all(end @ n_C >= D_C - 1e-7)
+
+
+def test_a_mesh_behind_both_viewports_is_left_out_and_changes_no_detection():
+    """A box behind the scanner's viewports (the vehicle's hull, say) is not in the cast
+    scene; one reaching across them is; the lines are the same to the bit with and without
+    the box left out, from moving poses."""
+    from pydrake.geometry import Box
+
+    from scanner.files import default_sensor
+    from uvms.scene_meshes import shape_to_mesh
+
+    s = default_sensor()
+    floor = shape_to_mesh(Box(6, 6, 0.02)).translate([0, 0, 1.5])
+    behind = shape_to_mesh(Box(1.0, 1.0, 0.2)).translate([0, 0, -0.6])
+    across = shape_to_mesh(Box(0.1, 0.3, 0.3)).translate([0.1, 0, 0.15])
+    rng = np.random.default_rng(2)
+    steps = s.steps[::40]
+    poses = [
+        RigidTransform(RollPitchYaw(rng.normal(0, 0.05, 3)), rng.normal(0, 0.05, 3)) for _ in steps
+    ]
+    R = np.array([X.rotation().matrix() for X in poses])
+    p = np.array([X.translation() for X in poses])
+    sim = ScanSimulator(s, [floor, behind, across], fan_samples=300)
+    np.testing.assert_array_equal(sim.reachable(R, p), [True, False, True])
+    tipped = [X.multiply(RigidTransform(RollPitchYaw(0, 1.2, 0), [0, 0, 0])) for X in poses[:1]]
+    R1, p1 = tipped[0].rotation().matrix()[None], tipped[0].translation()[None]
+    assert sim.reachable(R1, p1)[1]  # turned to face it, the scanner can reach it
+    got = sim.lines(steps, poses)
+    ref = ScanSimulator(s, [floor, across], fan_samples=300).lines(steps, poses)
+    assert len(got[1]) > 1000
+    alone = ScanSimulator(s, [floor], fan_samples=300).lines(steps, poses)
+    assert len(alone[1]) > 1.5 * len(got[1])  # the kept box shadows and hides the floor
+    for a, b in zip(got, ref, strict=True):
+        np.testing.assert_array_equal(a, b)
