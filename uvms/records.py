@@ -1,11 +1,11 @@
-"""Copies of frozen dataclass records with some fields changed, at a tenth of
+"""Copies of frozen dataclass records with some fields changed, at a fifth of
 ``dataclasses.replace``'s cost.
 
 The grasp mission's memory is a frozen record of 37 fields that each mission step copies
-several times; ``dataclasses.replace`` re-runs the generated ``__init__`` with every field
-(about 10 us a copy). :func:`replaced` copies the instance's fields and sets the changed
-ones. It is for records whose fields are all ``__init__`` arguments with no
-``__post_init__`` (it refuses others), where the two are the same copy.
+several times; ``dataclasses.replace`` re-runs the generated ``__init__`` with every
+field. :func:`replaced` copies the instance's fields and sets the changed ones. It is for
+records whose fields are all ``__init__`` arguments with no ``__post_init__`` (it refuses
+others), where the two are the same copy.
 """
 
 import dataclasses
