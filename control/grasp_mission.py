@@ -688,9 +688,7 @@ def _errors(m, obs, cfg, geo, target):
     geo.kin.set_state(obs.X_WB, obs.q_arm)
     E = geo.kin.X_WE
     pe = float(np.linalg.norm(E.translation() - target.translation()))
-    m = replaced(
-        m, near=m.mode in (Mode.PRE_GRASP, Mode.GRASP) and pe < cfg.close_range_m
-    )
+    m = replaced(m, near=m.mode in (Mode.PRE_GRASP, Mode.GRASP) and pe < cfg.close_range_m)
     ae = float(np.degrees(target.rotation().inverse().multiply(E.rotation()).ToAngleAxis().angle()))
     tol = cfg.position_tolerance_m * (2 if m.mode != Mode.GRASP else 1)
     if m.mode == Mode.GRASP:  # grasp_tolerance_m first, for up to grasp_patience_s (D-9)
@@ -783,9 +781,7 @@ def _moving(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
                 m = back_off(m, obs, cfg, geo, why)
                 return m, ArmVehicleCommand("hold", phase=m.phase, jaw=m.jaw)
         if fired is not None and m.mode == Mode.GRASP:
-            m = replaced(
-                m, grasp_record=(obs.t, errors[0], errors[1]), attempts=m.attempts + 1
-            )
+            m = replaced(m, grasp_record=(obs.t, errors[0], errors[1]), attempts=m.attempts + 1)
     if fired is not None:
         m = go(m, obs.t, fired[1], fired[0])
     return m, cmd
@@ -831,9 +827,7 @@ def _count_saturation(m: Memory, obs: Observation, geo: Geometry) -> Memory:
         return replaced(m, ticks=m.ticks + 1)
     at_max = np.abs(np.asarray(obs.thrust_N, float)) >= SATURATED * np.asarray(geo.thrust_max_N)
     counts = np.asarray(m.saturated, int) if m.saturated else np.zeros(len(at_max), int)
-    return replaced(
-        m, ticks=m.ticks + 1, saturated=tuple(int(c) for c in counts + at_max)
-    )
+    return replaced(m, ticks=m.ticks + 1, saturated=tuple(int(c) for c in counts + at_max))
 
 
 def step(m: Memory, obs: Observation, cfg: MissionConfig, geo: Geometry):
