@@ -33,6 +33,18 @@ import numpy as np
 
 
 @numba.njit(cache=True, inline="always")
+def _refract(dx, dy, dz, cos_d, mx, my, mz, eta):
+    """``optics.refract`` of the unit direction d (cos_d = d.m) at the unit normal m,
+    either way, with eta = n1 / n2: (ok: no total reflection, tx, ty, tz), the direction
+    computed whatever ok says."""
+    sign = -1.0 if cos_d > 0 else 1.0
+    cos_i = abs(cos_d)
+    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
+    c = sign * (eta * cos_i - np.sqrt(k))
+    return k >= 0.0, eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
+
+
+@numba.njit(cache=True, inline="always")
 def _to_water(ox, oy, oz, dx, dy, dz, port):
     """``FlatViewport.to_water`` of one ray from inside the housing; ``port`` = (normal
     (3), distance, thickness, n_air, n_glass, n_water). Returns (ok, point on the outer
@@ -46,27 +58,12 @@ def _to_water(ox, oy, oz, dx, dy, dz, port):
     s0 = (distance - (ox * mx + oy * my + oz * mz)) / denom
     good = (denom > 0) & (abs(denom) > 1e-12) & (s0 >= 0) & np.isfinite(s0)
     p0x, p0y, p0z = ox + s0 * dx, oy + s0 * dy, oz + s0 * dz
-    # the air-glass refraction (``_refract``), then the glass-water one
-    sign = -1.0 if denom > 0 else 1.0
-    cos_i = abs(denom)
-    eta = n_air / n_glass
-    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
-    good = good & (k >= 0.0)
-    c = sign * (eta * cos_i - np.sqrt(k))
-    gx, gy, gz = eta * dx + c * mx, eta * dy + c * my, eta * dz + c * mz
+    ok1, gx, gy, gz = _refract(dx, dy, dz, denom, mx, my, mz, n_air / n_glass)  # into glass
     den1 = gx * mx + gy * my + gz * mz
     s1 = (distance + thickness - (p0x * mx + p0y * my + p0z * mz)) / den1
-    good = good & (abs(den1) > 1e-12) & (s1 >= 0) & np.isfinite(s1)
-    sign = -1.0 if den1 > 0 else 1.0
-    cos_i = abs(den1)
-    eta = n_glass / n_water
-    k = 1.0 - eta * eta * (1.0 - cos_i * cos_i)
-    good = good & (k >= 0.0)
-    c = sign * (eta * cos_i - np.sqrt(k))
-    return (
-        good, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz,
-        eta * gx + c * mx, eta * gy + c * my, eta * gz + c * mz,
-    )  # fmt: skip
+    ok2, wx, wy, wz = _refract(gx, gy, gz, den1, mx, my, mz, n_glass / n_water)  # into water
+    good = good & ok1 & (abs(den1) > 1e-12) & (s1 >= 0) & np.isfinite(s1) & ok2
+    return good, p0x + s1 * gx, p0y + s1 * gy, p0z + s1 * gz, wx, wy, wz
 
 
 @numba.njit(cache=True, inline="always")
