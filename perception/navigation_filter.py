@@ -334,7 +334,6 @@ class NavigationFilter(LeafSystem):
         # compiled (or read from numba's cache) now, not in a timed run's first update
         x0 = initial_state(np.zeros(3), np.zeros(3), cfg)
         filter_step(read_only(x0), _WARM_UP, self._dt, self._c)  # as the context gives it
-        pose_error(x0, np.eye(3), np.zeros(3))
         # the plant's rotation (Fortran-ordered) and translation (read-only), and plain ones
         error_record(x0, np.eye(3).T, read_only(np.zeros(3)))
         error_record(x0, np.eye(3), np.zeros(3))
